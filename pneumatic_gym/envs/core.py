@@ -1,0 +1,195 @@
+"""What the single and the vector environment share: configuration, episode draws, spaces, reward.
+
+Physics lives in `pneumatic_gym.plant` (`motion_step` steps both envs); this module holds the rest of
+the common code so that the two envs differ only in holding one state or a batch of them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from pneumatic_gym.loads import LoadContext, SpringSchedule
+from pneumatic_gym.plant import PlantParams, motion_from_paper_state, sum_mode_gain
+from pneumatic_gym.references import Constant, RandomSteps, Reference
+
+DEFAULT_DT = 0.005
+"""Default sampling time (s): 200 Hz, 14x the fastest natural frequency of the default plant (89 rad/s,
+14 Hz) and far above any closed-loop bandwidth the valve limit allows (docs/reproduction.md)."""
+
+DEFAULT_MAX_EPISODE_STEPS = 2000
+"""Registered time limit: 10 s at the default dt, several random setpoint steps."""
+
+DEFAULT_EPISODE_DURATION = 60.0
+"""Horizon (s) of the random setpoint draws at reset: six times the registered time limit. An episode
+run past it keeps its last setpoint; pass ``episode_duration`` to match a longer time limit. (An env
+cannot see the time limit ``gym.make`` wraps it in, and the draws must not depend on it: a native vector
+env and a sync vector env of the same seed must draw the same profiles.)"""
+
+RESET_OPTIONS = ("spring_constant", "spring_after", "change_time", "reference", "initial_state")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Validated constructor arguments of `PneumaticPositionEnv` (shared with the vector env)."""
+
+    params: PlantParams = field(default_factory=PlantParams)
+    dt: float = DEFAULT_DT
+    reference: Any = field(default_factory=RandomSteps)
+    load: LoadContext = field(default_factory=LoadContext)
+    observe_pressures: bool = False
+    observe_spring: bool | None = None
+    error_scale: float = 0.1
+    effort_weight: float = 0.01
+    sensor_noise_std: float = 0.0
+    valve_deadband: float = 0.0
+    terminate_on_invalid_pressure: bool = False
+    episode_duration: float = DEFAULT_EPISODE_DURATION
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.params, PlantParams):
+            raise ValueError(f"params must be a PlantParams, got {type(self.params).__name__}")
+        if not isinstance(self.load, LoadContext):
+            raise ValueError(f"load must be a LoadContext, got {type(self.load).__name__}")
+        object.__setattr__(self, "reference", check_reference("reference", self.reference, self.params))
+        for name in ("dt", "error_scale"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        for name in ("effort_weight", "sensor_noise_std", "valve_deadband"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if self.valve_deadband >= self.params.max_voltage:
+            raise ValueError("valve_deadband must be below params.max_voltage (V)")
+        if not (
+            isinstance(self.episode_duration, (int, float))
+            and math.isfinite(self.episode_duration)
+            and self.episode_duration > 0
+        ):
+            raise ValueError(f"episode_duration must be positive, got {self.episode_duration!r}")
+        if self.observe_spring is None:
+            object.__setattr__(self, "observe_spring", self.load.observable)
+
+    # -- observation layout ----------------------------------------------------------------------
+    @property
+    def observation_fields(self) -> tuple[str, ...]:
+        fields = ["position", "setpoint", "error", "error_change"]
+        if self.observe_pressures:
+            fields += ["pressure_p", "pressure_n"]
+        if self.observe_spring:
+            fields.append("spring_constant")
+        return tuple(fields)
+
+    def observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        half = 0.5 * self.params.stroke
+        # |error| <= stroke and |error change| <= 2 stroke / dt hold by construction (the reported
+        # position is clipped to the stroke, the setpoint validated inside it); 1 % slack absorbs rounding
+        hi = [half, half, 1.01 * 2 * half, 1.01 * 4 * half / self.dt]
+        lo = [-h for h in hi]
+        if self.observe_pressures:
+            lo += [self.params.p_atm] * 2
+            hi += [self.params.p_supply] * 2
+        if self.observe_spring:
+            lo.append(0.0)
+            hi.append(2.0 * self.load.spring_bounds[1])
+        return np.array(lo, dtype=np.float32), np.array(hi, dtype=np.float32)
+
+    def observation_space(self) -> spaces.Box:
+        lo, hi = self.observation_bounds()
+        return spaces.Box(lo, hi, dtype=np.float32)
+
+    @property
+    def sum_gain_dt(self) -> float:
+        """Per-step increment of the pressure-sum mode per volt (exact: it integrates the voltage)."""
+        return sum_mode_gain(self.params) * self.dt
+
+
+
+def check_reference(name: str, reference: Any, params: PlantParams) -> Any:
+    """A setpoint generator inside the stroke; a number means a constant setpoint."""
+    if isinstance(reference, (int, float)) and not isinstance(reference, bool):
+        reference = Constant(reference)
+    if not isinstance(reference, Reference) or not hasattr(reference, "extent"):
+        raise ValueError(
+            f"{name} must be a setpoint profile from pneumatic_gym.references, got {reference!r}"
+        )
+    if reference.extent() > 0.5 * params.stroke:
+        raise ValueError(
+            f"{name} reaches {reference.extent():.4g} m, outside the stroke (+-{0.5 * params.stroke} m)"
+        )
+    return reference
+
+
+def first_step_at(times: Any, dt: float) -> Any:
+    """Index of the first sample ``k`` with ``k dt >= t`` (as a float; inf stays inf).
+
+    Both envs place setpoint switches and load changes on samples through this one function.
+    """
+    if np.ndim(times) == 0:
+        t = float(times)
+        return float(math.ceil(t / dt - 1e-9)) if math.isfinite(t) else math.inf
+    return np.ceil(np.asarray(times, dtype=float) / dt - 1e-9)
+
+
+@dataclass(frozen=True)
+class Episode:
+    """Everything drawn at reset for one episode."""
+
+    schedule: SpringSchedule
+    profile: Any
+    steps: tuple[np.ndarray, np.ndarray] | None  # (switch step indices, levels) if piecewise constant
+    change_step: float  # first sample index that uses schedule.after (inf if none)
+    motion: tuple[float, float, float, float]  # (dx, dxdot, q, sigma) at t = 0
+
+
+def draw_episode(config: EnvConfig, rng: np.random.Generator, options: dict[str, Any] | None) -> Episode:
+    """Draw one episode (load schedule, then setpoint profile) and apply the reset options."""
+    options = dict(options or {})
+    unknown = sorted(set(options) - set(RESET_OPTIONS))
+    if unknown:
+        raise ValueError(f"unknown reset option(s) {unknown}; valid options are {list(RESET_OPTIONS)}")
+    duration = config.episode_duration
+    schedule = config.load.sample(rng, config.params.spring)
+    if any(k in options for k in ("spring_constant", "spring_after", "change_time")):
+        fixed = "spring_constant" in options
+        before = options.get("spring_constant", schedule.before)
+        # a fixed initial spring drops the drawn change unless the change is also given
+        after = options.get("spring_after", before if fixed else schedule.after)
+        change = options.get("change_time", math.inf if fixed else schedule.change_time)
+        if "spring_after" in options and "change_time" not in options and fixed:
+            raise ValueError("reset option spring_after needs change_time as well")
+        schedule = SpringSchedule(before, after, change)
+    if "reference" in options:
+        reference = check_reference("reset option reference", options["reference"], config.params)
+    else:
+        reference = config.reference  # validated with the config
+    profile = reference.sample(rng, duration)
+    steps = profile.as_steps(duration)
+    if steps is not None:
+        steps = (first_step_at(steps[0], config.dt), np.asarray(steps[1], dtype=float))
+    motion = (0.0, 0.0, 0.0, 0.0)
+    if "initial_state" in options:
+        state = np.asarray(options["initial_state"], dtype=float)
+        if state.shape != (4,) or not np.all(np.isfinite(state)):
+            raise ValueError(
+                "reset option initial_state must be 4 finite deviations [dPp, dPn, dx, dxdot] "
+                f"(Pa, Pa, m, m/s), got {options['initial_state']!r}"
+            )
+        if abs(state[2]) >= 0.5 * config.params.stroke:
+            raise ValueError("reset option initial_state puts the piston at or past an end stop")
+        start = config.params.replace(spring=schedule.before)
+        motion = tuple(float(v) for v in motion_from_paper_state(start, state))
+    change_step = first_step_at(schedule.change_time, config.dt) if schedule.changes else math.inf
+    return Episode(schedule, profile, steps, change_step, motion)
+
+
+def reward(error: Any, action: Any, error_scale: float, effort_weight: float) -> Any:
+    """``-|e| / error_scale - effort_weight * a^2`` (scalars or arrays; ``a`` normalised voltage)."""
+    return -abs(error) / error_scale - effort_weight * action * action

@@ -1,0 +1,140 @@
+"""The native vector env against Gymnasium's SyncVectorEnv of single envs (the independent reference)."""
+
+from __future__ import annotations
+
+import copy
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode
+
+from pneumatic_gym import LoadContext, PneumaticPositionVectorEnv
+from pneumatic_gym.references import Constant, Sine, SquareWave
+
+KEYS = ("time", "position", "setpoint", "voltage", "spring_constant", "pressure_valid")
+
+
+def make_pair(num_envs: int, max_steps: int, **kwargs):
+    sync = gym.make_vec("PneumaticPosition-v0", num_envs=num_envs, vectorization_mode="sync",
+                        max_episode_steps=max_steps, **kwargs)  # fmt: skip
+    native = gym.make_vec("PneumaticPosition-v0", num_envs=num_envs, max_episode_steps=max_steps, **kwargs)
+    assert isinstance(native.unwrapped, PneumaticPositionVectorEnv)
+    return sync, native
+
+
+def compare(sync, native, steps: int, seed: int, action_scale: float = 1.0) -> int:
+    o1, i1 = sync.reset(seed=seed)
+    o2, i2 = native.reset(seed=seed)
+    np.testing.assert_allclose(o1, o2, rtol=0, atol=1e-6)
+    rng = np.random.default_rng(seed)
+    ends = 0
+    n = sync.num_envs
+    for t in range(steps):
+        a = (action_scale * rng.uniform(-1, 1, (n, 1))).astype(np.float32)
+        s, v = sync.step(a), native.step(a)
+        np.testing.assert_allclose(s[0], v[0], rtol=0, atol=1e-6, err_msg=f"obs at step {t}")
+        np.testing.assert_allclose(s[1], v[1], rtol=0, atol=1e-6, err_msg=f"reward at step {t}")
+        np.testing.assert_array_equal(s[2], v[2], err_msg=f"terminated at step {t}")
+        np.testing.assert_array_equal(s[3], v[3], err_msg=f"truncated at step {t}")
+        for key in KEYS:
+            np.testing.assert_allclose(s[4][key], v[4][key], rtol=1e-9, atol=1e-9, err_msg=key)
+            np.testing.assert_array_equal(s[4][f"_{key}"], v[4][f"_{key}"])
+        ends += int(np.sum(s[2] | s[3]))
+    return ends
+
+
+def test_native_equals_sync_over_many_episode_ends() -> None:
+    sync, native = make_pair(4, max_steps=120, load=LoadContext(change_probability=1.0,
+                                                                  change_time_range=(0.1, 0.5)))  # fmt: skip
+    ends = compare(sync, native, steps=3000, seed=11)
+    assert ends > 80  # time limits and end stops, each followed by a NEXT_STEP autoreset
+
+
+def test_native_equals_sync_with_options_noise_and_pressures() -> None:
+    kwargs = {"observe_pressures": True, "load": LoadContext(observable=True), "sensor_noise_std": 2e-4,
+              "valve_deadband": 0.3, "terminate_on_invalid_pressure": True}
+    sync, native = make_pair(3, max_steps=400, **kwargs)
+    assert compare(sync, native, steps=1500, seed=3, action_scale=0.5) > 3
+
+
+@pytest.mark.parametrize("reference", [Sine(), SquareWave(period=0.4), Constant(0.01)])
+def test_native_equals_sync_for_other_references(reference) -> None:
+    sync, native = make_pair(2, max_steps=300, reference=reference)
+    compare(sync, native, steps=700, seed=5, action_scale=0.3)
+
+
+def test_metadata_and_spaces() -> None:
+    env = PneumaticPositionVectorEnv(num_envs=5, max_episode_steps=10)
+    assert env.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP
+    assert env.observation_space.shape == (5, 4) and env.action_space.shape == (5, 1)
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    assert len(set(info["spring_constant"].tolist())) == 5  # each sub-env draws its own load
+    assert len(set(obs[:, 1].tolist())) == 5  # and its own setpoints
+
+
+def test_bit_identical_for_equal_seeds_and_copies() -> None:
+    def run(env):
+        obs, _ = env.reset(seed=21)
+        rng = np.random.default_rng(0)
+        out = [obs]
+        for _ in range(400):
+            obs, r, te, tr, _ = env.step(rng.uniform(-1, 1, (8, 1)).astype(np.float32))
+            out += [obs, r[:, None], te[:, None], tr[:, None]]
+        return np.concatenate([np.asarray(x, dtype=np.float64) for x in out], axis=1)
+
+    a = run(PneumaticPositionVectorEnv(8, max_episode_steps=150))
+    b = run(PneumaticPositionVectorEnv(8, max_episode_steps=150))
+    np.testing.assert_array_equal(a, b)
+    env = PneumaticPositionVectorEnv(8, max_episode_steps=150)
+    env.reset(seed=1)
+    act = np.full((8, 1), 0.2, dtype=np.float32)
+    env.step(act)
+    clones = (copy.deepcopy(env), pickle.loads(pickle.dumps(env)))
+    ref = [env.step(act)[0] for _ in range(5)]
+    for clone in clones:
+        np.testing.assert_array_equal(ref, [clone.step(act)[0] for _ in range(5)])
+
+
+def test_sub_env_trajectory_does_not_depend_on_batch() -> None:
+    """Sub-env i of a batch seeded s equals a one-env batch seeded s + i (sub-envs are independent)."""
+    big = PneumaticPositionVectorEnv(6, max_episode_steps=90)
+    one = PneumaticPositionVectorEnv(1, max_episode_steps=90)
+    ob, _ = big.reset(seed=40)
+    oo, _ = one.reset(seed=43)
+    np.testing.assert_array_equal(ob[3], oo[0])
+    for _ in range(500):
+        a = np.full((6, 1), 0.3, dtype=np.float32)
+        ob = big.step(a)[0]
+        oo = one.step(a[:1])[0]
+        np.testing.assert_allclose(ob[3], oo[0], rtol=0, atol=1e-7)
+
+
+def test_bad_actions_raise() -> None:
+    env = PneumaticPositionVectorEnv(3)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros((2, 1)))
+    bad = np.zeros((3, 1))
+    bad[1] = np.nan
+    with pytest.raises(ValueError, match=r"sub-env\(s\) \[1\]"):
+        env.step(bad)
+    with pytest.raises(ValueError, match="unknown reset option"):
+        env.reset(options={"k": 1})
+    with pytest.raises(ValueError, match="num_envs"):
+        PneumaticPositionVectorEnv(0)
+    with pytest.raises(ValueError, match="max_episode_steps"):
+        PneumaticPositionVectorEnv(2, max_episode_steps=0)
+
+
+def test_vector_wrappers_work() -> None:
+    env = gym.make_vec("PneumaticPosition-v0", num_envs=4, max_episode_steps=30)
+    env = gym.wrappers.vector.RecordEpisodeStatistics(gym.wrappers.vector.NormalizeObservation(env))
+    env.reset(seed=0)
+    seen = False
+    for _ in range(40):
+        *_, info = env.step(np.zeros((4, 1), dtype=np.float32))
+        seen |= "episode" in info
+    assert seen
