@@ -1,0 +1,215 @@
+"""Throughput of the environments (and the controllers' ``predict``) against peers measured in the same run.
+
+    python -m benchmarks.throughput            # full: 7 interleaved rounds per case
+    python -m benchmarks.throughput --quick    # a smoke run (fewer steps and rounds)
+
+Every case runs interleaved with its peers, round after round, and the table quotes medians over the
+rounds, so the ratios survive a noisy shared machine. Peers: Gymnasium's CartPole-v1 and
+MountainCarContinuous-v0 (single env, through ``gym.make``); Gymnasium's ``CartPoleVectorEnv`` and the bare
+numpy state update ``x @ Ad.T + u * Bd`` of our 4-state model (vector env, load randomised per sub-env);
+simpful's Sugeno evaluation of the same 49-rule system (controllers).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import pneumatic_gym
+from pneumatic_gym.plant import discretize
+
+SINGLE_PEERS = ("PneumaticPosition-v0", "CartPole-v1", "MountainCarContinuous-v0")
+VECTOR_SIZES = (1, 64, 1024, 8192)
+
+
+def _rounds(cases: dict[str, Callable[[], float]], rounds: int) -> dict[str, float]:
+    """Run each case once per round, interleaved; return the median of each case's rate."""
+    rates: dict[str, list[float]] = {name: [] for name in cases}
+    for _ in range(rounds):
+        for name, case in cases.items():
+            rates[name].append(case())
+    return {name: statistics.median(r) for name, r in rates.items()}
+
+
+def _single_case(env_id: str, steps: int) -> Callable[[], float]:
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    if isinstance(env.action_space, gym.spaces.Discrete):
+        actions = list(rng.integers(0, env.action_space.n, 4096).tolist())
+    else:
+        low, high = env.action_space.low, env.action_space.high
+        actions = list(rng.uniform(low, high, (4096,) + env.action_space.shape).astype(np.float32))
+
+    def run() -> float:
+        step, reset = env.step, env.reset
+        t0 = time.perf_counter()
+        for i in range(steps):
+            _, _, term, trunc, _ = step(actions[i & 4095])
+            if term or trunc:
+                reset()
+        return steps / (time.perf_counter() - t0)
+
+    return run
+
+
+def _tracking_actions(n: int, count: int) -> np.ndarray:
+    # random actions around zero: the piston wanders and now and then hits an end stop (autoreset)
+    return np.random.default_rng(1).uniform(-0.3, 0.3, (count, n, 1)).astype(np.float32)
+
+
+def _vector_cases(n: int, steps: int) -> dict[str, Callable[[], float]]:
+    from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
+
+    ours = pneumatic_gym.PneumaticPositionVectorEnv(num_envs=n, max_episode_steps=2000)
+    ours.reset(seed=0)
+    acts = _tracking_actions(n, 64)
+    cart = CartPoleVectorEnv(num_envs=n)
+    cart.reset(seed=0)
+    cart_acts = np.random.default_rng(2).integers(0, 2, (64, n))
+    d = discretize(pneumatic_gym.PlantParams(), ours.dt)
+    ad, bd = np.array(d.ad), np.array(d.bd)
+    x = np.zeros((n, 4))
+
+    def timed(fn: Callable[[int], object]) -> Callable[[], float]:
+        def run() -> float:
+            t0 = time.perf_counter()
+            for i in range(steps):
+                fn(i & 63)
+            return steps * n / (time.perf_counter() - t0)
+
+        return run
+
+    def bare(i: int) -> None:
+        nonlocal x
+        x = x @ ad.T + acts[i] * bd
+
+    return {
+        f"PneumaticPositionVectorEnv[{n}]": timed(lambda i: ours.step(acts[i])),
+        f"CartPoleVectorEnv[{n}]": timed(lambda i: cart.step(cart_acts[i])),
+        f"bare numpy update[{n}]": timed(bare),
+    }
+
+
+def _controller_cases(calls: int) -> dict[str, Callable[[], float]]:
+    """Seconds per predict call (returned as calls/s) for the fuzzy controllers and simpful."""
+    import controllers
+
+    env = pneumatic_gym.PneumaticPositionEnv()
+    obs, _ = env.reset(seed=0)
+    rng = np.random.default_rng(3)
+    obs_single = [obs.copy() for _ in range(64)]
+    for o in obs_single:
+        o[2:4] = rng.uniform([-0.05, -0.5], [0.05, 0.5])
+    batch = np.tile(obs, (1024, 1))
+    batch[:, 2:4] = rng.uniform([-0.05, -0.5], [0.05, 0.5], (1024, 2))
+    cases: dict[str, Callable[[], float]] = {}
+    for name, factory in (("anfc", controllers.ANFC), ("afpdc", controllers.AFPDC)):
+        single = factory()
+        batched = factory()
+        batched.predict(batch)
+
+        def run_single(c=single) -> float:
+            t0 = time.perf_counter()
+            for i in range(calls):
+                c.predict(obs_single[i & 63])
+            return calls / (time.perf_counter() - t0)
+
+        def run_batch(c=batched) -> float:
+            t0 = time.perf_counter()
+            for _ in range(max(1, calls // 100)):
+                c.predict(batch)
+            return max(1, calls // 100) * 1024 / (time.perf_counter() - t0)
+
+        cases[f"{name} predict, single"] = run_single
+        cases[f"{name} predict, batched 1024 (per env)"] = run_batch
+    simpful_case = _simpful_case(max(1, calls // 50))
+    if simpful_case is not None:
+        cases["simpful 49-rule Sugeno, single"] = simpful_case
+    return cases
+
+
+def _simpful_case(calls: int) -> Callable[[], float] | None:
+    try:
+        import simpful as sf
+    except ImportError:
+        return None
+    from controllers.fuzzy import DEFAULT_SINGLETONS, INPUT_LABELS, OUTPUT_LABELS, PEAKS, RULES
+
+    fs = sf.FuzzySystem(show_banner=False)
+    width = PEAKS[1] - PEAKS[0]
+    for var in ("e", "de"):
+        sets = []
+        for label, peak in zip(INPUT_LABELS, PEAKS, strict=True):
+            sets.append(sf.TriangleFuzzySet(peak - width, peak, peak + width, term=label))
+        fs.add_linguistic_variable(var, sf.LinguisticVariable(sets, universe_of_discourse=[-1, 1]))
+    for label in OUTPUT_LABELS:
+        fs.set_crisp_output_value(label, float(DEFAULT_SINGLETONS[label]))
+    fs.add_rules([f"IF (e IS {ei}) AND (de IS {dj}) THEN (u IS {RULES[i][j]})"
+                  for i, ei in enumerate(INPUT_LABELS) for j, dj in enumerate(INPUT_LABELS)])  # fmt: skip
+    points = np.random.default_rng(4).uniform(-0.9, 0.9, (64, 2))
+
+    def run() -> float:
+        t0 = time.perf_counter()
+        for i in range(calls):
+            fs.set_variable("e", float(points[i & 63, 0]), verbose=False)
+            fs.set_variable("de", float(points[i & 63, 1]), verbose=False)
+            fs.Sugeno_inference(["u"])
+        return calls / (time.perf_counter() - t0)
+
+    return run
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="a short smoke run")
+    parser.add_argument("--rounds", type=int, default=None, help="interleaved rounds per case (default 7)")
+    parser.add_argument("--out", type=Path, default=None, help="also write the figures as JSON here")
+    parser.add_argument("--no-controllers", action="store_true", help="skip the predict timings")
+    args = parser.parse_args(argv)
+    rounds = args.rounds or (3 if args.quick else 7)
+    single_steps = 2000 if args.quick else 20000
+    results: dict[str, dict[str, float]] = {}
+
+    print(f"single env through gym.make, steps/s (median of {rounds} interleaved rounds)")
+    single = _rounds({env_id: _single_case(env_id, single_steps) for env_id in SINGLE_PEERS}, rounds)
+    ours = single["PneumaticPosition-v0"]
+    for env_id, rate in single.items():
+        print(f"  {env_id:28s} {rate:12,.0f}   ours / this = {ours / rate:5.2f}")
+    results["single"] = single
+
+    print("\nvector envs, env-steps/s (load randomised per sub-env)")
+    results["vector"] = {}
+    for n in VECTOR_SIZES:
+        steps = max(20, (200_000 if not args.quick else 20_000) // (n * 4) or 20)
+        vec = _rounds(_vector_cases(n, steps), rounds)
+        mine = vec[f"PneumaticPositionVectorEnv[{n}]"]
+        for name, rate in vec.items():
+            print(f"  {name:34s} {rate:14,.0f}   ours / this = {mine / rate:5.2f}")
+        results["vector"].update(vec)
+
+    if not args.no_controllers:
+        print("\ncontroller predict, microseconds per call (per env when batched)")
+        ctrl = _rounds(_controller_cases(2000 if args.quick else 20000), rounds)
+        for name, rate in ctrl.items():
+            print(f"  {name:40s} {1e6 / rate:10.3f} us")
+        results["controllers_us"] = {k: 1e6 / v for k, v in ctrl.items()}
+
+    if args.out is not None:
+        from pneumatic_gym.evaluation.io import write_json_atomic
+
+        write_json_atomic(args.out, results)
+        print(f"\nwrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
