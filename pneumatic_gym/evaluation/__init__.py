@@ -6,5 +6,31 @@ the ``controllers`` package.
 
 from pneumatic_gym.evaluation.metrics import compute_metrics
 from pneumatic_gym.evaluation.protocol import Policy, env_requirements, reset_policy
+from pneumatic_gym.evaluation.runner import METRIC_KEYS, Trajectories, evaluate, is_batched, rollout, score
+from pneumatic_gym.evaluation.scenarios import (
+    SCENARIO_NAMES,
+    SCENARIOS,
+    TUNING_SEEDS,
+    Scenario,
+    ScoringWindow,
+    get_scenario,
+)
 
-__all__ = ["compute_metrics", "Policy", "env_requirements", "reset_policy"]
+__all__ = [
+    "compute_metrics",
+    "Policy",
+    "env_requirements",
+    "reset_policy",
+    "METRIC_KEYS",
+    "Trajectories",
+    "evaluate",
+    "is_batched",
+    "rollout",
+    "score",
+    "SCENARIO_NAMES",
+    "SCENARIOS",
+    "TUNING_SEEDS",
+    "Scenario",
+    "ScoringWindow",
+    "get_scenario",
+]

@@ -1,0 +1,287 @@
+"""The paper's experiment, reproduced: Fig. 6 (learning), Fig. 7 (the load change at 196 s).
+
+Run from the repository root::
+
+    python -m benchmarks.reproduce_paper --out docs/figures
+
+One run of the ``paper-load-change`` scenario per controller (the square-wave setpoint, the spring
+1000 N/m stepping to 3000 N/m at t = 196 s, ANFC from zero weights with learning on throughout); up to
+196 s it is the ``paper-static`` run. Writes into ``--out``:
+
+* ``fig6a.png``: ANFC vs AFPDC during learning (the first two periods, with zooms on the first steps);
+* ``fig6b.png``: after learning (the last period before the change);
+* ``fig7a.png``: around the load change (the period holding t = 196 s, with a zoom on the change);
+* ``fig7b.png``: after it (the last period);
+* ``summary.json``: per controller ``iae_during_learning``, ``iae_after_learning``, ``iae_around_change``,
+  ``iae_after_change`` (m s), overshoot (%) and settling time (s, mean over the window's two steps) in
+  each phase, the recovery time after the change (s), the IAE of every period; the paper's claims
+  checked; and (unless ``--no-sensitivity``) the sensitivity of the ANFC/AFPDC comparison to the
+  choices in docs/reproduction-controllers.md.
+
+PID and the model-based oracle are drawn thinly for scale. ``--params FILE`` takes tuned constructor
+arguments ``{id: {keyword: value}}`` (as ``benchmarks.score``); without it every controller runs with its
+defaults. ``--horizon-scale`` shrinks every time (for tests); ``--quick`` runs the 6-period variant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks.registry import load_overrides, make_controller
+from pneumatic_gym import PlantParams
+from pneumatic_gym.evaluation import compute_metrics, report
+from pneumatic_gym.evaluation.runner import Trajectories, rollout
+from pneumatic_gym.evaluation.scenarios import Scenario, describe_scenario, get_scenario
+
+__all__ = ["main", "phase_metrics", "summarize", "sensitivity"]
+
+CONTROLLERS: tuple[str, ...] = ("anfc", "afpdc", "pid", "oracle", "fuzzy-pd")
+"""Controllers run (the figures show the first four)."""
+
+FIGURE_CONTROLLERS: tuple[str, ...] = ("anfc", "afpdc", "pid", "oracle")
+
+OVERSHOOT_FREE = 1.0
+"""Overshoot (%) below which a response counts as "without overshoot" in the claim checks."""
+
+
+def _phases(scenario: Scenario) -> dict[str, tuple[float, float, float | None]]:
+    """``{phase: (start, stop, load_change_time)}``: the first period and the scenario's windows."""
+    period = scenario.env_kwargs["reference"].period
+    names = {
+        "before_change": "after_learning",
+        "around_change": "around_change",
+        "after_change": "after_change",
+    }
+    out: dict[str, tuple[float, float, float | None]] = {"during_learning": (0.0, period, None)}
+    for w in scenario.windows:
+        out[names.get(w.name, w.name)] = (w.start, w.stop, w.load_change_time)
+    return out
+
+
+def phase_metrics(traj: Trajectories, scenario: Scenario) -> dict[str, Any]:
+    """Metrics of one paper run, per phase, flattened (``iae_after_learning``, ...) plus per-period IAE."""
+    out: dict[str, Any] = {}
+    for phase, (start, stop, change) in _phases(scenario).items():
+        part = traj.window(start, stop)
+        m = compute_metrics(part.time, part.position[0], part.setpoint[0], part.voltage[0],
+                            load_change_time=change)  # fmt: skip
+        for key in ("iae", "overshoot", "settling_time", "rise_time", "steady_state_error"):
+            out[f"{key}_{phase}"] = m[key]
+        out[f"max_overshoot_{phase}"] = max((s["overshoot"] for s in m["segments"]), default=None)
+        if change is not None:
+            out["recovery_time"] = m["recovery_time"]
+            # the largest deviation after the change, before the next setpoint jump (m)
+            period = scenario.env_kwargs["reference"].period
+            after = traj.window(change, change + 0.25 * period)
+            out["peak_error_after_change"] = float(np.abs(after.setpoint[0] - after.position[0]).max())
+    period = scenario.env_kwargs["reference"].period
+    n = int(round(scenario.duration / period))
+    per_period = []
+    for k in range(n):
+        part = traj.window(k * period, (k + 1) * period)
+        per_period.append(
+            compute_metrics(part.time, part.position[0], part.setpoint[0], part.voltage[0])["iae"]
+        )
+    out["iae_per_period"] = per_period
+    return out
+
+
+def _s(seconds: float | None) -> str:
+    return "never (n/a)" if seconds is None else f"{seconds:.3f} s"
+
+
+def _claim(holds: bool | None, text: str, evidence: str) -> dict[str, Any]:
+    return {"claim": text, "holds": holds, "evidence": evidence}
+
+
+def summarize(metrics: Mapping[str, Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The paper's claims, checked on the phase metrics of ``anfc`` and ``afpdc``."""
+    a, b = metrics["anfc"], metrics["afpdc"]
+
+    def ratio(key: str) -> str:
+        return (
+            f"ANFC {a[key] * 1e3:.1f} vs AFPDC {b[key] * 1e3:.1f} mm s ({100 * (a[key] / b[key] - 1):+.0f} %)"
+        )
+
+    def lt(x: float | None, y: float | None) -> bool | None:
+        return None if x is None or y is None else bool(x < y)
+
+    claims = [
+        _claim(lt(a["iae_after_learning"], b["iae_after_learning"]),
+               "after learning ANFC tracks better than AFPDC (lower IAE)", ratio("iae_after_learning")),
+        _claim(lt(a["iae_after_change"], b["iae_after_change"]),
+               "after the load change ANFC tracks better than AFPDC (lower IAE)", ratio("iae_after_change")),
+        _claim(lt(a["recovery_time"], b["recovery_time"]),
+               "at the load change ANFC returns to the setpoint faster (recovery time)",
+               f"ANFC {_s(a['recovery_time'])} vs AFPDC {_s(b['recovery_time'])} (2 % band of the step)"),
+        _claim(lt(a["settling_time_after_change"], b["settling_time_after_change"]),
+               "after the change ANFC reaches the setpoint faster (settling time of the steps)",
+               f"ANFC {_s(a['settling_time_after_change'])} vs AFPDC {_s(b['settling_time_after_change'])}"),
+        _claim(None if a["max_overshoot_after_change"] is None
+               else bool(a["max_overshoot_after_change"] < OVERSHOOT_FREE),
+               f"after the change ANFC tracks without overshoot (< {OVERSHOOT_FREE:g} % on every step)",
+               f"max overshoot ANFC {a['max_overshoot_after_change']:.2f} %, "
+               f"AFPDC {b['max_overshoot_after_change']:.2f} %"),
+        _claim(lt(b["iae_during_learning"], a["iae_during_learning"]),
+               "(context, not a paper claim) in the first period, still learning, ANFC is worse than AFPDC",
+               ratio("iae_during_learning")),
+    ]  # fmt: skip
+    return claims
+
+
+def _variants() -> list[tuple[str, str, dict[str, Any], dict[str, Any]]]:
+    """(name, controller, constructor overrides, env overrides) of the sensitivity runs."""
+    from controllers.fuzzy import RULES_CORRECTED
+
+    corrected = [list(r) for r in RULES_CORRECTED]
+    return [
+        ("anfc: learning_signal=feedback", "anfc", {"learning_signal": "feedback"}, {}),
+        ("anfc: eta=0.05", "anfc", {"eta": 0.05}, {}),
+        ("anfc: eta=0.2", "anfc", {"eta": 0.2}, {}),
+        ("afpdc: Table I corrected", "afpdc", {"rules": corrected}, {}),
+        ("afpdc: ma_mode=state", "afpdc", {"ma_mode": "state"}, {}),
+        ("afpdc: ma_max=1/2", "afpdc", {"ma_max": 0.5}, {}),
+        (
+            "afpdc: Fig. 5 uniform (MaS at 0)",
+            "afpdc",
+            {"ma_singletons": {"MaS": 0.0, "MaM": 0.5, "MaB": 1.0}},
+            {},
+        ),  # fmt: skip
+        ("fuzzy-pd: Table I corrected", "fuzzy-pd", {"rules": corrected}, {}),
+        ("anfc: dt=2 ms", "anfc", {}, {"dt": 0.002}),
+        ("afpdc: dt=2 ms", "afpdc", {}, {"dt": 0.002}),
+    ]
+
+
+def sensitivity(
+    scenario: Scenario, params: PlantParams, overrides: Mapping[str, Mapping[str, Any]]
+) -> list[dict[str, Any]]:
+    """Each variant's ``iae_after_learning`` and ``iae_after_change`` on ``scenario``."""
+    out = []
+    for name, cid, kwargs, env in _variants():
+        s = replace(scenario, env_kwargs={**scenario.env_kwargs, **env}) if env else scenario
+        merged = {cid: {**dict(overrides.get(cid, {})), **kwargs}}
+        policy = make_controller(cid, params=params, dt=s.dt, overrides=merged)
+        m = phase_metrics(rollout(policy, s), s)
+        out.append({
+            "variant": name, "controller": cid,
+            "iae_after_learning": m["iae_after_learning"], "iae_after_change": m["iae_after_change"],
+            "max_overshoot_after_change": m["max_overshoot_after_change"],
+            "recovery_time": m["recovery_time"],
+        })  # fmt: skip
+    return out
+
+
+def _figures(out: Path, trajs: Mapping[str, Trajectories], scenario: Scenario) -> list[Path]:
+    period = scenario.env_kwargs["reference"].period
+    phases = _phases(scenario)
+    shown = {c: trajs[c] for c in FIGURE_CONTROLLERS if c in trajs}
+    half = 0.5 * period
+
+    def zoom(t: float) -> tuple[float, float]:  # from just before a step to its settling
+        return (max(0.0, t - period / 32), min(scenario.duration, t + period / 8))
+
+    s0, s1, _ = phases["after_learning"]
+    c0, c1, change = phases["around_change"]
+    a0, a1, _ = phases["after_change"]
+    specs = [
+        ("fig6a.png", "Fig. 6(a): during learning (ANFC from zero weights)",
+         [("first two periods", 0.0, 2 * period), ("first step, 0 -> +50 mm", *zoom(0.0)),
+          ("first full move, +50 -> -50 mm", *zoom(half))]),
+        ("fig6b.png", f"Fig. 6(b): after learning ({s0:g}-{s1:g} s, k = 1000 N/m)",
+         [("one period", s0, s1), ("step up", *zoom(s0)), ("step down", *zoom(s0 + half))]),
+        ("fig7a.png", f"Fig. 7(a): around the load change at {change:g} s (k = 1000 -> 3000 N/m)",
+         [("the period holding the change", c0, c1),
+          ("the change", max(c0, change - period / 32), change + period / 8),
+          ("next step", *zoom(c0 + half))]),
+        ("fig7b.png", f"Fig. 7(b): after the load change ({a0:g}-{a1:g} s, k = 3000 N/m)",
+         [("one period", a0, a1), ("step up", *zoom(a0)), ("step down", *zoom(a0 + half))]),
+    ]  # fmt: skip
+    return [report.plot_trajectories(out / name, shown, scenario, spans=spans, title=title)
+            for name, title, spans in specs]  # fmt: skip
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """Command-line arguments."""
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.reproduce_paper",
+                                     description=__doc__.split("\n\n")[0])  # fmt: skip
+    parser.add_argument("--out", default="results/paper", help="output folder (default results/paper)")
+    parser.add_argument("--quick", action="store_true", help="the 6-period variant (change at 52 s)")
+    parser.add_argument("--horizon-scale", type=float, default=1.0,
+                        help="multiply every time by this factor (tests)")  # fmt: skip
+    parser.add_argument("--params", default=None, help="JSON file of controller keyword overrides")
+    parser.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity runs")
+    parser.add_argument("--no-plots", action="store_true", help="skip the figures")
+    args = parser.parse_args(argv)
+    if not (args.horizon_scale > 0 and math.isfinite(args.horizon_scale)):
+        parser.error(f"--horizon-scale must be positive, got {args.horizon_scale}")
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``python -m benchmarks.reproduce_paper``."""
+    args = parse_args(argv)
+    wall = time.perf_counter()
+    out = Path(args.out)
+    scenario = get_scenario("paper-load-change", quick=args.quick, horizon_scale=args.horizon_scale)
+    params = PlantParams()
+    overrides = load_overrides(args.params)
+    trajs: dict[str, Trajectories] = {}
+    metrics: dict[str, dict[str, Any]] = {}
+    for cid in CONTROLLERS:
+        policy = make_controller(cid, params=params, dt=scenario.dt, overrides=overrides)
+        trajs[cid] = rollout(policy, scenario)
+        metrics[cid] = phase_metrics(trajs[cid], scenario)
+        metrics[cid]["config"] = policy.config() if hasattr(policy, "config") else {}
+        metrics[cid]["wall_time_s"] = round(trajs[cid].wall_time, 3)
+    claims = summarize(metrics)
+    summary: dict[str, Any] = {
+        "scenario": describe_scenario(scenario),
+        "parameters": "tuned (from --params)" if overrides else "constructor defaults (not tuned)",
+        "controller_overrides": overrides,
+        "controllers": metrics,
+        "claims": claims,
+    }
+    if not args.no_sensitivity:
+        summary["sensitivity"] = sensitivity(scenario, params, overrides)
+    summary["provenance"] = report.provenance(
+        params=params, dt=scenario.dt,
+        command_line=["python", "-m", "benchmarks.reproduce_paper", *sys.argv[1:]] if argv is None
+        else ["python", "-m", "benchmarks.reproduce_paper", *argv],
+    )  # fmt: skip
+    report.write_json_atomic(out / "summary.json", summary)
+    figures = [] if args.no_plots else _figures(out, trajs, scenario)
+
+    rows = []
+    for cid in CONTROLLERS:
+        m = metrics[cid]
+        rows.append(f"{cid:9s} " + "  ".join(
+            f"{m['iae_' + p] * 1e3:7.1f}" for p in ("during_learning", "after_learning", "around_change",
+                                                     "after_change")
+        ) + f"  {m['max_overshoot_after_change']:6.2f} %  {_s(m['recovery_time'])}")  # fmt: skip
+    print("IAE [mm s] per phase: during learning, after learning, around change, after change;"
+          " max overshoot after change; recovery time [s]")  # fmt: skip
+    print("\n".join(rows))
+    for c in claims:
+        verdict = {True: "holds", False: "does NOT hold", None: "undecided"}[c["holds"]]
+        print(f"- {c['claim']}: {verdict} ({c['evidence']})")
+    if "sensitivity" in summary:
+        print("sensitivity (IAE after learning / after change, mm s):")
+        for v in summary["sensitivity"]:
+            after = v["iae_after_learning"] * 1e3
+            print(f"  {v['variant']:36s} {after:6.1f} / {v['iae_after_change'] * 1e3:6.1f}")
+    print(f"wrote {out / 'summary.json'} and {len(figures)} figure(s) in {time.perf_counter() - wall:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

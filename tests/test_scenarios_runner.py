@@ -1,0 +1,174 @@
+"""Scenarios and the runner: determinism, batched vs single paths, recording conventions, flags."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pneumatic_gym import PneumaticPositionEnv
+from pneumatic_gym.evaluation import (
+    METRIC_KEYS,
+    SCENARIO_NAMES,
+    TUNING_SEEDS,
+    compute_metrics,
+    get_scenario,
+    rollout,
+    score,
+)
+from pneumatic_gym.evaluation.runner import is_batched, make_env_kwargs
+
+controllers = pytest.importorskip("controllers")
+
+
+class Proportional:
+    """A stateless batched P controller (independent of the controllers package)."""
+
+    batched = True
+
+    def __init__(self, gain: float = 20.0) -> None:
+        self.gain = gain
+        self.resets = 0
+
+    def reset(self, num_envs: int | None = None) -> None:
+        self.resets += 1
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        return np.clip(self.gain * np.asarray(obs)[..., 2:3], -1.0, 1.0).astype(np.float32), state
+
+
+class Learner:
+    """Records the harness's calls: forget, learning flag, episode_start."""
+
+    def __init__(self) -> None:
+        self.learning = False
+        self.forgotten = 0
+        self.seen_learning: list[bool] = []
+        self.starts = 0
+
+    def forget(self) -> None:
+        self.forgotten += 1
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        self.seen_learning.append(self.learning)
+        if episode_start is not None and np.asarray(episode_start).any():
+            self.starts += 1
+        return np.zeros(np.shape(obs)[:-1] + (1,), dtype=np.float32), state
+
+
+def test_scenario_names_and_unknown_name():
+    assert set(SCENARIO_NAMES) >= {"paper-static", "paper-load-change", "random-steps", "sine-tracking",
+                                   "monte-carlo", "monte-carlo-heldout"}  # fmt: skip
+    with pytest.raises(KeyError, match="valid scenarios are"):
+        get_scenario("no-such-scenario")
+
+
+def test_scoring_and_tuning_seeds_are_disjoint():
+    for name in SCENARIO_NAMES:
+        for quick in (False, True):
+            assert not set(get_scenario(name, quick=quick).seeds) & set(TUNING_SEEDS)
+
+
+def test_paper_load_change_definition():
+    s = get_scenario("paper-load-change")
+    assert s.load_change_time == 196.0 and s.reset_options["change_time"] == 196.0
+    assert s.num_steps == 51_200
+    around = [w for w in s.windows if w.name == "around_change"][0]
+    assert around.start < 196.0 < around.stop and around.load_change_time == 196.0
+
+
+def test_monte_carlo_heldout_draws_from_the_test_range():
+    s = get_scenario("monte-carlo-heldout", quick=True)
+    traj = rollout(Proportional(), s.with_seeds(8))
+    lo, hi = s.env_kwargs["load"].test_range
+    assert ((traj.spring >= lo) & (traj.spring <= hi)).all()
+
+
+@pytest.mark.parametrize("name", ["random-steps", "paper-load-change"])
+def test_scenarios_are_deterministic(name):
+    s = get_scenario(name, quick=True, horizon_scale=0.25)
+    runs = [score(rollout(controllers.ANFC(), s), s) for _ in range(2)]
+    assert runs[0] == runs[1]
+
+
+def test_batched_path_equals_single_path():
+    s = get_scenario("random-steps", quick=True, horizon_scale=0.5).with_seeds(3)
+    for make in (controllers.ANFC, controllers.AFPDC, controllers.PID, lambda: controllers.Oracle()):
+        single = rollout(make(), s, mode="single")
+        batched = rollout(make(), s, mode="batched")
+        assert single.seeds == batched.seeds
+        for field in ("position", "setpoint", "voltage", "spring"):
+            np.testing.assert_allclose(getattr(batched, field), getattr(single, field), rtol=1e-9,
+                                       atol=1e-9, err_msg=field)  # fmt: skip
+
+
+def test_auto_mode_and_is_batched():
+    assert is_batched(controllers.ANFC()) and is_batched(controllers.Oracle())
+    assert not is_batched(Learner())
+    with pytest.raises(ValueError, match="mode"):
+        rollout(Proportional(), get_scenario("random-steps", quick=True), mode="parallel")
+
+
+def test_recording_convention_matches_a_hand_loop():
+    """voltage[i] is the action of sample i; position/setpoint/spring the values at sample i."""
+    s = get_scenario("paper-load-change", quick=True, horizon_scale=0.1)
+    traj = rollout(Proportional(), s, mode="single")
+    env = PneumaticPositionEnv(**make_env_kwargs(s))
+    obs, info = env.reset(seed=s.seeds[0], options=s.reset_options)
+    pol = Proportional()
+    for i in range(s.num_steps):
+        assert traj.position[0, i] == info["position"] and traj.setpoint[0, i] == info["setpoint"]
+        assert traj.spring[0, i] == info["spring_constant"]
+        action, _ = pol.predict(obs)
+        obs, _, _, _, info = env.step(action)
+        assert traj.voltage[0, i] == pytest.approx(10.0 * float(np.clip(action[0], -1, 1)))
+    assert traj.time.shape == (s.num_steps + 1,)
+    assert traj.voltage[0, -1] == traj.voltage[0, -2]
+    # the spring steps at the scripted change
+    change_index = int(np.ceil(s.load_change_time / s.dt - 1e-9))
+    assert traj.spring[0, change_index - 1] == 1000.0 and traj.spring[0, change_index] == 3000.0
+
+
+def test_score_records_and_windows():
+    s = get_scenario("paper-load-change", quick=True, horizon_scale=0.25)
+    traj = rollout(Proportional(), s)
+    (rec,) = score(traj, s)
+    assert set(METRIC_KEYS) <= set(rec) and rec["seed"] == 0
+    assert rec["recovery_time"] is not None  # a load change is scripted
+    assert set(rec["windows"]) == {w.name for w in s.windows}
+    assert rec["windows"]["around_change"]["recovery_time"] is not None
+    assert rec["windows"]["after_change"]["recovery_time"] is None
+    full = compute_metrics(traj.time, traj.position[0], traj.setpoint[0], traj.voltage[0],
+                           load_change_time=s.load_change_time)  # fmt: skip
+    assert rec["iae"] == full["iae"]
+
+
+def test_learning_flags_forget_and_episode_start():
+    s = get_scenario("random-steps", quick=True, horizon_scale=0.05)
+    pol = Learner()
+    rollout(pol, s, mode="single")
+    assert pol.forgotten == len(s.seeds)  # from scratch before every episode
+    assert all(pol.seen_learning) and pol.learning is False  # on during the run, restored after
+    assert pol.starts == len(s.seeds)
+
+
+def test_terminated_rows_hold_the_end_stop():
+    class Push:
+        batched = True
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return np.ones(np.shape(obs)[:-1] + (1,), dtype=np.float32), state
+
+    s = get_scenario("random-steps", quick=True, horizon_scale=0.1)
+    single, batched = rollout(Push(), s, mode="single"), rollout(Push(), s, mode="batched")
+    assert single.terminated.all() and batched.terminated.all()
+    np.testing.assert_array_equal(single.position, batched.position)
+    np.testing.assert_array_equal(single.voltage, batched.voltage)
+    assert single.position[0, -1] >= 0.1 and single.voltage[0, -1] == 0.0
+
+
+def test_scaled_scenario_keeps_structure():
+    s = get_scenario("paper-load-change").scaled(0.5)
+    assert s.duration == 128.0 and s.load_change_time == 98.0
+    assert s.env_kwargs["reference"].period == 8.0
+    with pytest.raises(ValueError):
+        get_scenario("paper-static").scaled(0.0)

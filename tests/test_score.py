@@ -1,0 +1,158 @@
+"""The benchmark scripts end to end on a short horizon: files, schema, interruption, name errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from pneumatic_gym.evaluation import METRIC_KEYS, SCENARIO_NAMES, get_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # benchmarks/ is a folder of scripts, not an installed package
+    sys.path.insert(0, str(ROOT))
+
+pytest.importorskip("controllers")
+pytest.importorskip("matplotlib")
+
+from benchmarks import reproduce_paper, score  # noqa: E402
+from benchmarks.registry import HAND_WRITTEN, available_controllers, make_controller  # noqa: E402
+
+
+def test_score_quick_end_to_end(tmp_path, capsys):
+    out = tmp_path / "results"
+    argv = ["--quick", "--horizon-scale", "0.05", "--seeds", "3", "--out", str(out)]
+    assert score.main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "paper-load-change" in printed and "IAE" in printed
+
+    data = json.loads((out / "results.json").read_text())
+    assert data["complete"] is True
+    prov = data["provenance"]
+    for key in ("packages", "git", "plant_params", "dt", "command_line"):
+        assert key in prov
+    assert prov["packages"]["numpy"] and prov["plant_params"]["mass"] == 1.0 and prov["dt"] == 0.005
+
+    controllers, _ = available_controllers()
+    records = data["records"]
+    expected = {
+        (c, s, seed)
+        for c in controllers
+        for s in SCENARIO_NAMES
+        for seed in get_scenario(s, quick=True).with_seeds(3).seeds
+    }
+    assert {(r["controller"], r["scenario"], r["seed"]) for r in records} == expected
+    assert len(records) == len(expected)
+    for r in records:
+        assert set(METRIC_KEYS) <= set(r)
+        assert all(r[k] is None or isinstance(r[k], float) for k in METRIC_KEYS)
+    load_change = [r for r in records if r["scenario"] == "paper-load-change" and r["controller"] == "anfc"]
+    assert load_change[0]["recovery_time"] is not None or "around_change" in load_change[0]["windows"]
+
+    with open(out / "results.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == len(records) and "after_learning.iae" in rows[0]
+    pngs = {p.name for p in out.glob("*.png")}
+    assert "metrics.png" in pngs and {f"trajectories_{s}.png" for s in SCENARIO_NAMES} <= pngs
+    assert not list(out.glob(".*.tmp"))
+
+
+def test_zero_policy_is_the_floor():
+    s = get_scenario("paper-static", quick=True, horizon_scale=0.1)
+    from pneumatic_gym.evaluation import evaluate
+
+    _, zero = evaluate(make_controller("zero"), s)
+    _, anfc = evaluate(make_controller("anfc"), s)
+    assert zero[0]["control_effort"] == 0.0 and anfc[0]["iae"] < zero[0]["iae"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--controllers", "anfc,nope"], "valid controllers: zero, anfc"),
+        (["--scenarios", "paper-static,moon-landing"], "valid scenarios: paper-static"),
+        (["--seeds", "zero"], "--seeds"),
+    ],
+)
+def test_unknown_names_are_argparse_errors(argv, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        score.parse_args(argv)
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_unknown_name_exit_code_from_the_command_line():
+    done = subprocess.run(
+        [sys.executable, "-m", "benchmarks.score", "--controllers", "hal9000"],
+        cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert done.returncode == 2 and "valid controllers" in done.stderr
+
+
+def test_registry_skips_missing_learned_agents():
+    ok, skipped = available_controllers()
+    assert set(HAND_WRITTEN) <= set(ok)
+    assert set(ok) | set(skipped) == {
+        "zero",
+        "anfc",
+        "afpdc",
+        "pid",
+        "fuzzy-pd",
+        "oracle",
+        "ppo",
+        "sac",
+        "td3",
+    }
+    with pytest.raises(KeyError, match="valid controllers"):
+        make_controller("nope")
+
+
+def test_killed_run_leaves_no_half_written_results(tmp_path):
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "benchmarks.score", "--no-plots", "--out", str(out), "--horizon-scale", "0.2",
+         "--controllers", "zero,anfc,afpdc", "--scenarios", "paper-static,random-steps,monte-carlo"],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    results = out / "results.json"
+    try:
+        deadline = time.monotonic() + 60
+        while not results.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        proc.send_signal(signal.SIGKILL if hasattr(signal, "SIGKILL") else signal.SIGTERM)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    if results.exists():  # whatever finished, written whole
+        data = json.loads(results.read_text())
+        assert isinstance(data["records"], list) and "provenance" in data
+        if not data["complete"]:
+            assert {r["scenario"] for r in data["records"]} <= {"paper-static", "random-steps"}
+    csv_path = out / "results.csv"
+    if csv_path.exists():
+        assert csv_path.read_text().startswith("controller,")
+
+
+def test_reproduce_paper_end_to_end(tmp_path, capsys):
+    out = tmp_path / "paper"
+    assert reproduce_paper.main(["--quick", "--horizon-scale", "0.25", "--out", str(out)]) == 0
+    for name in ("fig6a.png", "fig6b.png", "fig7a.png", "fig7b.png"):
+        assert (out / name).stat().st_size > 10_000
+    summary = json.loads((out / "summary.json").read_text())
+    for cid in ("anfc", "afpdc"):
+        metrics = summary["controllers"][cid]
+        phases = ("after_learning", "after_change")
+        keys = [f"{m}_{p}" for m in ("iae", "overshoot", "settling_time") for p in phases]
+        for key in [*keys, "iae_during_learning", "recovery_time"]:
+            assert key in metrics
+        assert metrics["iae_after_learning"] > 0 and len(metrics["iae_per_period"]) == 6
+    assert summary["claims"] and all("holds" in c for c in summary["claims"])
+    assert len(summary["sensitivity"]) >= 5
+    assert "does NOT hold" in capsys.readouterr().out or all(c["holds"] for c in summary["claims"])
