@@ -26,8 +26,6 @@ from pneumatic_gym.plant import (
 )
 
 DT = 0.005
-# cont2discrete leaves round-off-sized leading numerator terms; scipy warns, the results are exact
-pytestmark = pytest.mark.filterwarnings("ignore::scipy.signal.BadCoefficients")
 
 
 def eq22_from_raw(p: PlantParams) -> tuple[float, float]:
@@ -72,6 +70,18 @@ def test_unobservable_mode_of_four_state_model() -> None:
     assert np.linalg.matrix_rank(obs) == 3  # one pressure combination never reaches the piston
 
 
+def eq22_dlsim(k1: float, k2: float, c_over_m: float, dt: float, u: np.ndarray) -> np.ndarray:
+    """scipy's ZOH simulation of eq. 22: tf2ss of the printed transfer function, then cont2discrete.
+
+    (Discretising the polynomial form directly loses about 1e-6 to round-off on slow plants at small
+    dt; the canonical state-space form keeps scipy's reference at machine precision.)
+    """
+    a, b, c, d = signal.tf2ss([k1], [1.0, c_over_m, k2, 0.0])
+    ad, bd, cd, dd, _ = signal.cont2discrete((a, b, c, d), dt, method="zoh")
+    _, y, _ = signal.dlsim((ad, bd, cd, dd, dt), u)
+    return y[:, 0]
+
+
 def random_voltages(n: int, seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).uniform(-10, 10, n)
 
@@ -81,9 +91,8 @@ def test_env_position_equals_dlsim_of_eq22(spring: float) -> None:
     """Stepping the env's motion model gives scipy's ZOH simulation of eq. 22 (k1, k2 from raw params)."""
     p = PlantParams(spring=spring)
     k1, k2 = eq22_from_raw(p)
-    sys_d = signal.cont2discrete(([k1], [1.0, p.damping / p.mass, k2, 0.0]), DT, method="zoh")
     u = random_voltages(4000)
-    _, y = signal.dlsim((sys_d[0], sys_d[1], DT), u)
+    y = eq22_dlsim(k1, k2, p.damping / p.mass, DT, u)
     coef = tuple(motion_coefficients(p, DT).tolist())
     x = v = q = 0.0
     ours = np.empty(len(u))
@@ -91,7 +100,7 @@ def test_env_position_equals_dlsim_of_eq22(spring: float) -> None:
         ours[i] = x
         x, v, q = motion_step(coef, x, v, q, ui)
     scale = np.abs(y).max()
-    np.testing.assert_allclose(ours, y[:, 0], rtol=0, atol=1e-6 * scale)
+    np.testing.assert_allclose(ours, y, rtol=0, atol=1e-6 * scale)
 
 
 def test_four_state_zoh_equals_continuous_solution() -> None:
@@ -224,13 +233,12 @@ def test_random_valid_parameters_match_eq22(mass, damping, spring, bore, p0, v0,
     p = PlantParams(mass=mass, damping=damping, spring=spring, area=math.pi * bore**2 / 4,
                     p_p0=p0, p_n0=p0, v_p0=v0, v_n0=v0)  # fmt: skip
     k1, k2 = eq22_from_raw(p)
-    sys_d = signal.cont2discrete(([k1], [1.0, damping / mass, k2, 0.0]), dt, method="zoh")
     u = random_voltages(300, seed=4)
-    _, y = signal.dlsim((sys_d[0], sys_d[1], dt), u)
+    y = eq22_dlsim(k1, k2, damping / mass, dt, u)
     coef = tuple(motion_coefficients(p, dt).tolist())
     x = v = q = 0.0
     ours = []
     for ui in u:
         ours.append(x)
         x, v, q = motion_step(coef, x, v, q, ui)
-    np.testing.assert_allclose(ours, y[:, 0], rtol=0, atol=1e-6 * max(np.abs(y).max(), 1e-12))
+    np.testing.assert_allclose(ours, y, rtol=0, atol=1e-6 * max(np.abs(y).max(), 1e-12))
