@@ -8,12 +8,16 @@ rounds, so the ratios survive a noisy shared machine. Peers: Gymnasium's CartPol
 MountainCarContinuous-v0 (single env, through ``gym.make``); Gymnasium's ``CartPoleVectorEnv`` and the bare
 numpy state update ``x @ Ad.T + u * Bd`` of our 4-state model (vector env, load randomised per sub-env);
 simpful's Sugeno evaluation of the same 49-rule system (controllers).
+
+The vector cases start from a fresh reset, so at 1024 and 8192 envs they time the step itself (the first
+episode end comes after some 600 steps). The autoreset path is timed on its own ("reset path"): the
+cost of resetting m sub-envs in one step, which at steady state (an episode ends every ~1850 steps under
+the benchmark's actions) is paid for about n / 1850 sub-envs per step. docs/performance.md has the figures.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import time
@@ -97,6 +101,24 @@ def _vector_cases(n: int, steps: int) -> dict[str, Callable[[], float]]:
         f"CartPoleVectorEnv[{n}]": timed(lambda i: cart.step(cart_acts[i])),
         f"bare numpy update[{n}]": timed(bare),
     }
+
+
+def _reset_cases(n: int, sizes: tuple[int, ...]) -> dict[str, Callable[[], float]]:
+    """Calls/s of the NEXT_STEP autoreset of m sub-envs (the env's own `_reset_rows`, as a step runs it)."""
+    env = pneumatic_gym.PneumaticPositionVectorEnv(num_envs=n, max_episode_steps=2000)
+    env.reset(seed=0)
+    cases: dict[str, Callable[[], float]] = {}
+    for m in sizes:
+        rows = np.arange(0, n, n // m)[:m]
+
+        def run(rows=rows, calls=20) -> float:
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                env._reset_rows(rows, None)
+            return calls / (time.perf_counter() - t0)
+
+        cases[f"reset {m} sub-env(s) in one step"] = run
+    return cases
 
 
 def _controller_cases(calls: int) -> dict[str, Callable[[], float]]:
@@ -189,12 +211,19 @@ def main(argv: list[str] | None = None) -> int:
     print("\nvector envs, env-steps/s (load randomised per sub-env)")
     results["vector"] = {}
     for n in VECTOR_SIZES:
-        steps = max(20, (200_000 if not args.quick else 20_000) // (n * 4) or 20)
+        # at least 60 steps a round in the full run (20 in a quick one): long enough to time
+        steps = max(20 if args.quick else 60, (200_000 if not args.quick else 20_000) // (n * 4))
         vec = _rounds(_vector_cases(n, steps), rounds)
         mine = vec[f"PneumaticPositionVectorEnv[{n}]"]
         for name, rate in vec.items():
             print(f"  {name:34s} {rate:14,.0f}   ours / this = {mine / rate:5.2f}")
         results["vector"].update(vec)
+
+    print(f"\nreset path of the vector env (8192 envs), microseconds per call (median of {rounds})")
+    resets = _rounds(_reset_cases(8192, (1, 8)), rounds)
+    for name, rate in resets.items():
+        print(f"  {name:40s} {1e6 / rate:10.1f} us")
+    results["reset_us"] = {k: 1e6 / v for k, v in resets.items()}
 
     if not args.no_controllers:
         print("\ncontroller predict, microseconds per call (per env when batched)")

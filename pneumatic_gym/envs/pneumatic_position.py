@@ -176,6 +176,14 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         self._half_stroke = 0.5 * p.stroke
         self._sum_gain_dt = self.config.sum_gain_dt
         self._p_limits = (p.p_atm - p.p_p0, p.p_supply - p.p_p0, p.p_atm - p.p_n0, p.p_supply - p.p_n0)
+        self._max_voltage = p.max_voltage  # the same in every PlantParams.replace(spring=...)
+        self._dt = self.config.dt
+        # the default observation (four columns) is built in `step` itself, from a zero template
+        self._plain_obs = not (self.config.observe_pressures or self.config.observe_spring)
+        self._obs_template = np.zeros(4, dtype=np.float32)
+        # rig imperfections and options that the common path skips with one test
+        self._extras = bool(self.config.valve_deadband or self.config.sensor_noise_std
+                            or self.config.terminate_on_invalid_pressure)  # fmt: skip
 
     # -- public properties -----------------------------------------------------------------------
     @property
@@ -238,26 +246,38 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         return obs, self._info()
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        # one pass of plain float arithmetic: the helpers (`_action_value`, `_measure`, `_info`,
+        # `_observation`) are inlined for the default configuration, with the same operations in the
+        # same order, so the numbers are theirs
         if self._episode is None:
             raise RuntimeError("call reset() before step()")
-        a = self._action_value(action)
+        if type(action) is np.ndarray and action.shape == (1,):
+            a = float(action[0])
+        else:
+            a = self._action_float(action)
+        if not -1.0 <= a <= 1.0:  # out of range, or NaN
+            a = self._clip_action(a)
         c = self.config
-        u = a * self._params.max_voltage
-        if c.valve_deadband and abs(u) <= c.valve_deadband:
+        extras = self._extras
+        u = a * self._max_voltage
+        if extras and c.valve_deadband and abs(u) <= c.valve_deadband:
             u = 0.0
         self._voltage = u
-        self._x, self._v, self._q = motion_step(self._coef, self._x, self._v, self._q, u)
+        x, v, q = motion_step(self._coef, self._x, self._v, self._q, u)
+        self._v = v
+        sigma = self._sigma
         if self._sum_gain_dt:
-            self._sigma += self._sum_gain_dt * u
+            sigma = self._sigma = sigma + self._sum_gain_dt * u
         k = self._k = self._k + 1
         if k >= self._change_step:  # the load changes (eq. 12's k steps, as at t = 196 s)
             after = self._episode.schedule.after
             self._coef = self._coef_after
-            self._q += (self._spring - after) / self._params.mass * self._x  # q is taken with k
+            q += (self._spring - after) / self._params.mass * x  # q is taken with k
             self._spring = after
-            self._params = self.config.params.replace(spring=after)
+            self._params = c.params.replace(spring=after)
             self._pcoef = pressure_coefficients(self._params)
             self._change_step = math.inf
+        self._x, self._q = x, q
         if k >= self._next_switch:
             while k >= self._switch_steps[self._cursor + 1]:
                 self._cursor += 1
@@ -265,16 +285,39 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
             self._setpoint = self._levels[self._cursor]
         elif self._episode.steps is None:
             self._setpoint = float(self._episode.profile(k * c.dt))
-        measured = self._measure()
-        error = self._setpoint - measured
-        error_change = (error - self._error) / c.dt
-        self._error = error
         half = self._half_stroke
-        terminated = self._x >= half or self._x <= -half
-        info = self._info()
-        if c.terminate_on_invalid_pressure and not info["pressure_valid"]:
+        if extras and c.sensor_noise_std:
+            measured = self._measure()
+        else:
+            measured = half if x > half else (-half if x < -half else x)
+        setpoint = self._setpoint
+        error = setpoint - measured
+        error_change = (error - self._error) / self._dt
+        self._error = error
+        terminated = x >= half or x <= -half
+        ps, pq, px, ns, nq, nx = self._pcoef
+        dpp = pq * q + px * x + ps * sigma
+        dpn = nq * q + nx * x + ns * sigma
+        lo_p, hi_p, lo_n, hi_n = self._p_limits
+        valid = lo_p <= dpp <= hi_p and lo_n <= dpn <= hi_n
+        info = {
+            "time": k * self._dt,
+            "position": x,
+            "setpoint": setpoint,
+            "voltage": u,
+            "spring_constant": self._spring,
+            "pressure_valid": valid,
+        }
+        if extras and c.terminate_on_invalid_pressure and not valid:
             terminated = True
-        obs = self._observation(measured, error_change)
+        if self._plain_obs:  # as np.array([...], dtype=np.float32) gives it: the same casts
+            obs = self._obs_template.copy()
+            obs[0] = measured
+            obs[1] = setpoint
+            obs[2] = error
+            obs[3] = error_change
+        else:
+            obs = self._observation(measured, error_change)
         if self.render_mode == "human":
             self.render()
         return obs, reward(error, a, c.error_scale, c.effort_weight), terminated, False, info
@@ -305,18 +348,27 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
 
     # -- helpers ---------------------------------------------------------------------------------
     def _action_value(self, action: Any) -> float:
+        """The action as a float in [-1, 1]; ValueError for a wrong shape, NaN or infinity."""
         if type(action) is np.ndarray and action.shape == (1,):
             a = float(action[0])
         else:
-            arr = np.asarray(action, dtype=float)
-            if arr.shape not in ((1,), ()):
-                raise ValueError(
-                    f"action must have shape (1,) (voltage / max_voltage), got shape {arr.shape}"
-                )
-            a = float(arr.reshape(-1)[0])
+            a = self._action_float(action)
+        return a if -1.0 <= a <= 1.0 else self._clip_action(a)
+
+    @staticmethod
+    def _action_float(action: Any) -> float:
+        arr = np.asarray(action, dtype=float)
+        if arr.shape not in ((1,), ()):
+            raise ValueError(
+                f"action must have shape (1,) (voltage / max_voltage), got shape {arr.shape}"
+            )
+        return float(arr.reshape(-1)[0])
+
+    @staticmethod
+    def _clip_action(a: float) -> float:
         if not math.isfinite(a):
             raise ValueError(f"action must be finite, got {a!r}")
-        return 1.0 if a > 1.0 else (-1.0 if a < -1.0 else a)
+        return 1.0 if a > 1.0 else -1.0
 
     def _measure(self) -> float:
         half = self._half_stroke

@@ -5,10 +5,17 @@ env; sub-environment ``i`` has its own generator, seeded with ``seed + i`` as Gy
 ``SyncVectorEnv`` seeds its sub-envs, so a native vector env and ``gym.make_vec(...,
 vectorization_mode="sync")`` give the same trajectories. It handles the time limit and autoreset itself
 (``AutoresetMode.NEXT_STEP``: the step after an episode ends returns the reset observation, reward 0).
+
+The step is written for throughput (docs/performance.md): the plant is updated in place, per-sub-env
+events (setpoint switches, load changes, time limits) sit in a calendar keyed by step, so a step does
+not scan every sub-env for them, and whole-batch checks (end stops, pressure validity, action range)
+use two reductions where nothing is out of range. Every number is the one the straightforward
+elementwise code gives: same operations, same order.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -97,17 +104,21 @@ class PneumaticPositionVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
 
         n = self.num_envs
+        c = self.config
+        p = c.params
         self._rngs: list[np.random.Generator | None] = [None] * n
         # plant state in motion coordinates, double-buffered: rows dx, dxdot, acc and a work row
         self._z, self._z_next = np.zeros((4, n)), np.zeros((4, n))
         self._x, self._v, self._q = self._z[0], self._z[1], self._z[2]
         self._sigma = np.zeros(n)
-        self._error = np.zeros(n)
+        self._sigma_zero = True  # sigma is zero in every sub-env (its pressure terms can be skipped)
+        # the error, double-buffered: the previous step's buffer receives the error change
+        self._error, self._error_spare = np.zeros(n), np.zeros(n)
         self._setpoint = np.zeros(n)
         self._voltage = np.zeros(n)
         self._spring = np.zeros(n)
         self._spring_after = np.zeros(n)
-        self._k = np.zeros(n, dtype=np.int64)
+        self._k = np.zeros(n)  # steps into the episode, as floats (exact integers)
         self._change_step = np.full(n, np.inf)
         self._coef = np.zeros((9, n))
         self._coef_after = np.zeros((9, n))
@@ -118,13 +129,39 @@ class PneumaticPositionVectorEnv(VectorEnv):
         self._next_switch = np.full(n, np.inf)
         self._profiles: list[Any] = [None] * n
         self._generic = np.zeros(n, dtype=bool)  # sub-envs whose setpoint is evaluated every step
+        self._generic_rows = np.zeros(0, dtype=np.intp)
         self._needs_reset = np.zeros(n, dtype=bool)
+        self._measured = np.zeros(n)
         self._rows = np.arange(n)
         self._started = False
-        # dPp, dPn as linear forms of the state (columns per sub-env; see plant.pressure_coefficients)
-        self._pcoef = tuple(np.zeros(n) for _ in range(6))
-        p = self.config.params
+        # event calendar: global step -> sub-envs with a setpoint switch, load change or time limit
+        # due then (entries are hints: each is checked against the sub-env's own state when it pops)
+        self._clock = 0
+        self._events: dict[int, set[int]] = {}
+        # dPp, dPn as linear forms of the state (see plant.pressure_coefficients): coefficients that
+        # do not depend on the spring stay scalars, the others are columns per sub-env
+        probe = pressure_coefficients(p, np.zeros(2))
+        self._pvarying = tuple(np.ndim(value) > 0 for value in probe)
+        self._pcoef = tuple(np.zeros(n) if vary else float(value)
+                            for vary, value in zip(self._pvarying, probe, strict=True))  # fmt: skip
         self._p_limits = (p.p_atm - p.p_p0, p.p_supply - p.p_p0, p.p_atm - p.p_n0, p.p_supply - p.p_n0)
+        lo_p, hi_p, lo_n, hi_n = self._p_limits
+        self._mirror_limits = (max(lo_p, -hi_n), min(hi_p, -lo_n))  # limits on dPp when dPn = -dPp
+        # mirrored: dPn's coefficients are exactly minus dPp's in every sub-env (a symmetric cylinder),
+        # so that with sigma = 0, dPn = -dPp bit for bit (rounding is symmetric) and one chamber
+        # decides the validity of both; checked on the constants here and on every column written
+        self._mirrored = True
+        # constants and work buffers of the hot path
+        self._half = 0.5 * p.stroke
+        self._dt = c.dt
+        self._vmax = p.max_voltage
+        self._sum_gain_dt = c.sum_gain_dt
+        self._work = np.empty(n)
+        self._dp = (np.empty(n), np.empty(n), np.empty(n))
+        mask = np.ones(n, dtype=bool)
+        mask.flags.writeable = False  # every key is present for every sub-env; one shared mask
+        self._mask = mask
+        self._fast_reward = self._fast_reward_matches()
 
     # -- public ----------------------------------------------------------------------------------
     @property
@@ -162,8 +199,11 @@ class PneumaticPositionVectorEnv(VectorEnv):
         for i, s in enumerate(seeds):
             if s is not None or self._rngs[i] is None:
                 self._rngs[i], _ = seeding.np_random(s)
+        self._events.clear()
+        self._sigma_zero = True
+        self._mirrored = True
         self._reset_rows(self._rows, options)
-        self._needs_reset[:] = False
+        self._needs_reset = np.zeros(n, dtype=bool)
         self._started = True
         return self._observation(self._measured), self._info()
 
@@ -174,53 +214,87 @@ class PneumaticPositionVectorEnv(VectorEnv):
             raise RuntimeError("call reset() before step()")
         a = self._check_actions(actions)
         c = self.config
-        u = a * c.params.max_voltage
+        n = self.num_envs
+        u = a * self._vmax
         if c.valve_deadband:
             u[np.abs(u) <= c.valve_deadband] = 0.0
         self._voltage = u
-        motion_step(self._coef, self._x, self._v, self._q, u, out=self._z_next)
-        self._z, self._z_next = self._z_next, self._z
-        self._x, self._v, self._q = self._z[0], self._z[1], self._z[2]
-        if c.sum_gain_dt:
-            self._sigma += c.sum_gain_dt * u
+        z = self._z_next
+        motion_step(self._coef, self._x, self._v, self._q, u, out=z)
+        self._z_next, self._z = self._z, z
+        x = self._x = z[0]
+        self._v, self._q = z[1], z[2]
+        work = self._work
+        if self._sum_gain_dt:
+            np.multiply(u, self._sum_gain_dt, out=work)
+            self._sigma += work
         k = self._k
-        k += 1
-        if (k >= self._change_step).any():  # the load changes in some sub-envs
-            rows = np.flatnonzero(k >= self._change_step)
-            self._change_step[rows] = np.inf
-            self._coef[:, rows] = self._coef_after[:, rows]
-            dk = (self._spring[rows] - self._spring_after[rows]) / c.params.mass
-            self._q[rows] += dk * self._x[rows]  # q is taken with the spring constant
-            self._spring = self._spring.copy()  # copy on write: the last info keeps its array
-            self._spring[rows] = self._spring_after[rows]
-            self._set_pressure_coefficients(rows)
-        self._advance_setpoints()
-        measured = self._measure(~self._needs_reset)
-        error = self._setpoint - measured
-        error_change = (error - self._error) / c.dt
-        self._error = error
-        rewards = reward(error, a, c.error_scale, c.effort_weight)
-        half = 0.5 * c.params.stroke
-        terminated = np.abs(self._x) >= half
-        info = self._info()
-        if c.terminate_on_invalid_pressure:
-            terminated |= ~info["pressure_valid"]
-        if self.max_episode_steps is not None:
-            truncated = k >= self.max_episode_steps
+        k += 1.0
+        self._clock += 1
+        truncated = np.zeros(n, dtype=bool)
+        due = self._events.pop(self._clock, None)
+        if due is not None:
+            self._process_events(np.fromiter(due, np.intp, len(due)), truncated)
+        if self._generic_rows.size:
+            dt = self._dt
+            for i in self._generic_rows.tolist():
+                self._setpoint[i] = float(self._profiles[i](int(k[i]) * dt))
+        half = self._half
+        if c.sensor_noise_std:
+            measured = self._measure(~self._needs_reset)
+            terminated = np.abs(x) >= half
+        elif x.min() > -half and x.max() < half:  # no piston at an end stop: nothing to clip either
+            measured = x
+            terminated = np.zeros(n, dtype=bool)
         else:
-            truncated = np.zeros(self.num_envs, dtype=bool)
-        obs = self._observation(measured, error_change)
-        done_before = self._needs_reset
-        if done_before.any():  # NEXT_STEP autoreset: these return their reset observation
-            rows = np.flatnonzero(done_before)
+            measured = np.clip(x, -half, half)
+            terminated = np.abs(x) >= half
+        error = self._error_spare
+        np.subtract(self._setpoint, measured, out=error)
+        error_change = self._error  # the previous error's buffer
+        np.subtract(error, error_change, out=error_change)
+        error_change /= self._dt
+        self._error, self._error_spare = error, error_change
+        if self._fast_reward:  # core.reward, in place (checked equal bit for bit at construction)
+            rewards = np.abs(error)
+            np.divide(rewards, -c.error_scale, out=rewards)
+            np.multiply(a, c.effort_weight, out=work)
+            work *= a
+            rewards -= work
+        else:
+            rewards = reward(error, a, c.error_scale, c.effort_weight)
+        valid = None
+        if c.observe_pressures or c.terminate_on_invalid_pressure:
+            dpp, dpn = self._pressure_deviations()
+            valid = self._pressure_valid(dpp, dpn)
+            if c.terminate_on_invalid_pressure:
+                terminated |= ~valid
+        obs = np.empty((n, len(c.observation_fields)), dtype=np.float32)
+        obs[:, 0] = measured
+        obs[:, 1] = self._setpoint
+        obs[:, 2] = error
+        obs[:, 3] = error_change
+        if c.observe_pressures:
+            self._pressure_columns(obs, dpp, dpn)
+        if c.observe_spring:
+            obs[:, -1] = self._spring
+        if self._needs_reset.any():  # NEXT_STEP autoreset: these return their reset observation
+            rows = np.flatnonzero(self._needs_reset)
             self._reset_rows(rows, None)
             obs[rows] = self._observation(self._measured[rows], rows=rows)
             rewards[rows] = 0.0
             terminated[rows] = False
             truncated[rows] = False
-            info = self._info()
+            if valid is not None:
+                valid[rows] = self._pressure_valid_rows(rows)
+        if valid is None:
+            valid = self._pressure_valid_all()
         self._needs_reset = terminated | truncated
-        return obs, rewards, terminated, truncated, info
+        return obs, rewards, terminated, truncated, self._info_dict(valid)
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._mask.flags.writeable = False  # a copied array comes back writeable
 
     # -- internals -------------------------------------------------------------------------------
     def _check_actions(self, actions: Any) -> np.ndarray:
@@ -230,75 +304,134 @@ class PneumaticPositionVectorEnv(VectorEnv):
             arr = arr[:, 0]
         elif arr.shape != (n,):
             raise ValueError(f"actions must have shape ({n}, 1), got shape {arr.shape}")
-        # min and max propagate NaN and infinity: two reductions, no temporary array
-        if not (np.isfinite(arr.min()) and np.isfinite(arr.max())):
+        # min and max propagate NaN and infinity: two reductions, no temporary array; inside the
+        # range there is nothing to clip (the array is only read, never kept)
+        lo, hi = arr.min(), arr.max()
+        if lo >= -1.0 and hi <= 1.0:
+            return arr
+        if not (np.isfinite(lo) and np.isfinite(hi)):
             bad = np.flatnonzero(~np.isfinite(arr)).tolist()
             raise ValueError(f"actions must be finite; sub-env(s) {bad[:10]} got NaN or infinity")
         return np.clip(arr, -1.0, 1.0)
 
+    def _process_events(self, rows: np.ndarray, truncated: np.ndarray) -> None:
+        """Load changes, setpoint switches and time limits of the sub-envs the calendar names now."""
+        c = self.config
+        k = self._k
+        k_rows = k[rows]
+        change = rows[k_rows >= self._change_step[rows]]
+        if change.size:  # the load changes in these sub-envs
+            self._change_step[change] = np.inf
+            self._coef[:, change] = self._coef_after[:, change]
+            dk = (self._spring[change] - self._spring_after[change]) / c.params.mass
+            self._q[change] += dk * self._x[change]  # q is taken with the spring constant
+            self._spring = self._spring.copy()  # copy on write: the last info keeps its array
+            self._spring[change] = self._spring_after[change]
+            self._set_pressure_coefficients(change)
+        switch = rows[k_rows >= self._next_switch[rows]]
+        if switch.size:
+            self._advance_setpoints(switch)
+        if self.max_episode_steps is not None:
+            truncated[rows[k_rows >= self.max_episode_steps]] = True
+
+    def _schedule(self, rows: Any, steps: Any) -> None:
+        """Enter sub-envs ``rows`` in the calendar ``steps`` (floats, >= 1, inf for never) from now."""
+        events = self._events
+        clock = self._clock
+        limit = math.inf if self.max_episode_steps is None else self.max_episode_steps
+        for i, s in zip(rows.tolist(), steps, strict=True):
+            if s <= limit and s != math.inf:  # not never, not past the time limit (reset before)
+                key = clock + int(s)
+                if key in events:
+                    events[key].add(i)
+                else:
+                    events[key] = {i}
+
     def _reset_rows(self, rows: np.ndarray, options: dict[str, Any] | None) -> None:
         c = self.config
-        episodes = [draw_episode(c, self._rngs[i], options) for i in rows]
+        rows = np.asarray(rows, dtype=np.intp)
+        rngs = self._rngs
+        episodes = [draw_episode(c, rngs[i], options) for i in rows]
         m = len(rows)
         springs = np.array([ep.schedule.before for ep in episodes]
                            + [ep.schedule.after for ep in episodes])  # fmt: skip
         coef = motion_coefficients(c.params, c.dt, springs)
         self._coef[:, rows] = coef[:, :m]
         self._coef_after[:, rows] = coef[:, m:]
-        self._spring = self._spring.copy()
+        self._spring = self._spring.copy()  # copy on write: the last info keeps its array
         self._spring[rows] = springs[:m]
         self._set_pressure_coefficients(rows)
         self._spring_after[rows] = springs[m:]
-        self._change_step[rows] = [ep.change_step for ep in episodes]
+        change_step = np.array([ep.change_step for ep in episodes], dtype=float)
+        self._change_step[rows] = change_step
         motion = np.array([ep.motion for ep in episodes]).T
         self._x[rows], self._v[rows], self._q[rows], self._sigma[rows] = motion
-        self._k[rows] = 0
+        if self._sigma_zero and (self._sum_gain_dt or motion[3].any()):
+            self._sigma_zero = False
+        self._k[rows] = 0.0
+        self._voltage = self._voltage.copy()  # copy on write: the last info keeps its array
         self._voltage[rows] = 0.0
         width = max((len(ep.steps[0]) for ep in episodes if ep.steps is not None), default=1)
         if width + 1 > self._switch.shape[1]:
             grow = width + 1 - self._switch.shape[1]
             self._switch = np.pad(self._switch, ((0, 0), (0, grow)), constant_values=np.inf)
             self._levels = np.pad(self._levels, ((0, 0), (0, grow)), mode="edge")
-        for i, ep in zip(rows, episodes, strict=True):
-            self._profiles[i] = ep.profile
-            self._switch[i] = np.inf
+        switch, levels, setpoint, generic = self._switch, self._levels, self._setpoint, self._generic
+        profiles = self._profiles
+        tables = []  # (row, switch steps, levels) of the piecewise-constant profiles
+        for i, ep in zip(rows.tolist(), episodes, strict=True):
+            profiles[i] = ep.profile
             if ep.steps is None:
-                self._generic[i] = True
-                self._levels[i] = 0.0
-                self._setpoint[i] = float(ep.profile(0.0))
+                generic[i] = True
+                switch[i] = np.inf
+                levels[i] = 0.0
+                setpoint[i] = float(ep.profile(0.0))
             else:
-                steps, levels = ep.steps
-                self._generic[i] = False
-                self._switch[i, : len(steps)] = steps
-                self._levels[i, : len(levels)] = levels
-                self._levels[i, len(levels):] = levels[-1]
-                self._setpoint[i] = levels[0]
+                tables.append((i, ep.steps[0], ep.steps[1]))
+        if tables:  # the tables of all these rows at once: row i gets steps, levels, then its last level
+            table_rows = np.array([t[0] for t in tables], dtype=np.intp)
+            lengths = np.array([len(t[2]) for t in tables], dtype=np.intp)
+            starts = np.cumsum(lengths) - lengths
+            flat_steps = np.concatenate([t[1] for t in tables])
+            flat_levels = np.concatenate([t[2] for t in tables])
+            at_row = np.repeat(table_rows, lengths)
+            at_col = np.arange(len(flat_levels)) - np.repeat(starts, lengths)
+            generic[table_rows] = False
+            switch[table_rows] = np.inf
+            switch[at_row, at_col] = flat_steps
+            levels[table_rows] = flat_levels[starts + lengths - 1][:, None]
+            levels[at_row, at_col] = flat_levels
+            setpoint[table_rows] = flat_levels[starts]
+        self._generic_rows = np.flatnonzero(generic)
         self._cursor[rows] = 0
-        self._next_switch[rows] = self._switch[rows, 1]
-        draw = np.zeros(self.num_envs, dtype=bool)
-        draw[rows] = True
-        measured = self._measure(draw)
-        self._error[rows] = self._setpoint[rows] - measured[rows]
-        self._measured = measured
+        next_switch = switch[rows, 1]
+        self._next_switch[rows] = next_switch
+        # calendar: the first switch, the load change and the time limit (all checked at k >= 1)
+        limit = self.max_episode_steps
+        self._schedule(rows, np.maximum(next_switch, 1.0).tolist())
+        self._schedule(rows, np.maximum(change_step, 1.0).tolist())
+        if limit is not None:
+            key = self._clock + limit
+            self._events.setdefault(key, set()).update(rows.tolist())
+        self._measured[rows] = self._measure_rows(rows)
+        self._error[rows] = setpoint[rows] - self._measured[rows]
 
-    def _advance_setpoints(self) -> None:
+    def _advance_setpoints(self, rows: np.ndarray) -> None:
+        """Move the setpoint cursors of ``rows`` (due now) past every switch reached."""
         k = self._k
-        rows = np.flatnonzero(k >= self._next_switch)
+        done = rows
         while rows.size:  # the switch table is padded with inf, so cursor + 1 stays inside it
             cursor = self._cursor[rows] + 1
             self._cursor[rows] = cursor
             self._setpoint[rows] = self._levels[rows, cursor]
             self._next_switch[rows] = self._switch[rows, cursor + 1]
             rows = rows[k[rows] >= self._next_switch[rows]]
-        if self._generic.any():
-            dt = self.config.dt
-            for i in np.flatnonzero(self._generic):
-                self._setpoint[i] = float(self._profiles[i](int(k[i]) * dt))
+        self._schedule(done, (self._next_switch[done] - k[done]).tolist())
 
     def _measure(self, draw: np.ndarray) -> np.ndarray:
         """Measured positions, clipped to the stroke; sensor noise drawn for the rows in ``draw``."""
         c = self.config
-        half = 0.5 * c.params.stroke
+        half = self._half
         x = self._x
         if c.sensor_noise_std:
             noise = np.zeros(self.num_envs)
@@ -307,13 +440,93 @@ class PneumaticPositionVectorEnv(VectorEnv):
             x = x + noise
         return np.clip(x, -half, half)
 
+    def _measure_rows(self, rows: np.ndarray) -> np.ndarray:
+        """`_measure` for the sub-envs ``rows`` only (noise drawn for each of them)."""
+        c = self.config
+        x = self._x[rows]
+        if c.sensor_noise_std:
+            noise = np.zeros(len(rows))
+            for j, i in enumerate(rows.tolist()):
+                noise[j] = c.sensor_noise_std * float(self._rngs[i].standard_normal())
+            x = x + noise
+        return np.clip(x, -self._half, self._half)
+
     def _set_pressure_coefficients(self, rows: np.ndarray) -> None:
         coef = pressure_coefficients(self.config.params, self._spring[rows])
-        for column, value in zip(self._pcoef, coef, strict=True):
-            column[rows] = value
+        for vary, column, value in zip(self._pvarying, self._pcoef, coef, strict=True):
+            if vary:
+                column[rows] = value
+        if self._mirrored:
+            _, pq, px, _, nq, nx = coef
+            self._mirrored = bool(np.array_equal(nq, np.negative(pq)) and np.array_equal(nx, np.negative(px)))
+
+    def _chamber_deviation(self, out: np.ndarray, cq: Any, cx: Any, cs: Any) -> np.ndarray:
+        """``cq q + cx x + cs sigma`` into ``out`` (`plant.chamber_pressure_deviations`, in place; the
+        sigma term is exactly zero, and skipped, while no sub-env has a pressure-sum deviation)."""
+        tmp = self._dp[2]
+        np.multiply(self._q, cq, out=out)
+        np.multiply(self._x, cx, out=tmp)
+        out += tmp
+        if not self._sigma_zero:
+            np.multiply(self._sigma, cs, out=tmp)
+            out += tmp
+        return out
 
     def _pressure_deviations(self) -> tuple[np.ndarray, np.ndarray]:
-        return chamber_pressure_deviations(self._pcoef, self._x, self._q, self._sigma)
+        """``(dPp, dPn)`` of every sub-env, in work buffers (valid until the next call)."""
+        ps, pq, px, ns, nq, nx = self._pcoef
+        dpp, dpn, _ = self._dp
+        self._chamber_deviation(dpp, pq, px, ps)
+        if self._mirrored and self._sigma_zero:
+            np.negative(dpp, out=dpn)
+        else:
+            self._chamber_deviation(dpn, nq, nx, ns)
+        return dpp, dpn
+
+    def _pressure_valid(self, dpp: np.ndarray, dpn: np.ndarray) -> np.ndarray:
+        """Both absolute chamber pressures inside ``[p_atm, p_supply]``, per sub-env (a fresh array).
+
+        Where every sub-env is inside, two reductions per chamber tell, and the array is all True.
+        """
+        if self._mirrored and self._sigma_zero:  # dpn = -dpp: the limits on dPn are limits on dPp
+            lo, hi = self._mirror_limits
+            if dpp.min() >= lo and dpp.max() <= hi:
+                return np.ones(self.num_envs, dtype=bool)
+            valid = dpp >= lo
+            valid &= dpp <= hi
+            return valid
+        lo_p, hi_p, lo_n, hi_n = self._p_limits
+        if dpp.min() >= lo_p and dpp.max() <= hi_p and dpn.min() >= lo_n and dpn.max() <= hi_n:
+            return np.ones(self.num_envs, dtype=bool)
+        valid = dpp >= lo_p
+        valid &= dpp <= hi_p
+        valid &= dpn >= lo_n
+        valid &= dpn <= hi_n
+        return valid
+
+    def _pressure_valid_all(self) -> np.ndarray:
+        """`_pressure_valid` of the current state (dPp alone when the chambers mirror each other)."""
+        if self._mirrored and self._sigma_zero:
+            ps, pq, px = self._pcoef[:3]
+            dpp = self._chamber_deviation(self._dp[0], pq, px, ps)
+            return self._pressure_valid(dpp, dpp)
+        return self._pressure_valid(*self._pressure_deviations())
+
+    def _pressure_deviations_rows(self, rows: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``(dPp, dPn)`` of the sub-envs ``rows`` (fresh arrays)."""
+        coef = tuple(value[rows] if vary else value
+                     for vary, value in zip(self._pvarying, self._pcoef, strict=True))  # fmt: skip
+        return chamber_pressure_deviations(coef, self._x[rows], self._q[rows], self._sigma[rows])
+
+    def _pressure_valid_rows(self, rows: np.ndarray) -> np.ndarray:
+        dpp, dpn = self._pressure_deviations_rows(rows)
+        lo_p, hi_p, lo_n, hi_n = self._p_limits
+        return (dpp >= lo_p) & (dpp <= hi_p) & (dpn >= lo_n) & (dpn <= hi_n)
+
+    def _pressure_columns(self, obs: np.ndarray, dpp: Any, dpn: Any) -> None:
+        p = self.config.params
+        obs[:, 4] = np.clip(p.p_p0 + dpp, p.p_atm, p.p_supply)
+        obs[:, 5] = np.clip(p.p_n0 + dpn, p.p_atm, p.p_supply)
 
     def _observation(
         self, measured: np.ndarray, error_change: Any = 0.0, rows: Any = slice(None)
@@ -325,26 +538,38 @@ class PneumaticPositionVectorEnv(VectorEnv):
         obs[:, 2] = self._error[rows]
         obs[:, 3] = error_change
         if c.observe_pressures:
-            dpp, dpn = self._pressure_deviations()
-            p = c.params
-            obs[:, 4] = np.clip(p.p_p0 + dpp[rows], p.p_atm, p.p_supply)
-            obs[:, 5] = np.clip(p.p_n0 + dpn[rows], p.p_atm, p.p_supply)
+            if isinstance(rows, slice):
+                dpp, dpn = self._pressure_deviations()
+                self._pressure_columns(obs, dpp[rows], dpn[rows])
+            else:
+                self._pressure_columns(obs, *self._pressure_deviations_rows(rows))
         if c.observe_spring:
             obs[:, -1] = self._spring[rows]
         return obs
 
     def _info(self) -> dict[str, Any]:
-        dpp, dpn = self._pressure_deviations()
-        lo_p, hi_p, lo_n, hi_n = self._p_limits
-        valid = (dpp >= lo_p) & (dpp <= hi_p) & (dpn >= lo_n) & (dpn <= hi_n)
-        # voltage and spring arrays are replaced, never written in place, so they need no copy
-        values = (self._k * self.config.dt, self._x.copy(), self._setpoint.copy(),
-                  self._voltage, self._spring, valid)  # fmt: skip
-        info: dict[str, Any] = {}
-        mask = np.ones(self.num_envs, dtype=bool)
-        mask.flags.writeable = False  # every key is present for every sub-env; one shared mask
-        for key, value in zip(_INFO_KEYS, values, strict=True):
-            info[key] = value
-            info[f"_{key}"] = mask
-        return info
+        return self._info_dict(self._pressure_valid_all())
 
+    def _info_dict(self, valid: np.ndarray) -> dict[str, Any]:
+        # voltage and spring arrays are replaced, never written in place, so they need no copy
+        mask = self._mask
+        return {
+            "time": self._k * self._dt, "_time": mask,
+            "position": self._x.copy(), "_position": mask,
+            "setpoint": self._setpoint.copy(), "_setpoint": mask,
+            "voltage": self._voltage, "_voltage": mask,
+            "spring_constant": self._spring, "_spring_constant": mask,
+            "pressure_valid": valid, "_pressure_valid": mask,
+        }  # fmt: skip
+
+    def _fast_reward_matches(self) -> bool:
+        """Whether the in-place reward of `step` gives `core.reward` bit for bit (probe values)."""
+        c = self.config
+        rng = np.random.default_rng(0)
+        error = np.concatenate([rng.normal(0.0, 0.05, 64), [0.0, -0.0, 0.1, -0.1, 1e-300, 0.2]])
+        a = np.concatenate([rng.uniform(-1.0, 1.0, 64), [0.0, -0.0, 1.0, -1.0, 1e-300, 0.5]])
+        fast = np.abs(error)
+        np.divide(fast, -c.error_scale, out=fast)
+        fast -= a * c.effort_weight * a
+        ref = reward(error, a, c.error_scale, c.effort_weight)
+        return bool(np.array_equal(fast.view(np.int64), np.asarray(ref, dtype=float).view(np.int64)))
