@@ -1,0 +1,658 @@
+"""Tune the hand-written controllers by one written protocol (docs/tuning.md) and save the result.
+
+    python -m benchmarks.tune --jobs 2                        # all four, budget 49, a few minutes
+    python -m benchmarks.tune --controllers anfc,pid --budget 25
+    python -m benchmarks.tune --quick --out /tmp/tuned.json   # a smoke run (short episodes)
+    python -m benchmarks.tune --sensitivity --docs docs/tuning.md
+
+The protocol is the same for every controller (ANFC, AFPDC, FuzzyPD, PID):
+
+* **Search space.** Three free parameters each (`SEARCH_PARAMETERS`), a log-uniform box around the
+  constructor default, a factor ``box_factor`` (4) each way. PID's default ``td = 0`` has no log box:
+  its box is centred on ``td = dt / 2``, and the default point (``td = 0``) is evaluated as for every
+  controller.
+* **Budget.** ``budget`` evaluations (49): the default point, then ``budget - 1`` search points: two
+  thirds from a scrambled Sobol sequence over the box (the same unit points, same seed, for every
+  controller), the rest from a second Sobol sequence in a box a quarter as wide (in log space) around
+  the best point so far, clipped to the global box. The best of all evaluated points wins; a tie goes
+  to the earlier point (the default first).
+* **Objective.** Mean IAE (m s) over the tuning episodes (`tuning_scenarios`): the paper's square wave
+  with a load change drawn from the training range, and random steps, on `TUNING_SEEDS` (never
+  scored). Every episode starts every controller from its initial state, adaptive ones from their
+  initial parameters (ANFC from zero weights), learning on: ANFC's learning phase is inside the
+  objective, the same way for every controller.
+* **Guard.** A candidate whose piston reaches an end stop in any tuning episode fails: its objective is
+  `FAILURE_PENALTY`.
+
+All candidates of a stage run as one batch through the native vector env (`CandidateStack`, one block of
+rows per candidate) with the harness's `rollout`, so the search costs about one rollout per stage.
+The output (``benchmarks/tuned_params.json``) is read by ``benchmarks.score --params`` and
+``benchmarks.reproduce_paper --params`` (`benchmarks.registry.load_overrides`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import math
+import os
+import re
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.stats import qmc
+
+from benchmarks.registry import make_controller
+from pneumatic_gym import DEFAULT_DT
+from pneumatic_gym.evaluation.io import write_json_atomic
+from pneumatic_gym.evaluation.metrics import iae
+from pneumatic_gym.evaluation.runner import rollout
+from pneumatic_gym.evaluation.scenarios import TUNING_SEEDS, Scenario, describe_scenario, get_scenario
+from pneumatic_gym.loads import LoadContext
+from pneumatic_gym.references import PAPER_SQUARE_WAVE
+
+__all__ = [
+    "TUNED_IDS",
+    "SEARCH_PARAMETERS",
+    "FAILURE_PENALTY",
+    "SearchSpace",
+    "CandidateStack",
+    "search_space",
+    "unit_points",
+    "tuning_scenarios",
+    "evaluate_candidates",
+    "tune_controller",
+    "run_sensitivity",
+    "main",
+]
+
+TUNED_IDS: tuple[str, ...] = ("anfc", "afpdc", "pid", "fuzzy-pd")
+"""Controllers the protocol tunes (benchmark ids)."""
+
+SEARCH_PARAMETERS: dict[str, tuple[str, str, str]] = {
+    "pid": ("kp", "ti", "td"),
+    "fuzzy-pd": ("k_e", "k_de", "k_o"),
+    "afpdc": ("k_e", "k_de", "ma_max"),
+    "anfc": ("k_e", "k_de", "eta"),
+}
+"""The three free constructor parameters of each controller."""
+
+FAILURE_PENALTY = 1000.0
+"""Objective (m s) of a candidate that hit an end stop in any tuning episode (typical values: 0.1)."""
+
+DEFAULT_BUDGET = 49
+BOX_FACTOR = 4.0
+LOCAL_SHRINK = 4.0  # the local box is this much narrower (in log space) than the global box
+GLOBAL_SEED = 20240601
+LOCAL_SEED = 20240602
+MAX_STACK = 64  # candidates per batched rollout (memory: rows x steps x 4 float64 arrays)
+
+
+# -- search space ----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SearchSpace:
+    """A log-uniform box over a controller's free parameters.
+
+    Attributes
+    ----------
+    controller_id : str
+        Benchmark id (``pid``, ``fuzzy-pd``, ``afpdc``, ``anfc``).
+    names : tuple of str
+        Constructor keyword of each free parameter.
+    default : dict
+        The constructor defaults of the free parameters (the point always evaluated first).
+    centre : tuple of float
+        Geometric centre of the box (the default, except PID's ``td``: ``dt / 2``).
+    low, high : tuple of float
+        The box, ``centre / box_factor`` to ``centre * box_factor``.
+    """
+
+    controller_id: str
+    names: tuple[str, ...]
+    default: dict[str, float]
+    centre: tuple[float, ...]
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+
+    @property
+    def dim(self) -> int:
+        """Number of free parameters."""
+        return len(self.names)
+
+    def to_params(self, log_point: Sequence[float]) -> dict[str, float]:
+        """Constructor keywords of a point given in log coordinates."""
+        return {n: float(math.exp(v)) for n, v in zip(self.names, log_point, strict=True)}
+
+    def log_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``log(low)``, ``log(high)``."""
+        return np.log(np.array(self.low)), np.log(np.array(self.high))
+
+
+def search_space(controller_id: str, box_factor: float = BOX_FACTOR, dt: float = DEFAULT_DT) -> SearchSpace:
+    """The search box of a controller: its three `SEARCH_PARAMETERS`, ``box_factor`` each way.
+
+    The defaults are read from a freshly built controller (``config()``), so the box follows any change
+    of the constructor defaults.
+    """
+    if controller_id not in SEARCH_PARAMETERS:
+        raise KeyError(f"no search space for {controller_id!r}; tuned controllers are {', '.join(TUNED_IDS)}")
+    if not (math.isfinite(box_factor) and box_factor > 1.0):
+        raise ValueError(f"box_factor must be a number above 1, got {box_factor!r}")
+    names = SEARCH_PARAMETERS[controller_id]
+    config = make_controller(controller_id, dt=dt).config()
+    default = {n: float(config[n]) for n in names}
+    centre = tuple(default[n] if default[n] > 0.0 else 0.5 * dt for n in names)  # PID td = 0: dt / 2
+    return SearchSpace(
+        controller_id=controller_id,
+        names=names,
+        default=default,
+        centre=centre,
+        low=tuple(c / box_factor for c in centre),
+        high=tuple(c * box_factor for c in centre),
+    )
+
+
+def unit_points(n: int, dim: int, seed: int) -> np.ndarray:
+    """The first ``n`` points of a scrambled Sobol sequence in ``[0, 1)^dim`` (deterministic)."""
+    if n <= 0:
+        return np.zeros((0, dim))
+    sobol = qmc.Sobol(dim, scramble=True, rng=np.random.default_rng(seed))
+    return sobol.random_base2(max(0, math.ceil(math.log2(n))))[:n]
+
+
+def _in_box(unit: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    return lo + unit * (hi - lo)
+
+
+# -- batched evaluation ----------------------------------------------------------------------------
+
+
+class CandidateStack:
+    """Several policies as one batched policy: block ``c`` of ``rows_each`` rows goes to policy ``c``.
+
+    Lets the harness's `rollout` score many candidate parameter sets in one pass over the vector env.
+    ``reset``/``forget``/``learning`` are passed on to every member.
+    """
+
+    batched = True
+
+    def __init__(self, policies: Sequence[Any], rows_each: int) -> None:
+        if not policies or rows_each < 1:
+            raise ValueError("CandidateStack needs at least one policy and one row each")
+        self.policies = list(policies)
+        self.rows_each = int(rows_each)
+
+    @property
+    def num_rows(self) -> int:
+        """Rows of the whole batch."""
+        return len(self.policies) * self.rows_each
+
+    @property
+    def learning(self) -> bool | None:
+        """True if any member learns (None if no member has a learning flag)."""
+        flags = [p.learning for p in self.policies if hasattr(p, "learning")]
+        return any(flags) if flags else None
+
+    @learning.setter
+    def learning(self, value: bool | None) -> None:
+        if value is None:
+            return
+        for p in self.policies:
+            if hasattr(p, "learning"):
+                p.learning = bool(value)
+
+    def forget(self) -> None:
+        """Every member back to its initial learned state."""
+        for p in self.policies:
+            forget = getattr(p, "forget", None)
+            if callable(forget):
+                forget()
+
+    def reset(self, num_envs: int | None = None) -> None:
+        """New episode on every row of every member (``num_envs`` must be `num_rows` if given)."""
+        if num_envs is not None and int(num_envs) != self.num_rows:
+            raise ValueError(f"CandidateStack has {self.num_rows} rows, reset asked for {num_envs}")
+        for p in self.policies:
+            reset = getattr(p, "reset", None)
+            if not callable(reset):
+                continue
+            try:
+                takes_rows = "num_envs" in inspect.signature(reset).parameters
+            except (TypeError, ValueError):
+                takes_rows = False
+            if takes_rows:
+                reset(num_envs=self.rows_each)
+            else:
+                reset()
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        """Actions ``(num_rows, 1)`` for observations ``(num_rows, d)``."""
+        obs = np.asarray(observation)
+        if obs.ndim != 2 or obs.shape[0] != self.num_rows:
+            raise ValueError(
+                f"CandidateStack expects observations of shape ({self.num_rows}, d), got {obs.shape}"
+            )
+        out = np.empty((self.num_rows, 1), dtype=np.float32)
+        m = self.rows_each
+        for c, p in enumerate(self.policies):
+            rows = slice(c * m, (c + 1) * m)
+            start = None if episode_start is None else episode_start[rows]
+            out[rows] = np.asarray(p.predict(obs[rows], episode_start=start)[0]).reshape(m, 1)
+        return out, state
+
+
+def tuning_scenarios(quick: bool = False, dt: float = DEFAULT_DT) -> list[Scenario]:
+    """The tuning set: episodes on `TUNING_SEEDS`, loads from the training range.
+
+    * ``tune-square-load-change``: the paper's square wave (+-50 mm, 16 s period) for 64 s, the spring
+      drawn from the training range and stepping to a second draw at a time uniform in 36-60 s
+      (4 seeds);
+    * ``random-steps`` (the harness scenario: 20 s, +-80 mm, 1-3 s holds, spring changing with
+      probability 0.5) on 12 further tuning seeds.
+
+    ``quick``: a 16 s square wave (4 s period) and 5 s of random steps, two seeds each.
+    """
+    square = Scenario(
+        name="tune-square-load-change",
+        description="paper square wave, training loads, one load change at 36-60 s (64 s)",
+        duration=64.0,
+        seeds=TUNING_SEEDS[0:4],
+        env_kwargs={
+            "reference": PAPER_SQUARE_WAVE,
+            "load": LoadContext(split="train", change_probability=1.0, change_time_range=(36.0, 60.0)),
+        },
+    )
+    steps = get_scenario("random-steps").with_seeds(TUNING_SEEDS[4:16])
+    if quick:
+        square = square.scaled(0.25).with_seeds(TUNING_SEEDS[0:2])
+        steps = replace(steps, duration=5.0).with_seeds(TUNING_SEEDS[4:6])
+    out = [square, steps]
+    if dt != DEFAULT_DT:
+        out = [replace(s, env_kwargs={**s.env_kwargs, "dt": float(dt)}) for s in out]
+    return out
+
+
+def evaluate_candidates(
+    factories: Sequence[Callable[[], Any]],
+    scenarios: Sequence[Scenario],
+    progress: Callable[[str], None] | None = None,
+) -> list[dict[str, Any]]:
+    """The tuning objective of each candidate policy (built by its factory).
+
+    Returns one dict per candidate: ``objective`` (mean IAE in m s over every tuning episode, or
+    `FAILURE_PENALTY` if any episode hit an end stop), ``mean_iae`` (the mean IAE even if failed),
+    ``terminated`` (number of episodes that hit an end stop) and ``iae_by_scenario``.
+    """
+    n = len(factories)
+    total = sum(len(s.seeds) for s in scenarios)
+    sums = np.zeros(n)
+    terminated = np.zeros(n, dtype=int)
+    by_scenario: list[dict[str, float]] = [{} for _ in range(n)]
+    for first in range(0, n, MAX_STACK):
+        block = list(range(first, min(n, first + MAX_STACK)))
+        for scenario in scenarios:
+            m = len(scenario.seeds)
+            stack = CandidateStack([factories[c]() for c in block], m)
+            traj = rollout(stack, scenario, seeds=list(scenario.seeds) * len(block), mode="batched")
+            error = traj.setpoint - traj.position
+            values = np.array([iae(traj.time, error[i]) for i in range(error.shape[0])]).reshape(
+                len(block), m
+            )
+            done = traj.terminated.reshape(len(block), m)
+            for k, c in enumerate(block):
+                sums[c] += values[k].sum()
+                terminated[c] += int(done[k].sum())
+                by_scenario[c][scenario.name] = float(values[k].mean())
+            if progress is not None:
+                progress(f"{scenario.name}: {len(block)} candidates x {m} episodes in {traj.wall_time:.1f} s")
+    out = []
+    for c in range(n):
+        mean = float(sums[c] / total)
+        failed = terminated[c] > 0 or not math.isfinite(mean)
+        out.append({
+            "objective": FAILURE_PENALTY if failed else mean,
+            "mean_iae": mean if math.isfinite(mean) else None,
+            "terminated": int(terminated[c]),
+            "iae_by_scenario": by_scenario[c],
+        })  # fmt: skip
+    return out
+
+
+# -- the search ------------------------------------------------------------------------------------
+
+
+def _factory(controller_id: str, params: Mapping[str, Any], dt: float) -> Callable[[], Any]:
+    kwargs = dict(params)
+    return lambda: make_controller(controller_id, dt=dt, overrides={controller_id: kwargs})
+
+
+def split_budget(budget: int) -> tuple[int, int]:
+    """``(global, local)`` search points for a budget (the default point is the remaining one)."""
+    if budget < 1:
+        raise ValueError(f"budget must be at least 1 (the default point), got {budget}")
+    search = budget - 1
+    local = search // 3
+    return search - local, local
+
+
+def tune_controller(
+    controller_id: str,
+    budget: int = DEFAULT_BUDGET,
+    quick: bool = False,
+    box_factor: float = BOX_FACTOR,
+    dt: float = DEFAULT_DT,
+    verbose: bool = True,
+) -> dict[str, Any]:
+    """Run the protocol for one controller; returns its entry of ``tuned_params.json``."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    space = search_space(controller_id, box_factor, dt)
+    scenarios = tuning_scenarios(quick, dt)
+    n_global, n_local = split_budget(budget)
+    lo, hi = space.log_bounds()
+
+    def say(text: str) -> None:
+        if verbose:
+            print(f"[{controller_id}] {text}", file=sys.stderr, flush=True)
+
+    candidates: list[dict[str, Any]] = []
+
+    def run(stage: str, points: list[dict[str, float]]) -> None:
+        if not points:
+            return
+        say(f"stage {stage}: {len(points)} candidates")
+        results = evaluate_candidates([_factory(controller_id, p, dt) for p in points], scenarios, say)
+        for p, r in zip(points, results, strict=True):
+            candidates.append({"stage": stage, "params": p, **r})
+
+    # stage 1: the default point and the global Sobol points
+    globals_ = [space.to_params(x) for x in _in_box(unit_points(n_global, space.dim, GLOBAL_SEED), lo, hi)]
+    run("global", [dict(space.default)] + globals_)
+    # stage 2: a narrower Sobol box around the best point so far
+    best = min(range(len(candidates)), key=lambda i: candidates[i]["objective"])
+    centre = np.log([max(candidates[best]["params"][n], space.low[k]) for k, n in enumerate(space.names)])
+    half = (hi - lo) / (2.0 * LOCAL_SHRINK)
+    llo, lhi = np.maximum(lo, centre - half), np.minimum(hi, centre + half)
+    run("local", [space.to_params(x) for x in _in_box(unit_points(n_local, space.dim, LOCAL_SEED), llo, lhi)])
+
+    best = min(range(len(candidates)), key=lambda i: candidates[i]["objective"])
+    default_objective = candidates[0]["objective"]
+    chosen = candidates[best]
+    improvement = 1.0 - chosen["objective"] / default_objective if default_objective > 0 else 0.0
+    seconds = time.perf_counter() - wall
+    say(f"default {default_objective:.5f} -> tuned {chosen['objective']:.5f} "
+        f"({100 * improvement:.1f} % better) in {seconds:.1f} s")  # fmt: skip
+    return {
+        "params": chosen["params"],
+        "objective": chosen["objective"],
+        "default_params": dict(space.default),
+        "default_objective": default_objective,
+        "improvement": improvement,
+        "chosen_index": best,
+        "chosen_stage": chosen["stage"],
+        "num_parameters": space.dim,
+        "parameters": list(space.names),
+        "box": {n: [space.low[k], space.high[k]] for k, n in enumerate(space.names)},
+        "budget": budget,
+        "evaluations": len(candidates),
+        "failed_candidates": sum(1 for c in candidates if c["terminated"] > 0),
+        "wall_time": seconds,
+        "cpu_time": time.process_time() - cpu,
+        "candidates": candidates,
+    }
+
+
+def _protocol(budget: int, quick: bool, box_factor: float, dt: float) -> dict[str, Any]:
+    n_global, n_local = split_budget(budget)
+    scenarios = tuning_scenarios(quick, dt)
+    return {
+        "document": "docs/tuning.md",
+        "search": "log-uniform box around the default; default point + scrambled Sobol (global) "
+        "+ scrambled Sobol in a narrower box around the best so far (local)",
+        "budget": budget,
+        "global_points": n_global,
+        "local_points": n_local,
+        "box_factor": box_factor,
+        "local_shrink": LOCAL_SHRINK,
+        "sobol_seeds": [GLOBAL_SEED, LOCAL_SEED],
+        "objective": "mean IAE (m s) over the tuning episodes, learning on, every episode from the "
+        "initial state (ANFC from zero weights)",
+        "failure": f"any end-stop termination -> objective {FAILURE_PENALTY}",
+        "failure_penalty": FAILURE_PENALTY,
+        "quick": quick,
+        "dt": dt,
+        "tuning_seeds": sorted({s for sc in scenarios for s in sc.seeds}),
+        "scenarios": [describe_scenario(s) for s in scenarios],
+    }
+
+
+# -- sensitivity -----------------------------------------------------------------------------------
+
+
+def _sensitivity_variants() -> list[tuple[str, str, str, dict[str, Any]]]:
+    """``(group, controller id, variant, overrides)`` for the reproduction notes' sensitivity runs."""
+    from controllers import RULES_CORRECTED
+
+    corrected = [list(r) for r in RULES_CORRECTED]
+    return [
+        ("Ma sets (Fig. 5)", "afpdc", "MaS/MaM/MaB at 1/2, 3/4, 1 of ma_max (default)", {}),
+        ("Ma sets (Fig. 5)", "afpdc", "uniform reading: MaS 0, MaM 1/2, MaB 1",
+         {"ma_singletons": {"MaS": 0.0, "MaM": 0.5, "MaB": 1.0}}),
+        ("Ma sets (Fig. 5)", "afpdc", "ma_max = 1/2", {"ma_max": 0.5}),
+        ("Ma sets (Fig. 5)", "afpdc", "Ma as a state (ma_mode='state')", {"ma_mode": "state"}),
+        ("learning signal (eq. 8)", "anfc", "error (default)", {}),
+        ("learning signal (eq. 8)", "anfc", "feedback (Fig. 1)", {"learning_signal": "feedback"}),
+        ("Table I", "fuzzy-pd", "printed (default)", {}),
+        ("Table I", "fuzzy-pd", "row PM corrected", {"rules": corrected}),
+        ("Table I", "afpdc", "printed (default)", {}),
+        ("Table I", "afpdc", "row PM corrected", {"rules": corrected}),
+    ]  # fmt: skip
+
+
+def run_sensitivity(
+    tuned: Mapping[str, Mapping[str, Any]] | None = None,
+    quick: bool = False,
+    dts: Sequence[float] = (0.0025, 0.005, 0.01),
+    verbose: bool = True,
+) -> dict[str, Any]:
+    """The tuning objective under the reproduction notes' variants, at default and at tuned parameters.
+
+    Ma sets, learning signal and Table I at dt = 5 ms; every tuned controller at each ``dts``. Each
+    variant is scored on the tuning episodes (tuned values, if given, are applied under the variant's
+    own overrides). Returns ``{"variants": [...], "dt": [...]}``.
+    """
+    tuned = tuned or {}
+
+    def say(text: str) -> None:
+        if verbose:
+            print(f"[sensitivity] {text}", file=sys.stderr, flush=True)
+
+    rows: list[dict[str, Any]] = []
+    jobs: list[tuple[dict[str, Any], str, Callable[[], Any]]] = []
+    for group, cid, variant, overrides in _sensitivity_variants():
+        row = {"group": group, "controller": cid, "variant": variant}
+        rows.append(row)
+        jobs.append((row, "default", _factory(cid, overrides, DEFAULT_DT)))
+        if cid in tuned:
+            jobs.append((row, "tuned", _factory(cid, {**tuned[cid], **overrides}, DEFAULT_DT)))
+    results = evaluate_candidates([f for _, _, f in jobs], tuning_scenarios(quick), say)
+    for (row, which, _), r in zip(jobs, results, strict=True):
+        row[which] = r["objective"]
+    dt_rows: list[dict[str, Any]] = []
+    for dt in dts:
+        jobs = []
+        for cid in TUNED_IDS:
+            row = {"controller": cid, "dt": float(dt)}
+            dt_rows.append(row)
+            jobs.append((row, "default", _factory(cid, {}, dt)))
+            if cid in tuned:
+                jobs.append((row, "tuned", _factory(cid, tuned[cid], dt)))
+        say(f"dt = {dt * 1e3:g} ms")
+        results = evaluate_candidates([f for _, _, f in jobs], tuning_scenarios(quick, dt), say)
+        for (row, which, _), r in zip(jobs, results, strict=True):
+            row[which] = r["objective"]
+    return {"variants": rows, "dt": dt_rows}
+
+
+# -- reporting -------------------------------------------------------------------------------------
+
+
+def _fmt(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        if value >= FAILURE_PENALTY:
+            return "failed"
+        return f"{value:.4g}"
+    return str(value)
+
+
+def results_table(controllers: Mapping[str, Mapping[str, Any]]) -> str:
+    """Markdown table: default vs tuned objective and the chosen parameters per controller."""
+    lines = [
+        "| controller | default objective | tuned objective | better by | chosen parameters (default) | "
+        "stage | failed candidates | CPU time |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for cid, r in controllers.items():
+        chosen = ", ".join(
+            f"{n} = {r['params'][n]:.4g} ({r['default_params'][n]:.4g})" for n in r["parameters"]
+        )
+        lines.append(
+            f"| {cid} | {_fmt(r['default_objective'])} | {_fmt(r['objective'])} | "
+            f"{100 * r['improvement']:.1f} % | {chosen} | {r['chosen_stage']} | "
+            f"{r['failed_candidates']} / {r['evaluations']} | {r.get('cpu_time', r['wall_time']):.0f} s |"
+        )
+    return "\n".join(lines)
+
+
+def sensitivity_tables(sens: Mapping[str, Any]) -> str:
+    """Markdown tables of `run_sensitivity`'s result."""
+    lines = ["| group | controller | variant | objective at defaults | objective at tuned |",
+             "|---|---|---|---|---|"]  # fmt: skip
+    for r in sens["variants"]:
+        lines.append(f"| {r['group']} | {r['controller']} | {r['variant']} | {_fmt(r.get('default'))} | "
+                     f"{_fmt(r.get('tuned'))} |")  # fmt: skip
+    lines += ["", "| controller | dt | objective at defaults | objective at tuned |", "|---|---|---|---|"]
+    for r in sens["dt"]:
+        lines.append(f"| {r['controller']} | {r['dt'] * 1e3:g} ms | {_fmt(r.get('default'))} | "
+                     f"{_fmt(r.get('tuned'))} |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def update_doc(path: str | os.PathLike[str], section: str, text: str) -> bool:
+    """Replace the text between ``<!-- section:start -->`` and ``<!-- section:end -->`` in ``path``.
+
+    Returns False (and changes nothing) if the file or the markers are missing.
+    """
+    p = Path(path)
+    if not p.exists():
+        return False
+    doc = p.read_text()
+    pattern = re.compile(
+        rf"(<!-- {re.escape(section)}:start -->\n).*?(<!-- {re.escape(section)}:end -->)", re.S
+    )
+    if not pattern.search(doc):
+        return False
+    new = pattern.sub(lambda m: m.group(1) + text.rstrip("\n") + "\n" + m.group(2), doc)
+    from pneumatic_gym.evaluation.io import write_atomic
+
+    write_atomic(p, lambda f: f.write(new))
+    return True
+
+
+# -- command line ----------------------------------------------------------------------------------
+
+
+def _parse(argv: Iterable[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.tune", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--controllers", default=",".join(TUNED_IDS),
+                        help=f"comma-separated ids (default {','.join(TUNED_IDS)})")  # fmt: skip
+    parser.add_argument(
+        "--budget",
+        type=int,
+        default=DEFAULT_BUDGET,
+        help=f"evaluations per controller, the default point included (default {DEFAULT_BUDGET})",
+    )
+    parser.add_argument("--quick", action="store_true", help="short tuning episodes (smoke runs, tests)")
+    parser.add_argument("--out", default="benchmarks/tuned_params.json", help="output JSON file")
+    parser.add_argument("--jobs", type=int, default=1, help="controllers tuned in parallel processes")
+    parser.add_argument(
+        "--sensitivity",
+        action="store_true",
+        help="also run the sensitivity variants (Ma sets, learning signal, Table I, dt)",
+    )
+    parser.add_argument(
+        "--docs", default=None, help="markdown file whose tuning-results / sensitivity sections to rewrite"
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress output")
+    args = parser.parse_args(None if argv is None else list(argv))
+    ids = [s.strip() for s in args.controllers.split(",") if s.strip()]
+    unknown = [s for s in ids if s not in TUNED_IDS]
+    if unknown or not ids:
+        parser.error(f"unknown controller(s) {unknown}; tuned controllers are {', '.join(TUNED_IDS)}")
+    args.controllers = ids
+    if args.budget < 1:
+        parser.error("--budget must be at least 1 (the default point)")
+    if args.jobs < 1:
+        parser.error("--jobs must be at least 1")
+    return args
+
+
+def _tune_job(job: tuple[str, int, bool, bool]) -> dict[str, Any]:
+    cid, budget, quick, verbose = job
+    return tune_controller(cid, budget=budget, quick=quick, verbose=verbose)
+
+
+def main(argv: Iterable[str] | None = None) -> dict[str, Any]:
+    """Command-line entry point; returns the written document."""
+    args = _parse(argv)
+    wall = time.perf_counter()
+    jobs = [(cid, args.budget, args.quick, not args.quiet) for cid in args.controllers]
+    if args.jobs > 1 and len(jobs) > 1:
+        with ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs))) as pool:
+            results = list(pool.map(_tune_job, jobs))
+    else:
+        results = [_tune_job(j) for j in jobs]
+    controllers = dict(zip(args.controllers, results, strict=True))
+    doc: dict[str, Any] = {
+        "format": "pneumatic-gym tuned parameters",
+        "protocol": _protocol(args.budget, args.quick, BOX_FACTOR, DEFAULT_DT),
+        "controllers": controllers,
+        "wall_time": time.perf_counter() - wall,
+        "jobs": args.jobs,
+    }
+    if args.sensitivity:
+        doc["sensitivity"] = run_sensitivity({c: r["params"] for c, r in controllers.items()}, args.quick,
+                                             verbose=not args.quiet)  # fmt: skip
+        doc["wall_time"] = time.perf_counter() - wall
+    write_json_atomic(args.out, doc)
+    table = results_table(controllers)
+    if not args.quiet:
+        print(table)
+        if args.sensitivity:
+            print()
+            print(sensitivity_tables(doc["sensitivity"]))
+        print(f"\nwrote {args.out} ({doc['wall_time']:.0f} s)", file=sys.stderr)
+    if args.docs:
+        update_doc(args.docs, "tuning-results", table)
+        if args.sensitivity:
+            update_doc(args.docs, "sensitivity", sensitivity_tables(doc["sensitivity"]))
+    return doc
+
+
+if __name__ == "__main__":
+    main()
