@@ -10,7 +10,15 @@ the exact zero-order-hold model of eq. 22 in motion coordinates ``z = [x, xdot, 
   position error ``q`` (anti-windup: ``q`` is frozen while the valve saturates in the direction of
   the error). Recomputed whenever the observed spring constant changes.
 * Estimation: a steady-state Kalman filter (current-estimator form) from the measured position and,
-  when observed, the pressure difference (which gives ``acc`` directly).
+  when observed and trustworthy, the pressure difference (which gives ``acc`` directly). The env clips
+  the pressure readings to ``[p_atm, p_supply]`` while the linear plant goes on beyond that range (a stiff
+  spring far from mid-stroke needs a pressure difference no real chamber pair holds), so a row whose
+  reading sits at either limit is corrected from the position alone for that step.
+
+Design cost: the gains depend on the spring constant only through one entry of the model, and are
+solved for every new spring of a batch at once (exact ZOH by a vectorised matrix exponential, the
+three discrete algebraic Riccati equations by the structure-preserving doubling algorithm, also
+vectorised), then cached by spring value; a new spring costs tens of microseconds.
 
 Without pressures it still works from the position alone; without the spring it assumes
 ``params.spring`` (the integral action absorbs the mismatch).
@@ -23,11 +31,18 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm, solve_discrete_are
+from scipy.linalg import expm
 
 from controllers.fuzzy import _positive
+from pneumatic_gym.plant import expm_batch
 
-__all__ = ["Oracle", "motion_model"]
+__all__ = ["Oracle", "motion_model", "solve_dare_batch"]
+
+#: Measurement noise variances of the Kalman filter: position (m^2) and acc from the pressures
+#: ((m/s^2)^2).
+_MEAS_VAR = (1e-10, 1e-4)
+#: A pressure reading within this of ``p_atm`` or ``p_supply`` (Pa) is taken as clipped by the sensor.
+_CLIP_TOL = 1.0
 
 
 def motion_model(params: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -48,6 +63,57 @@ def motion_model(params: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
     aug[2, 3] = params.k1 * dt
     e = expm(aug)
     return e[:3, :3], e[:3, 3].copy()
+
+
+def _motion_models(params: Any, dt: float, springs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`motion_model` for many spring constants at once: ``(m, 3, 3)`` and ``(m, 3)``."""
+    m = params.mass
+    aug = np.zeros((len(springs), 4, 4))
+    aug[:, 0, 1] = dt
+    aug[:, 1, 0] = -np.asarray(springs, dtype=float) / m * dt
+    aug[:, 1, 1] = -params.damping / m * dt
+    aug[:, 1, 2] = dt
+    aug[:, 2, 1] = -params.pneumatic_stiffness / m * dt  # k2 - k/M: the spring cancels
+    aug[:, 2, 3] = params.k1 * dt
+    e = expm_batch(aug)
+    return e[:, :3, :3], e[:, :3, 3].copy()
+
+
+def solve_dare_batch(
+    a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray, *, max_iter: int = 100
+) -> np.ndarray:
+    """Stabilising solutions of a stack of discrete algebraic Riccati equations.
+
+    ``X = A' X A - A' X B (R + B' X B)^-1 B' X A + Q`` for every member of ``a`` ``(m, n, n)``,
+    ``b`` ``(m, n, p)``; ``q`` ``(n, n)`` or ``(m, n, n)``, ``r`` ``(p, p)`` or ``(m, p, p)``. The
+    structure-preserving doubling algorithm (Chu, Fan, Lin and Wang, 2004), vectorised over the stack:
+    quadratic convergence, a few dozen small batched solves in all (what ``scipy.linalg.
+    solve_discrete_are`` gives, one member at a time and far slower).
+    """
+    a = np.array(a, dtype=float)
+    m, n = a.shape[0], a.shape[-1]
+    b = np.asarray(b, dtype=float)
+    r = np.broadcast_to(np.asarray(r, dtype=float), (m,) + b.shape[-1:] * 2)
+    g = b @ np.linalg.solve(r, np.swapaxes(b, -1, -2))
+    h = np.array(np.broadcast_to(np.asarray(q, dtype=float), (m, n, n)))
+    eye = np.eye(n)
+    for _ in range(max_iter):
+        w = eye + g @ h
+        v1 = np.linalg.solve(w, a)
+        v2 = np.linalg.solve(w, g)
+        at = np.swapaxes(a, -1, -2)
+        h_new = h + np.swapaxes(v1, -1, -2) @ h @ a
+        g = g + a @ v2 @ at
+        g = 0.5 * (g + np.swapaxes(g, -1, -2))
+        h_new = 0.5 * (h_new + np.swapaxes(h_new, -1, -2))
+        a = a @ v1
+        step = np.abs(h_new - h).max(axis=(-2, -1))
+        h = h_new
+        if np.all(step <= 1e-13 * np.abs(h).max(axis=(-2, -1))):
+            break
+    else:  # pragma: no cover - only for a non-stabilisable / non-detectable model
+        raise np.linalg.LinAlgError("doubling iteration for the Riccati equation did not converge")
+    return h
 
 
 class Oracle:
@@ -96,46 +162,68 @@ class Oracle:
             raise ValueError(f"velocity_weight must be non-negative, got {velocity_weight!r}")
         self.velocity_weight = vw
         self.observation_fields = None if observation_fields is None else tuple(observation_fields)
-        self._designs: dict[tuple[float, bool], tuple[np.ndarray, ...]] = {}
+        # spring (rounded) -> (ad, bd, k, kalman gain from the position (3,), from both (3, 2))
+        self._designs: dict[float, tuple[np.ndarray, ...]] = {}
         self._n = 0
         self._layout: tuple[int, int, int, int] | None = None
 
     # -- design ----------------------------------------------------------------------------------
+    @staticmethod
+    def _key(spring: float) -> float:
+        return round(float(spring), 9)
+
+    def _solve(self, springs: np.ndarray) -> None:
+        """Design for every spring of ``springs`` (N/m, distinct, not cached yet) at once, and cache."""
+        springs = np.asarray(springs, dtype=float)
+        m = len(springs)
+        ad, bd = _motion_models(self.params, self.dt, springs)
+        bd = bd * self.params.max_voltage  # per unit of normalised action
+        dt = self.dt
+        # LQR on [x - r, xdot, acc - (k/M) r, integral of x - r]
+        a4 = np.zeros((m, 4, 4))
+        a4[:, :3, :3] = ad
+        a4[:, 3, 0] = dt
+        a4[:, 3, 3] = 1.0
+        b4 = np.zeros((m, 4, 1))
+        b4[:, :3, 0] = bd
+        q = np.diag([self.position_weight, self.velocity_weight, 0.0, self.integral_weight])
+        p = solve_dare_batch(a4, b4, q, np.ones((1, 1)))
+        bt = np.swapaxes(b4, -1, -2)
+        k = np.linalg.solve(1.0 + bt @ p @ b4, bt @ p @ a4)[:, 0, :]
+        # Kalman filters (from the position; from position and acc): process noise enters with the
+        # valve (and a little on every state). Both solved in one stack.
+        w = 1e-2 * bd[:, :, None] * bd[:, None, :] + np.diag([1e-12, 1e-8, 1e-2])
+        c2 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+        v2 = np.diag(_MEAS_VAR)
+        cs = np.zeros((2 * m, 2, 3))
+        vs = np.broadcast_to(np.eye(2), (2 * m, 2, 2)).copy()
+        cs[:m, 0, 0] = 1.0  # position only: a zero second row with unit variance adds nothing
+        vs[:m, 0, 0] = _MEAS_VAR[0]
+        cs[m:] = c2
+        vs[m:] = v2
+        adt = np.swapaxes(ad, -1, -2)
+        pk = solve_dare_batch(np.concatenate([adt, adt]), np.swapaxes(cs, -1, -2),
+                              np.concatenate([w, w]), vs)  # fmt: skip
+        ct = np.swapaxes(cs, -1, -2)
+        gain = np.swapaxes(np.linalg.solve(cs @ pk @ ct + vs, cs @ pk), -1, -2)  # P C' S^-1
+        gain_pos, gain_full = gain[:m, :, 0], gain[m:]
+        for i, s in enumerate(springs):
+            self._designs[self._key(s)] = (ad[i], bd[i], k[i], gain_pos[i], gain_full[i])
+
     def design(self, spring: float, with_pressures: bool) -> tuple[np.ndarray, ...]:
         """LQR and Kalman gains for one spring constant (N/m), cached.
 
         Returns ``(ad, bd, k, l, c)``: the ZOH model of ``[x, xdot, acc]`` (3x3, (3,)), the state
         feedback gain (4,) on ``[x - r, xdot, acc - (k/M) r, q]``, the Kalman gain (3, m) and the
-        measurement matrix.
+        measurement matrix (m, 3), ``m = 2`` with the pressures (position, acc), else 1.
         """
-        key = (round(float(spring), 9), bool(with_pressures))
-        if key in self._designs:
-            return self._designs[key]
-        ad, bd = motion_model(self.params.replace(spring=float(spring)), self.dt)
-        bd = bd * self.params.max_voltage  # per unit of normalised action
-        dt = self.dt
-        a4 = np.zeros((4, 4))
-        a4[:3, :3] = ad
-        a4[3, 0] = dt
-        a4[3, 3] = 1.0
-        b4 = np.concatenate([bd, [0.0]])[:, None]
-        q = np.diag([self.position_weight, self.velocity_weight, 0.0, self.integral_weight])
-        r = np.array([[1.0]])
-        p = solve_discrete_are(a4, b4, q, r)
-        k = np.linalg.solve(r + b4.T @ p @ b4, b4.T @ p @ a4)[0]
-        # Kalman filter: process noise enters with the valve (and a little on every state)
-        c = np.array([[1.0, 0.0, 0.0]])
-        meas_var = [1e-10]
+        key = self._key(spring)
+        if key not in self._designs:
+            self._solve(np.array([float(spring)]))
+        ad, bd, k, gain_pos, gain_full = self._designs[key]
         if with_pressures:
-            c = np.vstack([c, [0.0, 0.0, 1.0]])
-            meas_var.append(1e-4)
-        w = 1e-2 * np.outer(bd, bd) + np.diag([1e-12, 1e-8, 1e-2])
-        pk = solve_discrete_are(ad.T, c.T, w, np.diag(meas_var))
-        s = c @ pk @ c.T + np.diag(meas_var)
-        gain = pk @ c.T @ np.linalg.inv(s)
-        out = (ad, bd, k, gain, c)
-        self._designs[key] = out
-        return out
+            return ad, bd, k, gain_full, np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+        return ad, bd, k, gain_pos[:, None], np.array([[1.0, 0.0, 0.0]])
 
     # -- protocol --------------------------------------------------------------------------------
     def _columns(self, d: int) -> tuple[int, int, int, int]:
@@ -177,8 +265,8 @@ class Oracle:
         self._ad = np.zeros((n, 3, 3))
         self._bd = np.zeros((n, 3))
         self._k = np.zeros((n, 4))
-        self._l = np.zeros((n, 3, 2))
-        self._c = np.zeros((n, 2, 3))
+        self._l_pos = np.zeros((n, 3))
+        self._l_full = np.zeros((n, 3, 2))
 
     def _clear(self, rows: np.ndarray) -> None:
         self._z[rows] = 0.0
@@ -186,17 +274,21 @@ class Oracle:
         self._u[rows] = 0.0
         self._fresh[rows] = True
 
-    def _update_designs(self, springs: np.ndarray, with_pressures: bool) -> None:
+    def _update_designs(self, springs: np.ndarray) -> None:
         changed = springs != self._spring
-        for i in np.flatnonzero(changed):
-            ad, bd, k, gain, c = self.design(float(springs[i]), with_pressures)
-            m = gain.shape[1]
-            self._ad[i], self._bd[i], self._k[i] = ad, bd, k
-            self._l[i] = 0.0
-            self._c[i] = 0.0
-            self._l[i, :, :m] = gain
-            self._c[i, :m] = c
-        self._spring = springs.copy()
+        if not changed.any():
+            return
+        rows = np.flatnonzero(changed)
+        unique, inverse = np.unique(springs[rows], return_inverse=True)
+        keys = [self._key(s) for s in unique]
+        missing = [s for s, key in zip(unique, keys, strict=True) if key not in self._designs]
+        if missing:
+            self._solve(np.array(missing))
+        designs = [self._designs[key] for key in keys]
+        for target, j in ((self._ad, 0), (self._bd, 1), (self._k, 2), (self._l_pos, 3),
+                          (self._l_full, 4)):  # fmt: skip
+            target[rows] = np.stack([d[j] for d in designs])[inverse]
+        self._spring[rows] = springs[rows]
 
     def predict(
         self,
@@ -220,26 +312,30 @@ class Oracle:
         _, ipp, ipn, isp = self._layout
         if episode_start is not None:
             self._clear(np.asarray(episode_start, dtype=bool).reshape(-1))
-        with_p = ipp >= 0 and ipn >= 0
-        springs = obs[:, isp] if isp >= 0 else np.full(n, float(self.params.spring))
-        self._update_designs(springs, with_p)
+        p = self.params
+        springs = obs[:, isp] if isp >= 0 else np.full(n, float(p.spring))
+        self._update_designs(springs)
         x, r = obs[:, 0], obs[:, 1]
-        meas = np.zeros((n, 2))
-        meas[:, 0] = x
-        if with_p:
-            p = self.params
-            dp = (obs[:, ipp] - p.p_p0) - (obs[:, ipn] - p.p_n0)
-            meas[:, 1] = (p.area / p.mass) * dp
         # Kalman filter, current-estimator form: predict with the last action, correct with y_k
         pred = np.einsum("nij,nj->ni", self._ad, self._z) + self._bd * self._u[:, None]
         pred[self._fresh] = 0.0  # the episode starts at rest at the linearisation point
         self._fresh[:] = False
-        innov = meas - np.einsum("nij,nj->ni", self._c, pred)
-        self._z = pred + np.einsum("nij,nj->ni", self._l, innov)
+        innov_x = (x - pred[:, 0])[:, None]
+        if ipp >= 0 and ipn >= 0:
+            pp, pn = obs[:, ipp], obs[:, ipn]
+            lo, hi = p.p_atm + _CLIP_TOL, p.p_supply - _CLIP_TOL
+            # a reading at a limit is the sensor's clip, not the (linear) plant's pressure
+            valid = (pp > lo) & (pp < hi) & (pn > lo) & (pn < hi)
+            acc = (p.area / p.mass) * ((pp - p.p_p0) - (pn - p.p_n0))
+            innov_a = np.where(valid, acc - pred[:, 2], 0.0)[:, None]
+            l_x = np.where(valid[:, None], self._l_full[:, :, 0], self._l_pos)
+            self._z = pred + l_x * innov_x + self._l_full[:, :, 1] * innov_a
+        else:
+            self._z = pred + self._l_pos * innov_x
         err = self._z[:, 0] - r
         # deviation from the equilibrium at the setpoint: at rest at x = r the pressure difference
         # holds the spring, acc = (k/M) r (eq. 19)
-        acc_ss = (springs / self.params.mass) * r
+        acc_ss = (springs / p.mass) * r
         full = np.stack([err, self._z[:, 1], self._z[:, 2] - acc_ss, self._q], axis=1)
         raw = -np.einsum("ni,ni->n", self._k, full)
         u = np.clip(raw, -1.0, 1.0)

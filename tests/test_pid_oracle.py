@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from controllers import AFPDC, ANFC, PID, FuzzyPD, Oracle
+from controllers.oracle import motion_model
 
 
 def _episode_iae(controller, seed: int, spring: float | None = None, **env_kwargs) -> float:
@@ -88,7 +89,6 @@ def test_oracle_design_is_stable():
 
 def test_oracle_model_matches_transfer_function():
     signal = pytest.importorskip("scipy.signal")
-    from controllers.oracle import motion_model
     from pneumatic_gym import PlantParams
     from pneumatic_gym.plant import transfer_function
 
@@ -103,6 +103,110 @@ def test_oracle_model_matches_transfer_function():
         y.append(z[0])
         z = ad @ z + bd * uk
     np.testing.assert_allclose(y, y_ref[:, 0], atol=1e-9)
+
+
+def test_oracle_heldout_loads_never_hit_an_end_stop():
+    # springs 3000-6000 N/m, changing mid-episode with p = 0.5, random steps to +-0.08 m: far from
+    # mid-stroke a stiff spring needs more pressure difference than the env's clipped pressure readings
+    # show, and an oracle that trusted them drove the piston into a stop (25 of these 32 episodes).
+    # (Seeds 125 and 749 of the full 1000-episode scenario are lost from rest at the setpoint: the
+    # spring drops while the piston holds near -0.08 m, and even full valve at once overshoots.)
+    from pneumatic_gym.evaluation import runner, scenarios
+
+    s = scenarios.get_scenario("monte-carlo-heldout", quick=True).with_seeds(32)
+    iae = {}
+    for name, controller in (("oracle", Oracle()), ("pid", PID())):
+        traj = runner.rollout(controller, s, mode="batched")
+        if name == "oracle":
+            assert not traj.terminated.any()
+        iae[name] = np.mean(np.abs(traj.setpoint - traj.position).sum(axis=1) * s.dt)
+    assert iae["oracle"] < 0.8 * iae["pid"]
+
+
+@pytest.mark.parametrize("spring", [0.0, 6000.0, 12000.0])
+def test_oracle_stiff_and_soft_springs(spring):
+    # the full range and beyond: the longest random steps, the stiffest and softest loads
+    from dataclasses import replace
+
+    from pneumatic_gym.evaluation import runner, scenarios
+
+    s = replace(scenarios.get_scenario("monte-carlo-heldout", quick=True).with_seeds(16),
+                reset_options={"spring_constant": spring})  # fmt: skip
+    traj = runner.rollout(Oracle(), s, mode="batched")
+    assert not traj.terminated.any()
+    # settled at the end wherever the last setpoint step is at least 1 s old
+    last_switch = np.array([np.flatnonzero(np.diff(r)).max(initial=0) for r in traj.setpoint])
+    settled = last_switch * s.dt < s.duration - 1.0
+    assert settled.sum() >= 8
+    assert np.all(np.abs(traj.setpoint[settled, -1] - traj.position[settled, -1]) < 1e-3)
+
+
+def test_oracle_batched_design_matches_scipy():
+    from scipy.linalg import solve_discrete_are
+
+    from controllers.oracle import solve_dare_batch
+
+    c = Oracle()
+    springs = [0.0, 750.0, 3000.0, 6000.0]
+    for with_p in (False, True):
+        for spring in springs:
+            ad, bd, k, gain, cm = c.design(spring, with_p)
+            ad_ref, bd_ref = motion_model(c.params.replace(spring=spring), c.dt)
+            np.testing.assert_allclose(ad, ad_ref, rtol=1e-10, atol=1e-12)
+            np.testing.assert_allclose(bd, bd_ref * c.params.max_voltage, rtol=1e-10, atol=1e-14)
+            a4 = np.zeros((4, 4))
+            a4[:3, :3], a4[3, 0], a4[3, 3] = ad, c.dt, 1.0
+            b4 = np.r_[bd, 0.0][:, None]
+            q = np.diag([c.position_weight, c.velocity_weight, 0.0, c.integral_weight])
+            p = solve_discrete_are(a4, b4, q, np.eye(1))
+            k_ref = np.linalg.solve(1.0 + b4.T @ p @ b4, b4.T @ p @ a4)[0]
+            np.testing.assert_allclose(k, k_ref, rtol=1e-8)
+            w = 1e-2 * np.outer(bd, bd) + np.diag([1e-12, 1e-8, 1e-2])
+            v = np.diag([1e-10, 1e-4][: cm.shape[0]])
+            pk = solve_discrete_are(ad.T, cm.T, w, v)
+            gain_ref = pk @ cm.T @ np.linalg.inv(cm @ pk @ cm.T + v)
+            np.testing.assert_allclose(gain, gain_ref, rtol=1e-7, atol=1e-12)
+    # the batched Riccati solver on its own, against scipy member by member
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(5, 3, 3))
+    b = rng.normal(size=(5, 3, 2))
+    x = solve_dare_batch(a, b, np.eye(3), np.eye(2))
+    for i in range(5):
+        np.testing.assert_allclose(x[i], solve_discrete_are(a[i], b[i], np.eye(3), np.eye(2)),
+                                   rtol=1e-8)  # fmt: skip
+
+
+def test_oracle_batched_equals_single_and_ignores_clipped_pressures():
+    from pneumatic_gym import PlantParams
+
+    p = PlantParams()
+    rng = np.random.default_rng(1)
+    n = 6
+    springs = np.array([1000.0, 6000.0, 1000.0, 3000.0, 6000.0, 0.0])
+    batch, singles = Oracle(), [Oracle() for _ in range(n)]
+    for step in range(40):
+        obs = np.zeros((n, 7))
+        obs[:, 0] = rng.normal(0.0, 0.01, n)
+        obs[:, 1] = 0.05
+        obs[:, 4] = p.p_p0 + rng.normal(0.0, 2e4, n)
+        obs[:, 5] = p.p_n0 + rng.normal(0.0, 2e4, n)
+        obs[1::2, 4] = p.p_supply  # clipped readings on some rows
+        obs[:, 6] = springs if step < 20 else springs[::-1]  # the loads change mid-way
+        a = batch.predict(obs)[0]
+        for i in range(n):
+            assert singles[i].predict(obs[i])[0][0] == pytest.approx(a[i, 0], abs=1e-6)
+    # a clipped reading carries no information: the rows ignore the pressure columns
+    c1, c2 = Oracle(), Oracle()
+    for step in range(30):
+        o = np.array([0.001 * step, 0.05, 0.0, 0.0, p.p_supply, p.p_atm, 6000.0])
+        o2 = o.copy()
+        o2[4], o2[5] = p.p_supply + 1e5, p.p_atm - 1e5  # further out: the same reading to the oracle
+        assert c1.predict(o)[0][0] == c2.predict(o2)[0][0]
+    ref = Oracle()
+    for step in range(30):
+        o = np.array([0.001 * step, 0.05, 0.0, 0.0, 6.0e5, p.p_atm, 6000.0])
+        ref.predict(o[[0, 1, 2, 3, 6]])  # the same without pressure columns
+    np.testing.assert_allclose(ref._z, c1._z, rtol=1e-12)
 
 
 def test_pid_discrete_law():
