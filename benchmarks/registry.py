@@ -158,15 +158,27 @@ def make_controller(
     raise KeyError(f"unknown controller {controller_id!r}; valid controllers are {', '.join(CONTROLLER_IDS)}")
 
 
-def load_overrides(path: str | os.PathLike[str] | None) -> dict[str, dict[str, Any]]:
-    """Read ``{id: {keyword: value}}`` controller overrides from a JSON file (empty if ``path`` is None).
+TUNED_PARAMS = Path(__file__).with_name("tuned_params.json")
+"""The parameters `benchmarks.tune` chose by the written fair protocol (docs/tuning.md)."""
 
-    A file written by the tuning script may nest them as ``{"params": {...}}`` or
-    ``{"controllers": {id: {"params": {...}}}}``; both are accepted.
+
+def load_overrides(path: str | os.PathLike[str] | None) -> dict[str, dict[str, Any]]:
+    """Read ``{id: {keyword: value}}`` controller overrides from a JSON file.
+
+    ``"tuned"`` means the shipped `TUNED_PARAMS`; ``None`` or ``"defaults"`` means no overrides (every
+    controller at its constructor defaults). A file written by the tuning script may nest them as
+    ``{"params": {...}}`` or ``{"controllers": {id: {"params": {...}}}}``; both are accepted.
     """
-    if path is None:
+    if path is None or str(path) == "defaults":
         return {}
-    data = json.loads(Path(path).read_text())
+    if str(path) == "tuned":
+        path = TUNED_PARAMS
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"controller parameter file {path} does not exist") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not a JSON file of controller parameters ({exc})") from None
     if isinstance(data, dict) and isinstance(data.get("controllers"), dict):
         data = data["controllers"]
     if not isinstance(data, dict):

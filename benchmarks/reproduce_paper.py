@@ -50,6 +50,9 @@ CONTROLLERS: tuple[str, ...] = ("anfc", "afpdc", "pid", "oracle", "fuzzy-pd")
 FIGURE_CONTROLLERS: tuple[str, ...] = ("anfc", "afpdc", "pid", "oracle")
 
 OVERSHOOT_FREE = 1.0
+MARGIN = 0.02
+"""A comparison "holds" only when the better value is at least 2 % better; closer is a tie, which does
+not support a claim that one controller is better."""
 """Overshoot (%) below which a response counts as "without overshoot" in the claim checks."""
 
 
@@ -100,7 +103,7 @@ def _s(seconds: float | None) -> str:
 
 
 def _claim(holds: bool | None, text: str, evidence: str) -> dict[str, Any]:
-    return {"claim": text, "holds": holds, "evidence": evidence}
+    return {"claim": text, "holds": holds, "evidence": evidence, "margin": MARGIN}
 
 
 def summarize(metrics: Mapping[str, Mapping[str, Any]]) -> list[dict[str, Any]]:
@@ -113,7 +116,7 @@ def summarize(metrics: Mapping[str, Mapping[str, Any]]) -> list[dict[str, Any]]:
         )
 
     def lt(x: float | None, y: float | None) -> bool | None:
-        return None if x is None or y is None else bool(x < y)
+        return None if x is None or y is None else bool(x < (1.0 - MARGIN) * y)
 
     claims = [
         _claim(lt(a["iae_after_learning"], b["iae_after_learning"]),
@@ -218,7 +221,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--quick", action="store_true", help="the 6-period variant (change at 52 s)")
     parser.add_argument("--horizon-scale", type=float, default=1.0,
                         help="multiply every time by this factor (tests)")  # fmt: skip
-    parser.add_argument("--params", default=None, help="JSON file of controller keyword overrides")
+    parser.add_argument("--params", default="tuned",
+                        help="'tuned' (default: benchmarks/tuned_params.json), 'defaults', or a JSON file "
+                        "of controller keyword overrides")  # fmt: skip
     parser.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity runs")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     args = parser.parse_args(argv)
@@ -246,7 +251,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     claims = summarize(metrics)
     summary: dict[str, Any] = {
         "scenario": describe_scenario(scenario),
-        "parameters": "tuned (from --params)" if overrides else "constructor defaults (not tuned)",
+        "parameters": f"overrides from --params {args.params}" if overrides
+        else "constructor defaults (not tuned)",
         "controller_overrides": overrides,
         "controllers": metrics,
         "claims": claims,

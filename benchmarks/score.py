@@ -86,8 +86,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     parser.add_argument(
         "--params",
-        default=None,
-        help="JSON file of controller keyword overrides {id: {kw: value}} (tuned parameters)",
+        default="tuned",
+        help="controller parameters: 'tuned' (default: benchmarks/tuned_params.json, chosen by the fair "
+        "tuning protocol), 'defaults' (constructor defaults), or a JSON file {id: {kw: value}}",
     )
     args = parser.parse_args(argv)
     args.controllers = _names(args.controllers, CONTROLLER_IDS, "controllers", parser)
