@@ -7,7 +7,7 @@ the common code so that the two envs differ only in holding one state or a batch
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -37,10 +37,10 @@ RESET_OPTIONS = ("spring_constant", "spring_after", "change_time", "reference", 
 class EnvConfig:
     """Validated constructor arguments of `PneumaticPositionEnv` (shared with the vector env)."""
 
-    params: PlantParams = field(default_factory=PlantParams)
+    params: PlantParams | None = None  # None: PlantParams()
     dt: float = DEFAULT_DT
-    reference: Any = field(default_factory=RandomSteps)
-    load: LoadContext = field(default_factory=LoadContext)
+    reference: Any = None  # None: RandomSteps()
+    load: LoadContext | None = None  # None: LoadContext()
     observe_pressures: bool = False
     observe_spring: bool | None = None
     error_scale: float = 0.1
@@ -51,6 +51,9 @@ class EnvConfig:
     episode_duration: float = DEFAULT_EPISODE_DURATION
 
     def __post_init__(self) -> None:
+        for name, default in (("params", PlantParams), ("reference", RandomSteps), ("load", LoadContext)):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, default())
         if not isinstance(self.params, PlantParams):
             raise ValueError(f"params must be a PlantParams, got {type(self.params).__name__}")
         if not isinstance(self.load, LoadContext):

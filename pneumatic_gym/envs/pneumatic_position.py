@@ -26,7 +26,6 @@ from pneumatic_gym.plant import (
     paper_state_from_motion,
     pressure_coefficients,
 )
-from pneumatic_gym.references import RandomSteps
 
 
 class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -147,10 +146,10 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         render_mode: str | None = None,
     ) -> None:
         self.config = EnvConfig(
-            params=PlantParams() if params is None else params,
+            params=params,
             dt=dt,
-            reference=RandomSteps() if reference is None else reference,
-            load=LoadContext() if load is None else load,
+            reference=reference,
+            load=load,
             observe_pressures=observe_pressures,
             observe_spring=observe_spring,
             error_scale=error_scale,

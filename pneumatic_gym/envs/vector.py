@@ -24,8 +24,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from pneumatic_gym.envs.core import DEFAULT_DT, DEFAULT_EPISODE_DURATION, EnvConfig, draw_episode, reward
-from pneumatic_gym.loads import LoadContext
+from pneumatic_gym.envs.core import EnvConfig, draw_episode, reward
 from pneumatic_gym.plant import (
     PlantParams,
     chamber_pressure_deviations,
@@ -33,7 +32,6 @@ from pneumatic_gym.plant import (
     motion_step,
     pressure_coefficients,
 )
-from pneumatic_gym.references import RandomSteps
 
 _INFO_KEYS = ("time", "position", "setpoint", "voltage", "spring_constant", "pressure_valid")
 
@@ -41,8 +39,9 @@ _INFO_KEYS = ("time", "position", "setpoint", "voltage", "spring_constant", "pre
 class PneumaticPositionVectorEnv(VectorEnv):
     """A batch of `PneumaticPositionEnv` episodes; each sub-env draws its own load and setpoints.
 
-    Takes the single env's arguments (see ``help(PneumaticPositionEnv)``) plus ``num_envs`` and
-    ``max_episode_steps`` (the time limit, applied per sub-env; ``None`` for none). Observations have
+    Takes the single env's keyword arguments (``**env_kwargs``, see ``help(PneumaticPositionEnv)``)
+    plus ``num_envs`` and ``max_episode_steps`` (the time limit, applied per sub-env; ``None`` for
+    none); it does not render. Observations have
     shape ``(num_envs, d)``, actions ``(num_envs, 1)``; ``info`` holds the single env's keys as arrays,
     each with its ``_key`` mask, as ``SyncVectorEnv`` stacks them. Reset options apply to every
     sub-env. The plant parameters in force per sub-env are in `spring_constants` (only the spring
@@ -55,19 +54,8 @@ class PneumaticPositionVectorEnv(VectorEnv):
         self,
         num_envs: int = 1,
         max_episode_steps: int | None = None,
-        params: PlantParams | None = None,
-        dt: float = DEFAULT_DT,
-        reference: Any = None,
-        load: LoadContext | None = None,
-        observe_pressures: bool = False,
-        observe_spring: bool | None = None,
-        error_scale: float = 0.1,
-        effort_weight: float = 0.01,
-        sensor_noise_std: float = 0.0,
-        valve_deadband: float = 0.0,
-        terminate_on_invalid_pressure: bool = False,
-        episode_duration: float = DEFAULT_EPISODE_DURATION,
         render_mode: str | None = None,
+        **env_kwargs: Any,
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
@@ -81,20 +69,7 @@ class PneumaticPositionVectorEnv(VectorEnv):
             )
         if render_mode is not None:
             raise ValueError("the native vector env does not render; render a single env instead")
-        self.config = EnvConfig(
-            params=PlantParams() if params is None else params,
-            dt=dt,
-            reference=RandomSteps() if reference is None else reference,
-            load=LoadContext() if load is None else load,
-            observe_pressures=observe_pressures,
-            observe_spring=observe_spring,
-            error_scale=error_scale,
-            effort_weight=effort_weight,
-            sensor_noise_std=sensor_noise_std,
-            valve_deadband=valve_deadband,
-            terminate_on_invalid_pressure=terminate_on_invalid_pressure,
-            episode_duration=episode_duration,
-        )
+        self.config = EnvConfig(**env_kwargs)  # the single env's arguments, validated once
         self.num_envs = int(num_envs)
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         self.render_mode = None
