@@ -34,6 +34,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from controllers.fuzzy import _positive
+from pneumatic_gym.evaluation.protocol import observation_batch
 from pneumatic_gym.plant import expm_batch
 
 __all__ = ["Oracle", "motion_model", "solve_dare_batch"]
@@ -298,12 +299,7 @@ class Oracle:
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
         """Action for ``(d,)`` -> ``(1,)`` or ``(N, d)`` -> ``(N, 1)`` (see the policy protocol)."""
-        obs = np.asarray(observation, dtype=float)
-        single = obs.ndim == 1
-        if single:
-            obs = obs[None, :]
-        if obs.ndim != 2 or obs.shape[1] < 4:
-            raise ValueError(f"observation must have shape (d,) or (N, d) with d >= 4, got {obs.shape}")
+        obs, single = observation_batch(observation)
         n, d = obs.shape
         if n != self._n:
             self._allocate(n)

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from controllers.fuzzy import _positive
+from pneumatic_gym.evaluation.protocol import observation_batch
 
 __all__ = ["PID"]
 
@@ -116,12 +117,7 @@ class PID:
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
         """Action for ``(d,)`` -> ``(1,)`` or ``(N, d)`` -> ``(N, 1)`` (see the policy protocol)."""
-        obs = np.asarray(observation, dtype=float)
-        single = obs.ndim == 1
-        if single:
-            obs = obs[None, :]
-        if obs.ndim != 2 or obs.shape[1] < 4:
-            raise ValueError(f"observation must have shape (d,) or (N, d) with d >= 4, got {obs.shape}")
+        obs, single = observation_batch(observation)
         if obs.shape[0] != self._n:
             self._resize(obs.shape[0])
         if episode_start is not None:

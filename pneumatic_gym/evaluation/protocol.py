@@ -38,6 +38,23 @@ class Policy(Protocol):
     ) -> tuple[np.ndarray, Any]: ...
 
 
+def observation_batch(observation: Any, min_width: int = 4) -> tuple[np.ndarray, bool]:
+    """An observation as a float ``(N, d)`` array, and whether it came as one ``(d,)`` observation.
+
+    Raises ``ValueError`` for any other shape, or fewer than ``min_width`` columns (the env's default
+    observation has four: position, setpoint, error, error change).
+    """
+    obs = np.asarray(observation, dtype=float)
+    single = obs.ndim == 1
+    if single:
+        obs = obs[None, :]
+    if obs.ndim != 2 or obs.shape[1] < min_width:
+        raise ValueError(
+            f"observation must have shape (d,) or (N, d) with d >= {min_width}, got {np.shape(observation)}"
+        )
+    return obs, single
+
+
 def reset_policy(policy: Any) -> None:
     """Call ``policy.reset()`` where it exists (a new episode; learned parameters are kept)."""
     reset = getattr(policy, "reset", None)
