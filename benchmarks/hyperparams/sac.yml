@@ -1,0 +1,31 @@
+# SAC on PneumaticPosition-v0, rl-zoo3 format (top-level key: the env id), plus one key of ours:
+# action_repeat (not an rl-zoo3 key; benchmarks.train_rl applies it in the VecEnv adapter and the loaded
+# agent holds its action for that many samples itself, so it runs on the default 200 Hz env).
+# Why action_repeat 4 (decisions at 50 Hz): at 200 Hz one action changes the return very little (the
+# action gap shrinks with dt), and SAC/TD3 without it plateaued at eval IAE ~0.24 m s (3-4x worse than
+# PPO) in 200k steps, with or without frame stacking; with it they learn in ~20k decisions (docs/rl.md).
+# gamma 0.9 per decision (a 10-decision, 0.2 s horizon) and learning_rate 1e-4: SAC peaks early and
+# then degrades with every setting tried (lr 3e-4 / 1e-4, gamma 0.95 / 0.9, target entropy -3, fixed
+# ent_coef); this one peaked highest (eval IAE 0.082 at 20k decisions). The shipped agent is the best
+# evaluated checkpoint (docs/rl.md).
+# 4 envs, two gradient steps per vector step of 4 transitions (replay ratio 0.5); net_arch [64, 64].
+# n_timesteps counts decisions (SB3 steps): 200k decisions = 800k env samples.
+PneumaticPosition-v0:
+  n_envs: 4
+  n_timesteps: !!float 2e5
+  policy: 'MlpPolicy'
+  normalize: "{'norm_obs': True, 'norm_reward': False}"
+  env_wrapper:
+    - gymnasium.wrappers.TimeLimit:
+        max_episode_steps: 1000
+  learning_rate: !!float 1e-4
+  buffer_size: 200000
+  learning_starts: 2000
+  batch_size: 256
+  tau: 0.01
+  gamma: 0.9
+  train_freq: 1
+  gradient_steps: 2
+  ent_coef: 'auto'
+  action_repeat: 4
+  policy_kwargs: "dict(net_arch=[64, 64])"

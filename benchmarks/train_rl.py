@@ -1,0 +1,481 @@
+"""Train an SB3 agent (PPO, SAC or TD3) on ``PneumaticPosition-v0`` through the native vector env.
+
+    python -m benchmarks.train_rl --algo ppo --seed 0 --timesteps 300000 --out runs/ppo-0
+    python -m benchmarks.train_rl --algo sac --seed 0 --out runs/sac-1 \
+        --resume runs/sac-0/checkpoints/last.zip
+
+Hyperparameters come from ``benchmarks/hyperparams/<algo>.yml`` in rl-zoo3's format (top-level key the
+env id; ``n_envs``, ``n_timesteps``, ``policy``, ``normalize``, ``env_wrapper`` (a ``TimeLimit`` only),
+``noise_type``/``noise_std``, ``frame_stack``, ``policy_kwargs`` as a string, the rest passed to the
+algorithm).
+Loads are drawn from `LoadContext`'s training range. The run directory gets:
+
+* ``model.zip`` + ``vecnormalize.pkl``: the final agent and its observation normalisation;
+* ``best_model.zip`` + ``best_model_vecnormalize.pkl``: the agent with the lowest evaluation IAE;
+* ``checkpoints/last.zip`` (+ ``last_vecnormalize.pkl``): periodic checkpoints, written atomically;
+* ``learning_curve.csv`` / ``learning_curve.png``: evaluation IAE over training;
+* ``meta.json``: the command, seed, wall time, timesteps, hyperparameters, final and best eval IAE.
+
+Evaluation runs every ``--eval-freq`` steps on a fixed held set of seeds (``--eval-episodes`` 10 s
+random-step episodes, deterministic actions) and reports the IAE (m s) of
+`pneumatic_gym.evaluation.metrics.iae`. ``controllers.rl.load_agent(run_dir)`` loads the result.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import csv
+import json
+import os
+import shlex
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controllers.rl import ALGOS, ActionRepeater, FrameStacker, import_sb3, make_sb3_vec_env, rollout_iae
+
+ENV_ID = "PneumaticPosition-v0"
+HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
+EVAL_SEED_BASE = 1_000_000
+"""Evaluation episodes use seeds ``EVAL_SEED_BASE + i``: disjoint from training seeds."""
+
+
+# ------------------------------------------------------------------------------------------------
+# hyperparameters
+# ------------------------------------------------------------------------------------------------
+def load_hyperparams(algo: str, path: Path | None = None) -> dict[str, Any]:
+    """The ``PneumaticPosition-v0`` entry of ``hyperparams/<algo>.yml`` (rl-zoo3 format), as a dict."""
+    import yaml
+
+    path = HYPERPARAMS_DIR / f"{algo}.yml" if path is None else Path(path)
+    with open(path) as fh:
+        doc = yaml.safe_load(fh)
+    if not isinstance(doc, dict) or ENV_ID not in doc:
+        raise ValueError(f"{path} has no top-level {ENV_ID!r} entry")
+    return dict(doc[ENV_ID])
+
+
+def _eval_policy_kwargs(text: Any) -> dict[str, Any]:
+    """rl-zoo3 writes ``policy_kwargs`` as Python source, e.g. ``"dict(net_arch=[64, 64])"``."""
+    if isinstance(text, dict):
+        return dict(text)
+    import torch.nn as nn
+
+    tree = ast.parse(str(text), mode="eval")
+    for node in ast.walk(tree):  # names allowed: dict and torch.nn activations
+        if isinstance(node, ast.Name) and node.id not in ("dict", "nn"):
+            raise ValueError(f"policy_kwargs may only use dict(...) and nn.*, got {node.id!r}")
+    return eval(compile(tree, "<policy_kwargs>", "eval"), {"__builtins__": {}, "dict": dict, "nn": nn})
+
+
+def _schedule(value: Any) -> Any:
+    """rl-zoo3's ``lin_<x>`` linear schedules; numbers pass through."""
+    if isinstance(value, str) and value.startswith("lin_"):
+        start = float(value[4:])
+        return lambda progress: progress * start
+    return float(value) if isinstance(value, str) else value
+
+
+def split_hyperparams(hp: dict[str, Any], n_actions: int = 1) -> dict[str, Any]:
+    """Separate the zoo's wrapper/env keys from the algorithm's keyword arguments."""
+    hp = dict(hp)
+    out: dict[str, Any] = {
+        "n_envs": int(hp.pop("n_envs", 1)),
+        "n_timesteps": int(float(hp.pop("n_timesteps", 1e5))),
+        "policy": hp.pop("policy", "MlpPolicy"),
+        "max_episode_steps": 2000,
+        "frame_stack": int(hp.pop("frame_stack", 1) or 1),
+        "action_repeat": int(hp.pop("action_repeat", 1) or 1),  # ours, not an rl-zoo3 key
+    }
+    norm = hp.pop("normalize", False)
+    if isinstance(norm, str):
+        norm = ast.literal_eval(norm) if norm.strip().startswith("{") else norm.lower() == "true"
+    out["normalize"] = dict(norm) if isinstance(norm, dict) else ({} if norm else None)
+    wrappers = hp.pop("env_wrapper", None) or []
+    for w in wrappers if isinstance(wrappers, list) else [wrappers]:
+        name, kwargs = next(iter(w.items())) if isinstance(w, dict) else (w, {})
+        if name.split(".")[-1] != "TimeLimit":
+            raise ValueError(f"only a TimeLimit env_wrapper is supported, got {name!r}")
+        out["max_episode_steps"] = int(kwargs["max_episode_steps"])
+    noise_type, noise_std = hp.pop("noise_type", None), hp.pop("noise_std", None)
+    if noise_type is not None:
+        from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+        cls = {"normal": NormalActionNoise, "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise}[noise_type]
+        hp["action_noise"] = cls(np.zeros(n_actions), float(noise_std) * np.ones(n_actions))
+    if "policy_kwargs" in hp:
+        hp["policy_kwargs"] = _eval_policy_kwargs(hp["policy_kwargs"])
+    for key in ("learning_rate", "clip_range"):
+        if key in hp:
+            hp[key] = _schedule(hp[key])
+    if isinstance(hp.get("train_freq"), list):
+        hp["train_freq"] = tuple(hp["train_freq"])
+    out["algo_kwargs"] = hp
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+# saving
+# ------------------------------------------------------------------------------------------------
+def _atomic(path: Path, write: Any) -> None:
+    """``write(tmp_path)`` then ``os.replace`` onto ``path``: a reader never sees a half-written file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
+    os.close(fd)
+    try:
+        write(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600 files; give the usual permissions
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def save_agent(model: Any, vecnorm: Any, model_path: Path, norm_path: Path) -> None:
+    """Save model zip and (if any) VecNormalize statistics, each atomically."""
+    _atomic(model_path, lambda tmp: model.save(tmp))
+    if vecnorm is not None:
+        _atomic(norm_path, lambda tmp: vecnorm.save(tmp))
+
+
+class _NormalizedPolicy:
+    """The model being trained, with the current normalisation, as a protocol policy (for evaluation)."""
+
+    def __init__(self, model: Any, vecnorm: Any, frame_stack: int = 1, action_repeat: int = 1) -> None:
+        self.model, self.vecnorm = model, vecnorm
+        self.stacker = FrameStacker(frame_stack)
+        self.repeater = ActionRepeater(action_repeat)
+
+    def reset(self) -> None:
+        self.stacker.reset()
+        self.repeater.reset()
+
+    def predict(self, obs: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:  # fmt: skip
+        obs = np.asarray(obs, dtype=np.float32)
+
+        def decide() -> np.ndarray:
+            x = self.stacker(obs, episode_start)
+            if self.vecnorm is not None:
+                x = self.vecnorm.normalize_obs(x).astype(np.float32)
+            action, _ = self.model.predict(x, deterministic=deterministic)
+            return np.clip(action, -1.0, 1.0).reshape(-1, 1)
+
+        return self.repeater(obs.shape[0], episode_start, decide), None
+
+
+def _callbacks(
+    args: argparse.Namespace, out: Path, vecnorm_getter: Any, t0: float, frame_stack: int = 1,
+    action_repeat: int = 1,
+) -> list[Any]:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class TrainCallback(BaseCallback):
+        """Periodic evaluation (IAE on held seeds), atomic checkpoints, and a wall-time limit."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.rows: list[dict[str, Any]] = []
+            self.best = np.inf
+            self.last_eval = -np.inf
+            self.last_ckpt = 0
+            self.stopped_on_time = False
+
+        def _on_training_start(self) -> None:
+            self.last_ckpt = self.num_timesteps
+            if args.eval_freq > 0 and self.num_timesteps == 0:
+                self.evaluate()
+
+        def evaluate(self) -> None:
+            policy = _NormalizedPolicy(self.model, vecnorm_getter(), frame_stack, action_repeat)
+            seeds = range(EVAL_SEED_BASE, EVAL_SEED_BASE + args.eval_episodes)
+            scores = rollout_iae(policy, seeds, n_steps=args.eval_steps)
+            ep_rew = [e["r"] for e in self.model.ep_info_buffer] if self.model.ep_info_buffer else []
+            row = {
+                "timesteps": int(self.num_timesteps),
+                "wall_time_s": round(time.time() - t0, 2),
+                "eval_iae_mean": float(np.mean(scores)),
+                "eval_iae_median": float(np.median(scores)),
+                "eval_iae_std": float(np.std(scores)),
+                "train_ep_reward_mean": float(np.mean(ep_rew)) if ep_rew else float("nan"),
+            }
+            self.rows.append(row)
+            self.logger.record("eval/iae_median", row["eval_iae_median"])
+            self.logger.record("eval/iae_mean", row["eval_iae_mean"])
+            self.last_eval = self.num_timesteps
+            if row["eval_iae_median"] < self.best:
+                self.best = row["eval_iae_median"]
+                save_agent(self.model, vecnorm_getter(), out / "best_model.zip",
+                           out / "best_model_vecnormalize.pkl")  # fmt: skip
+            write_curve(out, self.rows)
+            if args.verbose:
+                print(f"[eval] t={row['timesteps']} IAE median {row['eval_iae_median']:.4f} "
+                      f"mean {row['eval_iae_mean']:.4f} m s ({row['wall_time_s']:.0f} s)",
+                      flush=True)  # fmt: skip
+
+        def _on_step(self) -> bool:
+            if args.eval_freq > 0 and self.num_timesteps - self.last_eval >= args.eval_freq:
+                self.evaluate()
+            if args.checkpoint_freq > 0 and self.num_timesteps - self.last_ckpt >= args.checkpoint_freq:
+                self.last_ckpt = self.num_timesteps
+                save_agent(self.model, vecnorm_getter(), out / "checkpoints" / "last.zip",
+                           out / "checkpoints" / "last_vecnormalize.pkl")  # fmt: skip
+            if args.max_minutes and time.time() - t0 > 60.0 * args.max_minutes:
+                self.stopped_on_time = True
+                return False
+            return True
+
+    return [TrainCallback()]
+
+
+def write_curve(out: Path, rows: list[dict[str, Any]]) -> None:
+    """Learning curve as CSV and (if matplotlib is installed) PNG."""
+    if not rows:
+        return
+    csv_path = out / "learning_curve.csv"
+
+    def write_csv(tmp: str) -> None:
+        with open(tmp, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+
+    _atomic(csv_path, write_csv)
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return
+    t = [r["timesteps"] for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(t, [r["eval_iae_median"] for r in rows], marker="o", label="median")
+    ax.plot(t, [r["eval_iae_mean"] for r in rows], marker=".", alpha=0.6, label="mean")
+    ax.set_yscale("log")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("eval IAE per 10 s episode (m s)")
+    ax.set_title(out.name)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    _atomic(out / "learning_curve.png", lambda tmp: fig.savefig(tmp, dpi=100, format="png"))
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------------------
+# main
+# ------------------------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.train_rl", description=__doc__.split("\n")[0])
+    p.add_argument("--algo", choices=ALGOS, required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--timesteps", type=int, default=None, help="default: the YAML's n_timesteps")
+    p.add_argument("--out", type=Path, required=True, help="run directory")
+    p.add_argument("--resume", type=Path, default=None, help="model zip to continue from")
+    p.add_argument("--replay-buffer", type=Path, default=None,
+                   help="SAC/TD3: replay buffer to load on --resume (runs save replay_buffer.pkl)")
+    p.add_argument("--tensorboard", type=Path, default=None, help="TensorBoard log directory")
+    p.add_argument("--n-envs", type=int, default=None, help="default: the YAML's n_envs")
+    p.add_argument("--hyperparams", type=Path, default=None,
+                   help="default: benchmarks/hyperparams/<algo>.yml")  # fmt: skip
+    p.add_argument("--eval-freq", type=int, default=10_000, help="env steps between evaluations (0: none)")
+    p.add_argument("--eval-episodes", type=int, default=16)
+    p.add_argument("--eval-steps", type=int, default=2000, help="samples per evaluation episode")
+    p.add_argument("--checkpoint-freq", type=int, default=20_000, help="env steps between checkpoints")
+    p.add_argument("--max-minutes", type=float, default=None, help="stop (and save) after this wall time")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (1 when running several)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--verbose", type=int, default=1)
+    return p
+
+
+def train(argv: list[str] | None = None) -> dict[str, Any]:
+    """Run a training from command-line arguments; returns the run's metadata (also in meta.json)."""
+    args = build_parser().parse_args(argv)
+    import_sb3()
+    import torch
+    from stable_baselines3.common.utils import set_random_seed
+    from stable_baselines3.common.vec_env import VecFrameStack, VecMonitor, VecNormalize
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    hp_raw = load_hyperparams(args.algo, args.hyperparams)
+    hp = split_hyperparams(hp_raw)
+    n_envs = args.n_envs or hp["n_envs"]
+    timesteps = args.timesteps or hp["n_timesteps"]
+    algo_kwargs = hp["algo_kwargs"]
+
+    set_random_seed(args.seed)
+    adapter = make_sb3_vec_env(n_envs, max_episode_steps=hp["max_episode_steps"], seed=args.seed,
+                               info_keys=(), action_repeat=hp["action_repeat"])  # fmt: skip
+    env = VecMonitor(adapter)
+    if hp["frame_stack"] > 1:
+        # stack before normalising: SB3's off-policy buffers store VecNormalize's original observations,
+        # which must have the stacked shape (the statistics are then per stacked column)
+        env = VecFrameStack(env, hp["frame_stack"])
+    vecnorm = None
+    if hp["normalize"] is not None:
+        norm_kwargs = {"gamma": algo_kwargs.get("gamma", 0.99), **hp["normalize"]}
+        if args.resume is not None:
+            norm_file = args.resume.with_name(args.resume.stem + "_vecnormalize.pkl")
+            if not norm_file.is_file():
+                norm_file = args.resume.parent / "vecnormalize.pkl"
+            vecnorm = VecNormalize.load(str(norm_file), env)
+            vecnorm.training = True
+        else:
+            vecnorm = VecNormalize(env, **norm_kwargs)
+        env = vecnorm
+    sb3 = import_sb3()
+    cls = getattr(sb3, args.algo.upper())
+    tb = str(args.tensorboard) if args.tensorboard else None
+    if args.resume is not None:
+        model = cls.load(str(args.resume), env=env, device="cpu", tensorboard_log=tb)
+        start_steps = model.num_timesteps
+        if args.replay_buffer is not None and hasattr(model, "load_replay_buffer"):
+            model.load_replay_buffer(str(args.replay_buffer))
+    else:
+        model = cls(hp["policy"], env, seed=args.seed, device="cpu", tensorboard_log=tb, verbose=0,
+                    **algo_kwargs)  # fmt: skip
+        start_steps = 0
+
+    command = "python -m benchmarks.train_rl " + " ".join(
+        shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:])
+    )
+    # a first meta.json now, so that checkpoints written during training load with the right
+    # action repeat and frame stack (the final one below replaces it)
+    early = {"algo": args.algo, "env_id": ENV_ID, "command": command, "seed": args.seed,
+             "frame_stack": hp["frame_stack"], "action_repeat": hp["action_repeat"],
+             "env_requirements": {}, "complete": False}  # fmt: skip
+    _atomic(out / "meta.json", lambda tmp: Path(tmp).write_text(json.dumps(early, indent=2) + "\n"))
+    t0 = time.time()
+    callbacks = _callbacks(args, out, lambda: vecnorm, t0, hp["frame_stack"], hp["action_repeat"])
+    if not args.no_progress:
+        try:
+            from stable_baselines3.common.callbacks import ProgressBarCallback
+
+            callbacks.append(ProgressBarCallback())
+        except ImportError:  # pragma: no cover - tqdm/rich missing
+            pass
+    model.learn(
+        total_timesteps=max(0, timesteps - start_steps) if args.resume is not None else timesteps,
+        callback=callbacks,
+        reset_num_timesteps=args.resume is None,
+        tb_log_name=f"{args.algo}_seed{args.seed}",
+    )
+    wall = time.time() - t0
+    cb = callbacks[0]
+    if args.eval_freq > 0 and cb.last_eval != model.num_timesteps:
+        cb.evaluate()
+    save_agent(model, vecnorm, out / "model.zip", out / "vecnormalize.pkl")
+    if hasattr(model, "save_replay_buffer"):  # off-policy: keep the buffer for a later --resume
+        _atomic(out / "replay_buffer.pkl", lambda tmp: model.save_replay_buffer(tmp))
+    final = cb.rows[-1] if cb.rows else {}
+    meta = {
+        "algo": args.algo,
+        "env_id": ENV_ID,
+        "command": command,
+        "seed": args.seed,
+        "timesteps": int(model.num_timesteps),
+        "env_steps": int(model.num_timesteps) * hp["action_repeat"],
+        "timesteps_requested": int(timesteps),
+        "resumed_from": None if args.resume is None else str(args.resume),
+        "start_timesteps": int(start_steps),
+        "stopped_on_wall_time": cb.stopped_on_time,
+        "wall_time_s": round(wall, 1),
+        "env_steps_per_s": round((model.num_timesteps - start_steps) / max(wall, 1e-9), 1),
+        "n_envs": n_envs,
+        "max_episode_steps_train": hp["max_episode_steps"],
+        "frame_stack": hp["frame_stack"],
+        "action_repeat": hp["action_repeat"],
+        "load_split_train": "train",
+        "hyperparams": {k: (v if isinstance(v, (int, float, str, bool, type(None))) else str(v))
+                        for k, v in hp_raw.items()},  # fmt: skip
+        "eval": {
+            "episodes": args.eval_episodes,
+            "seeds": f"{EVAL_SEED_BASE}..{EVAL_SEED_BASE + args.eval_episodes - 1}",
+            "episode_steps": args.eval_steps,
+            "metric": "IAE per 10 s random-step episode (m s), deterministic actions, train load range",
+        },
+        "final_eval_iae_median": final.get("eval_iae_median"),
+        "final_eval_iae_mean": final.get("eval_iae_mean"),
+        "best_eval_iae_median": None if not np.isfinite(cb.best) else float(cb.best),
+        "env_requirements": {},
+        "torch_threads": torch.get_num_threads(),
+        "versions": {"stable_baselines3": sb3.__version__, "torch": torch.__version__},
+        "complete": True,
+    }
+    _atomic(out / "meta.json", lambda tmp: Path(tmp).write_text(json.dumps(meta, indent=2) + "\n"))
+    if args.verbose:
+        keys = ("algo", "seed", "timesteps", "wall_time_s", "final_eval_iae_median", "best_eval_iae_median")
+        print(json.dumps({k: meta[k] for k in keys}))
+    env.close()
+    return meta
+
+
+def plot_learning_curves(runs: dict[str, Path], out_png: Path, title: str = "") -> None:
+    """Eval-IAE curves (median over the held seeds) of several runs in one PNG (``{label: run_dir}``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    for label, run in runs.items():
+        with open(Path(run) / "learning_curve.csv") as fh:
+            rows = list(csv.DictReader(fh))
+        ax.plot([int(r["timesteps"]) for r in rows], [float(r["eval_iae_median"]) for r in rows],
+                marker=".", label=label)  # fmt: skip
+    ax.set_yscale("log")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("eval IAE, median of 16 x 10 s (m s)")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    _atomic(out_png, lambda tmp: fig.savefig(tmp, dpi=100, format="png"))
+    plt.close(fig)
+
+
+def ship(run_dir: Path, algo: str, use_best: bool = True) -> Path:
+    """Copy a run's agent into ``controllers/checkpoints/<algo>/`` (model, normalisation, meta, curve)."""
+    from controllers.rl import CHECKPOINT_DIR
+
+    dest = CHECKPOINT_DIR / algo
+    dest.mkdir(parents=True, exist_ok=True)
+    src_model = run_dir / ("best_model.zip" if use_best else "model.zip")
+    src_norm = run_dir / ("best_model_vecnormalize.pkl" if use_best else "vecnormalize.pkl")
+    shutil.copyfile(src_model, dest / "model.zip")
+    if src_norm.is_file():
+        shutil.copyfile(src_norm, dest / "vecnormalize.pkl")
+    meta = json.loads((run_dir / "meta.json").read_text())
+    meta["shipped_model"] = src_model.name
+    meta.setdefault("action_repeat", 1)
+    meta.setdefault("env_steps", int(meta["timesteps"]) * int(meta["action_repeat"]))
+    curve = run_dir / "learning_curve.csv"
+    if use_best and curve.is_file():
+        with open(curve) as fh:
+            rows = list(csv.DictReader(fh))
+        best = min(rows, key=lambda r: float(r["eval_iae_median"]))
+        meta["shipped_model_timesteps"] = int(best["timesteps"])
+        meta["shipped_model_eval_iae_median"] = float(best["eval_iae_median"])
+    (dest / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    for name in ("learning_curve.png", "learning_curve.csv"):
+        if (run_dir / name).is_file():
+            shutil.copyfile(run_dir / name, dest / name)
+    return dest
+
+
+if __name__ == "__main__":
+    train()

@@ -1,0 +1,573 @@
+"""Reinforcement-learning baselines: an SB3 `VecEnv` over the native vector env, and loaded agents.
+
+* `SB3VecEnvAdapter` puts `pneumatic_gym.PneumaticPositionVectorEnv` behind Stable-Baselines3's
+  ``VecEnv`` interface, so SB3 trains on the batched env (one numpy step for all sub-envs) instead of a
+  ``DummyVecEnv`` of single envs. Gymnasium's vector env resets with ``AutoresetMode.NEXT_STEP`` (the
+  step after an episode ends returns the reset observation); SB3 expects the reset in the same step,
+  with the last observation in ``infos[i]["terminal_observation"]`` and ``infos[i]["TimeLimit.truncated"]``
+  set on time-limit ends. The adapter resets finished rows right away, so its trajectories equal a
+  ``DummyVecEnv`` over single envs with the same seeds (``tests/test_rl.py`` checks it).
+* `load_agent` turns a shipped checkpoint (``ppo``, ``sac``, ``td3``) or a checkpoint directory into a
+  policy object with the harness protocol's ``predict``; it applies the saved observation normalisation
+  itself.
+* `rollout_iae` scores any policy on random steps (per-episode IAE, from `pneumatic_gym.evaluation.metrics`).
+
+Stable-Baselines3 and PyTorch are optional: they are imported lazily, with an error naming the extra
+``pip install "pneumatic-gym[rl]"``.
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+import zipfile
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pneumatic_gym.envs.vector import PneumaticPositionVectorEnv
+from pneumatic_gym.evaluation.metrics import iae
+from pneumatic_gym.loads import LoadContext
+
+__all__ = [
+    "ALGOS",
+    "CHECKPOINT_DIR",
+    "ActionRepeater",
+    "FrameStacker",
+    "LoadedAgent",
+    "SB3VecEnvAdapter",
+    "import_sb3",
+    "load_agent",
+    "make_sb3_vec_env",
+    "rollout_iae",
+]
+
+ALGOS = ("ppo", "sac", "td3")
+"""Algorithm ids of the shipped agents (lowercase, as in the benchmark's results)."""
+
+CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
+"""Where the shipped agents live: ``CHECKPOINT_DIR / <algo> / {model.zip, vecnormalize.pkl, meta.json}``."""
+
+MODEL_FILE = "model.zip"
+VECNORM_FILE = "vecnormalize.pkl"
+META_FILE = "meta.json"
+
+_INSTALL_HINT = 'pip install "pneumatic-gym[rl]"'
+
+
+def import_sb3() -> Any:
+    """Import and return the ``stable_baselines3`` module, or fail with the extra to install."""
+    try:
+        import stable_baselines3
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise ImportError(
+            f"the RL baselines need Stable-Baselines3 and PyTorch: {_INSTALL_HINT} ({exc})"
+        ) from exc
+    return stable_baselines3
+
+
+def _algo_class(algo: str) -> Any:
+    sb3 = import_sb3()
+    name = algo.lower()
+    if name not in ALGOS:
+        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    return getattr(sb3, name.upper())
+
+
+# ------------------------------------------------------------------------------------------------
+# the VecEnv adapter
+# ------------------------------------------------------------------------------------------------
+def _vec_env_base() -> type:
+    import_sb3()
+    from stable_baselines3.common.vec_env import VecEnv
+
+    return VecEnv
+
+
+def make_sb3_vec_env(
+    num_envs: int = 1,
+    max_episode_steps: int | None = 2000,
+    seed: int | None = None,
+    info_keys: Sequence[str] | None = None,
+    action_repeat: int = 1,
+    **env_kwargs: Any,
+) -> Any:
+    """An `SB3VecEnvAdapter` over a new `PneumaticPositionVectorEnv` (env kwargs as the single env's).
+
+    ``seed`` (optional) seeds sub-env ``i`` with ``seed + i`` at the first reset, as SB3 does.
+    ``info_keys`` selects the native ``info`` keys copied into SB3's per-env info dicts (default all;
+    ``()`` for training, where SB3 needs only ``terminal_observation`` and ``TimeLimit.truncated``).
+    ``action_repeat`` k holds each action for k native steps (decisions at 200 / k Hz).
+    """
+    venv = PneumaticPositionVectorEnv(num_envs=num_envs, max_episode_steps=max_episode_steps, **env_kwargs)
+    adapter = SB3VecEnvAdapter(venv, info_keys=info_keys, action_repeat=action_repeat)
+    if seed is not None:
+        adapter.seed(seed)
+    return adapter
+
+
+class _AdapterMixin:
+    """The adapter's methods; mixed with SB3's ``VecEnv`` at first use (SB3 is imported lazily)."""
+
+    venv: PneumaticPositionVectorEnv
+    num_envs: int
+    _seeds: list[int | None]
+    _options: list[dict[str, Any]]
+
+    def _adapter_init(
+        self, venv: PneumaticPositionVectorEnv, info_keys: Sequence[str] | None, action_repeat: int = 1
+    ) -> None:
+        self.venv = venv
+        if isinstance(action_repeat, bool) or int(action_repeat) != action_repeat or action_repeat < 1:
+            raise ValueError(f"action_repeat must be a positive integer, got {action_repeat!r}")
+        self.action_repeat = int(action_repeat)
+        self._actions: np.ndarray | None = None
+        keys = tuple(k for k in venv._info() if not k.startswith("_"))
+        if info_keys is not None:
+            unknown = sorted(set(info_keys) - set(keys))
+            if unknown:
+                raise ValueError(f"unknown info keys {unknown}; the native env gives {list(keys)}")
+            keys = tuple(info_keys)
+        self._keys = keys
+
+    # -- VecEnv API ------------------------------------------------------------------------------
+    def reset(self) -> np.ndarray:
+        """Reset every sub-env (seeds and options set by ``seed``/``set_options`` apply once)."""
+        seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
+        options = self._options[0] if self._options and self._options[0] else None
+        obs, info = self.venv.reset(seed=seeds, options=options)
+        self.reset_infos = self._split_info(info)
+        self._reset_seeds()  # type: ignore[attr-defined]
+        self._reset_options()  # type: ignore[attr-defined]
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        """Store the actions (shape ``(N, 1)`` or ``(N,)``)."""
+        self._actions = np.asarray(actions).reshape(self.num_envs, -1)
+
+    def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        """Step all sub-envs; finished rows are reset in the same step (SB3's convention).
+
+        With ``action_repeat`` k > 1 the action is held for k native steps and the rewards are summed;
+        a row whose episode ends inside the k steps reports that end (its reward sum stops there) and
+        starts its new episode at once, which then runs the remaining sub-steps on the held action.
+        """
+        venv = self.venv
+        n = self.num_envs
+        total = np.zeros(n)
+        dones = np.zeros(n, dtype=bool)
+        infos: list[dict[str, Any]] = [{} for _ in range(n)]
+        for _ in range(self.action_repeat):
+            obs, rewards, terminated, truncated, info = venv.step(self._actions)
+            total += np.where(dones, 0.0, rewards)
+            ended = terminated | truncated
+            fresh = ended & ~dones
+            if self._keys:
+                split = self._split_info(info)
+                for i in np.flatnonzero(~dones):
+                    infos[i] = split[i]
+            if ended.any():
+                rows = np.flatnonzero(ended)
+                for i in np.flatnonzero(fresh):
+                    infos[i]["terminal_observation"] = obs[i].copy()
+                    infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+                # reset now instead of at the next step (NEXT_STEP autoreset of the native env); the
+                # same draws from each row's generator as the native autoreset makes
+                venv._reset_rows(rows, None)
+                venv._needs_reset[rows] = False
+                obs[rows] = venv._observation(venv._measured[rows], rows=rows)
+            dones |= ended
+        for i in range(n):
+            infos[i].setdefault("TimeLimit.truncated", False)
+        return obs, total.astype(np.float32), dones, infos
+
+    def close(self) -> None:
+        """Close the native env."""
+        self.venv.close()
+
+    def _split_info(self, info: dict[str, Any]) -> list[dict[str, Any]]:
+        if not self._keys:
+            return [{} for _ in range(self.num_envs)]
+        columns = {k: np.asarray(info[k]).tolist() for k in self._keys if k in info}
+        return [{k: v[i] for k, v in columns.items()} for i in range(self.num_envs)]
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        """An attribute of the native env, once per selected index."""
+        value = getattr(self.venv, attr_name)
+        return [value for _ in self._get_indices(indices)]  # type: ignore[attr-defined]
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        """Set an attribute of the native env (shared by every sub-env)."""
+        setattr(self.venv, attr_name, value)
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: Any = None, **kwargs: Any
+    ) -> list[Any]:
+        """Call a method of the native env once, reported for each selected index."""
+        result = getattr(self.venv, method_name)(*method_args, **kwargs)
+        return [result for _ in self._get_indices(indices)]  # type: ignore[attr-defined]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
+        """The native env has no Gymnasium wrappers."""
+        return [False for _ in self._get_indices(indices)]  # type: ignore[attr-defined]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        """The native vector env does not render."""
+        return [None] * self.num_envs
+
+
+_ADAPTER_CLASS: type | None = None
+
+
+def _adapter_class() -> type:
+    global _ADAPTER_CLASS
+    if _ADAPTER_CLASS is None:
+        base = _vec_env_base()
+
+        class SB3VecEnvAdapterImpl(_AdapterMixin, base):  # type: ignore[misc, valid-type]
+            __doc__ = SB3VecEnvAdapter.__doc__
+
+            def __init__(
+                self,
+                venv: PneumaticPositionVectorEnv,
+                info_keys: Sequence[str] | None = None,
+                action_repeat: int = 1,
+            ) -> None:
+                if not isinstance(venv, PneumaticPositionVectorEnv):
+                    raise TypeError(f"venv must be a PneumaticPositionVectorEnv, got {type(venv).__name__}")
+                self.venv = venv  # before VecEnv.__init__, which reads render_mode through get_attr
+                base.__init__(self, venv.num_envs, venv.single_observation_space, venv.single_action_space)
+                self._adapter_init(venv, info_keys, action_repeat)
+
+        SB3VecEnvAdapterImpl.__name__ = SB3VecEnvAdapterImpl.__qualname__ = "SB3VecEnvAdapter"
+        _ADAPTER_CLASS = SB3VecEnvAdapterImpl
+    return _ADAPTER_CLASS
+
+
+class SB3VecEnvAdapter:
+    """SB3 ``VecEnv`` over a `PneumaticPositionVectorEnv` (an instance is an SB3 ``VecEnv`` subclass).
+
+    ``SB3VecEnvAdapter(venv)`` returns an object of a class built at first use from SB3's ``VecEnv``
+    (so this module imports without SB3). Rows whose episode ends are reset in the same ``step_wait``:
+    ``infos[i]["terminal_observation"]`` holds the last observation, ``infos[i]["TimeLimit.truncated"]``
+    marks time-limit ends, and the returned observation is the new episode's first. ``info`` keys of the
+    native env (``time``, ``position``, ``setpoint``, ...) are split per sub-env (``info_keys`` selects
+    them; ``()`` skips the copy, which is a third of the adapter's cost at 16 envs).
+    """
+
+    def __new__(
+        cls, venv: PneumaticPositionVectorEnv, info_keys: Sequence[str] | None = None, action_repeat: int = 1
+    ) -> Any:
+        return _adapter_class()(venv, info_keys, action_repeat)
+
+
+# ------------------------------------------------------------------------------------------------
+# loaded agents
+# ------------------------------------------------------------------------------------------------
+def _resolve_checkpoint(algo_id_or_path: str | Path) -> tuple[Path, Path]:
+    """(directory, model file) of an algo id, a checkpoint directory or a model zip."""
+    key = str(algo_id_or_path)
+    if key.lower() in ALGOS and not Path(key).exists():
+        directory = CHECKPOINT_DIR / key.lower()
+        model = directory / MODEL_FILE
+    else:
+        path = Path(key)
+        if path.is_dir():
+            directory, model = path, path / MODEL_FILE
+        else:
+            directory, model = path.parent, path
+    if not model.is_file():
+        raise FileNotFoundError(
+            f"no RL checkpoint at {model} (train one with `python -m benchmarks.train_rl`)"
+        )
+    return directory, model
+
+
+def _read_meta(directory: Path) -> dict[str, Any]:
+    path = directory / META_FILE
+    if not path.is_file():
+        return {}
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"corrupt checkpoint metadata {path}: {exc}") from exc
+    if not isinstance(meta, dict):
+        raise ValueError(f"corrupt checkpoint metadata {path}: expected a JSON object")
+    return meta
+
+
+def _algo_of_zip(model: Path, meta: dict[str, Any], directory: Path) -> str:
+    algo = str(meta.get("algo", "")).lower()
+    if algo in ALGOS:
+        return algo
+    if directory.name.lower() in ALGOS:
+        return directory.name.lower()
+    # SB3 zips hold a JSON "data" entry naming the policy class; fall back to trying each algo
+    try:
+        with zipfile.ZipFile(model) as zf:
+            data = zf.read("data").decode("utf-8", "replace")
+    except (zipfile.BadZipFile, KeyError, OSError) as exc:
+        raise ValueError(f"corrupt RL checkpoint {model}: not an SB3 model zip ({exc})") from exc
+    for name in ("sac", "td3"):
+        if f"stable_baselines3.{name}." in data:
+            return name
+    if "ActorCriticPolicy" in data:  # PPO's policy lives in stable_baselines3.common.policies
+        return "ppo"
+    raise ValueError(f"cannot tell the algorithm of {model}: give meta.json an 'algo' entry")
+
+
+def load_vecnormalize_stats(path: Path) -> dict[str, Any]:
+    """Observation normalisation saved by SB3's ``VecNormalize.save`` (a pickle): mean, var, clip, eps.
+
+    Only load pickles you trust (pickle can run code); the shipped ones are produced by
+    ``benchmarks.train_rl``.
+    """
+    import_sb3()  # the pickle references SB3 classes
+    try:
+        with open(path, "rb") as fh:
+            vn = pickle.load(fh)  # noqa: S301 - trusted checkpoint files
+        stats = {
+            "norm_obs": bool(vn.norm_obs),
+            "mean": np.asarray(vn.obs_rms.mean, dtype=np.float64),
+            "var": np.asarray(vn.obs_rms.var, dtype=np.float64),
+            "clip_obs": float(vn.clip_obs),
+            "epsilon": float(vn.epsilon),
+        }
+    except Exception as exc:  # noqa: BLE001 - any unpickling failure is a corrupt file
+        raise ValueError(f"corrupt observation-normalisation file {path}: {exc!r}") from exc
+    return stats
+
+
+class FrameStacker:
+    """The last ``n_stack`` observations of each row side by side, oldest first (SB3's ``VecFrameStack``).
+
+    At an episode start the row's history is zeros with the new observation in the last slot, as
+    ``VecFrameStack`` does at reset. ``reset()`` clears every row.
+    """
+
+    def __init__(self, n_stack: int) -> None:
+        if int(n_stack) < 1:
+            raise ValueError(f"n_stack must be a positive integer, got {n_stack!r}")
+        self.n_stack = int(n_stack)
+        self._buf: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Forget every row's history."""
+        self._buf = None
+
+    def __call__(self, obs: np.ndarray, episode_start: np.ndarray | None = None) -> np.ndarray:
+        """Stack ``obs`` of shape ``(N, d)`` onto each row's history; returns ``(N, n_stack d)``."""
+        n, d = obs.shape
+        if self.n_stack == 1:
+            return obs
+        if self._buf is None or self._buf.shape != (n, self.n_stack * d):
+            self._buf = np.zeros((n, self.n_stack * d), dtype=obs.dtype)
+        elif episode_start is not None:
+            start = np.asarray(episode_start, dtype=bool).reshape(-1)
+            if start.any():
+                self._buf[start] = 0.0
+        buf = self._buf
+        buf[:, :-d] = buf[:, d:].copy()
+        buf[:, -d:] = obs
+        return buf.copy()
+
+
+class ActionRepeater:
+    """Hold each row's action for ``k`` calls (an agent trained with ``action_repeat`` k decides every
+    k-th sample of its episode); ``episode_start`` or ``reset()`` makes a row decide at once."""
+
+    def __init__(self, k: int) -> None:
+        if int(k) < 1:
+            raise ValueError(f"action_repeat must be a positive integer, got {k!r}")
+        self.k = int(k)
+        self._held: np.ndarray | None = None
+        self._count = np.zeros(0, dtype=np.int64)
+
+    def reset(self) -> None:
+        """Every row decides at its next call."""
+        self._held = None
+
+    def __call__(self, n: int, episode_start: np.ndarray | None, decide: Any) -> np.ndarray:
+        """Actions ``(n, 1)``; ``decide()`` gives fresh actions for all rows when some row needs one."""
+        if self.k == 1:
+            return decide()
+        if self._held is None or self._held.shape[0] != n:
+            self._held = np.zeros((n, 1), dtype=np.float32)
+            self._count = np.zeros(n, dtype=np.int64)
+        elif episode_start is not None:
+            self._count[np.asarray(episode_start, dtype=bool).reshape(-1)] = 0
+        rows = self._count % self.k == 0
+        if rows.any():
+            self._held[rows] = decide()[rows]
+        self._count += 1
+        return self._held.copy()
+
+
+class LoadedAgent:
+    """A trained SB3 agent as a harness policy: ``predict`` normalises observations as in training.
+
+    Attributes
+    ----------
+    algo : str
+        ``"ppo"``, ``"sac"`` or ``"td3"``.
+    model : stable_baselines3 model
+        The loaded SB3 model (device CPU).
+    env_requirements : dict
+        Env kwargs the agent was trained with that change the observation (empty for the shipped ones).
+    meta : dict
+        The checkpoint's ``meta.json`` (command, seed, wall time, timesteps, eval IAE), if present.
+    """
+
+    batched = True
+    """``predict`` takes ``(N, d)`` batches (the harness runs it over the native vector env)."""
+
+    def __init__(self, algo: str, model: Any, obs_stats: dict[str, Any] | None, meta: dict[str, Any]) -> None:
+        self.algo = algo
+        self.model = model
+        self.obs_stats = obs_stats
+        self.meta = meta
+        self.env_requirements: dict[str, Any] = dict(meta.get("env_requirements", {}) or {})
+        self.frame_stack = int(meta.get("frame_stack", 1) or 1)
+        self._stacker = FrameStacker(self.frame_stack)
+        # trained with decisions every `action_repeat` samples; deployed every `deploy_action_repeat`
+        # samples if the checkpoint says so (deciding more often than in training: less hold delay)
+        self.train_action_repeat = int(meta.get("action_repeat", 1) or 1)
+        self.action_repeat = int(meta.get("deploy_action_repeat", self.train_action_repeat) or 1)
+        self._repeater = ActionRepeater(self.action_repeat)
+        total = int(np.prod(model.observation_space.shape))
+        if total % self.frame_stack:
+            raise ValueError(f"model input size {total} is not a multiple of frame_stack {self.frame_stack}")
+        self._dim = total // self.frame_stack
+
+    def __repr__(self) -> str:
+        return f"LoadedAgent(algo={self.algo!r}, timesteps={self.meta.get('timesteps')})"
+
+    def normalize(self, observation: np.ndarray) -> np.ndarray:
+        """The (stacked) observation as the network saw it in training (clipped z-score), float32."""
+        obs = np.asarray(observation, dtype=np.float64)
+        s = self.obs_stats
+        if s is not None and s["norm_obs"]:
+            obs = np.clip((obs - s["mean"]) / np.sqrt(s["var"] + s["epsilon"]), -s["clip_obs"], s["clip_obs"])
+        return obs.astype(np.float32)
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        """Action(s) for observation(s) of shape ``(d,)`` or ``(N, d)``; returns ``(action, None)``.
+
+        A frame-stacking agent keeps each row's last observations itself: ``episode_start`` (or
+        ``reset()``) starts a row's history afresh.
+        """
+        obs = np.asarray(observation)
+        if obs.ndim not in (1, 2) or obs.shape[-1] != self._dim:
+            raise ValueError(
+                f"observation must have shape ({self._dim},) or (N, {self._dim}), got {obs.shape}"
+            )
+        flat = obs.reshape(-1, self._dim).astype(np.float32)
+
+        def decide() -> np.ndarray:
+            net_in = self.normalize(self._stacker(flat, episode_start))
+            action, _ = self.model.predict(net_in, deterministic=deterministic)
+            return np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0).reshape(-1, 1)
+
+        action = self._repeater(flat.shape[0], episode_start, decide)
+        return action.reshape(obs.shape[:-1] + (1,)), None
+
+    def reset(self) -> None:
+        """A new episode for every row: clears the frame-stack history and the held action."""
+        self._stacker.reset()
+        self._repeater.reset()
+
+
+def load_agent(algo_id_or_path: str | Path, action_repeat: int | None = None) -> LoadedAgent:
+    """Load a trained agent as a policy object.
+
+    Parameters
+    ----------
+    algo_id_or_path : str or Path
+        ``"ppo"``, ``"sac"`` or ``"td3"`` for a shipped checkpoint (``controllers/checkpoints/<algo>/``),
+        a checkpoint directory (with ``model.zip`` and optionally ``vecnormalize.pkl``, ``meta.json``)
+        or a model zip (its sibling ``vecnormalize.pkl`` is used if present).
+    action_repeat : int, optional
+        Hold each action for this many samples, overriding the checkpoint's ``deploy_action_repeat``
+        (or, without one, its training ``action_repeat``). The shipped SAC and TD3 were trained deciding
+        every 4th sample and are deployed deciding every sample (``deploy_action_repeat: 1``), which
+        scores better on the held evaluation seeds (docs/rl.md).
+
+    Raises
+    ------
+    FileNotFoundError
+        No model file; the message names the path looked for.
+    ValueError
+        A corrupt model, normalisation or metadata file; the message names it.
+    ImportError
+        Stable-Baselines3 is missing; the message names the extra to install.
+    """
+    directory, model_path = _resolve_checkpoint(algo_id_or_path)
+    meta = _read_meta(directory)
+    algo = _algo_of_zip(model_path, meta, directory)
+    cls = _algo_class(algo)
+    try:
+        model = cls.load(str(model_path), device="cpu")
+    except Exception as exc:  # noqa: BLE001 - SB3 raises many kinds on a bad zip
+        raise ValueError(f"corrupt RL checkpoint {model_path}: {exc!r}") from exc
+    norm_name = meta.get("vecnormalize", VECNORM_FILE)
+    stem_norm = model_path.with_name(model_path.stem + "_" + VECNORM_FILE)
+    norm_path = stem_norm if stem_norm.is_file() else directory / norm_name
+    stats = load_vecnormalize_stats(norm_path) if norm_path.is_file() else None
+    if stats is not None and stats["mean"].shape != model.observation_space.shape:
+        raise ValueError(
+            f"observation normalisation {norm_path} has shape {stats['mean'].shape}, "
+            f"the model expects {model.observation_space.shape}"
+        )
+    if action_repeat is not None:
+        meta = {**meta, "deploy_action_repeat": int(action_repeat)}
+    return LoadedAgent(algo, model, stats, meta)
+
+
+# ------------------------------------------------------------------------------------------------
+# scoring
+# ------------------------------------------------------------------------------------------------
+def rollout_iae(
+    policy: Any,
+    seeds: Iterable[int],
+    n_steps: int = 2000,
+    split: str = "train",
+    **env_kwargs: Any,
+) -> np.ndarray:
+    """Per-episode IAE (m s) of ``policy`` on random-step episodes, one per seed, run as one batch.
+
+    Each episode lasts ``n_steps`` samples (the registered 10 s by default) with the load drawn from the
+    ``split`` range of `LoadContext` (``"train"`` or the held-out ``"test"``). The error is taken from
+    ``info`` (true position). An episode that ends early (end stop) keeps its last error for the
+    remaining time, so a crash is not rewarded. ``policy.reset()`` is called first where it exists.
+    """
+    seeds = [int(s) for s in seeds]
+    n = len(seeds)
+    load = env_kwargs.pop("load", None) or LoadContext(split=split)  # type: ignore[arg-type]
+    venv = PneumaticPositionVectorEnv(num_envs=n, max_episode_steps=n_steps, load=load, **env_kwargs)
+    obs, info = venv.reset(seed=seeds)
+    reset = getattr(policy, "reset", None)
+    if callable(reset):
+        reset()
+    times = np.empty(n_steps + 1)
+    errors = np.empty((n_steps + 1, n))
+    times[0] = 0.0
+    errors[0] = info["setpoint"] - info["position"]
+    alive = np.ones(n, dtype=bool)
+    start = np.ones(n, dtype=bool)
+    for k in range(1, n_steps + 1):
+        action, _ = policy.predict(obs, None, start, True)
+        start[:] = False
+        obs, _, terminated, truncated, info = venv.step(np.asarray(action, dtype=np.float64).reshape(n, 1))
+        times[k] = k * venv.dt
+        e = info["setpoint"] - info["position"]
+        errors[k] = np.where(alive, e, errors[k - 1])
+        alive &= ~terminated
+    return np.array([iae(times, errors[:, i]) for i in range(n)])

@@ -1,0 +1,281 @@
+"""RL baselines: the SB3 VecEnv adapter, training smoke runs, checkpoints and loaded agents."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+import gymnasium as gym  # noqa: E402
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize  # noqa: E402
+
+import pneumatic_gym  # noqa: E402, F401
+from benchmarks.train_rl import load_hyperparams, save_agent, split_hyperparams, train  # noqa: E402
+from controllers.rl import (  # noqa: E402
+    ALGOS,
+    CHECKPOINT_DIR,
+    FrameStacker,
+    load_agent,
+    make_sb3_vec_env,
+    rollout_iae,
+)
+
+
+class Zero:
+    """The do-nothing policy."""
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        return np.zeros(np.shape(obs)[:-1] + (1,), np.float32), None
+
+
+# -- adapter ----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("n_envs", [1, 3])
+def test_adapter_equals_dummy_vec_env(n_envs: int) -> None:
+    """Same seeds, same actions: equal observations, rewards, dones and terminal observations, through
+    time-limit ends and end-stop terminations."""
+    horizon = 80
+    adapter = make_sb3_vec_env(n_envs, max_episode_steps=horizon, seed=11)
+    dummy = DummyVecEnv([lambda: gym.make("PneumaticPosition-v0", max_episode_steps=horizon)
+                         for _ in range(n_envs)])  # fmt: skip
+    dummy.seed(11)
+    np.testing.assert_array_equal(adapter.reset(), dummy.reset())
+    rng = np.random.default_rng(0)
+    n_done = n_term = 0
+    for t in range(3 * horizon + 5):
+        # random actions through the first episode (a time-limit end), then full voltage (end stops)
+        bias = 0.0 if t < horizon else 2.0
+        actions = np.clip(rng.uniform(-1, 1, (n_envs, 1)) + bias, -1, 1).astype(np.float32)
+        o1, r1, d1, i1 = adapter.step(actions)
+        o2, r2, d2, i2 = dummy.step(actions)
+        np.testing.assert_array_equal(o1, o2, err_msg=f"step {t}")
+        np.testing.assert_allclose(r1, r2, rtol=1e-6, atol=1e-7, err_msg=f"step {t}")
+        np.testing.assert_array_equal(d1, d2, err_msg=f"step {t}")
+        for a, b in zip(i1, i2, strict=True):
+            assert ("terminal_observation" in a) == ("terminal_observation" in b)
+            if "terminal_observation" in b:
+                n_done += 1
+                n_term += not b["TimeLimit.truncated"]
+                np.testing.assert_array_equal(a["terminal_observation"], b["terminal_observation"])
+                assert a["TimeLimit.truncated"] == b["TimeLimit.truncated"]
+            assert a["position"] == pytest.approx(b["position"])
+    assert n_done >= n_envs and n_term >= 1  # both kinds of episode end were exercised
+
+
+def test_adapter_without_info_keys_gives_the_same_steps() -> None:
+    full = make_sb3_vec_env(2, max_episode_steps=30, seed=5)
+    lean = make_sb3_vec_env(2, max_episode_steps=30, seed=5, info_keys=())
+    np.testing.assert_array_equal(full.reset(), lean.reset())
+    for _ in range(70):
+        a = np.full((2, 1), 0.3, np.float32)
+        (o1, r1, _, i1), (o2, r2, _, i2) = full.step(a), lean.step(a)
+        np.testing.assert_array_equal(o1, o2)
+        np.testing.assert_array_equal(r1, r2)
+        assert [sorted(i) for i in i2] == [sorted(k for k in i if k in ("terminal_observation",
+                                           "TimeLimit.truncated")) for i in i1]  # fmt: skip
+    with pytest.raises(ValueError, match="unknown info keys"):
+        make_sb3_vec_env(1, info_keys=("nope",))
+
+
+def test_adapter_is_an_sb3_vec_env() -> None:
+    from stable_baselines3.common.vec_env import VecEnv
+
+    env = make_sb3_vec_env(2, max_episode_steps=10)
+    assert isinstance(env, VecEnv)
+    assert env.num_envs == 2 and env.observation_space.shape == (4,)
+    assert env.env_is_wrapped(gym.Wrapper) == [False, False]
+    assert env.get_attr("dt") == [0.005, 0.005]
+
+
+def test_frame_stacker_equals_vec_frame_stack() -> None:
+    """The loaded agents' own stacking reproduces SB3's ``VecFrameStack`` across episode ends."""
+    from stable_baselines3.common.vec_env import VecFrameStack
+
+    stacked = VecFrameStack(make_sb3_vec_env(2, max_episode_steps=15, seed=2), 3)
+    raw = make_sb3_vec_env(2, max_episode_steps=15, seed=2)
+    stacker = FrameStacker(3)
+    np.testing.assert_array_equal(stacker(raw.reset(), np.ones(2, bool)), stacked.reset())
+    rng = np.random.default_rng(4)
+    for _ in range(40):
+        a = rng.uniform(-1, 1, (2, 1)).astype(np.float32)
+        o, _, done, _ = raw.step(a)
+        expected, _, _, _ = stacked.step(a)
+        np.testing.assert_array_equal(stacker(o, done), expected)
+
+
+def test_action_repeat_in_the_adapter() -> None:
+    """k = 2 equals stepping each action twice at k = 1 and summing the rewards (episode ends aligned)."""
+    two = make_sb3_vec_env(2, max_episode_steps=20, seed=8, action_repeat=2)
+    one = make_sb3_vec_env(2, max_episode_steps=20, seed=8)
+    np.testing.assert_array_equal(two.reset(), one.reset())
+    rng = np.random.default_rng(2)
+    for _ in range(25):
+        a = rng.uniform(-1, 1, (2, 1)).astype(np.float32)
+        o2, r2, d2, i2 = two.step(a)
+        _, ra, da, _ = one.step(a)
+        assert not da.any()  # 20 is even: episodes end on the second sub-step
+        o1, rb, db, i1 = one.step(a)
+        np.testing.assert_array_equal(o2, o1)
+        np.testing.assert_allclose(r2, ra + rb, rtol=1e-6)
+        np.testing.assert_array_equal(d2, db)
+        for x, y in zip(i2, i1, strict=True):
+            assert ("terminal_observation" in x) == ("terminal_observation" in y)
+    with pytest.raises(ValueError, match="action_repeat"):
+        make_sb3_vec_env(1, action_repeat=0)
+
+
+def test_loaded_agent_holds_its_action(tmp_path: Path) -> None:
+    import stable_baselines3 as sb3
+
+    env = make_sb3_vec_env(2, max_episode_steps=10)
+    model = sb3.TD3("MlpPolicy", env, seed=0, device="cpu", policy_kwargs={"net_arch": [8]})
+    model.save(tmp_path / "model.zip")
+    (tmp_path / "meta.json").write_text(json.dumps({"algo": "td3", "action_repeat": 3}))
+    agent = load_agent(tmp_path)
+    rng = np.random.default_rng(0)
+    obs = rng.normal(0, 0.05, (7, 2, 4)).astype(np.float32)
+    acts = [agent.predict(o, episode_start=np.array([k == 0, k == 4]))[0] for k, o in enumerate(obs)]
+    acts = np.array(acts)[:, :, 0]
+    assert np.all(acts[0:3, 0] == acts[0, 0]) and np.all(acts[3:6, 0] == acts[3, 0])
+    assert acts[3, 0] != acts[0, 0]
+    # row 1 restarts at call 4: it holds calls 0-2, decides at 3 (count 3), restarts at 4
+    assert np.all(acts[4:7, 1] == acts[4, 1]) and acts[3, 1] != acts[2, 1]
+    agent.reset()
+    fresh, _ = agent.predict(obs[1])
+    assert not np.array_equal(fresh, acts[1])
+    # deployed deciding every sample (the override, or deploy_action_repeat in meta.json)
+    every = load_agent(tmp_path, action_repeat=1)
+    assert every.action_repeat == 1 and every.train_action_repeat == 3
+    (tmp_path / "meta.json").write_text(json.dumps({"algo": "td3", "action_repeat": 3,
+                                                    "deploy_action_repeat": 1}))  # fmt: skip
+    assert load_agent(tmp_path).action_repeat == 1
+
+
+# -- training smoke runs ------------------------------------------------------------------------
+_TINY = {
+    "ppo": "n_envs: 2\n  n_steps: 64\n  batch_size: 64\n  n_epochs: 2\n",
+    "sac": "n_envs: 2\n  learning_starts: 100\n  batch_size: 64\n  buffer_size: 1000\n  gradient_steps: 1\n"
+    "  frame_stack: 3\n",
+    "td3": "n_envs: 2\n  learning_starts: 100\n  batch_size: 64\n  buffer_size: 1000\n"
+    "  noise_type: 'normal'\n  noise_std: 0.1\n",
+}
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_smoke_training_saves_a_loadable_agent(algo: str, tmp_path: Path) -> None:
+    hp = tmp_path / f"{algo}.yml"
+    hp.write_text(
+        "PneumaticPosition-v0:\n  n_timesteps: 300\n  policy: 'MlpPolicy'\n"
+        "  normalize: \"{'norm_obs': True, 'norm_reward': False}\"\n"
+        "  env_wrapper:\n    - gymnasium.wrappers.TimeLimit:\n        max_episode_steps: 100\n"
+        f"  {_TINY[algo]}  policy_kwargs: \"dict(net_arch=[16, 16])\"\n"
+    )
+    out = tmp_path / "run"
+    meta = train(["--algo", algo, "--seed", "0", "--timesteps", "300", "--out", str(out), "--hyperparams",
+                  str(hp), "--eval-freq", "200", "--eval-episodes", "2", "--eval-steps", "200",
+                  "--checkpoint-freq", "100", "--threads", "1",
+                  "--no-progress", "--verbose", "0"])  # fmt: skip
+    for name in ("model.zip", "vecnormalize.pkl", "meta.json", "learning_curve.csv",
+                 "best_model.zip", "checkpoints/last.zip"):  # fmt: skip
+        assert (out / name).is_file(), name
+    assert meta["timesteps"] >= 300 and meta["final_eval_iae_median"] > 0
+    assert json.loads((out / "meta.json").read_text())["seed"] == 0
+    agent = load_agent(out)
+    assert agent.algo == algo
+    a, state = agent.predict(np.zeros(4, np.float32))
+    assert a.shape == (1,) and state is None
+    # resume from the periodic checkpoint
+    meta2 = train(["--algo", algo, "--seed", "0", "--timesteps", "400", "--out", str(tmp_path / "resumed"),
+                   "--hyperparams", str(hp), "--resume", str(out / "checkpoints" / "last.zip"),
+                   "--eval-freq", "0", "--threads", "1", "--no-progress", "--verbose", "0"])  # fmt: skip
+    assert meta2["timesteps"] >= 400
+
+
+# -- save/load --------------------------------------------------------------------------------------
+@pytest.mark.parametrize("algo", ALGOS)
+def test_reloaded_agent_gives_identical_actions(algo: str, tmp_path: Path) -> None:
+    import stable_baselines3 as sb3
+
+    env = VecNormalize(make_sb3_vec_env(4, max_episode_steps=50, seed=3), norm_reward=False)
+    env.reset()
+    rng = np.random.default_rng(1)
+    for _ in range(60):  # move the normalisation statistics away from (0, 1)
+        env.step(rng.uniform(-1, 1, (4, 1)).astype(np.float32))
+    model = getattr(sb3, algo.upper())("MlpPolicy", env, seed=0, device="cpu",
+                                       policy_kwargs={"net_arch": [16, 16]})  # fmt: skip
+    save_agent(model, env, tmp_path / "model.zip", tmp_path / "vecnormalize.pkl")
+    (tmp_path / "meta.json").write_text(json.dumps({"algo": algo}))
+    agent = load_agent(tmp_path)
+    obs = np.asarray(env.get_original_obs(), dtype=np.float32)
+    got, _ = agent.predict(obs)
+    # the reloaded network is the saved one, bit for bit, on the same (normalised) input
+    expected, _ = model.predict(agent.normalize(obs), deterministic=True)
+    np.testing.assert_array_equal(got, np.clip(expected, -1, 1).reshape(4, 1))
+    # and the saved normalisation is the one SB3's VecNormalize applies (up to float rounding)
+    np.testing.assert_allclose(agent.normalize(obs), env.normalize_obs(obs), rtol=1e-6, atol=1e-6)
+    sb3_way, _ = model.predict(env.normalize_obs(obs), deterministic=True)
+    np.testing.assert_allclose(got, np.clip(sb3_way, -1, 1).reshape(4, 1), rtol=1e-5, atol=1e-6)
+    single, _ = agent.predict(obs[0])  # batch of 1 vs 4: BLAS may round differently
+    np.testing.assert_allclose(single, got[0], rtol=1e-5, atol=1e-6)
+    # the model zip path works too, and a second load gives the same actions
+    again, _ = load_agent(tmp_path / "model.zip").predict(obs)
+    np.testing.assert_array_equal(again, got)
+
+
+def test_missing_checkpoint_names_the_file(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="model.zip"):
+        load_agent(tmp_path)
+    with pytest.raises(FileNotFoundError, match="nothing.zip"):
+        load_agent(tmp_path / "nothing.zip")
+
+
+def test_corrupt_checkpoint_names_the_file(tmp_path: Path) -> None:
+    bad = tmp_path / "ppo"
+    bad.mkdir()
+    (bad / "model.zip").write_bytes(b"\x00garbage\xff" * 50)
+    with pytest.raises(ValueError, match="model.zip"):
+        load_agent(bad)
+    (bad / "meta.json").write_text(json.dumps({"algo": "ppo"}))
+    with pytest.raises(ValueError, match="model.zip"):
+        load_agent(bad)
+    (bad / "meta.json").write_text("{not json")
+    with pytest.raises(ValueError, match="meta.json"):
+        load_agent(bad)
+
+
+def test_corrupt_normalisation_names_the_file(tmp_path: Path) -> None:
+    import stable_baselines3 as sb3
+
+    env = make_sb3_vec_env(1, max_episode_steps=10)
+    sb3.PPO("MlpPolicy", env, n_steps=16, batch_size=16, device="cpu").save(tmp_path / "model.zip")
+    (tmp_path / "vecnormalize.pkl").write_bytes(b"garbage bytes")
+    with pytest.raises(ValueError, match="vecnormalize.pkl"):
+        load_agent(tmp_path)
+
+
+def test_hyperparams_parse_in_rl_zoo_format() -> None:
+    for algo in ALGOS:
+        hp = split_hyperparams(load_hyperparams(algo))
+        assert hp["policy"] == "MlpPolicy"
+        assert hp["algo_kwargs"]["policy_kwargs"]["net_arch"] == [64, 64]
+        assert 500 <= hp["max_episode_steps"] <= 2000
+        assert 0.9 <= hp["algo_kwargs"]["gamma"] <= 0.995
+        assert (hp["action_repeat"] > 1) == (algo != "ppo")  # docs/rl.md: why SAC and TD3 repeat
+    with pytest.raises(ValueError, match="policy_kwargs"):
+        split_hyperparams({"policy_kwargs": "dict(x=__import__('os'))"})
+
+
+# -- shipped agents -------------------------------------------------------------------------------
+@pytest.mark.parametrize("algo", ALGOS)
+def test_shipped_agent_beats_doing_nothing(algo: str) -> None:
+    if not (CHECKPOINT_DIR / algo / "model.zip").is_file():
+        pytest.skip(f"no shipped {algo} checkpoint")
+    agent = load_agent(algo)
+    assert agent.env_requirements == {}
+    seeds = range(500, 504)
+    ours = np.median(rollout_iae(agent, seeds, n_steps=800))
+    zero = np.median(rollout_iae(Zero(), seeds, n_steps=800))
+    assert ours < zero
