@@ -26,8 +26,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from gymnasium.vector import AutoresetMode
 
-from pneumatic_gym.envs.vector import PneumaticPositionVectorEnv
+from pneumatic_gym.envs.vector import INFO_KEYS, PneumaticPositionVectorEnv
 from pneumatic_gym.evaluation.metrics import iae
 from pneumatic_gym.loads import LoadContext
 
@@ -101,7 +102,8 @@ def make_sb3_vec_env(
     ``()`` for training, where SB3 needs only ``terminal_observation`` and ``TimeLimit.truncated``).
     ``action_repeat`` k holds each action for k native steps (decisions at 200 / k Hz).
     """
-    venv = PneumaticPositionVectorEnv(num_envs=num_envs, max_episode_steps=max_episode_steps, **env_kwargs)
+    venv = PneumaticPositionVectorEnv(num_envs=num_envs, max_episode_steps=max_episode_steps,
+                                      autoreset_mode=AutoresetMode.SAME_STEP, **env_kwargs)  # fmt: skip
     adapter = SB3VecEnvAdapter(venv, info_keys=info_keys, action_repeat=action_repeat)
     if seed is not None:
         adapter.seed(seed)
@@ -120,11 +122,16 @@ class _AdapterMixin:
         self, venv: PneumaticPositionVectorEnv, info_keys: Sequence[str] | None, action_repeat: int = 1
     ) -> None:
         self.venv = venv
+        if venv.metadata["autoreset_mode"] is not AutoresetMode.SAME_STEP:
+            raise ValueError(
+                "SB3VecEnvAdapter needs a PneumaticPositionVectorEnv made with "
+                "autoreset_mode=AutoresetMode.SAME_STEP (SB3 resets in the step that ends an episode)"
+            )
         if isinstance(action_repeat, bool) or int(action_repeat) != action_repeat or action_repeat < 1:
             raise ValueError(f"action_repeat must be a positive integer, got {action_repeat!r}")
         self.action_repeat = int(action_repeat)
         self._actions: np.ndarray | None = None
-        keys = tuple(k for k in venv._info() if not k.startswith("_"))
+        keys = INFO_KEYS
         if info_keys is not None:
             unknown = sorted(set(info_keys) - set(keys))
             if unknown:
@@ -168,16 +175,15 @@ class _AdapterMixin:
                 split = self._split_info(info)
                 for i in np.flatnonzero(~dones):
                     infos[i] = split[i]
-            if ended.any():
-                rows = np.flatnonzero(ended)
+            if ended.any():  # the native env (SAME_STEP) has already started these rows' next episode
+                final_obs = info["final_obs"]
+                if self._keys:  # SB3 reports the last step's info, as DummyVecEnv does
+                    final = self._split_info(info["final_info"])
+                    for i in np.flatnonzero(fresh):
+                        infos[i] = final[i]
                 for i in np.flatnonzero(fresh):
-                    infos[i]["terminal_observation"] = obs[i].copy()
+                    infos[i]["terminal_observation"] = final_obs[i]
                     infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
-                # reset now instead of at the next step (NEXT_STEP autoreset of the native env); the
-                # same draws from each row's generator as the native autoreset makes
-                venv._reset_rows(rows, None)
-                venv._needs_reset[rows] = False
-                obs[rows] = venv._observation(venv._measured[rows], rows=rows)
             dones |= ended
         for i in range(n):
             infos[i].setdefault("TimeLimit.truncated", False)

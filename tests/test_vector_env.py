@@ -138,3 +138,34 @@ def test_vector_wrappers_work() -> None:
         *_, info = env.step(np.zeros((4, 1), dtype=np.float32))
         seen |= "episode" in info
     assert seen
+
+
+def test_same_step_autoreset_equals_sync() -> None:
+    """SAME_STEP mode: the ending step returns the reset observation; final_obs/final_info as sync."""
+    mode = AutoresetMode.SAME_STEP
+    sync = gym.make_vec("PneumaticPosition-v0", num_envs=4, vectorization_mode="sync", max_episode_steps=60,
+                        vector_kwargs={"autoreset_mode": mode})  # fmt: skip
+    native = gym.make_vec("PneumaticPosition-v0", num_envs=4, max_episode_steps=60, autoreset_mode=mode)
+    assert native.metadata["autoreset_mode"] is mode
+    np.testing.assert_array_equal(sync.reset(seed=2)[0], native.reset(seed=2)[0])
+    rng = np.random.default_rng(0)
+    ends = 0
+    for t in range(1500):
+        a = rng.uniform(-1, 1, (4, 1)).astype(np.float32)
+        s, v = sync.step(a), native.step(a)
+        for j in range(4):
+            np.testing.assert_allclose(s[j], v[j], rtol=0, atol=1e-6, err_msg=f"item {j} at step {t}")
+        assert ("final_obs" in s[4]) == ("final_obs" in v[4])
+        if "final_obs" in s[4]:
+            done = s[4]["_final_obs"]
+            np.testing.assert_array_equal(done, v[4]["_final_obs"])
+            for i in np.flatnonzero(done):
+                np.testing.assert_allclose(s[4]["final_obs"][i], v[4]["final_obs"][i], rtol=0, atol=1e-6)
+            for key in KEYS:
+                np.testing.assert_allclose(s[4]["final_info"][key][done], v[4]["final_info"][key][done])
+            ends += int(done.sum())
+        for key in KEYS:
+            np.testing.assert_allclose(s[4][key], v[4][key], rtol=1e-9, atol=1e-9, err_msg=key)
+    assert ends > 50
+    with pytest.raises(ValueError, match="autoreset_mode"):
+        PneumaticPositionVectorEnv(2, autoreset_mode=AutoresetMode.DISABLED)

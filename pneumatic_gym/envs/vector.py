@@ -33,7 +33,8 @@ from pneumatic_gym.plant import (
     pressure_coefficients,
 )
 
-_INFO_KEYS = ("time", "position", "setpoint", "voltage", "spring_constant", "pressure_valid")
+INFO_KEYS = ("time", "position", "setpoint", "voltage", "spring_constant", "pressure_valid")
+"""The ``info`` keys of every step and reset (each with its ``_key`` mask)."""
 
 
 class PneumaticPositionVectorEnv(VectorEnv):
@@ -41,7 +42,10 @@ class PneumaticPositionVectorEnv(VectorEnv):
 
     Takes the single env's keyword arguments (``**env_kwargs``, see ``help(PneumaticPositionEnv)``)
     plus ``num_envs`` and ``max_episode_steps`` (the time limit, applied per sub-env; ``None`` for
-    none); it does not render. Observations have
+    none); it does not render. ``autoreset_mode`` is Gymnasium's ``NEXT_STEP`` (default: the step after
+    an episode ends returns the reset observation with reward 0) or ``SAME_STEP`` (the step that ends an
+    episode returns the new episode's first observation, and ``info["final_obs"]`` /
+    ``info["final_info"]`` hold the last ones, as ``SyncVectorEnv`` does; SB3's convention). Observations have
     shape ``(num_envs, d)``, actions ``(num_envs, 1)``; ``info`` holds the single env's keys as arrays,
     each with its ``_key`` mask, as ``SyncVectorEnv`` stacks them. Reset options apply to every
     sub-env. The plant parameters in force per sub-env are in `spring_constants` (only the spring
@@ -55,8 +59,19 @@ class PneumaticPositionVectorEnv(VectorEnv):
         num_envs: int = 1,
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         **env_kwargs: Any,
     ) -> None:
+        try:
+            mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            mode = None
+        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+            raise ValueError(
+                f"autoreset_mode must be AutoresetMode.NEXT_STEP or SAME_STEP, got {autoreset_mode!r}"
+            )
+        self.metadata = {**type(self).metadata, "autoreset_mode": mode}
+        self._same_step = mode is AutoresetMode.SAME_STEP
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if max_episode_steps is not None and (
@@ -264,8 +279,33 @@ class PneumaticPositionVectorEnv(VectorEnv):
                 valid[rows] = self._pressure_valid_rows(rows)
         if valid is None:
             valid = self._pressure_valid_all()
+        if self._same_step:
+            return self._same_step_reset(obs, rewards, terminated, truncated, valid)
         self._needs_reset = terminated | truncated
         return obs, rewards, terminated, truncated, self._info_dict(valid)
+
+    def _same_step_reset(
+        self, obs: np.ndarray, rewards: np.ndarray, terminated: np.ndarray, truncated: np.ndarray,
+        valid: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """SAME_STEP autoreset: ended rows start their next episode now; the last step goes to info."""
+        done = terminated | truncated
+        if not done.any():
+            return obs, rewards, terminated, truncated, self._info_dict(valid)
+        rows = np.flatnonzero(done)
+        final_obs = np.full(self.num_envs, None, dtype=object)
+        for i in rows.tolist():
+            final_obs[i] = obs[i].copy()
+        final_info = {key: value for key, value in self._info_dict(valid).items() if not key.startswith("_")}
+        for key in list(final_info):
+            final_info[f"_{key}"] = done
+        self._reset_rows(rows, None)
+        obs[rows] = self._observation(self._measured[rows], rows=rows)
+        valid = valid.copy()
+        valid[rows] = self._pressure_valid_rows(rows)
+        info = self._info_dict(valid)
+        info.update(final_obs=final_obs, _final_obs=done, final_info=final_info, _final_info=done)
+        return obs, rewards, terminated, truncated, info
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
