@@ -156,7 +156,45 @@ def _controller_cases(calls: int) -> dict[str, Callable[[], float]]:
     simpful_case = _simpful_case(max(1, calls // 50))
     if simpful_case is not None:
         cases["simpful 49-rule Sugeno, single"] = simpful_case
+    skfuzzy_case = _skfuzzy_case(max(1, calls // 1000))
+    if skfuzzy_case is not None:
+        cases["scikit-fuzzy 49-rule system, single"] = skfuzzy_case
     return cases
+
+
+def _skfuzzy_case(calls: int) -> Callable[[], float] | None:
+    """scikit-fuzzy's control API on Table I (Mamdani; the output sets are narrow triangles at the
+    singleton positions, so the centroid is the weighted average of eq. 6 up to the triangles' width)."""
+    try:
+        import skfuzzy
+        from skfuzzy import control as ctrl
+    except ImportError:
+        return None
+    from controllers.fuzzy import DEFAULT_SINGLETONS, INPUT_LABELS, OUTPUT_LABELS, PEAKS, RULES
+
+    universe = np.linspace(-1.0, 1.0, 201)
+    width = PEAKS[1] - PEAKS[0]
+    e, de = ctrl.Antecedent(universe, "e"), ctrl.Antecedent(universe, "de")
+    u = ctrl.Consequent(universe, "u")
+    for var in (e, de):
+        for label, peak in zip(INPUT_LABELS, PEAKS, strict=True):
+            var[label] = skfuzzy.trimf(universe, [peak - width, peak, peak + width])
+    for label in OUTPUT_LABELS:
+        c = float(DEFAULT_SINGLETONS[label])
+        u[label] = skfuzzy.trimf(universe, [c - 0.02, c, c + 0.02])
+    rules = [ctrl.Rule(e[ei] & de[dj], u[RULES[i][j]])
+             for i, ei in enumerate(INPUT_LABELS) for j, dj in enumerate(INPUT_LABELS)]  # fmt: skip
+    sim = ctrl.ControlSystemSimulation(ctrl.ControlSystem(rules), cache=False)
+    points = np.random.default_rng(5).uniform(-0.9, 0.9, (64, 2))
+
+    def run() -> float:
+        t0 = time.perf_counter()
+        for i in range(calls):
+            sim.input["e"], sim.input["de"] = float(points[i & 63, 0]), float(points[i & 63, 1])
+            sim.compute()
+        return calls / (time.perf_counter() - t0)
+
+    return run
 
 
 def _simpful_case(calls: int) -> Callable[[], float] | None:
