@@ -27,11 +27,9 @@ import argparse
 import ast
 import csv
 import json
-import os
 import shlex
 import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -39,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from controllers.rl import ALGOS, ActionRepeater, FrameStacker, import_sb3, make_sb3_vec_env, rollout_iae
+from pneumatic_gym.evaluation.io import write_atomic_path, write_json_atomic
 
 ENV_ID = "PneumaticPosition-v0"
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
@@ -123,20 +122,7 @@ def split_hyperparams(hp: dict[str, Any], n_actions: int = 1) -> dict[str, Any]:
 # ------------------------------------------------------------------------------------------------
 # saving
 # ------------------------------------------------------------------------------------------------
-def _atomic(path: Path, write: Any) -> None:
-    """``write(tmp_path)`` then ``os.replace`` onto ``path``: a reader never sees a half-written file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
-    try:
-        write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600 files; give the usual permissions
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+_atomic = write_atomic_path  # a reader never sees a half-written file
 
 
 def save_agent(model: Any, vecnorm: Any, model_path: Path, norm_path: Path) -> None:
@@ -357,7 +343,7 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
     early = {"algo": args.algo, "env_id": ENV_ID, "command": command, "seed": args.seed,
              "frame_stack": hp["frame_stack"], "action_repeat": hp["action_repeat"],
              "env_requirements": {}, "complete": False}  # fmt: skip
-    _atomic(out / "meta.json", lambda tmp: Path(tmp).write_text(json.dumps(early, indent=2) + "\n"))
+    write_json_atomic(out / "meta.json", early)
     t0 = time.time()
     callbacks = _callbacks(args, out, lambda: vecnorm, t0, hp["frame_stack"], hp["action_repeat"])
     if not args.no_progress:
@@ -381,6 +367,7 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
     if hasattr(model, "save_replay_buffer"):  # off-policy: keep the buffer for a later --resume
         _atomic(out / "replay_buffer.pkl", lambda tmp: model.save_replay_buffer(tmp))
     final = cb.rows[-1] if cb.rows else {}
+    decisions = model.num_timesteps - start_steps  # one per agent step; action_repeat env steps each
     meta = {
         "algo": args.algo,
         "env_id": ENV_ID,
@@ -393,7 +380,8 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
         "start_timesteps": int(start_steps),
         "stopped_on_wall_time": cb.stopped_on_time,
         "wall_time_s": round(wall, 1),
-        "env_steps_per_s": round((model.num_timesteps - start_steps) / max(wall, 1e-9), 1),
+        "env_steps_per_s": round(decisions * hp["action_repeat"] / max(wall, 1e-9), 1),
+        "decisions_per_s": round(decisions / max(wall, 1e-9), 1),
         "n_envs": n_envs,
         "max_episode_steps_train": hp["max_episode_steps"],
         "frame_stack": hp["frame_stack"],
@@ -415,7 +403,7 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
         "versions": {"stable_baselines3": sb3.__version__, "torch": torch.__version__},
         "complete": True,
     }
-    _atomic(out / "meta.json", lambda tmp: Path(tmp).write_text(json.dumps(meta, indent=2) + "\n"))
+    write_json_atomic(out / "meta.json", meta)
     if args.verbose:
         keys = ("algo", "seed", "timesteps", "wall_time_s", "final_eval_iae_median", "best_eval_iae_median")
         print(json.dumps({k: meta[k] for k in keys}))
@@ -456,9 +444,9 @@ def ship(run_dir: Path, algo: str, use_best: bool = True) -> Path:
     dest.mkdir(parents=True, exist_ok=True)
     src_model = run_dir / ("best_model.zip" if use_best else "model.zip")
     src_norm = run_dir / ("best_model_vecnormalize.pkl" if use_best else "vecnormalize.pkl")
-    shutil.copyfile(src_model, dest / "model.zip")
+    _atomic(dest / "model.zip", lambda tmp: shutil.copyfile(src_model, tmp))
     if src_norm.is_file():
-        shutil.copyfile(src_norm, dest / "vecnormalize.pkl")
+        _atomic(dest / "vecnormalize.pkl", lambda tmp: shutil.copyfile(src_norm, tmp))
     meta = json.loads((run_dir / "meta.json").read_text())
     meta["shipped_model"] = src_model.name
     meta.setdefault("action_repeat", 1)
@@ -470,10 +458,10 @@ def ship(run_dir: Path, algo: str, use_best: bool = True) -> Path:
         best = min(rows, key=lambda r: float(r["eval_iae_median"]))
         meta["shipped_model_timesteps"] = int(best["timesteps"])
         meta["shipped_model_eval_iae_median"] = float(best["eval_iae_median"])
-    (dest / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    write_json_atomic(dest / "meta.json", meta)
     for name in ("learning_curve.png", "learning_curve.csv"):
         if (run_dir / name).is_file():
-            shutil.copyfile(run_dir / name, dest / name)
+            _atomic(dest / name, lambda tmp, name=name: shutil.copyfile(run_dir / name, tmp))
     return dest
 
 

@@ -11,14 +11,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from controllers.fuzzy import RULES, FuzzyController, _positive, fire_batch, fire_scalar
+from pneumatic_gym.evaluation.io import write_atomic
 
 __all__ = ["ANFC"]
 
@@ -250,17 +249,8 @@ def save_arrays(
     path: str | os.PathLike[str], kind: str, config: dict[str, Any], **arrays: np.ndarray
 ) -> None:
     """Write ``config`` and ``arrays`` as one ``.npz`` atomically (temporary file, then rename)."""
-    target = Path(path)
     header = json.dumps({"format": _FORMAT, "kind": kind, "config": config})
-    fd, tmp = tempfile.mkstemp(prefix=target.name + ".", suffix=".tmp", dir=target.parent or ".")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, header=np.array(header), **arrays)
-        os.replace(tmp, target)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_atomic(path, lambda fh: np.savez(fh, header=np.array(header), **arrays), mode="wb")
 
 
 def load_arrays(path: str | os.PathLike[str], kind: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:

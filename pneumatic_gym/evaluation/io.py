@@ -10,19 +10,21 @@ from pathlib import Path
 from typing import IO, Any
 
 
-def write_atomic(path: str | os.PathLike, write: Callable[[IO[Any]], None], mode: str = "w") -> Path:
-    """Call ``write(f)`` on a temporary file in the target's folder, then ``os.replace`` it into place.
+def write_atomic_path(path: str | os.PathLike, write: Callable[[str], Any]) -> Path:
+    """Call ``write(tmp_path)`` on a temporary path in the target's folder, then ``os.replace`` it.
 
-    A crash or an exception before the rename leaves any earlier file untouched and no partial file.
+    For writers that take a path (SB3's ``model.save``, ``savefig``, ``shutil.copyfile``). A crash or an
+    exception before the rename leaves any earlier file untouched and no partial file.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix or ".tmp", dir=path.parent)
+    os.close(fd)
     try:
-        with os.fdopen(fd, mode) as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
+        write(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600 files; give the usual permissions
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -31,6 +33,18 @@ def write_atomic(path: str | os.PathLike, write: Callable[[IO[Any]], None], mode
             pass
         raise
     return path
+
+
+def write_atomic(path: str | os.PathLike, write: Callable[[IO[Any]], None], mode: str = "w") -> Path:
+    """Call ``write(f)`` on a temporary file opened with ``mode``, flush it to disk, then rename it."""
+
+    def to_path(tmp: str) -> None:
+        with open(tmp, mode) as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+
+    return write_atomic_path(path, to_path)
 
 
 def write_json_atomic(path: str | os.PathLike, obj: Any) -> Path:
