@@ -50,10 +50,11 @@ CONTROLLERS: tuple[str, ...] = ("anfc", "afpdc", "pid", "oracle", "fuzzy-pd")
 FIGURE_CONTROLLERS: tuple[str, ...] = ("anfc", "afpdc", "pid", "oracle")
 
 OVERSHOOT_FREE = 1.0
+"""Overshoot (%) below which a response counts as "without overshoot" in the claim checks."""
+
 MARGIN = 0.02
 """A comparison "holds" only when the better value is at least 2 % better; closer is a tie, which does
 not support a claim that one controller is better."""
-"""Overshoot (%) below which a response counts as "without overshoot" in the claim checks."""
 
 
 def _phases(scenario: Scenario) -> dict[str, tuple[float, float, float | None]]:
@@ -102,6 +103,10 @@ def _s(seconds: float | None) -> str:
     return "never (n/a)" if seconds is None else f"{seconds:.3f} s"
 
 
+def _pct(percent: float | None) -> str:
+    return "n/a (no step)" if percent is None else f"{percent:.2f} %"
+
+
 def _claim(holds: bool | None, text: str, evidence: str) -> dict[str, Any]:
     return {"claim": text, "holds": holds, "evidence": evidence, "margin": MARGIN}
 
@@ -132,8 +137,8 @@ def summarize(metrics: Mapping[str, Mapping[str, Any]]) -> list[dict[str, Any]]:
         _claim(None if a["max_overshoot_after_change"] is None
                else bool(a["max_overshoot_after_change"] < OVERSHOOT_FREE),
                f"after the change ANFC tracks without overshoot (< {OVERSHOOT_FREE:g} % on every step)",
-               f"max overshoot ANFC {a['max_overshoot_after_change']:.2f} %, "
-               f"AFPDC {b['max_overshoot_after_change']:.2f} %"),
+               f"max overshoot ANFC {_pct(a['max_overshoot_after_change'])}, "
+               f"AFPDC {_pct(b['max_overshoot_after_change'])}"),
         _claim(lt(b["iae_during_learning"], a["iae_during_learning"]),
                "(context, not a paper claim) in the first period, still learning, ANFC is worse than AFPDC",
                ratio("iae_during_learning")),
@@ -273,7 +278,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         rows.append(f"{cid:9s} " + "  ".join(
             f"{m['iae_' + p] * 1e3:7.1f}" for p in ("during_learning", "after_learning", "around_change",
                                                      "after_change")
-        ) + f"  {m['max_overshoot_after_change']:6.2f} %  {_s(m['recovery_time'])}")  # fmt: skip
+        ) + f"  {_pct(m['max_overshoot_after_change']):>8s}  {_s(m['recovery_time'])}")  # fmt: skip
     print("IAE [mm s] per phase: during learning, after learning, around change, after change;"
           " max overshoot after change; recovery time [s]")  # fmt: skip
     print("\n".join(rows))

@@ -53,7 +53,8 @@ def test_score_quick_end_to_end(tmp_path, capsys):
         assert set(METRIC_KEYS) <= set(r)
         assert all(r[k] is None or isinstance(r[k], float) for k in METRIC_KEYS)
     load_change = [r for r in records if r["scenario"] == "paper-load-change" and r["controller"] == "anfc"]
-    assert load_change[0]["recovery_time"] is not None or "around_change" in load_change[0]["windows"]
+    around = load_change[0]["windows"]["around_change"]
+    assert isinstance(around["recovery_time"], float) and around["recovery_time"] > 0.0
 
     with open(out / "results.csv", newline="") as f:
         rows = list(csv.DictReader(f))
@@ -155,4 +156,7 @@ def test_reproduce_paper_end_to_end(tmp_path, capsys):
         assert metrics["iae_after_learning"] > 0 and len(metrics["iae_per_period"]) == 6
     assert summary["claims"] and all("holds" in c for c in summary["claims"])
     assert len(summary["sensitivity"]) >= 5
-    assert "does NOT hold" in capsys.readouterr().out or all(c["holds"] for c in summary["claims"])
+    printed = capsys.readouterr().out
+    verdicts = {True: "holds", False: "does NOT hold", None: "undecided"}
+    for c in summary["claims"]:  # every claim is printed with the verdict summary.json records
+        assert f"- {c['claim']}: {verdicts[c['holds']]} (" in printed
