@@ -328,3 +328,11 @@ def test_params_are_plant_params() -> None:
     env = gym.make("PneumaticPosition-v0", params=PlantParams(mass=2.0))
     env.reset(seed=0)
     assert isinstance(env.unwrapped.params, PlantParams) and env.unwrapped.params.mass == 2.0
+
+
+def test_observed_spring_outside_the_box_is_refused() -> None:
+    env = PneumaticPositionEnv(load=LoadContext(observable=True))
+    with pytest.raises(ValueError, match="observation bound"):
+        env.reset(seed=0, options={"spring_constant": 1e6})
+    obs, _ = env.reset(seed=0, options={"spring_constant": 5000.0})
+    assert env.observation_space.contains(obs) and obs[-1] == 5000.0

@@ -189,6 +189,13 @@ def draw_episode(config: EnvConfig, rng: np.random.Generator, options: dict[str,
             raise ValueError("reset option initial_state puts the piston at or past an end stop")
         start = config.params.replace(spring=schedule.before)
         motion = tuple(float(v) for v in motion_from_paper_state(start, state))
+    if config.observe_spring:
+        top = float(config.observation_bounds()[1][-1])
+        if max(schedule.before, schedule.after) > top:
+            raise ValueError(
+                f"reset option spring constant {max(schedule.before, schedule.after)} N/m exceeds the "
+                f"observation bound {top} N/m (twice the LoadContext's largest spring)"
+            )
     change_step = first_step_at(schedule.change_time, config.dt) if schedule.changes else math.inf
     return Episode(schedule, profile, steps, change_step, motion)
 

@@ -219,8 +219,9 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         ep = draw_episode(self.config, self.np_random, options)
         self._episode = ep
         base = self.config.params
-        self._coef = tuple(motion_coefficients(base, self.dt, ep.schedule.before).tolist())
-        self._coef_after = tuple(motion_coefficients(base, self.dt, ep.schedule.after).tolist())
+        # both springs in one batched call (random draws never repeat: a per-spring cache would not help)
+        coef = motion_coefficients(base, self.dt, np.array([ep.schedule.before, ep.schedule.after]))
+        self._coef, self._coef_after = tuple(coef[:, 0].tolist()), tuple(coef[:, 1].tolist())
         self._params = base.replace(spring=ep.schedule.before)
         self._pcoef = pressure_coefficients(base, ep.schedule.before)
         self._change_step = ep.change_step
@@ -245,8 +246,8 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         return obs, self._info()
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        # one pass of plain float arithmetic: the helpers (`_action_value`, `_measure`, `_info`,
-        # `_observation`) are inlined for the default configuration, with the same operations in the
+        # one pass of plain float arithmetic: the helpers (`_measure`, `_info`, `_observation`) are
+        # inlined for the default configuration, with the same operations in the
         # same order, so the numbers are theirs
         if self._episode is None:
             raise RuntimeError("call reset() before step()")
@@ -346,14 +347,6 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
             self._renderer = None
 
     # -- helpers ---------------------------------------------------------------------------------
-    def _action_value(self, action: Any) -> float:
-        """The action as a float in [-1, 1]; ValueError for a wrong shape, NaN or infinity."""
-        if type(action) is np.ndarray and action.shape == (1,):
-            a = float(action[0])
-        else:
-            a = self._action_float(action)
-        return a if -1.0 <= a <= 1.0 else self._clip_action(a)
-
     @staticmethod
     def _action_float(action: Any) -> float:
         arr = np.asarray(action, dtype=float)
