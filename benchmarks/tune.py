@@ -33,7 +33,6 @@ The output (``benchmarks/tuned_params.json``) is read by ``benchmarks.score --pa
 from __future__ import annotations
 
 import argparse
-import inspect
 import math
 import os
 import re
@@ -52,6 +51,7 @@ from benchmarks.registry import make_controller
 from pneumatic_gym import DEFAULT_DT
 from pneumatic_gym.evaluation.io import write_json_atomic
 from pneumatic_gym.evaluation.metrics import iae
+from pneumatic_gym.evaluation.protocol import reset_policy
 from pneumatic_gym.evaluation.runner import rollout
 from pneumatic_gym.evaluation.scenarios import TUNING_SEEDS, Scenario, describe_scenario, get_scenario
 from pneumatic_gym.loads import LoadContext
@@ -221,17 +221,7 @@ class CandidateStack:
         if num_envs is not None and int(num_envs) != self.num_rows:
             raise ValueError(f"CandidateStack has {self.num_rows} rows, reset asked for {num_envs}")
         for p in self.policies:
-            reset = getattr(p, "reset", None)
-            if not callable(reset):
-                continue
-            try:
-                takes_rows = "num_envs" in inspect.signature(reset).parameters
-            except (TypeError, ValueError):
-                takes_rows = False
-            if takes_rows:
-                reset(num_envs=self.rows_each)
-            else:
-                reset()
+            reset_policy(p, self.rows_each)
 
     def predict(
         self,

@@ -30,6 +30,7 @@ from gymnasium.vector import AutoresetMode
 
 from pneumatic_gym.envs.vector import INFO_KEYS, PneumaticPositionVectorEnv
 from pneumatic_gym.evaluation.metrics import iae
+from pneumatic_gym.evaluation.protocol import reset_policy
 from pneumatic_gym.loads import LoadContext
 
 __all__ = [
@@ -559,9 +560,7 @@ def rollout_iae(
     load = env_kwargs.pop("load", None) or LoadContext(split=split)  # type: ignore[arg-type]
     venv = PneumaticPositionVectorEnv(num_envs=n, max_episode_steps=n_steps, load=load, **env_kwargs)
     obs, info = venv.reset(seed=seeds)
-    reset = getattr(policy, "reset", None)
-    if callable(reset):
-        reset()
+    reset_policy(policy)
     times = np.empty(n_steps + 1)
     errors = np.empty((n_steps + 1, n))
     times[0] = 0.0

@@ -20,6 +20,7 @@ through this protocol.
 
 from __future__ import annotations
 
+import inspect
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -55,11 +56,29 @@ def observation_batch(observation: Any, min_width: int = 4) -> tuple[np.ndarray,
     return obs, single
 
 
-def reset_policy(policy: Any) -> None:
-    """Call ``policy.reset()`` where it exists (a new episode; learned parameters are kept)."""
+def reset_policy(policy: Any, num_envs: int | None = None) -> None:
+    """Call ``policy.reset()`` where it exists (a new episode; learned parameters are kept).
+
+    ``num_envs`` is passed on as ``reset(num_envs=...)`` when the policy's ``reset`` takes it (our
+    batched controllers allocate that many rows); other policies get a plain ``reset()``.
+    """
     reset = getattr(policy, "reset", None)
-    if callable(reset):
+    if not callable(reset):
+        return
+    if num_envs is not None and reset_takes_num_envs(reset):
+        reset(num_envs=num_envs)
+    else:
         reset()
+
+
+def reset_takes_num_envs(reset: Any) -> bool:
+    """Whether a ``reset`` callable accepts ``num_envs`` (False for None or an uninspectable one)."""
+    if not callable(reset):
+        return False
+    try:
+        return "num_envs" in inspect.signature(reset).parameters
+    except (TypeError, ValueError):
+        return False
 
 
 def env_requirements(policy: Any) -> dict[str, Any]:

@@ -28,7 +28,6 @@ of that row records the piston at the stop, the last setpoint and zero voltage, 
 from __future__ import annotations
 
 import copy
-import inspect
 import time as _time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -39,7 +38,7 @@ import numpy as np
 from pneumatic_gym.envs.pneumatic_position import PneumaticPositionEnv
 from pneumatic_gym.envs.vector import PneumaticPositionVectorEnv
 from pneumatic_gym.evaluation.metrics import compute_metrics
-from pneumatic_gym.evaluation.protocol import env_requirements
+from pneumatic_gym.evaluation.protocol import env_requirements, reset_policy, reset_takes_num_envs
 from pneumatic_gym.evaluation.scenarios import Scenario
 
 __all__ = [
@@ -129,23 +128,13 @@ def is_batched(policy: Any) -> bool:
     flag = getattr(policy, "batched", None)
     if flag is not None:
         return bool(flag)
-    if hasattr(policy, "num_rows") or _reset_takes_num_envs(policy):
+    if hasattr(policy, "num_rows") or reset_takes_num_envs(getattr(policy, "reset", None)):
         return True
     return (
         type(policy).__module__.startswith("stable_baselines3")
         or hasattr(policy, "policy")
         and hasattr(policy, "observation_space")
     )
-
-
-def _reset_takes_num_envs(policy: Any) -> bool:
-    reset = getattr(policy, "reset", None)
-    if not callable(reset):
-        return False
-    try:
-        return "num_envs" in inspect.signature(reset).parameters
-    except (TypeError, ValueError):
-        return False
 
 
 def make_env_kwargs(scenario: Scenario, policy: Any = None) -> dict[str, Any]:
@@ -165,12 +154,7 @@ def _start_episodes(policy: Any, scenario: Scenario, num_envs: int | None) -> No
         forget = getattr(policy, "forget", None)
         if callable(forget):
             forget()
-    reset = getattr(policy, "reset", None)
-    if callable(reset):
-        if num_envs is not None and _reset_takes_num_envs(policy):
-            reset(num_envs=num_envs)
-        else:
-            reset()
+    reset_policy(policy, num_envs)
 
 
 def rollout(
