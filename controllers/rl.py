@@ -28,9 +28,11 @@ from typing import Any
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
+from pneumatic_gym.envs.core import DEFAULT_DT
 from pneumatic_gym.envs.vector import INFO_KEYS, PneumaticPositionVectorEnv
 from pneumatic_gym.evaluation.metrics import iae
-from pneumatic_gym.evaluation.protocol import reset_policy
+from pneumatic_gym.evaluation.runner import rollout
+from pneumatic_gym.evaluation.scenarios import Scenario
 from pneumatic_gym.loads import LoadContext
 
 __all__ = [
@@ -551,28 +553,16 @@ def rollout_iae(
     """Per-episode IAE (m s) of ``policy`` on random-step episodes, one per seed, run as one batch.
 
     Each episode lasts ``n_steps`` samples (the registered 10 s by default) with the load drawn from the
-    ``split`` range of `LoadContext` (``"train"`` or the held-out ``"test"``). The error is taken from
-    ``info`` (true position). An episode that ends early (end stop) keeps its last error for the
-    remaining time, so a crash is not rewarded. ``policy.reset()`` is called first where it exists.
+    ``split`` range of `LoadContext` (``"train"`` or the held-out ``"test"``), through the harness's
+    `rollout` (batched over the native vector env; an episode that hits an end stop is held there, so
+    a crash is not rewarded). The error is taken from the true position.
     """
-    seeds = [int(s) for s in seeds]
-    n = len(seeds)
+    seeds = tuple(int(s) for s in seeds)
     load = env_kwargs.pop("load", None) or LoadContext(split=split)  # type: ignore[arg-type]
-    venv = PneumaticPositionVectorEnv(num_envs=n, max_episode_steps=n_steps, load=load, **env_kwargs)
-    obs, info = venv.reset(seed=seeds)
-    reset_policy(policy)
-    times = np.empty(n_steps + 1)
-    errors = np.empty((n_steps + 1, n))
-    times[0] = 0.0
-    errors[0] = info["setpoint"] - info["position"]
-    alive = np.ones(n, dtype=bool)
-    start = np.ones(n, dtype=bool)
-    for k in range(1, n_steps + 1):
-        action, _ = policy.predict(obs, None, start, True)
-        start[:] = False
-        obs, _, terminated, truncated, info = venv.step(np.asarray(action, dtype=np.float64).reshape(n, 1))
-        times[k] = k * venv.dt
-        e = info["setpoint"] - info["position"]
-        errors[k] = np.where(alive, e, errors[k - 1])
-        alive &= ~terminated
-    return np.array([iae(times, errors[:, i]) for i in range(n)])
+    dt = float(env_kwargs.get("dt", DEFAULT_DT))
+    scenario = Scenario(name="rl-eval", description=f"random steps, {split} loads (RL evaluation)",
+                        duration=n_steps * dt, seeds=seeds, env_kwargs={"load": load, **env_kwargs},
+                        learn_from_scratch=False, learning=None)  # fmt: skip
+    traj = rollout(policy, scenario, mode="batched")
+    errors = traj.setpoint - traj.position
+    return np.array([iae(traj.time, errors[i]) for i in range(len(seeds))])
