@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from pneumatic_gym.evaluation.protocol import observation_batch
+
 __all__ = [
     "INPUT_LABELS",
     "OUTPUT_LABELS",
@@ -351,9 +353,9 @@ class FuzzyController:
             u = self._step_scalar(float(obs[2]), float(obs[3]), obs)
             u = -1.0 if u < -1.0 else (1.0 if u > 1.0 else u)
             return np.array([u], dtype=np.float32), state
-        obs = np.asarray(obs, dtype=float)
-        if obs.ndim != 2 or obs.shape[1] < 4:
-            raise ValueError(f"observation must have shape (d,) or (N, d) with d >= 4, got {obs.shape}")
+        obs, _ = observation_batch(obs)
+        if not np.isfinite(obs[:, 2:4]).all():
+            raise ValueError("observation error and error change (columns 2 and 3) must be finite")
         n = obs.shape[0]
         if n != self._n:
             self._resize(n)

@@ -169,3 +169,13 @@ def test_output_scaling_and_clipping():
 def test_bad_config_raises(kwargs, culprit):
     with pytest.raises(ValueError, match=culprit):
         FuzzyPD(**kwargs)
+
+
+def test_nan_observation_is_a_clear_error_single_and_batched() -> None:
+    from controllers import AFPDC, ANFC, FuzzyPD
+
+    for controller in (ANFC(), AFPDC(), FuzzyPD()):
+        with pytest.raises(ValueError, match="NaN|finite"):
+            controller.predict(np.array([0.0, 0.0, np.nan, 0.0]))
+        with pytest.raises(ValueError, match="finite"):
+            controller.predict(np.array([[0.0, 0.0, 0.01, 0.0], [0.0, 0.0, 0.0, np.inf]]))
