@@ -25,9 +25,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from benchmarks.registry import CONTROLLER_IDS, available_controllers, load_overrides, make_controller
+from benchmarks.registry import (
+    CONTROLLER_IDS,
+    LEARNED,
+    available_controllers,
+    load_overrides,
+    make_controller,
+)
 from pneumatic_gym import PlantParams
 from pneumatic_gym.evaluation import report
+from pneumatic_gym.evaluation.protocol import reset_policy
 from pneumatic_gym.evaluation.runner import Trajectories, rollout, score
 from pneumatic_gym.evaluation.scenarios import SCENARIO_NAMES, Scenario, describe_scenario, get_scenario
 
@@ -131,6 +138,21 @@ class _Progress:
             self.bar.close()
 
 
+def _checkpoint_key(controller_id: str) -> Path | None:
+    """The model file of a learned agent (its cache key within a run); None for the others.
+
+    None too where the checkpoint does not resolve: `make_controller` then fails with the reason.
+    """
+    if controller_id not in LEARNED:
+        return None
+    try:
+        from controllers.rl import checkpoint_file
+
+        return checkpoint_file(controller_id)
+    except Exception:
+        return None
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Run the benchmark described by parsed arguments; returns ``{"records", "trajectories", ...}``."""
     wall = time.perf_counter()
@@ -162,14 +184,22 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     records: list[dict[str, Any]] = []
     trajectories: dict[str, dict[str, Trajectories]] = {}
     timings: dict[str, dict[str, float]] = {}
+    agents: dict[Path, Any] = {}  # learned agents by checkpoint file: each loaded once per run
     try:
         for s in scenarios:
             trajectories[s.name] = {}
             timings[s.name] = {}
             for cid in list(controllers):
                 progress.job(f"{cid} on {s.name}")
+                key = _checkpoint_key(cid)
                 try:
-                    policy = make_controller(cid, params=params, dt=s.dt, overrides=overrides)
+                    if key in agents:
+                        policy = agents[key]
+                        reset_policy(policy)  # a new episode; rollout resets it again
+                    else:
+                        policy = make_controller(cid, params=params, dt=s.dt, overrides=overrides)
+                        if key is not None:
+                            agents[key] = policy
                 except Exception as exc:  # a learned agent that fails to load must not stop the run
                     print(f"note: skipping {cid}: {exc}", file=sys.stderr)
                     controllers.remove(cid)

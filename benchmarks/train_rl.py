@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from controllers.rl import ALGOS, ActionRepeater, FrameStacker, import_sb3, make_sb3_vec_env, rollout_iae
+from controllers.rl import ALGOS, LoadedAgent, import_sb3, make_sb3_vec_env, rollout_iae
 from pneumatic_gym.evaluation.io import write_atomic_path, write_json_atomic
 
 ENV_ID = "PneumaticPosition-v0"
@@ -132,34 +132,12 @@ def save_agent(model: Any, vecnorm: Any, model_path: Path, norm_path: Path) -> N
         _atomic(norm_path, lambda tmp: vecnorm.save(tmp))
 
 
-class _NormalizedPolicy:
-    """The model being trained, with the current normalisation, as a protocol policy (for evaluation)."""
-
-    def __init__(self, model: Any, vecnorm: Any, frame_stack: int = 1, action_repeat: int = 1) -> None:
-        self.model, self.vecnorm = model, vecnorm
-        self.stacker = FrameStacker(frame_stack)
-        self.repeater = ActionRepeater(action_repeat)
-
-    def reset(self) -> None:
-        self.stacker.reset()
-        self.repeater.reset()
-
-    def predict(self, obs: np.ndarray, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, Any]:  # fmt: skip
-        obs = np.asarray(obs, dtype=np.float32)
-
-        def decide() -> np.ndarray:
-            x = self.stacker(obs, episode_start)
-            if self.vecnorm is not None:
-                x = self.vecnorm.normalize_obs(x).astype(np.float32)
-            action, _ = self.model.predict(x, deterministic=deterministic)
-            return np.clip(action, -1.0, 1.0).reshape(-1, 1)
-
-        return self.repeater(obs.shape[0], episode_start, decide), None
-
-
 def _callbacks(
-    args: argparse.Namespace, out: Path, vecnorm_getter: Any, t0: float, frame_stack: int = 1,
+    args: argparse.Namespace,
+    out: Path,
+    vecnorm_getter: Any,
+    t0: float,
+    frame_stack: int = 1,
     action_repeat: int = 1,
 ) -> list[Any]:
     from stable_baselines3.common.callbacks import BaseCallback
@@ -181,7 +159,10 @@ def _callbacks(
                 self.evaluate()
 
         def evaluate(self) -> None:
-            policy = _NormalizedPolicy(self.model, vecnorm_getter(), frame_stack, action_repeat)
+            # the model being trained with the current normalisation, as load_agent would give it
+            policy = LoadedAgent.from_model(
+                self.model, vecnorm_getter(), frame_stack=frame_stack, action_repeat=action_repeat
+            )
             seeds = range(EVAL_SEED_BASE, EVAL_SEED_BASE + args.eval_episodes)
             scores = rollout_iae(policy, seeds, n_steps=args.eval_steps)
             ep_rew = [e["r"] for e in self.model.ep_info_buffer] if self.model.ep_info_buffer else []
@@ -267,8 +248,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timesteps", type=int, default=None, help="default: the YAML's n_timesteps")
     p.add_argument("--out", type=Path, required=True, help="run directory")
     p.add_argument("--resume", type=Path, default=None, help="model zip to continue from")
-    p.add_argument("--replay-buffer", type=Path, default=None,
-                   help="SAC/TD3: replay buffer to load on --resume (runs save replay_buffer.pkl)")
+    p.add_argument(
+        "--replay-buffer",
+        type=Path,
+        default=None,
+        help="SAC/TD3: replay buffer to load on --resume (runs save replay_buffer.pkl)",
+    )
     p.add_argument("--tensorboard", type=Path, default=None, help="TensorBoard log directory")
     p.add_argument("--n-envs", type=int, default=None, help="default: the YAML's n_envs")
     p.add_argument("--hyperparams", type=Path, default=None,
@@ -387,8 +372,10 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
         "frame_stack": hp["frame_stack"],
         "action_repeat": hp["action_repeat"],
         "load_split_train": "train",
-        "hyperparams": {k: (v if isinstance(v, (int, float, str, bool, type(None))) else str(v))
-                        for k, v in hp_raw.items()},  # fmt: skip
+        "hyperparams": {
+            k: (v if isinstance(v, (int, float, str, bool, type(None))) else str(v))
+            for k, v in hp_raw.items()
+        },
         "eval": {
             "episodes": args.eval_episodes,
             "seeds": f"{EVAL_SEED_BASE}..{EVAL_SEED_BASE + args.eval_episodes - 1}",

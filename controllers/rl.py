@@ -9,7 +9,8 @@
   ``DummyVecEnv`` over single envs with the same seeds (``tests/test_rl.py`` checks it).
 * `load_agent` turns a shipped checkpoint (``ppo``, ``sac``, ``td3``) or a checkpoint directory into a
   policy object with the harness protocol's ``predict``; it applies the saved observation normalisation
-  itself.
+  itself. `LoadedAgent.from_model` makes the same policy from a live model and its ``VecNormalize``
+  (``benchmarks.train_rl`` evaluates with it).
 * `rollout_iae` scores any policy on random steps (per-episode IAE, from `pneumatic_gym.evaluation.metrics`).
 
 Stable-Baselines3 and PyTorch are optional: they are imported lazily, with an error naming the extra
@@ -42,10 +43,12 @@ __all__ = [
     "FrameStacker",
     "LoadedAgent",
     "SB3VecEnvAdapter",
+    "checkpoint_file",
     "import_sb3",
     "load_agent",
     "make_sb3_vec_env",
     "rollout_iae",
+    "vecnormalize_stats",
 ]
 
 ALGOS = ("ppo", "sac", "td3")
@@ -337,16 +340,24 @@ def load_vecnormalize_stats(path: Path) -> dict[str, Any]:
     try:
         with open(path, "rb") as fh:
             vn = pickle.load(fh)  # noqa: S301 - trusted checkpoint files
-        stats = {
-            "norm_obs": bool(vn.norm_obs),
-            "mean": np.asarray(vn.obs_rms.mean, dtype=np.float64),
-            "var": np.asarray(vn.obs_rms.var, dtype=np.float64),
-            "clip_obs": float(vn.clip_obs),
-            "epsilon": float(vn.epsilon),
-        }
+        stats = vecnormalize_stats(vn)
     except Exception as exc:  # noqa: BLE001 - any unpickling failure is a corrupt file
         raise ValueError(f"corrupt observation-normalisation file {path}: {exc!r}") from exc
     return stats
+
+
+def vecnormalize_stats(vecnorm: Any) -> dict[str, Any]:
+    """Observation normalisation of an SB3 ``VecNormalize`` (live or unpickled): mean, var, clip, eps.
+
+    The arrays are copies: later updates of ``vecnorm``'s running statistics do not reach them.
+    """
+    return {
+        "norm_obs": bool(vecnorm.norm_obs),
+        "mean": np.array(vecnorm.obs_rms.mean, dtype=np.float64),
+        "var": np.array(vecnorm.obs_rms.var, dtype=np.float64),
+        "clip_obs": float(vecnorm.clip_obs),
+        "epsilon": float(vecnorm.epsilon),
+    }
 
 
 class FrameStacker:
@@ -453,6 +464,21 @@ class LoadedAgent:
     def __repr__(self) -> str:
         return f"LoadedAgent(algo={self.algo!r}, timesteps={self.meta.get('timesteps')})"
 
+    @classmethod
+    def from_model(
+        cls, model: Any, vecnorm: Any = None, *, frame_stack: int = 1, action_repeat: int = 1
+    ) -> LoadedAgent:
+        """A live SB3 model and its ``VecNormalize`` (or None) as a policy, e.g. to evaluate during training.
+
+        The agent acts as `load_agent` on the saved model and normalisation would: ``frame_stack`` and
+        ``action_repeat`` are the training ones. The normalisation statistics are copied now; the model
+        is shared, not copied.
+        """
+        algo = type(model).__name__.lower()
+        meta = {"algo": algo, "frame_stack": int(frame_stack), "action_repeat": int(action_repeat)}
+        stats = None if vecnorm is None else vecnormalize_stats(vecnorm)
+        return cls(algo, model, stats, meta)
+
     def normalize(self, observation: np.ndarray) -> np.ndarray:
         """The (stacked) observation as the network saw it in training (clipped z-score), float32."""
         obs = np.asarray(observation, dtype=np.float64)
@@ -492,6 +518,14 @@ class LoadedAgent:
         """A new episode for every row: clears the frame-stack history and the held action."""
         self._stacker.reset()
         self._repeater.reset()
+
+
+def checkpoint_file(algo_id_or_path: str | Path) -> Path:
+    """The model zip an algo id, a checkpoint directory or a model zip stands for (absolute).
+
+    Raises ``FileNotFoundError`` (naming the path looked for) where there is none.
+    """
+    return _resolve_checkpoint(algo_id_or_path)[1].resolve()
 
 
 def load_agent(algo_id_or_path: str | Path, action_repeat: int | None = None) -> LoadedAgent:

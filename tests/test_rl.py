@@ -19,6 +19,7 @@ from controllers.rl import (  # noqa: E402
     ALGOS,
     CHECKPOINT_DIR,
     FrameStacker,
+    LoadedAgent,
     load_agent,
     make_sb3_vec_env,
     rollout_iae,
@@ -30,6 +31,19 @@ class Zero:
 
     def predict(self, obs, state=None, episode_start=None, deterministic=True):
         return np.zeros(np.shape(obs)[:-1] + (1,), np.float32), None
+
+
+def assert_same_actions(a, b, n_calls: int = 12, n_rows: int = 3) -> None:
+    """Two policies give the same actions, bit for bit, over calls with rows restarting (frame stacks
+    and held actions are exercised)."""
+    a.reset()
+    b.reset()
+    rng = np.random.default_rng(5)
+    for k in range(n_calls):
+        obs = rng.normal(0, 0.05, (n_rows, 4)).astype(np.float32)
+        start = np.full(n_rows, k == 0) | ((k == 5) & (np.arange(n_rows) == 1))
+        got, expected = a.predict(obs, episode_start=start)[0], b.predict(obs, episode_start=start)[0]
+        np.testing.assert_array_equal(got, expected, err_msg=f"call {k}")
 
 
 # -- adapter ----------------------------------------------------------------------------------------
@@ -160,18 +174,25 @@ _TINY = {
     "sac": "n_envs: 2\n  learning_starts: 100\n  batch_size: 64\n  buffer_size: 1000\n  gradient_steps: 1\n"
     "  frame_stack: 3\n",
     "td3": "n_envs: 2\n  learning_starts: 100\n  batch_size: 64\n  buffer_size: 1000\n"
-    "  noise_type: 'normal'\n  noise_std: 0.1\n",
+    "  noise_type: 'normal'\n  noise_std: 0.1\n  action_repeat: 2\n",
 }
 
 
 @pytest.mark.parametrize("algo", ALGOS)
-def test_smoke_training_saves_a_loadable_agent(algo: str, tmp_path: Path) -> None:
+def test_smoke_training_saves_a_loadable_agent(algo: str, tmp_path: Path, monkeypatch) -> None:
+    evaluated = []  # the policies train_rl's evaluations score
+
+    def recording_rollout_iae(policy, *args, **kwargs):
+        evaluated.append(policy)
+        return rollout_iae(policy, *args, **kwargs)
+
+    monkeypatch.setattr("benchmarks.train_rl.rollout_iae", recording_rollout_iae)
     hp = tmp_path / f"{algo}.yml"
     hp.write_text(
         "PneumaticPosition-v0:\n  n_timesteps: 300\n  policy: 'MlpPolicy'\n"
         "  normalize: \"{'norm_obs': True, 'norm_reward': False}\"\n"
         "  env_wrapper:\n    - gymnasium.wrappers.TimeLimit:\n        max_episode_steps: 100\n"
-        f"  {_TINY[algo]}  policy_kwargs: \"dict(net_arch=[16, 16])\"\n"
+        f'  {_TINY[algo]}  policy_kwargs: "dict(net_arch=[16, 16])"\n'
     )
     out = tmp_path / "run"
     meta = train(["--algo", algo, "--seed", "0", "--timesteps", "300", "--out", str(out), "--hyperparams",
@@ -185,6 +206,12 @@ def test_smoke_training_saves_a_loadable_agent(algo: str, tmp_path: Path) -> Non
     assert json.loads((out / "meta.json").read_text())["seed"] == 0
     agent = load_agent(out)
     assert agent.algo == algo
+    # the last evaluation scored the final model as load_agent gives it back (same normalisation,
+    # frame stack and action repeat)
+    assert len(evaluated) >= 2 and isinstance(evaluated[-1], LoadedAgent)
+    stack_and_repeat = {"ppo": (1, 1), "sac": (3, 1), "td3": (1, 2)}[algo]  # as in _TINY
+    assert (agent.frame_stack, agent.action_repeat) == stack_and_repeat
+    assert_same_actions(evaluated[-1], agent)
     a, state = agent.predict(np.zeros(4, np.float32))
     assert a.shape == (1,) and state is None
     # resume from the periodic checkpoint
@@ -223,6 +250,14 @@ def test_reloaded_agent_gives_identical_actions(algo: str, tmp_path: Path) -> No
     # the model zip path works too, and a second load gives the same actions
     again, _ = load_agent(tmp_path / "model.zip").predict(obs)
     np.testing.assert_array_equal(again, got)
+    # the live model with its VecNormalize (as train_rl evaluates) acts as the reloaded agent, and
+    # normalises exactly as VecNormalize does
+    live = LoadedAgent.from_model(model, env)
+    assert live.algo == algo and live.obs_stats["mean"] is not env.obs_rms.mean  # a copy of the statistics
+    np.testing.assert_array_equal(live.normalize(obs), env.normalize_obs(obs))
+    np.testing.assert_array_equal(live.predict(obs)[0], got)
+    held = LoadedAgent.from_model(model, env, action_repeat=3)
+    assert_same_actions(held, load_agent(tmp_path, action_repeat=3))
 
 
 def test_missing_checkpoint_names_the_file(tmp_path: Path) -> None:

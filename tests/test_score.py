@@ -64,6 +64,36 @@ def test_score_quick_end_to_end(tmp_path, capsys):
     assert not list(out.glob(".*.tmp"))
 
 
+def test_score_loads_each_checkpoint_once(tmp_path, monkeypatch):
+    """A learned agent is loaded once per run and reused on every scenario, with the records a fresh
+    load per scenario gives (the agent here holds its actions: episode state must not carry over)."""
+    pytest.importorskip("stable_baselines3")
+    from controllers import rl
+    from pneumatic_gym.evaluation.runner import rollout
+    from pneumatic_gym.evaluation.runner import score as score_rollout
+
+    if not available_controllers(["sac"])[0]:
+        pytest.skip("no shipped sac checkpoint")
+    real_load = rl.load_agent
+    loads = []
+
+    def load_holding(controller_id, action_repeat=None):
+        loads.append(controller_id)
+        return real_load(controller_id, action_repeat=3)
+
+    monkeypatch.setattr(rl, "load_agent", load_holding)
+    names = ["paper-static", "random-steps", "paper-load-change"]
+    argv = ["--controllers", "zero,sac", "--scenarios", ",".join(names), "--horizon-scale", "0.05",
+            "--seeds", "2", "--no-plots", "--out", str(tmp_path)]  # fmt: skip
+    records = score.run(score.parse_args(argv))["records"]
+    assert loads == ["sac"]
+    for name in names:
+        s = get_scenario(name, horizon_scale=0.05).with_seeds(2)
+        expected = score_rollout(rollout(real_load("sac", action_repeat=3), s), s)
+        got = [r for r in records if r["controller"] == "sac" and r["scenario"] == name]
+        assert [{k: v for k, v in r.items() if k not in ("controller", "scenario")} for r in got] == expected
+
+
 def test_zero_policy_is_the_floor():
     s = get_scenario("paper-static", quick=True, horizon_scale=0.1)
     from pneumatic_gym.evaluation import evaluate
