@@ -38,9 +38,9 @@ import numpy as np
 
 from benchmarks.registry import load_overrides, make_controller
 from pneumatic_gym import PlantParams
-from pneumatic_gym.evaluation import compute_metrics, report
-from pneumatic_gym.evaluation.runner import Trajectories, rollout
-from pneumatic_gym.evaluation.scenarios import Scenario, describe_scenario, get_scenario
+from pneumatic_gym.evaluation import report
+from pneumatic_gym.evaluation.runner import Trajectories, rollout, score
+from pneumatic_gym.evaluation.scenarios import Scenario, ScoringWindow, describe_scenario, get_scenario
 
 __all__ = ["main", "phase_metrics", "summarize", "sensitivity"]
 
@@ -57,45 +57,51 @@ MARGIN = 0.02
 not support a claim that one controller is better."""
 
 
-def _phases(scenario: Scenario) -> dict[str, tuple[float, float, float | None]]:
-    """``{phase: (start, stop, load_change_time)}``: the first period and the scenario's windows."""
-    period = scenario.env_kwargs["reference"].period
-    names = {
-        "before_change": "after_learning",
-        "around_change": "around_change",
-        "after_change": "after_change",
-    }
-    out: dict[str, tuple[float, float, float | None]] = {"during_learning": (0.0, period, None)}
-    for w in scenario.windows:
-        out[names.get(w.name, w.name)] = (w.start, w.stop, w.load_change_time)
-    return out
+_PHASE_NAMES = {"before_change": "after_learning"}
+"""Scenario window names that the paper's phases call otherwise."""
+
+_PHASE_KEYS: tuple[str, ...] = ("iae", "overshoot", "settling_time", "rise_time", "steady_state_error")
+"""The window metrics reported per phase (``iae_after_learning``, ...)."""
+
+
+def _period(scenario: Scenario) -> float:
+    return scenario.env_kwargs["reference"].period
+
+
+def _phases(scenario: Scenario) -> tuple[ScoringWindow, ...]:
+    """The phases as scoring windows: ``during_learning`` (the first period), then the scenario's windows
+    (``before_change`` renamed ``after_learning``)."""
+    renamed = (replace(w, name=_PHASE_NAMES.get(w.name, w.name)) for w in scenario.windows)
+    return (ScoringWindow("during_learning", 0.0, _period(scenario)), *renamed)
+
+
+def _periods(scenario: Scenario) -> tuple[ScoringWindow, ...]:
+    """One scoring window per setpoint period, ``period k`` over ``[k T, (k + 1) T)``."""
+    period = _period(scenario)
+    n = int(round(scenario.duration / period))
+    return tuple(ScoringWindow(f"period {k}", k * period, (k + 1) * period) for k in range(n))
 
 
 def phase_metrics(traj: Trajectories, scenario: Scenario) -> dict[str, Any]:
-    """Metrics of one paper run, per phase, flattened (``iae_after_learning``, ...) plus per-period IAE."""
+    """Metrics of one paper run, per phase, flattened (``iae_after_learning``, ...) plus per-period IAE.
+
+    Every window is scored by the harness (`runner.score` on ``scenario`` with the phases and periods as
+    its windows); only the first episode (row) of ``traj`` is reported.
+    """
+    phases, periods = _phases(scenario), _periods(scenario)
+    windows = score(traj, replace(scenario, windows=(*phases, *periods)), segments=True)[0]["windows"]
     out: dict[str, Any] = {}
-    for phase, (start, stop, change) in _phases(scenario).items():
-        part = traj.window(start, stop)
-        m = compute_metrics(part.time, part.position[0], part.setpoint[0], part.voltage[0],
-                            load_change_time=change)  # fmt: skip
-        for key in ("iae", "overshoot", "settling_time", "rise_time", "steady_state_error"):
-            out[f"{key}_{phase}"] = m[key]
-        out[f"max_overshoot_{phase}"] = max((s["overshoot"] for s in m["segments"]), default=None)
-        if change is not None:
+    for w in phases:
+        m = windows[w.name]
+        for key in _PHASE_KEYS:
+            out[f"{key}_{w.name}"] = m[key]
+        out[f"max_overshoot_{w.name}"] = max((s["overshoot"] for s in m["segments"]), default=None)
+        if w.load_change_time is not None:
             out["recovery_time"] = m["recovery_time"]
             # the largest deviation after the change, before the next setpoint jump (m)
-            period = scenario.env_kwargs["reference"].period
-            after = traj.window(change, change + 0.25 * period)
+            after = traj.window(w.load_change_time, w.load_change_time + 0.25 * _period(scenario))
             out["peak_error_after_change"] = float(np.abs(after.setpoint[0] - after.position[0]).max())
-    period = scenario.env_kwargs["reference"].period
-    n = int(round(scenario.duration / period))
-    per_period = []
-    for k in range(n):
-        part = traj.window(k * period, (k + 1) * period)
-        per_period.append(
-            compute_metrics(part.time, part.position[0], part.setpoint[0], part.voltage[0])["iae"]
-        )
-    out["iae_per_period"] = per_period
+    out["iae_per_period"] = [windows[w.name]["iae"] for w in periods]
     return out
 
 
@@ -190,8 +196,8 @@ def sensitivity(
 
 
 def _figures(out: Path, trajs: Mapping[str, Trajectories], scenario: Scenario) -> list[Path]:
-    period = scenario.env_kwargs["reference"].period
-    phases = _phases(scenario)
+    period = _period(scenario)
+    phases = {w.name: (w.start, w.stop, w.load_change_time) for w in _phases(scenario)}
     shown = {c: trajs[c] for c in FIGURE_CONTROLLERS if c in trajs}
     half = 0.5 * period
 
@@ -254,10 +260,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         metrics[cid]["config"] = policy.config() if hasattr(policy, "config") else {}
         metrics[cid]["wall_time_s"] = round(trajs[cid].wall_time, 3)
     claims = summarize(metrics)
+    parameters = f"overrides from --params {args.params}" if overrides else "constructor defaults (not tuned)"
     summary: dict[str, Any] = {
         "scenario": describe_scenario(scenario),
-        "parameters": f"overrides from --params {args.params}" if overrides
-        else "constructor defaults (not tuned)",
+        "parameters": parameters,
         "controller_overrides": overrides,
         "controllers": metrics,
         "claims": claims,

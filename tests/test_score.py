@@ -190,3 +190,45 @@ def test_reproduce_paper_end_to_end(tmp_path, capsys):
     verdicts = {True: "holds", False: "does NOT hold", None: "undecided"}
     for c in summary["claims"]:  # every claim is printed with the verdict summary.json records
         assert f"- {c['claim']}: {verdicts[c['holds']]} (" in printed
+
+
+def test_reproduce_paper_phase_metrics_are_the_harness_window_scores():
+    from pneumatic_gym.evaluation import compute_metrics, rollout
+    from pneumatic_gym.evaluation import score as score_windows
+
+    scenario = get_scenario("paper-load-change", quick=True, horizon_scale=0.25)
+    traj = rollout(make_controller("anfc", dt=scenario.dt), scenario)
+    m = reproduce_paper.phase_metrics(traj, scenario)
+
+    period = scenario.env_kwargs["reference"].period
+    before, around, after = scenario.windows
+    phases = {
+        "during_learning": (0.0, period, None),
+        "after_learning": (before.start, before.stop, None),
+        "around_change": (around.start, around.stop, scenario.load_change_time),
+        "after_change": (after.start, after.stop, None),
+    }
+    for phase, (start, stop, change) in phases.items():  # the reference: compute_metrics on the window
+        part = traj.window(start, stop)
+        ref = compute_metrics(part.time, part.position[0], part.setpoint[0], part.voltage[0],
+                              load_change_time=change)  # fmt: skip
+        for key in ("iae", "overshoot", "settling_time", "rise_time", "steady_state_error"):
+            assert m[f"{key}_{phase}"] == ref[key], (key, phase)
+        assert len(ref["segments"]) == 2
+        assert m[f"max_overshoot_{phase}"] == max(s["overshoot"] for s in ref["segments"])
+        if change is not None:
+            assert m["recovery_time"] == ref["recovery_time"] is not None
+    assert m["peak_error_after_change"] > 0.0
+    assert m["iae_per_period"] == [
+        compute_metrics(w.time, w.position[0], w.setpoint[0], w.voltage[0])["iae"]
+        for w in (traj.window(k * period, (k + 1) * period) for k in range(6))
+    ]
+    assert m["iae_per_period"][-1] == m["iae_after_change"]
+
+    # score's segments option only adds the per-step breakdown
+    plain, detailed = score_windows(traj, scenario)[0], score_windows(traj, scenario, segments=True)[0]
+    assert "segments" not in plain and all("segments" not in w for w in plain["windows"].values())
+    assert len(detailed["segments"]) == plain["num_steps"]
+    for name, window in detailed["windows"].items():
+        assert {k: v for k, v in window.items() if k != "segments"} == plain["windows"][name]
+        assert window["segments"] and all("overshoot" in s for s in window["segments"])

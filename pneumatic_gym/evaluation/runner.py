@@ -316,7 +316,7 @@ def _scalar_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
     return {key: metrics[key] for key in METRIC_KEYS}
 
 
-def score(trajectories: Trajectories, scenario: Scenario) -> list[dict[str, Any]]:
+def score(trajectories: Trajectories, scenario: Scenario, *, segments: bool = False) -> list[dict[str, Any]]:
     """Score every episode of a rollout with `compute_metrics`.
 
     Parameters
@@ -325,13 +325,17 @@ def score(trajectories: Trajectories, scenario: Scenario) -> list[dict[str, Any]
         From `rollout` on ``scenario``.
     scenario : Scenario
         Supplies the load-change time and the scoring windows.
+    segments : bool, optional
+        Also give the per-step metrics (`compute_metrics`'s ``segments``) of the whole run and of
+        each window, under ``segments`` (default False).
 
     Returns
     -------
     list of dict
         One dict per episode: ``seed``, ``terminated``, every key of `METRIC_KEYS` over the whole run
         (``recovery_time`` where the scenario scripts a load change, else None), ``num_steps`` (the
-        number of step segments scored), and ``windows``: ``{window name: {metric: value}}``.
+        number of step segments scored), ``windows``: ``{window name: {metric: value}}``, and with
+        ``segments=True`` a ``segments`` list in the record and in each window.
         Values are floats or None, never NaN.
     """
     t = trajectories.time
@@ -345,6 +349,8 @@ def score(trajectories: Trajectories, scenario: Scenario) -> list[dict[str, Any]
         record: dict[str, Any] = {"seed": int(seed), "terminated": bool(trajectories.terminated[i])}
         record.update(_scalar_metrics(full))
         record["num_steps"] = len(full["segments"])
+        if segments:
+            record["segments"] = full["segments"]
         windows: dict[str, dict[str, Any]] = {}
         for w, part in parts:
             m = compute_metrics(
@@ -352,6 +358,8 @@ def score(trajectories: Trajectories, scenario: Scenario) -> list[dict[str, Any]
                 load_change_time=w.load_change_time,
             )  # fmt: skip
             windows[w.name] = _scalar_metrics(m)
+            if segments:
+                windows[w.name]["segments"] = m["segments"]
         record["windows"] = windows
         out.append(record)
     return out
