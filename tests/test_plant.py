@@ -173,12 +173,66 @@ def test_expm_batch_matches_scipy() -> None:
     np.testing.assert_array_equal(expm_batch(stack[:1]), ours[:1])
 
 
+def _mp_motion_coefficients(alpha: float, beta: float, gamma: float, h: float) -> np.ndarray:
+    """The `MOTION_COEFFICIENTS` of ``expm([[A3, B3], [0, 0]] h)`` to 40 digits (mpmath), typed from the
+    motion model's definition (``dx' = dxdot``, ``dxdot' = -beta dxdot + q``, ``q' = -alpha dxdot +
+    gamma u``), independently of the package."""
+    mpmath = pytest.importorskip("mpmath")
+    with mpmath.workdps(40):
+        aug = mpmath.matrix([[0, 1, 0, 0], [0, -beta, 1, 0], [0, -alpha, 0, gamma], [0, 0, 0, 0]])
+        e = mpmath.expm(aug * h)
+        picks = [(0, 1), (0, 2), (1, 1), (1, 2), (2, 1), (2, 2), (0, 3), (1, 3), (2, 3)]
+        return np.array([float(e[i, j]) for i, j in picks])
+
+
+def _natural_scales(alpha: float, gamma: float, h: float) -> np.ndarray:
+    """Each coefficient's size for a short step (h, h^2/2, 1, h, alpha h, 1, gamma h^3/6, ...): where an
+    entry passes near zero (an oscillation half done in one step) its relative error means nothing, so
+    the comparison allows 1e-14 of this scale besides the relative tolerance."""
+    return np.array([h, h * h / 2, 1.0, h, alpha * h, 1.0, gamma * h**3 / 6, gamma * h * h / 2, gamma * h])
+
+
+@pytest.mark.parametrize("dt", [1e-4, 1e-3, 0.005, 0.01, 0.05])
+def test_motion_coefficients_equal_a_40_digit_matrix_exponential(dt: float) -> None:
+    """The closed form (with its series branch for short steps) against mpmath, elementwise: the small
+    entries (the voltage's one-step effect on position, b0 ~ k1 dt^3 / 6) are where cancellation would
+    show."""
+    base = PlantParams()
+    springs = np.array([0.0, 500.0, 1000.0, 3000.0, 6000.0, 2.0e4])
+    ours = motion_coefficients(base, dt, springs)
+    for i, k in enumerate(springs):
+        p = base.replace(spring=float(k))
+        ref = _mp_motion_coefficients(eq22_from_raw(p)[1], p.damping / p.mass, eq22_from_raw(p)[0], dt)
+        k1, k2 = eq22_from_raw(p)
+        atol = 1e-14 * _natural_scales(k2, k1, dt)
+        assert np.all(np.abs(ours[:, i] - ref) <= 1e-12 * np.abs(ref) + atol), (k, ours[:, i] - ref)
+
+
+def test_motion_coefficients_equal_a_40_digit_matrix_exponential_far_from_defaults() -> None:
+    """Random plants from light to heavily overdamped (damping ratio up to ~60), steps 0.1 to 50 ms."""
+    rng = np.random.default_rng(11)
+    for _ in range(60):
+        mass = rng.uniform(0.1, 20.0)
+        p = PlantParams(mass=mass, damping=rng.uniform(0.0, 500.0) * rng.choice([1.0, 10.0]),
+                        spring=rng.uniform(0.0, 2.0e4))  # fmt: skip
+        dt = float(rng.choice([1e-4, 1e-3, 5e-3, 1e-2, 5e-2]))
+        k1, k2 = eq22_from_raw(p)
+        ref = _mp_motion_coefficients(k2, p.damping / p.mass, k1, dt)
+        ours = motion_coefficients(p, dt, np.array([p.spring]))[:, 0]
+        zeta = p.damping / p.mass / (2.0 * math.sqrt(k2))
+        rtol = 1e-11 if zeta < 1.0 else 1e-8  # heavy overdamping: b0 cancels in the closed form
+        err = np.abs(ours - ref) - rtol * np.abs(ref) - 1e-14 * _natural_scales(k2, k1, dt)
+        assert np.all(err <= 0.0), f"{p}, dt={dt}, zeta={zeta:.3g}: {ours - ref}"
+
+
 def test_batched_coefficients_equal_scalar_ones() -> None:
     p = PlantParams()
     springs = np.array([0.0, 750.0, 3000.0, 5999.0])
     batch = motion_coefficients(p, DT, springs)
     for i, k in enumerate(springs):
-        np.testing.assert_allclose(batch[:, i], motion_coefficients(p, DT, float(k)), rtol=1e-13, atol=1e-16)
+        # one closed form per member: bit-identical whatever batch a spring is computed in
+        np.testing.assert_array_equal(batch[:, i], motion_coefficients(p, DT, float(k)))
+        np.testing.assert_array_equal(batch[:, i], motion_coefficients(p, DT, springs[i:i + 1])[:, 0])
 
 
 def test_discretisation_is_cached() -> None:
