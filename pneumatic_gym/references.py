@@ -275,16 +275,25 @@ class RandomSteps:
         times[0] = 0.0
         np.cumsum(self.min_hold + (self.max_hold - self.min_hold) * draws[:n_max], out=times[1:])
         n = int(np.searchsorted(times, duration))  # segments that start before the end
-        span = self.high - self.low
+        low, high, min_step = self.low, self.high, self.min_step
+        span = high - low
         level_draws = draws[n_max : n_max + n].tolist()
         # each level is uniform over [low, high] minus a band of +-min_step around its predecessor
-        levels = [self.low + span * level_draws[0]]
+        # (the band clipped to [low, high]: the conditionals are max(low, .) and min(high, .) spelled
+        # out, which this autoreset-path loop runs some 30 times per episode)
+        prev = low + span * level_draws[0]
+        levels = [prev]
+        append = levels.append
         for d in level_draws[1:]:
-            prev = levels[-1]
-            lo_gap = max(self.low, prev - self.min_step)
-            hi_gap = min(self.high, prev + self.min_step)
-            pos = self.low + d * (span - (hi_gap - lo_gap))
-            levels.append(pos if pos < lo_gap else pos + (hi_gap - lo_gap))
+            lo_gap = prev - min_step
+            lo_gap = lo_gap if lo_gap > low else low
+            hi_gap = prev + min_step
+            hi_gap = hi_gap if hi_gap < high else high
+            gap = hi_gap - lo_gap
+            prev = low + d * (span - gap)
+            if prev >= lo_gap:
+                prev += gap
+            append(prev)
         return PiecewiseConstant._trusted(tuple(times[:n].tolist()), tuple(levels))
 
     def __call__(self, t: Any) -> Any:
