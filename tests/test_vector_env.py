@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
 
-from pneumatic_gym import LoadContext, PneumaticPositionVectorEnv
+from pneumatic_gym import LoadContext, PlantParams, PneumaticPositionVectorEnv
+from pneumatic_gym.plant import pressure_coefficients
 from pneumatic_gym.references import Constant, Sine, SquareWave
 
 KEYS = ("time", "position", "setpoint", "voltage", "spring_constant", "pressure_valid")
@@ -57,6 +58,24 @@ def test_native_equals_sync_with_options_noise_and_pressures() -> None:
               "valve_deadband": 0.3, "terminate_on_invalid_pressure": True}
     sync, native = make_pair(3, max_steps=400, **kwargs)
     assert compare(sync, native, steps=1500, seed=3, action_scale=0.5) > 3
+
+
+def test_native_equals_sync_for_an_asymmetric_cylinder() -> None:
+    """Unequal chambers: dPn is not -dPp, so the vector env must evaluate both chambers' validity."""
+    kwargs = {"params": PlantParams(p_n0=3.0e5, v_p0=4.5e-5), "observe_pressures": True,
+              "terminate_on_invalid_pressure": True}  # fmt: skip
+    sync, native = make_pair(3, max_steps=300, **kwargs)
+    assert not native.unwrapped._mirrored
+    assert compare(sync, native, steps=1200, seed=8, action_scale=0.6) > 3
+
+
+def test_symmetric_cylinder_pressure_coefficients_mirror_exactly() -> None:
+    """The vector env's shortcut (dPn = -dPp bit for bit when the chambers are equal) rests on this."""
+    springs = np.random.default_rng(2).uniform(0.0, 2.0e4, 2000)
+    for params in (PlantParams(), PlantParams(area=7.1e-4, p_p0=3.3e5, p_n0=3.3e5, v_p0=6e-5, v_n0=6e-5)):
+        _, pq, px, _, nq, nx = pressure_coefficients(params, springs)
+        assert np.array_equal(np.negative(nq), pq) and np.array_equal(np.negative(nx), px)
+        assert PneumaticPositionVectorEnv(num_envs=2, params=params)._mirrored
 
 
 @pytest.mark.parametrize("reference", [Sine(), SquareWave(period=0.4), Constant(0.01)])

@@ -137,10 +137,12 @@ class PneumaticPositionVectorEnv(VectorEnv):
         self._p_limits = (p.p_atm - p.p_p0, p.p_supply - p.p_p0, p.p_atm - p.p_n0, p.p_supply - p.p_n0)
         lo_p, hi_p, lo_n, hi_n = self._p_limits
         self._mirror_limits = (max(lo_p, -hi_n), min(hi_p, -lo_n))  # limits on dPp when dPn = -dPp
-        # mirrored: dPn's coefficients are exactly minus dPp's in every sub-env (a symmetric cylinder),
-        # so that with sigma = 0, dPn = -dPp bit for bit (rounding is symmetric) and one chamber
-        # decides the validity of both; checked on the constants here and on every column written
-        self._mirrored = True
+        # mirrored: in a symmetric cylinder (equal alpha_p, alpha_n) dPn's coefficients are minus dPp's
+        # for every spring, computed by the same operations (plant.pressure_coefficients), so with
+        # sigma = 0, dPn = -dPp bit for bit (rounding is symmetric) and one chamber decides the validity
+        # of both (checked against the coefficients in tests/test_vector_env.py)
+        alpha_p, alpha_n = p._alpha
+        self._mirrored = alpha_p == alpha_n
         # constants and work buffers of the hot path
         self._half = 0.5 * p.stroke
         self._dt = c.dt
@@ -151,7 +153,6 @@ class PneumaticPositionVectorEnv(VectorEnv):
         mask = np.ones(n, dtype=bool)
         mask.flags.writeable = False  # every key is present for every sub-env; one shared mask
         self._mask = mask
-        self._fast_reward = self._fast_reward_matches()
 
     # -- public ----------------------------------------------------------------------------------
     @property
@@ -191,7 +192,6 @@ class PneumaticPositionVectorEnv(VectorEnv):
                 self._rngs[i], _ = seeding.np_random(s)
         self._events.clear()
         self._sigma_zero = True
-        self._mirrored = True
         self._reset_rows(self._rows, options)
         self._needs_reset = np.zeros(n, dtype=bool)
         self._started = True
@@ -245,14 +245,7 @@ class PneumaticPositionVectorEnv(VectorEnv):
         np.subtract(error, error_change, out=error_change)
         error_change /= self._dt
         self._error, self._error_spare = error, error_change
-        if self._fast_reward:  # core.reward, in place (checked equal bit for bit at construction)
-            rewards = np.abs(error)
-            np.divide(rewards, -c.error_scale, out=rewards)
-            np.multiply(a, c.effort_weight, out=work)
-            work *= a
-            rewards -= work
-        else:
-            rewards = reward(error, a, c.error_scale, c.effort_weight)
+        rewards = reward(error, a, c.error_scale, c.effort_weight, out=np.empty(n), work=work)
         valid = None
         if c.observe_pressures or c.terminate_on_invalid_pressure:
             dpp, dpn = self._pressure_deviations()
@@ -349,12 +342,12 @@ class PneumaticPositionVectorEnv(VectorEnv):
         if self.max_episode_steps is not None:
             truncated[rows[k_rows >= self.max_episode_steps]] = True
 
-    def _schedule(self, rows: Any, steps: Any) -> None:
+    def _schedule(self, rows: list[int], steps: list[float]) -> None:
         """Enter sub-envs ``rows`` in the calendar ``steps`` (floats, >= 1, inf for never) from now."""
         events = self._events
         clock = self._clock
         limit = math.inf if self.max_episode_steps is None else self.max_episode_steps
-        for i, s in zip(rows.tolist(), steps, strict=True):
+        for i, s in zip(rows, steps, strict=True):
             if s <= limit and s != math.inf:  # not never, not past the time limit (reset before)
                 key = clock + int(s)
                 if key in events:
@@ -365,71 +358,66 @@ class PneumaticPositionVectorEnv(VectorEnv):
     def _reset_rows(self, rows: np.ndarray, options: dict[str, Any] | None) -> None:
         c = self.config
         rows = np.asarray(rows, dtype=np.intp)
+        index = rows.tolist()
         rngs = self._rngs
-        episodes = [draw_episode(c, rngs[i], options) for i in rows]
-        m = len(rows)
-        springs = np.array([ep.schedule.before for ep in episodes]
-                           + [ep.schedule.after for ep in episodes])  # fmt: skip
-        coef = motion_coefficients(c.params, c.dt, springs)
+        episodes = [draw_episode(c, rngs[i], options) for i in index]
+        m = len(index)
+        before = [ep.schedule.before for ep in episodes]
+        coef = motion_coefficients(c.params, c.dt, np.array(before + [ep.schedule.after for ep in episodes]))
         self._coef[:, rows] = coef[:, :m]
         self._coef_after[:, rows] = coef[:, m:]
-        self._spring = self._spring.copy()  # copy on write: the last info keeps its array
-        self._spring[rows] = springs[:m]
-        self._set_pressure_coefficients(rows)
-        self._spring_after[rows] = springs[m:]
-        change_step = np.array([ep.change_step for ep in episodes], dtype=float)
-        self._change_step[rows] = change_step
-        motion = np.array([ep.motion for ep in episodes]).T
-        self._x[rows], self._v[rows], self._q[rows], self._sigma[rows] = motion
-        if self._sigma_zero and (self._sum_gain_dt or motion[3].any()):
-            self._sigma_zero = False
-        self._k[rows] = 0.0
-        self._voltage = self._voltage.copy()  # copy on write: the last info keeps its array
-        self._voltage[rows] = 0.0
         width = max((len(ep.steps[0]) for ep in episodes if ep.steps is not None), default=1)
         if width + 1 > self._switch.shape[1]:
             grow = width + 1 - self._switch.shape[1]
             self._switch = np.pad(self._switch, ((0, 0), (0, grow)), constant_values=np.inf)
             self._levels = np.pad(self._levels, ((0, 0), (0, grow)), mode="edge")
+        # copy on write: the last info keeps these arrays
+        spring = self._spring = self._spring.copy()
+        voltage = self._voltage = self._voltage.copy()
+        x, v, q, sigma, k = self._x, self._v, self._q, self._sigma, self._k
+        spring_after, change_step = self._spring_after, self._change_step
         switch, levels, setpoint, generic = self._switch, self._levels, self._setpoint, self._generic
-        profiles = self._profiles
-        tables = []  # (row, switch steps, levels) of the piecewise-constant profiles
-        for i, ep in zip(rows.tolist(), episodes, strict=True):
+        profiles, cursor, next_switch = self._profiles, self._cursor, self._next_switch
+        was_generic = bool(generic[rows].any())
+        # item writes per sub-env: an autoreset resets one or two sub-envs at a time, where the fixed
+        # cost of a fancy-indexed write per field would dominate (docs/performance.md)
+        for i, ep, spring_i in zip(index, episodes, before, strict=True):
+            spring[i] = spring_i
+            spring_after[i] = ep.schedule.after
+            change_step[i] = ep.change_step
+            x[i], v[i], q[i], sigma[i] = ep.motion
+            k[i] = 0.0
+            voltage[i] = 0.0
             profiles[i] = ep.profile
-            if ep.steps is None:
+            cursor[i] = 0
+            if ep.steps is None:  # evaluated every step
                 generic[i] = True
                 switch[i] = np.inf
                 levels[i] = 0.0
                 setpoint[i] = float(ep.profile(0.0))
-            else:
-                tables.append((i, ep.steps[0], ep.steps[1]))
-        if tables:  # the tables of all these rows at once: row i gets steps, levels, then its last level
-            table_rows = np.array([t[0] for t in tables], dtype=np.intp)
-            lengths = np.array([len(t[2]) for t in tables], dtype=np.intp)
-            starts = np.cumsum(lengths) - lengths
-            flat_steps = np.concatenate([t[1] for t in tables])
-            flat_levels = np.concatenate([t[2] for t in tables])
-            at_row = np.repeat(table_rows, lengths)
-            at_col = np.arange(len(flat_levels)) - np.repeat(starts, lengths)
-            generic[table_rows] = False
-            switch[table_rows] = np.inf
-            switch[at_row, at_col] = flat_steps
-            levels[table_rows] = flat_levels[starts + lengths - 1][:, None]
-            levels[at_row, at_col] = flat_levels
-            setpoint[table_rows] = flat_levels[starts]
-        self._generic_rows = np.flatnonzero(generic)
-        self._cursor[rows] = 0
-        next_switch = switch[rows, 1]
-        self._next_switch[rows] = next_switch
+            else:  # the switch table: steps then inf; levels then the last level repeated
+                times, values = ep.steps
+                length = len(values)
+                generic[i] = False
+                switch[i, :length] = times
+                switch[i, length:] = np.inf
+                levels[i, :length] = values
+                levels[i, length:] = values[-1]
+                setpoint[i] = values[0]
+            next_switch[i] = switch[i, 1]
+        if self._sigma_zero and (self._sum_gain_dt or any(ep.motion[3] for ep in episodes)):
+            self._sigma_zero = False
+        self._set_pressure_coefficients(rows)
+        if was_generic or any(ep.steps is None for ep in episodes):
+            self._generic_rows = np.flatnonzero(generic)
         # calendar: the first switch, the load change and the time limit (all checked at k >= 1)
-        limit = self.max_episode_steps
-        self._schedule(rows, np.maximum(next_switch, 1.0).tolist())
-        self._schedule(rows, np.maximum(change_step, 1.0).tolist())
-        if limit is not None:
-            key = self._clock + limit
-            self._events.setdefault(key, set()).update(rows.tolist())
-        self._measured[rows] = self._measure_rows(rows)
-        self._error[rows] = setpoint[rows] - self._measured[rows]
+        self._schedule(index, [max(next_switch[i], 1.0) for i in index])
+        self._schedule(index, [max(ep.change_step, 1.0) for ep in episodes])
+        if self.max_episode_steps is not None:
+            self._events.setdefault(self._clock + self.max_episode_steps, set()).update(index)
+        measured = self._measure_rows(rows)
+        self._measured[rows] = measured
+        self._error[rows] = setpoint[rows] - measured
 
     def _advance_setpoints(self, rows: np.ndarray) -> None:
         """Move the setpoint cursors of ``rows`` (due now) past every switch reached."""
@@ -441,7 +429,7 @@ class PneumaticPositionVectorEnv(VectorEnv):
             self._setpoint[rows] = self._levels[rows, cursor]
             self._next_switch[rows] = self._switch[rows, cursor + 1]
             rows = rows[k[rows] >= self._next_switch[rows]]
-        self._schedule(done, (self._next_switch[done] - k[done]).tolist())
+        self._schedule(done.tolist(), (self._next_switch[done] - k[done]).tolist())
 
     def _measure(self, draw: np.ndarray) -> np.ndarray:
         """Measured positions, clipped to the stroke; sensor noise drawn for the rows in ``draw``."""
@@ -471,9 +459,6 @@ class PneumaticPositionVectorEnv(VectorEnv):
         for vary, column, value in zip(self._pvarying, self._pcoef, coef, strict=True):
             if vary:
                 column[rows] = value
-        if self._mirrored:
-            _, pq, px, _, nq, nx = coef
-            self._mirrored = bool(np.array_equal(nq, np.negative(pq)) and np.array_equal(nx, np.negative(px)))
 
     def _chamber_deviation(self, out: np.ndarray, cq: Any, cx: Any, cs: Any) -> np.ndarray:
         """``cq q + cx x + cs sigma`` into ``out`` (`plant.chamber_pressure_deviations`, in place; the
@@ -576,15 +561,3 @@ class PneumaticPositionVectorEnv(VectorEnv):
             "spring_constant": self._spring, "_spring_constant": mask,
             "pressure_valid": valid, "_pressure_valid": mask,
         }  # fmt: skip
-
-    def _fast_reward_matches(self) -> bool:
-        """Whether the in-place reward of `step` gives `core.reward` bit for bit (probe values)."""
-        c = self.config
-        rng = np.random.default_rng(0)
-        error = np.concatenate([rng.normal(0.0, 0.05, 64), [0.0, -0.0, 0.1, -0.1, 1e-300, 0.2]])
-        a = np.concatenate([rng.uniform(-1.0, 1.0, 64), [0.0, -0.0, 1.0, -1.0, 1e-300, 0.5]])
-        fast = np.abs(error)
-        np.divide(fast, -c.error_scale, out=fast)
-        fast -= a * c.effort_weight * a
-        ref = reward(error, a, c.error_scale, c.effort_weight)
-        return bool(np.array_equal(fast.view(np.int64), np.asarray(ref, dtype=float).view(np.int64)))
