@@ -200,6 +200,20 @@ def draw_episode(config: EnvConfig, rng: np.random.Generator, options: dict[str,
     return Episode(schedule, profile, steps, change_step, motion)
 
 
-def reward(error: Any, action: Any, error_scale: float, effort_weight: float) -> Any:
-    """``-|e| / error_scale - effort_weight * a^2`` (scalars or arrays; ``a`` normalised voltage)."""
-    return -abs(error) / error_scale - effort_weight * action * action
+def reward(
+    error: Any, action: Any, error_scale: float, effort_weight: float, out: Any = None, work: Any = None
+) -> Any:
+    """``-|e| / error_scale - effort_weight * a^2`` (scalars or arrays; ``a`` normalised voltage).
+
+    With ``out`` and ``work`` (float arrays shaped like ``error``) the batch is computed in place, with
+    no temporary: ``|e| / -error_scale`` equals ``-|e| / error_scale`` and ``(a w) a`` equals ``(w a) a``
+    exactly (a sign flip and a commuted product round alike), so both forms give the same bits.
+    """
+    if out is None:
+        return -abs(error) / error_scale - effort_weight * action * action
+    np.abs(error, out=out)
+    np.divide(out, -error_scale, out=out)
+    np.multiply(action, effort_weight, out=work)
+    work *= action
+    out -= work
+    return out
