@@ -10,9 +10,11 @@ numpy state update ``x @ Ad.T + u * Bd`` of our 4-state model (vector env, load 
 simpful's Sugeno evaluation of the same 49-rule system (controllers).
 
 The vector cases start from a fresh reset, so at 1024 and 8192 envs they time the step itself (the first
-episode end comes after some 600 steps). The autoreset path is timed on its own ("reset path"): the
-cost of resetting m sub-envs in one step, which at steady state (an episode ends every ~1850 steps under
-the benchmark's actions) is paid for about n / 1850 sub-envs per step. docs/performance.md has the figures.
+episode end comes after some 600 steps). The "steady" case times a second env of the same size after
+some thousand warm-up steps, when its episodes have ended and desynchronised: a few sub-envs then reset
+in every step, as in a long rollout (CartPole's short episodes are at steady state from the start). The
+autoreset path is also timed on its own ("reset path"): the cost of resetting m sub-envs in one step.
+docs/performance.md has the figures.
 """
 
 from __future__ import annotations
@@ -70,12 +72,18 @@ def _tracking_actions(n: int, count: int) -> np.ndarray:
     return np.random.default_rng(1).uniform(-0.3, 0.3, (count, n, 1)).astype(np.float32)
 
 
-def _vector_cases(n: int, steps: int) -> dict[str, Callable[[], float]]:
+def _vector_cases(n: int, steps: int, warmup: int = 0) -> dict[str, Callable[[], float]]:
     from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
 
     ours = pneumatic_gym.PneumaticPositionVectorEnv(num_envs=n, max_episode_steps=2000)
     ours.reset(seed=0)
     acts = _tracking_actions(n, 64)
+    steady = None
+    if warmup:  # a second env stepped until its episodes have ended and desynchronised
+        steady = pneumatic_gym.PneumaticPositionVectorEnv(num_envs=n, max_episode_steps=2000)
+        steady.reset(seed=1)
+        for i in range(warmup):
+            steady.step(acts[i & 63])
     cart = CartPoleVectorEnv(num_envs=n)
     cart.reset(seed=0)
     cart_acts = np.random.default_rng(2).integers(0, 2, (64, n))
@@ -96,11 +104,14 @@ def _vector_cases(n: int, steps: int) -> dict[str, Callable[[], float]]:
         nonlocal x
         x = x @ ad.T + acts[i] * bd
 
-    return {
+    cases = {
         f"PneumaticPositionVectorEnv[{n}]": timed(lambda i: ours.step(acts[i])),
         f"CartPoleVectorEnv[{n}]": timed(lambda i: cart.step(cart_acts[i])),
         f"bare numpy update[{n}]": timed(bare),
     }
+    if steady is not None:
+        cases[f"PneumaticPositionVectorEnv[{n}], steady"] = timed(lambda i: steady.step(acts[i]))
+    return cases
 
 
 def _reset_cases(n: int, sizes: tuple[int, ...]) -> dict[str, Callable[[], float]]:
@@ -251,10 +262,14 @@ def main(argv: list[str] | None = None) -> int:
     for n in VECTOR_SIZES:
         # at least 60 steps a round in the full run (20 in a quick one): long enough to time
         steps = max(20 if args.quick else 60, (200_000 if not args.quick else 20_000) // (n * 4))
-        vec = _rounds(_vector_cases(n, steps), rounds)
+        warmup = (1000 if args.quick else 4000) if n >= 1024 else 0
+        vec = _rounds(_vector_cases(n, steps, warmup), rounds)
         mine = vec[f"PneumaticPositionVectorEnv[{n}]"]
         for name, rate in vec.items():
-            print(f"  {name:34s} {rate:14,.0f}   ours / this = {mine / rate:5.2f}")
+            print(f"  {name:40s} {rate:14,.0f}   ours / this = {mine / rate:5.2f}")
+        if warmup:
+            ratio = vec[f"PneumaticPositionVectorEnv[{n}], steady"] / vec[f"CartPoleVectorEnv[{n}]"]
+            print(f"  {'steady / CartPoleVectorEnv':40s} {ratio:14.2f}   (after {warmup} warm-up steps)")
         results["vector"].update(vec)
 
     print(f"\nreset path of the vector env (8192 envs), microseconds per call (median of {rounds})")
