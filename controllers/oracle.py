@@ -31,11 +31,10 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm
 
 from controllers.fuzzy import _positive
 from pneumatic_gym.evaluation.protocol import observation_batch
-from pneumatic_gym.plant import expm_batch
+from pneumatic_gym.plant import motion_coefficients
 
 __all__ = ["Oracle", "motion_model", "solve_dare_batch"]
 
@@ -47,37 +46,34 @@ _CLIP_TOL = 1.0
 
 
 def motion_model(params: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact ZOH model of eq. 22 in motion coordinates ``z = [x, xdot, acc]`` (m, m/s, m/s^2).
+    """Exact ZOH model of eq. 22 in the oracle's coordinates ``z = [x, xdot, acc]`` (m, m/s, m/s^2).
 
     ``x' = xdot``, ``xdot' = acc - (C/M) xdot - (k/M) x`` (eq. 19, ``acc = (A/M)(dPp - dPn)``) and
     ``acc' = -(k2 - k/M) xdot + k1 v`` (eqs. 17-18), with ``k1``, ``k2`` of eq. 22 and ``v`` in volts.
     Returns ``(Ad, Bd)`` of shapes (3, 3) and (3,).
     """
-    m = params.mass
-    a = np.array([
-        [0.0, 1.0, 0.0],
-        [-params.spring / m, -params.damping / m, 1.0],
-        [0.0, -(params.k2 - params.spring / m), 0.0],
-    ])  # fmt: skip
-    aug = np.zeros((4, 4))
-    aug[:3, :3] = a * dt
-    aug[2, 3] = params.k1 * dt
-    e = expm(aug)
-    return e[:3, :3], e[:3, 3].copy()
+    ad, bd = _motion_models(params, dt, np.array([params.spring]))
+    return ad[0], bd[0]
 
 
 def _motion_models(params: Any, dt: float, springs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """`motion_model` for many spring constants at once: ``(m, 3, 3)`` and ``(m, 3)``."""
-    m = params.mass
-    aug = np.zeros((len(springs), 4, 4))
-    aug[:, 0, 1] = dt
-    aug[:, 1, 0] = -np.asarray(springs, dtype=float) / m * dt
-    aug[:, 1, 1] = -params.damping / m * dt
-    aug[:, 1, 2] = dt
-    aug[:, 2, 1] = -params.pneumatic_stiffness / m * dt  # k2 - k/M: the spring cancels
-    aug[:, 2, 3] = params.k1 * dt
-    e = expm_batch(aug)
-    return e[:, :3, :3], e[:, :3, 3].copy()
+    """`motion_model` for many spring constants at once: ``(m, 3, 3)`` and ``(m, 3)``.
+
+    The plant's exact ZOH (`pneumatic_gym.plant.motion_coefficients`, in the env's coordinates
+    ``[x, xdot, q]`` with ``q = acc - (k/M) x``), taken to ``[x, xdot, acc]`` by the similarity transform
+    ``S = [[1, 0, 0], [0, 1, 0], [k/M, 0, 1]]``: ``Ad = S Ad_env S^-1``, ``Bd = S Bd_env``.
+    """
+    springs = np.asarray(springs, dtype=float)
+    m = springs.size
+    c = motion_coefficients(params, dt, springs)
+    ad = np.zeros((m, 3, 3))
+    ad[:, 0, 0] = 1.0
+    ad[:, 0, 1], ad[:, 0, 2], ad[:, 1, 1], ad[:, 1, 2], ad[:, 2, 1], ad[:, 2, 2] = c[:6]
+    s = np.broadcast_to(np.eye(3), (m, 3, 3)).copy()
+    s[:, 2, 0] = springs / params.mass
+    s_inv = s.copy()
+    s_inv[:, 2, 0] *= -1.0
+    return s @ ad @ s_inv, (s @ c[6:].T[:, :, None])[:, :, 0]
 
 
 def solve_dare_batch(

@@ -141,6 +141,20 @@ def test_oracle_stiff_and_soft_springs(spring):
     assert np.all(np.abs(traj.setpoint[settled, -1] - traj.position[settled, -1]) < 1e-3)
 
 
+def _oracle_model_by_scipy_expm(p, dt):
+    """ZOH of the oracle's model ``[x, xdot, acc]`` typed from eqs. 17-19 and exponentiated by scipy."""
+    import scipy.linalg
+
+    k1, k2 = p.k1, p.spring / p.mass + p.gamma * p.area**2 / p.mass * (p.p_p0 / p.v_p0 + p.p_n0 / p.v_n0)
+    aug = np.zeros((4, 4))
+    aug[:3, :3] = [[0.0, 1.0, 0.0],
+                   [-p.spring / p.mass, -p.damping / p.mass, 1.0],
+                   [0.0, -(k2 - p.spring / p.mass), 0.0]]  # fmt: skip
+    aug[2, 3] = k1
+    e = scipy.linalg.expm(aug * dt)
+    return e[:3, :3], e[:3, 3]
+
+
 def test_oracle_batched_design_matches_scipy():
     from scipy.linalg import solve_discrete_are
 
@@ -151,7 +165,7 @@ def test_oracle_batched_design_matches_scipy():
     for with_p in (False, True):
         for spring in springs:
             ad, bd, k, gain, cm = c.design(spring, with_p)
-            ad_ref, bd_ref = motion_model(c.params.replace(spring=spring), c.dt)
+            ad_ref, bd_ref = _oracle_model_by_scipy_expm(c.params.replace(spring=spring), c.dt)
             np.testing.assert_allclose(ad, ad_ref, rtol=1e-10, atol=1e-12)
             np.testing.assert_allclose(bd, bd_ref * c.params.max_voltage, rtol=1e-10, atol=1e-14)
             a4 = np.zeros((4, 4))
