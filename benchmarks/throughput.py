@@ -9,8 +9,9 @@ MountainCarContinuous-v0 (single env, through ``gym.make``); Gymnasium's ``CartP
 numpy state update ``x @ Ad.T + u * Bd`` of our 4-state model (vector env, load randomised per sub-env);
 simpful's Sugeno evaluation of the same 49-rule system (controllers).
 
-The vector cases start from a fresh reset, so at 1024 and 8192 envs they time the step itself (the first
-episode end comes after some 600 steps). The "steady" case times a second env of the same size after
+The vector cases start each round from a fresh reset (not timed), so at 1024 and 8192 envs they time
+the step itself: the first setpoint switch comes after 200 steps, the first episode end after some 600.
+The "steady" case times a second env of the same size after
 some thousand warm-up steps, when its episodes have ended and desynchronised: a few sub-envs then reset
 in every step, as in a long rollout (CartPole's short episodes are at steady state from the start). The
 autoreset path is also timed on its own ("reset path"): the cost of resetting m sub-envs in one step.
@@ -91,8 +92,10 @@ def _vector_cases(n: int, steps: int, warmup: int = 0) -> dict[str, Callable[[],
     ad, bd = np.array(d.ad), np.array(d.bd)
     x = np.zeros((n, 4))
 
-    def timed(fn: Callable[[int], object]) -> Callable[[], float]:
+    def timed(fn: Callable[[int], object], before: Callable[[], object] | None = None) -> Callable[[], float]:
         def run() -> float:
+            if before is not None:  # untimed
+                before()
             t0 = time.perf_counter()
             for i in range(steps):
                 fn(i & 63)
@@ -105,7 +108,8 @@ def _vector_cases(n: int, steps: int, warmup: int = 0) -> dict[str, Callable[[],
         x = x @ ad.T + acts[i] * bd
 
     cases = {
-        f"PneumaticPositionVectorEnv[{n}]": timed(lambda i: ours.step(acts[i])),
+        # each round from a fresh reset: the first steps of an episode, before any setpoint switch
+        f"PneumaticPositionVectorEnv[{n}]": timed(lambda i: ours.step(acts[i]), lambda: ours.reset(seed=0)),
         f"CartPoleVectorEnv[{n}]": timed(lambda i: cart.step(cart_acts[i])),
         f"bare numpy update[{n}]": timed(bare),
     }
