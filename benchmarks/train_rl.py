@@ -7,7 +7,9 @@
 Hyperparameters come from ``benchmarks/hyperparams/<algo>.yml`` in rl-zoo3's format (top-level key the
 env id; ``n_envs``, ``n_timesteps``, ``policy``, ``normalize``, ``env_wrapper`` (a ``TimeLimit`` only),
 ``noise_type``/``noise_std``, ``frame_stack``, ``policy_kwargs`` as a string, the rest passed to the
-algorithm).
+algorithm), plus two keys of ours: ``action_repeat`` and ``env_kwargs`` (the training env's arguments,
+e.g. ``"{'observe_pressures': True}"``; those that change the observation are recorded in meta.json's
+``env_requirements``, and the harness gives the agent an env with them).
 Loads are drawn from `LoadContext`'s training range. The run directory gets:
 
 * ``model.zip`` + ``vecnormalize.pkl``: the final agent and its observation normalisation;
@@ -73,6 +75,32 @@ def _eval_policy_kwargs(text: Any) -> dict[str, Any]:
     return eval(compile(tree, "<policy_kwargs>", "eval"), {"__builtins__": {}, "dict": dict, "nn": nn})
 
 
+OBSERVATION_KWARGS = ("observe_pressures", "observe_spring")
+"""Env kwargs that change the observation: an agent trained with them needs them to act (they go to
+meta.json's ``env_requirements``, which the harness applies); the others shape training only."""
+
+
+def _env_kwargs(value: Any) -> dict[str, Any]:
+    """The ``env_kwargs`` entry (a dict, or its Python literal as a string), checked against the env."""
+    if value is None or value == "":
+        return {}
+    kwargs = ast.literal_eval(value) if isinstance(value, str) else value
+    if not isinstance(kwargs, dict):
+        raise ValueError(f"env_kwargs must be a dict of PneumaticPositionEnv arguments, got {value!r}")
+    from pneumatic_gym.envs.core import EnvConfig
+
+    try:
+        EnvConfig(**kwargs)
+    except TypeError as exc:
+        raise ValueError(f"env_kwargs: {exc}") from None
+    return dict(kwargs)
+
+
+def env_requirements_of(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The observation-changing part of a training run's env kwargs (`OBSERVATION_KWARGS`)."""
+    return {key: env_kwargs[key] for key in OBSERVATION_KWARGS if key in env_kwargs}
+
+
 def _schedule(value: Any) -> Any:
     """rl-zoo3's ``lin_<x>`` linear schedules; numbers pass through."""
     if isinstance(value, str) and value.startswith("lin_"):
@@ -91,6 +119,7 @@ def split_hyperparams(hp: dict[str, Any], n_actions: int = 1) -> dict[str, Any]:
         "max_episode_steps": 2000,
         "frame_stack": int(hp.pop("frame_stack", 1) or 1),
         "action_repeat": int(hp.pop("action_repeat", 1) or 1),  # ours, not an rl-zoo3 key
+        "env_kwargs": _env_kwargs(hp.pop("env_kwargs", None)),  # rl-zoo3's --env-kwargs, as a key
     }
     norm = hp.pop("normalize", False)
     if isinstance(norm, str):
@@ -139,6 +168,7 @@ def _callbacks(
     t0: float,
     frame_stack: int = 1,
     action_repeat: int = 1,
+    env_requirements: dict[str, Any] | None = None,
 ) -> list[Any]:
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -161,8 +191,9 @@ def _callbacks(
         def evaluate(self) -> None:
             # the model being trained with the current normalisation, as load_agent would give it
             policy = LoadedAgent.from_model(
-                self.model, vecnorm_getter(), frame_stack=frame_stack, action_repeat=action_repeat
-            )
+                self.model, vecnorm_getter(), frame_stack=frame_stack, action_repeat=action_repeat,
+                env_requirements=env_requirements,
+            )  # fmt: skip
             seeds = range(EVAL_SEED_BASE, EVAL_SEED_BASE + args.eval_episodes)
             scores = rollout_iae(policy, seeds, n_steps=args.eval_steps)
             ep_rew = [e["r"] for e in self.model.ep_info_buffer] if self.model.ep_info_buffer else []
@@ -289,7 +320,8 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
 
     set_random_seed(args.seed)
     adapter = make_sb3_vec_env(n_envs, max_episode_steps=hp["max_episode_steps"], seed=args.seed,
-                               info_keys=(), action_repeat=hp["action_repeat"])  # fmt: skip
+                               info_keys=(), action_repeat=hp["action_repeat"],
+                               **hp["env_kwargs"])  # fmt: skip
     env = VecMonitor(adapter)
     if hp["frame_stack"] > 1:
         # stack before normalising: SB3's off-policy buffers store VecNormalize's original observations,
@@ -320,6 +352,7 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
                     **algo_kwargs)  # fmt: skip
         start_steps = 0
 
+    requirements = env_requirements_of(hp["env_kwargs"])
     command = "python -m benchmarks.train_rl " + " ".join(
         shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:])
     )
@@ -327,10 +360,11 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
     # action repeat and frame stack (the final one below replaces it)
     early = {"algo": args.algo, "env_id": ENV_ID, "command": command, "seed": args.seed,
              "frame_stack": hp["frame_stack"], "action_repeat": hp["action_repeat"],
-             "env_requirements": {}, "complete": False}  # fmt: skip
+             "env_requirements": requirements, "complete": False}  # fmt: skip
     write_json_atomic(out / "meta.json", early)
     t0 = time.time()
-    callbacks = _callbacks(args, out, lambda: vecnorm, t0, hp["frame_stack"], hp["action_repeat"])
+    callbacks = _callbacks(args, out, lambda: vecnorm, t0, hp["frame_stack"], hp["action_repeat"],
+                           requirements)  # fmt: skip
     if not args.no_progress:
         try:
             from stable_baselines3.common.callbacks import ProgressBarCallback
@@ -385,7 +419,8 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
         "final_eval_iae_median": final.get("eval_iae_median"),
         "final_eval_iae_mean": final.get("eval_iae_mean"),
         "best_eval_iae_median": None if not np.isfinite(cb.best) else float(cb.best),
-        "env_requirements": {},
+        "env_requirements": requirements,
+        "env_kwargs_train": {k: repr(v) for k, v in hp["env_kwargs"].items()},
         "torch_threads": torch.get_num_threads(),
         "versions": {"stable_baselines3": sb3.__version__, "torch": torch.__version__},
         "complete": True,

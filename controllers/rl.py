@@ -466,16 +466,23 @@ class LoadedAgent:
 
     @classmethod
     def from_model(
-        cls, model: Any, vecnorm: Any = None, *, frame_stack: int = 1, action_repeat: int = 1
+        cls,
+        model: Any,
+        vecnorm: Any = None,
+        *,
+        frame_stack: int = 1,
+        action_repeat: int = 1,
+        env_requirements: dict[str, Any] | None = None,
     ) -> LoadedAgent:
         """A live SB3 model and its ``VecNormalize`` (or None) as a policy, e.g. to evaluate during training.
 
         The agent acts as `load_agent` on the saved model and normalisation would: ``frame_stack`` and
-        ``action_repeat`` are the training ones. The normalisation statistics are copied now; the model
-        is shared, not copied.
+        ``action_repeat`` are the training ones, ``env_requirements`` the observation options it was
+        trained with. The normalisation statistics are copied now; the model is shared, not copied.
         """
         algo = type(model).__name__.lower()
-        meta = {"algo": algo, "frame_stack": int(frame_stack), "action_repeat": int(action_repeat)}
+        meta = {"algo": algo, "frame_stack": int(frame_stack), "action_repeat": int(action_repeat),
+                "env_requirements": dict(env_requirements or {})}  # fmt: skip
         stats = None if vecnorm is None else vecnormalize_stats(vecnorm)
         return cls(algo, model, stats, meta)
 

@@ -221,6 +221,34 @@ def test_smoke_training_saves_a_loadable_agent(algo: str, tmp_path: Path, monkey
     assert meta2["timesteps"] >= 400
 
 
+def test_training_env_kwargs_become_the_agents_env_requirements(tmp_path: Path) -> None:
+    """An agent trained on the pressure observation gets it back from the harness (env_requirements)."""
+    from pneumatic_gym.evaluation import rollout
+    from pneumatic_gym.evaluation.scenarios import get_scenario
+
+    hp = tmp_path / "ppo.yml"
+    hp.write_text(
+        "PneumaticPosition-v0:\n  n_timesteps: 128\n  policy: 'MlpPolicy'\n  n_envs: 2\n  n_steps: 64\n"
+        "  batch_size: 64\n  n_epochs: 1\n"
+        "  env_kwargs: \"{'observe_pressures': True, 'effort_weight': 0.05}\"\n"
+        '  policy_kwargs: "dict(net_arch=[8])"\n'
+    )
+    out = tmp_path / "run"
+    meta = train(["--algo", "ppo", "--seed", "0", "--out", str(out), "--hyperparams", str(hp),
+                  "--eval-freq", "64", "--eval-episodes", "2", "--eval-steps", "50", "--threads", "1",
+                  "--no-progress", "--verbose", "0"])  # fmt: skip
+    assert meta["env_requirements"] == {"observe_pressures": True}  # the reward weight shapes training only
+    agent = load_agent(out)
+    assert agent.env_requirements == {"observe_pressures": True} and agent._dim == 6
+    scenario = get_scenario("random-steps", quick=True, horizon_scale=0.02).with_seeds(2)
+    traj = rollout(agent, scenario)  # would fail on the 4-column default observation
+    assert traj.position.shape[0] == 2 and np.all(np.isfinite(traj.position))
+    with pytest.raises(ValueError, match="env_kwargs"):
+        split_hyperparams({"env_kwargs": "{'observe_presures': True}"})
+    with pytest.raises(ValueError, match="env_kwargs"):
+        split_hyperparams({"env_kwargs": "[1, 2]"})
+
+
 # -- save/load --------------------------------------------------------------------------------------
 @pytest.mark.parametrize("algo", ALGOS)
 def test_reloaded_agent_gives_identical_actions(algo: str, tmp_path: Path) -> None:
