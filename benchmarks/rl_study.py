@@ -1,0 +1,208 @@
+"""Compare groups of RL training runs on the harness, with a measure of valve chatter per load.
+
+    python -m benchmarks.rl_study --group ppo=/work/runs/study/ppo-[0-9] \
+        --group ppo-pressures='/work/runs/study/ppo-pressures-*' --out docs/figures/rl_study
+
+Each run directory (from `benchmarks.train_rl`) contributes its ``best_model.zip`` (the checkpoint the
+shipping protocol picks: best on the held training-evaluation seeds), loaded with `load_agent`, so an
+agent trained on extra observations gets them (``env_requirements``). Every agent and the best tuned
+hand-written controller (FuzzyPD, `benchmarks/tuned_params.json`) run the same harness scenarios
+(``--scenarios``, default ``random-steps`` and ``monte-carlo``); per run the table gives the median IAE
+and its ratio to FuzzyPD's, and the *chatter*: the mean absolute voltage change per sample (V) over the
+samples where the setpoint has held for at least ``--settle`` s (default 1 s), when a settled
+controller should hold a near-constant voltage; sustained ringing of the piston mode (about 12 Hz,
+damping ratio 0.13 at the defaults) shows as chatter of tenths of a volt per sample. The median
+chatter is given for light loads (spring < 1000 N/m), the rest and all episodes, and the share of
+episodes above 0.1 V.
+
+Writes ``<out>.json`` (every number) and ``<out>.png`` (chatter against the spring constant per
+group, and the voltage on the lightest-load episode) when ``--out`` is given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import statistics
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks.registry import load_overrides, make_controller
+from pneumatic_gym.evaluation.runner import Trajectories, rollout, score
+from pneumatic_gym.evaluation.scenarios import get_scenario
+
+LIGHT = 1000.0
+"""Spring constants below this (N/m) count as light loads."""
+
+
+def chatter(traj: Trajectories, settle: float) -> np.ndarray:
+    """Per episode: mean ``|u[k+1] - u[k]|`` (V) over samples whose setpoint has held ``settle`` s.
+
+    NaN for an episode with no such samples, and for one that ended at an end stop (its record is
+    held from there on).
+    """
+    dt = float(traj.time[1] - traj.time[0])
+    need = int(round(settle / dt))
+    sp = traj.setpoint
+    k = np.arange(sp.shape[1])
+    changed = np.zeros(sp.shape, dtype=bool)
+    changed[:, 1:] = sp[:, 1:] != sp[:, :-1]
+    last_change = np.maximum.accumulate(np.where(changed, k, 0), axis=1)
+    # the step from k - 1 to k counts when sample k - 1 has held `need` samples and k is the same hold
+    settled = ((k - last_change)[:, :-1] >= need) & ~changed[:, 1:]
+    du = np.abs(np.diff(traj.voltage, axis=1))
+    count = settled.sum(axis=1)
+    with np.errstate(invalid="ignore"):
+        out = np.where(count > 0, (du * settled).sum(axis=1) / np.maximum(count, 1), np.nan)
+    out[traj.terminated] = np.nan
+    return out
+
+
+def _expand(pattern: str) -> list[Path]:
+    runs = sorted(Path(p) for p in glob.glob(pattern) if (Path(p) / "best_model.zip").is_file())
+    if not runs:
+        raise SystemExit(f"no run directory with a best_model.zip matches {pattern!r}")
+    return runs
+
+
+def _policies(groups: dict[str, list[Path]]) -> dict[str, tuple[str, Any]]:
+    """``{run name: (group, policy)}``, FuzzyPD (tuned) first."""
+    from controllers.rl import load_agent
+
+    out: dict[str, tuple[str, Any]] = {"fuzzy-pd": ("fuzzy-pd", None)}
+    for group, runs in groups.items():
+        for run in runs:
+            out[f"{group}/{run.name}"] = (group, load_agent(run / "best_model.zip"))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--group", action="append", required=True, metavar="NAME=GLOB",
+                        help="a named group of train_rl run directories (a glob)")  # fmt: skip
+    parser.add_argument("--scenarios", default="random-steps,monte-carlo")
+    parser.add_argument("--settle", type=float, default=1.0, help="hold time before chatter counts (s)")
+    parser.add_argument("--quick", action="store_true", help="the scenarios' short variants")
+    parser.add_argument("--out", type=Path, default=None, help="write <out>.json and <out>.png")
+    args = parser.parse_args(argv)
+    groups: dict[str, list[Path]] = {}
+    for spec in args.group:
+        name, sep, pattern = spec.partition("=")
+        if not sep or not name:
+            raise SystemExit(f"--group must be NAME=GLOB, got {spec!r}")
+        groups[name] = _expand(pattern)
+    overrides = load_overrides("tuned")
+    policies = _policies(groups)
+    results: dict[str, Any] = {"settle_s": args.settle, "light_spring": LIGHT, "runs": {}}
+    traces: dict[str, Any] = {}
+    for name in args.scenarios.split(","):
+        scenario = get_scenario(name, quick=args.quick)
+        print(f"\n{name} ({len(scenario.seeds)} episodes)", flush=True)
+        base = None
+        for run, (group, policy) in policies.items():
+            if policy is None:
+                policy = make_controller("fuzzy-pd", dt=scenario.dt, overrides=overrides)
+            traj = rollout(policy, scenario)
+            iae = np.array([r["iae"] for r in score(traj, scenario)])
+            med = float(np.median(iae))
+            base = med if base is None else base
+            ch = chatter(traj, args.settle)
+            spring = traj.spring[:, -1]
+            light = spring < LIGHT
+            row = {"group": group, "iae_median_mm_s": 1e3 * med, "ratio_to_fuzzy_pd": med / base,
+                   "chatter_V": float(np.nanmedian(ch)),
+                   "chatter_light_V": float(np.nanmedian(ch[light])) if light.any() else None,
+                   "chatter_rest_V": float(np.nanmedian(ch[~light])) if (~light).any() else None,
+                   "limit_cycle_fraction": float(np.mean(np.nan_to_num(ch) > 0.1)),  # above 0.1 V
+                   "terminated": int(traj.terminated.sum())}  # fmt: skip
+            results["runs"].setdefault(run, {})[name] = row
+            print(f"  {run:34s} IAE {row['iae_median_mm_s']:7.1f} mm s  "
+                  f"ratio {row['ratio_to_fuzzy_pd']:5.2f}  "
+                  f"chatter {row['chatter_V']:.3f} V (light {row['chatter_light_V'] or float('nan'):.3f}, "
+                  f"rest {row['chatter_rest_V'] or float('nan'):.3f})  "
+                  f"limit cycles {100 * row['limit_cycle_fraction']:4.1f} %", flush=True)  # fmt: skip
+            if name == "monte-carlo":
+                traces[run] = (group, spring, ch, traj)
+    summary: dict[str, Any] = {}
+    for group in ["fuzzy-pd", *groups]:
+        rows = [v for v in results["runs"].values() if next(iter(v.values()))["group"] == group]
+        summary[group] = {
+            scen: {key: statistics.median(r[scen][key] for r in rows if r[scen][key] is not None)
+                   for key in ("iae_median_mm_s", "ratio_to_fuzzy_pd", "chatter_V", "chatter_light_V",
+                               "limit_cycle_fraction")}  # fmt: skip
+            for scen in args.scenarios.split(",")
+        }
+    results["group_medians"] = summary
+    print("\nmedians over each group's runs:")
+    for group, scens in summary.items():
+        for scen, v in scens.items():
+            print(f"  {group:16s} {scen:14s} IAE {v['iae_median_mm_s']:7.1f}  "
+                  f"ratio {v['ratio_to_fuzzy_pd']:5.2f}  "
+                  f"chatter {v['chatter_V']:.3f} V (light {v['chatter_light_V']:.3f})  "
+                  f"limit cycles {100 * v['limit_cycle_fraction']:4.1f} %")  # fmt: skip
+    if args.out is not None:
+        from pneumatic_gym.evaluation.io import write_json_atomic
+
+        write_json_atomic(args.out.with_suffix(".json"), results)
+        if traces:
+            _plot(traces, args.out.with_suffix(".png"))
+        print(f"\nwrote {args.out.with_suffix('.json')}" + (" and .png" if traces else ""))
+    return 0
+
+
+def _plot(traces: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pneumatic_gym.evaluation.io import write_atomic_path
+
+    groups = list(dict.fromkeys(g for g, *_ in traces.values()))
+    colours = dict(zip(groups, plt.rcParams["axes.prop_cycle"].by_key()["color"], strict=False))
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 7.5))
+    edges = np.linspace(500.0, 3000.0, 11)
+    centres = 0.5 * (edges[1:] + edges[:-1])
+
+    def binned(spring: np.ndarray, ch: np.ndarray) -> np.ndarray:
+        idx = np.clip(np.digitize(spring, edges) - 1, 0, len(centres) - 1)
+        return np.array([np.nanmedian(ch[idx == b]) if np.any(idx == b) else np.nan
+                         for b in range(len(centres))])  # fmt: skip
+
+    for group in groups:  # thin: each run; thick: all of the group's episodes pooled
+        runs = [(spring, ch) for g, spring, ch, _ in traces.values() if g == group]
+        for spring, ch in runs:
+            ax1.plot(centres, binned(spring, ch), color=colours[group], lw=0.8, alpha=0.45)
+        pooled = binned(np.concatenate([r[0] for r in runs]), np.concatenate([r[1] for r in runs]))
+        ax1.plot(centres, pooled, color=colours[group], lw=2.5, marker="o", ms=4,
+                 label=f"{group} ({len(runs)} run{'s' if len(runs) > 1 else ''})")  # fmt: skip
+    ax1.set_yscale("log")
+    ax1.set_xlabel("spring constant at the end of the episode (N/m), 250 N/m bins")
+    ax1.set_ylabel("median chatter (V per sample)")
+    episodes = next(iter(traces.values()))[3].num_episodes
+    ax1.set_title(f"monte-carlo, {episodes} episodes per run: mean |du| once the setpoint has held",
+                  fontsize=10)  # fmt: skip
+    ax1.legend(fontsize=8)
+    first = next(iter(traces.values()))
+    lightest = int(np.argmin(first[1]))
+    shown = set()
+    for run, (group, _, _, traj) in traces.items():
+        if group in shown:
+            continue
+        shown.add(group)
+        ax2.plot(traj.time, traj.voltage[lightest], lw=0.7, color=colours[group], label=f"{group} ({run})")
+    ax2.set_xlabel("time (s)")
+    ax2.set_ylabel("valve voltage (V)")
+    ax2.set_title(f"valve voltage, lightest-load episode (seed {first[3].seeds[lightest]}, "
+                  f"k = {first[1][lightest]:.0f} N/m), first run of each group", fontsize=10)  # fmt: skip
+    ax2.legend(fontsize=8)
+    fig.tight_layout()
+    write_atomic_path(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
