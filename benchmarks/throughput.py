@@ -12,8 +12,10 @@ simpful's Sugeno evaluation of the same 49-rule system (controllers).
 The vector cases start each round from a fresh reset (not timed), so at 1024 and 8192 envs they time
 the step itself: the first setpoint switch comes after 200 steps, the first episode end after some 600.
 The "steady" case times a second env of the same size after
-some thousand warm-up steps, when its episodes have ended and desynchronised: a few sub-envs then reset
-in every step, as in a long rollout (CartPole's short episodes are at steady state from the start). The
+2500 warm-up steps, over whole time limits (2000 steps a round): the long-run average of a rollout,
+with its autoresets: some sub-envs end at an end stop in every step, and the rest reach the time limit
+together once per round (the episodes all started at the first reset). CartPole's short episodes are
+at steady state from the start. The
 autoreset path is also timed on its own ("reset path"): the cost of resetting m sub-envs in one step.
 docs/performance.md has the figures.
 """
@@ -35,6 +37,7 @@ from pneumatic_gym.plant import discretize
 
 SINGLE_PEERS = ("PneumaticPosition-v0", "CartPole-v1", "MountainCarContinuous-v0")
 VECTOR_SIZES = (1, 64, 1024, 8192)
+EPISODE_STEPS = 2000  # the vector envs' time limit (the registered one)
 
 
 def _rounds(cases: dict[str, Callable[[], float]], rounds: int) -> dict[str, float]:
@@ -76,12 +79,12 @@ def _tracking_actions(n: int, count: int) -> np.ndarray:
 def _vector_cases(n: int, steps: int, warmup: int = 0) -> dict[str, Callable[[], float]]:
     from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
 
-    ours = pneumatic_gym.PneumaticPositionVectorEnv(num_envs=n, max_episode_steps=2000)
+    ours = pneumatic_gym.PneumaticPositionVectorEnv(num_envs=n, max_episode_steps=EPISODE_STEPS)
     ours.reset(seed=0)
     acts = _tracking_actions(n, 64)
     steady = None
     if warmup:  # a second env stepped until its episodes have ended and desynchronised
-        steady = pneumatic_gym.PneumaticPositionVectorEnv(num_envs=n, max_episode_steps=2000)
+        steady = pneumatic_gym.PneumaticPositionVectorEnv(num_envs=n, max_episode_steps=EPISODE_STEPS)
         steady.reset(seed=1)
         for i in range(warmup):
             steady.step(acts[i & 63])
@@ -92,14 +95,16 @@ def _vector_cases(n: int, steps: int, warmup: int = 0) -> dict[str, Callable[[],
     ad, bd = np.array(d.ad), np.array(d.bd)
     x = np.zeros((n, 4))
 
-    def timed(fn: Callable[[int], object], before: Callable[[], object] | None = None) -> Callable[[], float]:
+    def timed(
+        fn: Callable[[int], object], before: Callable[[], object] | None = None, count: int = steps
+    ) -> Callable[[], float]:
         def run() -> float:
             if before is not None:  # untimed
                 before()
             t0 = time.perf_counter()
-            for i in range(steps):
+            for i in range(count):
                 fn(i & 63)
-            return steps * n / (time.perf_counter() - t0)
+            return count * n / (time.perf_counter() - t0)
 
         return run
 
@@ -113,8 +118,9 @@ def _vector_cases(n: int, steps: int, warmup: int = 0) -> dict[str, Callable[[],
         f"CartPoleVectorEnv[{n}]": timed(lambda i: cart.step(cart_acts[i])),
         f"bare numpy update[{n}]": timed(bare),
     }
-    if steady is not None:
-        cases[f"PneumaticPositionVectorEnv[{n}], steady"] = timed(lambda i: steady.step(acts[i]))
+    if steady is not None:  # a whole time limit per round: exactly one wave of truncations in each
+        cases[f"PneumaticPositionVectorEnv[{n}], steady"] = timed(lambda i: steady.step(acts[i]),
+                                                                  count=EPISODE_STEPS)  # fmt: skip
     return cases
 
 
@@ -266,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
     for n in VECTOR_SIZES:
         # at least 60 steps a round in the full run (20 in a quick one): long enough to time
         steps = max(20 if args.quick else 60, (200_000 if not args.quick else 20_000) // (n * 4))
-        warmup = (1000 if args.quick else 4000) if n >= 1024 else 0
+        warmup = 2500 if n >= 1024 else 0  # past the first wave of time limits (step 2000)
         vec = _rounds(_vector_cases(n, steps, warmup), rounds)
         mine = vec[f"PneumaticPositionVectorEnv[{n}]"]
         for name, rate in vec.items():
