@@ -68,14 +68,15 @@ def _expand(pattern: str) -> list[Path]:
     return runs
 
 
-def _policies(groups: dict[str, list[Path]]) -> dict[str, tuple[str, Any]]:
+def _policies(groups: dict[str, list[Path]], action_repeat: int | None) -> dict[str, tuple[str, Any]]:
     """``{run name: (group, policy)}``, FuzzyPD (tuned) first."""
     from controllers.rl import load_agent
 
     out: dict[str, tuple[str, Any]] = {"fuzzy-pd": ("fuzzy-pd", None)}
     for group, runs in groups.items():
         for run in runs:
-            out[f"{group}/{run.name}"] = (group, load_agent(run / "best_model.zip"))
+            agent = load_agent(run / "best_model.zip", action_repeat=action_repeat)
+            out[f"{group}/{run.name}"] = (group, agent)
     return out
 
 
@@ -86,6 +87,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenarios", default="random-steps,monte-carlo")
     parser.add_argument("--settle", type=float, default=1.0, help="hold time before chatter counts (s)")
     parser.add_argument("--quick", action="store_true", help="the scenarios' short variants")
+    parser.add_argument("--action-repeat", type=int, default=None,
+                        help="deploy every agent deciding every N samples (default: each run's training "
+                             "setting; the shipped SAC and TD3 are deployed with 1)")  # fmt: skip
     parser.add_argument("--out", type=Path, default=None, help="write <out>.json and <out>.png")
     args = parser.parse_args(argv)
     groups: dict[str, list[Path]] = {}
@@ -95,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"--group must be NAME=GLOB, got {spec!r}")
         groups[name] = _expand(pattern)
     overrides = load_overrides("tuned")
-    policies = _policies(groups)
+    policies = _policies(groups, args.action_repeat)
     results: dict[str, Any] = {"settle_s": args.settle, "light_spring": LIGHT, "runs": {}}
     traces: dict[str, Any] = {}
     for name in args.scenarios.split(","):
@@ -117,7 +121,9 @@ def main(argv: list[str] | None = None) -> int:
                    "chatter_light_V": float(np.nanmedian(ch[light])) if light.any() else None,
                    "chatter_rest_V": float(np.nanmedian(ch[~light])) if (~light).any() else None,
                    "limit_cycle_fraction": float(np.mean(np.nan_to_num(ch) > 0.1)),  # above 0.1 V
-                   "terminated": int(traj.terminated.sum())}  # fmt: skip
+                   "terminated": int(traj.terminated.sum()),
+                   # what the shipping protocol picks by: the run's best IAE on its held eval seeds
+                   "selection_eval_iae": getattr(policy, "meta", {}).get("best_eval_iae_median")}  # fmt: skip
             results["runs"].setdefault(run, {})[name] = row
             print(f"  {run:34s} IAE {row['iae_median_mm_s']:7.1f} mm s  "
                   f"ratio {row['ratio_to_fuzzy_pd']:5.2f}  "
