@@ -6,10 +6,13 @@
 instance the tuned parameters of ``benchmarks.tune``. The learned agents (``ppo``, ``sac``, ``td3``) come
 from `controllers.rl.load_agent`; where that module, its dependencies or a checkpoint are missing,
 `available_controllers` leaves the id out and says why, rather than failing the benchmark.
+``anfc-pretrained`` is the tuned ANFC with the rule weights it learned in `benchmarks.pretrain_anfc`
+(192 s of random steps on a tuning seed) as its initial weights: each episode starts from them.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 from collections.abc import Callable, Iterable, Mapping
@@ -22,6 +25,7 @@ from pneumatic_gym import DEFAULT_DT, PlantParams
 
 __all__ = [
     "CONTROLLER_IDS",
+    "PRETRAINED_ANFC",
     "HAND_WRITTEN",
     "LEARNED",
     "ZeroPolicy",
@@ -48,12 +52,31 @@ class ZeroPolicy:
         return np.zeros(obs.shape[:-1] + (1,), dtype=np.float32), state
 
 
+_CONTROLLERS_DIR = Path(importlib.util.find_spec("controllers").origin).parent  # without importing it
+PRETRAINED_ANFC = _CONTROLLERS_DIR / "checkpoints" / "anfc_pretrained.npz"
+"""The ``anfc-pretrained`` controller (``ANFC.save``; written by `benchmarks.pretrain_anfc`)."""
+
+
+def _pretrained_anfc(**kwargs: Any) -> Any:
+    from controllers import ANFC
+
+    if kwargs:
+        raise ValueError(
+            f"anfc-pretrained takes its parameters from {PRETRAINED_ANFC.name} (rerun "
+            f"benchmarks.pretrain_anfc to change them), got overrides {sorted(kwargs)}"
+        )
+    if not PRETRAINED_ANFC.is_file():
+        raise FileNotFoundError(f"{PRETRAINED_ANFC} is missing: run python -m benchmarks.pretrain_anfc")
+    return ANFC.load(PRETRAINED_ANFC)
+
+
 def _hand_written(params: PlantParams, dt: float) -> dict[str, Callable[..., Any]]:
     import controllers
 
     return {
         "zero": lambda **kw: ZeroPolicy(),
         "anfc": lambda **kw: controllers.ANFC(**kw),
+        "anfc-pretrained": _pretrained_anfc,
         "afpdc": lambda **kw: controllers.AFPDC(**kw),
         "pid": lambda **kw: controllers.PID(**{"dt": dt, **kw}),
         "fuzzy-pd": lambda **kw: controllers.FuzzyPD(**kw),
@@ -61,7 +84,7 @@ def _hand_written(params: PlantParams, dt: float) -> dict[str, Callable[..., Any
     }
 
 
-HAND_WRITTEN: tuple[str, ...] = ("zero", "anfc", "afpdc", "pid", "fuzzy-pd", "oracle")
+HAND_WRITTEN: tuple[str, ...] = ("zero", "anfc", "anfc-pretrained", "afpdc", "pid", "fuzzy-pd", "oracle")
 """Ids of the hand-written controllers (and the floor), always available."""
 
 LEARNED: tuple[str, ...] = ("ppo", "sac", "td3")

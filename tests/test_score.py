@@ -132,6 +132,7 @@ def test_registry_skips_missing_learned_agents():
     assert set(ok) | set(skipped) == {
         "zero",
         "anfc",
+        "anfc-pretrained",
         "afpdc",
         "pid",
         "fuzzy-pd",
