@@ -15,8 +15,10 @@ One run of the ``paper-load-change`` scenario per controller (the square-wave se
 * ``summary.json``: per controller ``iae_during_learning``, ``iae_after_learning``, ``iae_around_change``,
   ``iae_after_change`` (m s), overshoot (%) and settling time (s, mean over the window's two steps) in
   each phase, the recovery time after the change (s), the IAE of every period; the paper's claims
-  checked; and (unless ``--no-sensitivity``) the sensitivity of the ANFC/AFPDC comparison to the
-  choices in docs/reproduction-controllers.md.
+  checked; (unless ``--no-sensitivity``) the sensitivity of the ANFC/AFPDC comparison to the
+  choices in docs/reproduction-controllers.md; and with ``--long-run N`` the IAE of every period of
+  the paper's square wave (no load change) run for N periods (``long_run``);
+* ``long_run.png`` (with ``--long-run``): that per-period IAE, where an adaptation that drifts shows.
 
 PID and the model-based oracle are drawn thinly for scale. ``--params FILE`` takes tuned constructor
 arguments ``{id: {keyword: value}}`` (as ``benchmarks.score``); without it every controller runs with its
@@ -39,6 +41,7 @@ import numpy as np
 from benchmarks.registry import load_overrides, make_controller
 from pneumatic_gym import PlantParams
 from pneumatic_gym.evaluation import report
+from pneumatic_gym.evaluation.io import write_atomic_path
 from pneumatic_gym.evaluation.runner import Trajectories, rollout, score
 from pneumatic_gym.evaluation.scenarios import Scenario, ScoringWindow, describe_scenario, get_scenario
 
@@ -195,6 +198,60 @@ def sensitivity(
     return out
 
 
+LONG_RUN_CONTROLLERS: tuple[str, ...] = ("anfc", "afpdc", "fuzzy-pd", "pid")
+"""The controllers of the long run (``--long-run``); with overrides, the ANFC at its defaults as well."""
+
+
+def long_run(
+    periods: int, params: PlantParams, overrides: Mapping[str, Any], horizon_scale: float = 1.0
+) -> dict[str, list[float]]:
+    """IAE (m s) of every period of the paper's square wave run for ``periods`` periods, per controller.
+
+    The ``paper-static`` task (spring fixed at 1000 N/m, learning on from the initial state) made longer:
+    the paper stops at 12 periods (192 s). A controller whose adaptation drifts shows a per-period IAE
+    that grows after its learning phase. Where ``overrides`` tune the ANFC, ``anfc (defaults)`` (its
+    constructor defaults) is run too.
+    """
+    base = get_scenario("paper-static", horizon_scale=horizon_scale)
+    scenario = replace(base, duration=periods * _period(base), windows=())
+    windows = _periods(scenario)
+    cases = {cid: make_controller(cid, params=params, dt=scenario.dt, overrides=overrides)
+             for cid in LONG_RUN_CONTROLLERS}  # fmt: skip
+    if overrides.get("anfc"):
+        cases["anfc (defaults)"] = make_controller("anfc", params=params, dt=scenario.dt)
+    out: dict[str, list[float]] = {}
+    for name, policy in cases.items():
+        record = score(rollout(policy, scenario), replace(scenario, windows=windows))[0]
+        out[name] = [record["windows"][w.name]["iae"] for w in windows]
+    return out
+
+
+def _long_run_figure(out: Path, runs: Mapping[str, Sequence[float]], period: float) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 4.2))
+    for name, iaes in runs.items():
+        k = np.arange(1, len(iaes) + 1)
+        ax.plot(k, 1e3 * np.asarray(iaes), lw=1.6 if name.startswith("anfc") else 1.0,
+                ls="--" if "defaults" in name else "-", label=name)  # fmt: skip
+    ax.axvline(12, color="0.5", lw=0.8, ls=":")
+    ax.set_yscale("log")
+    ax.set_xlabel(f"period ({period:g} s each); dotted: the paper's run ends (192 s)")
+    ax.set_ylabel("IAE per period (mm s)")
+    ax.set_title("The paper's square wave, k = 1000 N/m, run on: learning on from the initial state",
+                 fontsize=10)  # fmt: skip
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = out / "long_run.png"
+    write_atomic_path(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+    return path
+
+
 def _figures(out: Path, trajs: Mapping[str, Trajectories], scenario: Scenario) -> list[Path]:
     period = _period(scenario)
     phases = {w.name: (w.start, w.stop, w.load_change_time) for w in _phases(scenario)}
@@ -237,9 +294,14 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                         "of controller keyword overrides")  # fmt: skip
     parser.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity runs")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
+    parser.add_argument("--long-run", type=int, default=0, metavar="PERIODS",
+                        help="also run the paper's square wave for PERIODS periods (long_run.png, "
+                             "summary['long_run']); 0 (default) skips it")  # fmt: skip
     args = parser.parse_args(argv)
     if not (args.horizon_scale > 0 and math.isfinite(args.horizon_scale)):
         parser.error(f"--horizon-scale must be positive, got {args.horizon_scale}")
+    if args.long_run < 0:
+        parser.error(f"--long-run must be a number of periods >= 0, got {args.long_run}")
     return args
 
 
@@ -270,6 +332,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     }
     if not args.no_sensitivity:
         summary["sensitivity"] = sensitivity(scenario, params, overrides)
+    if args.long_run:
+        summary["long_run"] = {"periods": args.long_run, "iae_per_period": long_run(
+            args.long_run, params, overrides, args.horizon_scale)}  # fmt: skip
     summary["provenance"] = report.provenance(
         params=params, dt=scenario.dt,
         command_line=["python", "-m", "benchmarks.reproduce_paper", *sys.argv[1:]] if argv is None
@@ -277,6 +342,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )  # fmt: skip
     report.write_json_atomic(out / "summary.json", summary)
     figures = [] if args.no_plots else _figures(out, trajs, scenario)
+    if args.long_run and not args.no_plots:
+        figures.append(_long_run_figure(out, summary["long_run"]["iae_per_period"], _period(scenario)))
 
     rows = []
     for cid in CONTROLLERS:
@@ -296,6 +363,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         for v in summary["sensitivity"]:
             after = v["iae_after_learning"] * 1e3
             print(f"  {v['variant']:36s} {after:6.1f} / {v['iae_after_change'] * 1e3:6.1f}")
+    if "long_run" in summary:
+        print(f"long run ({args.long_run} periods), IAE per period [mm s] at periods 1, 12, then every "
+              f"{max(1, args.long_run // 8)}:")  # fmt: skip
+        picks = sorted({0, min(11, args.long_run - 1), *range(0, args.long_run, max(1, args.long_run // 8)),
+                        args.long_run - 1})  # fmt: skip
+        for name, iaes in summary["long_run"]["iae_per_period"].items():
+            print(f"  {name:16s} " + "  ".join(f"{k + 1}:{iaes[k] * 1e3:.1f}" for k in picks))
     print(f"wrote {out / 'summary.json'} and {len(figures)} figure(s) in {time.perf_counter() - wall:.1f} s")
     return 0
 

@@ -10,8 +10,10 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from pneumatic_gym import PlantParams
 from pneumatic_gym.evaluation import METRIC_KEYS, SCENARIO_NAMES, get_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -174,8 +176,9 @@ def test_killed_run_leaves_no_half_written_results(tmp_path):
 
 def test_reproduce_paper_end_to_end(tmp_path, capsys):
     out = tmp_path / "paper"
-    assert reproduce_paper.main(["--quick", "--horizon-scale", "0.25", "--out", str(out)]) == 0
-    for name in ("fig6a.png", "fig6b.png", "fig7a.png", "fig7b.png"):
+    argv = ["--quick", "--horizon-scale", "0.25", "--out", str(out), "--long-run", "3"]
+    assert reproduce_paper.main(argv) == 0
+    for name in ("fig6a.png", "fig6b.png", "fig7a.png", "fig7b.png", "long_run.png"):
         assert (out / name).stat().st_size > 10_000
     summary = json.loads((out / "summary.json").read_text())
     for cid in ("anfc", "afpdc"):
@@ -187,6 +190,7 @@ def test_reproduce_paper_end_to_end(tmp_path, capsys):
         assert metrics["iae_after_learning"] > 0 and len(metrics["iae_per_period"]) == 6
     assert summary["claims"] and all("holds" in c for c in summary["claims"])
     assert len(summary["sensitivity"]) >= 5
+    assert summary["long_run"]["periods"] == 3 and len(summary["long_run"]["iae_per_period"]["anfc"]) == 3
     printed = capsys.readouterr().out
     verdicts = {True: "holds", False: "does NOT hold", None: "undecided"}
     for c in summary["claims"]:  # every claim is printed with the verdict summary.json records
@@ -233,3 +237,16 @@ def test_reproduce_paper_phase_metrics_are_the_harness_window_scores():
     for name, window in detailed["windows"].items():
         assert {k: v for k, v in window.items() if k != "segments"} == plain["windows"][name]
         assert window["segments"] and all("overshoot" in s for s in window["segments"])
+
+
+def test_long_run_per_period_iae():
+    """The paper's square wave run on: a fixed controller settles into a periodic steady state (equal
+    period IAEs), and the ANFC at its defaults joins a run with tuned overrides."""
+    overrides = {"anfc": {"eta": 0.2}}
+    runs = reproduce_paper.long_run(6, PlantParams(), overrides, horizon_scale=0.25)
+    assert set(runs) == {*reproduce_paper.LONG_RUN_CONTROLLERS, "anfc (defaults)"}
+    assert all(len(v) == 6 and all(x > 0 for x in v) for v in runs.values())
+    fixed = np.array(runs["fuzzy-pd"][2:])  # no adaptation: the same every period once settled
+    np.testing.assert_allclose(fixed, fixed[0], rtol=1e-6)
+    assert runs["anfc"] != runs["anfc (defaults)"]
+    assert "anfc (defaults)" not in reproduce_paper.long_run(2, PlantParams(), {}, horizon_scale=0.25)
