@@ -203,17 +203,24 @@ LONG_RUN_CONTROLLERS: tuple[str, ...] = ("anfc", "afpdc", "fuzzy-pd", "pid")
 
 
 def long_run(
-    periods: int, params: PlantParams, overrides: Mapping[str, Any], horizon_scale: float = 1.0
+    periods: int,
+    params: PlantParams,
+    overrides: Mapping[str, Any],
+    horizon_scale: float = 1.0,
+    spring: float | None = None,
 ) -> dict[str, list[float]]:
     """IAE (m s) of every period of the paper's square wave run for ``periods`` periods, per controller.
 
-    The ``paper-static`` task (spring fixed at 1000 N/m, learning on from the initial state) made longer:
-    the paper stops at 12 periods (192 s). A controller whose adaptation drifts shows a per-period IAE
-    that grows after its learning phase. Where ``overrides`` tune the ANFC, ``anfc (defaults)`` (its
-    constructor defaults) is run too.
+    The ``paper-static`` task (spring fixed, 1000 N/m unless ``spring`` is given; learning on from the
+    initial state) made longer: the paper stops at 12 periods (192 s). A controller whose adaptation
+    drifts shows a per-period IAE that grows after its learning phase. Where ``overrides`` tune the
+    ANFC, ``anfc (defaults)`` (its constructor defaults) is run too.
     """
     base = get_scenario("paper-static", horizon_scale=horizon_scale)
-    scenario = replace(base, duration=periods * _period(base), windows=())
+    options = dict(base.reset_options)
+    if spring is not None:
+        options["spring_constant"] = float(spring)
+    scenario = replace(base, duration=periods * _period(base), windows=(), reset_options=options)
     windows = _periods(scenario)
     cases = {cid: make_controller(cid, params=params, dt=scenario.dt, overrides=overrides)
              for cid in LONG_RUN_CONTROLLERS}  # fmt: skip
@@ -226,25 +233,26 @@ def long_run(
     return out
 
 
-def _long_run_figure(out: Path, runs: Mapping[str, Sequence[float]], period: float) -> Path:
+def _long_run_figure(out: Path, runs: Mapping[str, Mapping[str, Sequence[float]]], period: float) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(9, 4.2))
-    for name, iaes in runs.items():
-        k = np.arange(1, len(iaes) + 1)
-        ax.plot(k, 1e3 * np.asarray(iaes), lw=1.6 if name.startswith("anfc") else 1.0,
-                ls="--" if "defaults" in name else "-", label=name)  # fmt: skip
-    ax.axvline(12, color="0.5", lw=0.8, ls=":")
-    ax.set_yscale("log")
-    ax.set_xlabel(f"period ({period:g} s each); dotted: the paper's run ends (192 s)")
-    ax.set_ylabel("IAE per period (mm s)")
-    ax.set_title("The paper's square wave, k = 1000 N/m, run on: learning on from the initial state",
-                 fontsize=10)  # fmt: skip
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
+    fig, axes = plt.subplots(len(runs), 1, figsize=(9, 2.6 + 2.2 * len(runs)), sharex=True, squeeze=False)
+    for ax, (spring, by_controller) in zip(axes[:, 0], runs.items(), strict=True):
+        for name, iaes in by_controller.items():
+            k = np.arange(1, len(iaes) + 1)
+            ax.plot(k, 1e3 * np.asarray(iaes), lw=1.6 if name.startswith("anfc") else 1.0,
+                    ls="--" if "defaults" in name else "-", label=name)  # fmt: skip
+        ax.axvline(12, color="0.5", lw=0.8, ls=":")
+        ax.set_yscale("log")
+        ax.set_ylabel("IAE per period (mm s)")
+        ax.set_title(f"k = {spring} N/m", fontsize=9, loc="left")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0, 0].legend(fontsize=8, ncol=3)
+    axes[-1, 0].set_xlabel(f"period ({period:g} s each); dotted: the paper's run ends (192 s)")
+    fig.suptitle("The paper's square wave run on, learning on from the initial state", fontsize=10)
     fig.tight_layout()
     path = out / "long_run.png"
     write_atomic_path(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
@@ -297,11 +305,19 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--long-run", type=int, default=0, metavar="PERIODS",
                         help="also run the paper's square wave for PERIODS periods (long_run.png, "
                              "summary['long_run']); 0 (default) skips it")  # fmt: skip
+    parser.add_argument("--long-run-springs", default="1000", metavar="K,K,...",
+                        help="spring constants (N/m) of the long runs (default 1000: the paper's)")
     args = parser.parse_args(argv)
     if not (args.horizon_scale > 0 and math.isfinite(args.horizon_scale)):
         parser.error(f"--horizon-scale must be positive, got {args.horizon_scale}")
     if args.long_run < 0:
         parser.error(f"--long-run must be a number of periods >= 0, got {args.long_run}")
+    try:
+        args.long_run_springs = [float(k) for k in args.long_run_springs.split(",")]
+    except ValueError:
+        parser.error(f"--long-run-springs must be comma-separated numbers, got {args.long_run_springs!r}")
+    if not all(math.isfinite(k) and k >= 0.0 for k in args.long_run_springs):
+        parser.error(f"--long-run-springs must be non-negative N/m, got {args.long_run_springs}")
     return args
 
 
@@ -333,8 +349,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.no_sensitivity:
         summary["sensitivity"] = sensitivity(scenario, params, overrides)
     if args.long_run:
-        summary["long_run"] = {"periods": args.long_run, "iae_per_period": long_run(
-            args.long_run, params, overrides, args.horizon_scale)}  # fmt: skip
+        summary["long_run"] = {"periods": args.long_run, "iae_per_period": {
+            f"{k:g}": long_run(args.long_run, params, overrides, args.horizon_scale, spring=k)
+            for k in args.long_run_springs}}  # fmt: skip
     summary["provenance"] = report.provenance(
         params=params, dt=scenario.dt,
         command_line=["python", "-m", "benchmarks.reproduce_paper", *sys.argv[1:]] if argv is None
@@ -368,8 +385,10 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{max(1, args.long_run // 8)}:")  # fmt: skip
         picks = sorted({0, min(11, args.long_run - 1), *range(0, args.long_run, max(1, args.long_run // 8)),
                         args.long_run - 1})  # fmt: skip
-        for name, iaes in summary["long_run"]["iae_per_period"].items():
-            print(f"  {name:16s} " + "  ".join(f"{k + 1}:{iaes[k] * 1e3:.1f}" for k in picks))
+        for spring, by_controller in summary["long_run"]["iae_per_period"].items():
+            for name, iaes in by_controller.items():
+                cells = "  ".join(f"{k + 1}:{iaes[k] * 1e3:.1f}" for k in picks)
+                print(f"  k={spring:>5s} {name:16s} {cells}")
     print(f"wrote {out / 'summary.json'} and {len(figures)} figure(s) in {time.perf_counter() - wall:.1f} s")
     return 0
 

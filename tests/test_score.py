@@ -176,7 +176,8 @@ def test_killed_run_leaves_no_half_written_results(tmp_path):
 
 def test_reproduce_paper_end_to_end(tmp_path, capsys):
     out = tmp_path / "paper"
-    argv = ["--quick", "--horizon-scale", "0.25", "--out", str(out), "--long-run", "3"]
+    argv = ["--quick", "--horizon-scale", "0.25", "--out", str(out),
+            "--long-run", "3", "--long-run-springs", "600,1000"]
     assert reproduce_paper.main(argv) == 0
     for name in ("fig6a.png", "fig6b.png", "fig7a.png", "fig7b.png", "long_run.png"):
         assert (out / name).stat().st_size > 10_000
@@ -190,7 +191,9 @@ def test_reproduce_paper_end_to_end(tmp_path, capsys):
         assert metrics["iae_after_learning"] > 0 and len(metrics["iae_per_period"]) == 6
     assert summary["claims"] and all("holds" in c for c in summary["claims"])
     assert len(summary["sensitivity"]) >= 5
-    assert summary["long_run"]["periods"] == 3 and len(summary["long_run"]["iae_per_period"]["anfc"]) == 3
+    long = summary["long_run"]
+    assert long["periods"] == 3 and set(long["iae_per_period"]) == {"600", "1000"}
+    assert len(long["iae_per_period"]["600"]["anfc"]) == 3
     printed = capsys.readouterr().out
     verdicts = {True: "holds", False: "does NOT hold", None: "undecided"}
     for c in summary["claims"]:  # every claim is printed with the verdict summary.json records
@@ -250,3 +253,5 @@ def test_long_run_per_period_iae():
     np.testing.assert_allclose(fixed, fixed[0], rtol=1e-6)
     assert runs["anfc"] != runs["anfc (defaults)"]
     assert "anfc (defaults)" not in reproduce_paper.long_run(2, PlantParams(), {}, horizon_scale=0.25)
+    soft = reproduce_paper.long_run(2, PlantParams(), {}, horizon_scale=0.25, spring=600.0)
+    assert soft["fuzzy-pd"] != reproduce_paper.long_run(2, PlantParams(), {}, horizon_scale=0.25)["fuzzy-pd"]
