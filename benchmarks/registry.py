@@ -8,6 +8,8 @@ from `controllers.rl.load_agent`; where that module, its dependencies or a check
 `available_controllers` leaves the id out and says why, rather than failing the benchmark.
 ``anfc-pretrained`` is the tuned ANFC with the rule weights it learned in `benchmarks.pretrain_anfc`
 (192 s of random steps on a tuning seed) as its initial weights: each episode starts from them.
+``anfc-leaky`` is the tuned ANFC with sigma-modification (``leakage``) chosen by
+`benchmarks.tune_leakage` on tuning data (``benchmarks/anfc_leaky.json``).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from pneumatic_gym import DEFAULT_DT, PlantParams
 
 __all__ = [
     "CONTROLLER_IDS",
+    "LEAKY_ANFC",
     "PRETRAINED_ANFC",
     "HAND_WRITTEN",
     "LEARNED",
@@ -70,6 +73,18 @@ def _pretrained_anfc(**kwargs: Any) -> Any:
     return ANFC.load(PRETRAINED_ANFC)
 
 
+LEAKY_ANFC = Path(__file__).with_name("anfc_leaky.json")
+"""The ``anfc-leaky`` constructor arguments (written by `benchmarks.tune_leakage`)."""
+
+
+def _leaky_anfc(**kwargs: Any) -> Any:
+    from controllers import ANFC
+
+    if not LEAKY_ANFC.is_file():
+        raise FileNotFoundError(f"{LEAKY_ANFC} is missing: run python -m benchmarks.tune_leakage")
+    return ANFC(**{**json.loads(LEAKY_ANFC.read_text())["params"], **kwargs})
+
+
 def _hand_written(params: PlantParams, dt: float) -> dict[str, Callable[..., Any]]:
     import controllers
 
@@ -77,6 +92,7 @@ def _hand_written(params: PlantParams, dt: float) -> dict[str, Callable[..., Any
         "zero": lambda **kw: ZeroPolicy(),
         "anfc": lambda **kw: controllers.ANFC(**kw),
         "anfc-pretrained": _pretrained_anfc,
+        "anfc-leaky": _leaky_anfc,
         "afpdc": lambda **kw: controllers.AFPDC(**kw),
         "pid": lambda **kw: controllers.PID(**{"dt": dt, **kw}),
         "fuzzy-pd": lambda **kw: controllers.FuzzyPD(**kw),
@@ -84,7 +100,9 @@ def _hand_written(params: PlantParams, dt: float) -> dict[str, Callable[..., Any
     }
 
 
-HAND_WRITTEN: tuple[str, ...] = ("zero", "anfc", "anfc-pretrained", "afpdc", "pid", "fuzzy-pd", "oracle")
+HAND_WRITTEN: tuple[str, ...] = (
+    "zero", "anfc", "anfc-pretrained", "anfc-leaky", "afpdc", "pid", "fuzzy-pd", "oracle"
+)
 """Ids of the hand-written controllers (and the floor), always available."""
 
 LEARNED: tuple[str, ...] = ("ppo", "sac", "td3")

@@ -152,6 +152,15 @@ def summarize(metrics: Mapping[str, Mapping[str, Any]]) -> list[dict[str, Any]]:
                "(context, not a paper claim) in the first period, still learning, ANFC is worse than AFPDC",
                ratio("iae_during_learning")),
     ]  # fmt: skip
+    if "anfc-leaky" in metrics:  # the tuned ANFC with sigma-modification (tune_leakage), where scored
+        c = metrics["anfc-leaky"]
+        learned, changed = c["iae_after_learning"], c["iae_after_change"]
+        evidence = (f"after learning {learned * 1e3:.1f} vs AFPDC {b['iae_after_learning'] * 1e3:.1f} mm s, "
+                    f"after the change {changed * 1e3:.1f} vs {b['iae_after_change'] * 1e3:.1f}")  # fmt: skip
+        both = lt(learned, b["iae_after_learning"]), lt(changed, b["iae_after_change"])
+        text = ("(context, not a paper claim) with sigma-modification (anfc-leaky) ANFC tracks better "
+                "than AFPDC after learning and after the change")  # fmt: skip
+        claims.append(_claim(None if None in both else all(both), text, evidence))
     return claims
 
 
@@ -199,7 +208,11 @@ def sensitivity(
 
 
 LONG_RUN_CONTROLLERS: tuple[str, ...] = ("anfc", "afpdc", "fuzzy-pd", "pid")
-"""The controllers of the long run (``--long-run``); with overrides, the ANFC at its defaults as well."""
+"""The controllers of the long run (``--long-run``); with overrides (a tuned run), the ANFC at its
+defaults and ``anfc-leaky`` (the tuned ANFC with sigma-modification) as well."""
+
+TUNED_ONLY: tuple[str, ...] = ("anfc-leaky",)
+"""Controllers that exist only as tuned variants: scored in a run with overrides, left out at the defaults."""
 
 
 def long_run(
@@ -226,6 +239,8 @@ def long_run(
              for cid in LONG_RUN_CONTROLLERS}  # fmt: skip
     if overrides.get("anfc"):
         cases["anfc (defaults)"] = make_controller("anfc", params=params, dt=scenario.dt)
+    if overrides:
+        cases.update({cid: make_controller(cid, params=params, dt=scenario.dt) for cid in TUNED_ONLY})
     out: dict[str, list[float]] = {}
     for name, policy in cases.items():
         record = score(rollout(policy, scenario), replace(scenario, windows=windows))[0]
@@ -331,7 +346,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     overrides = load_overrides(args.params)
     trajs: dict[str, Trajectories] = {}
     metrics: dict[str, dict[str, Any]] = {}
-    for cid in CONTROLLERS:
+    controllers = (*CONTROLLERS, *TUNED_ONLY) if overrides else CONTROLLERS
+    for cid in controllers:
         policy = make_controller(cid, params=params, dt=scenario.dt, overrides=overrides)
         trajs[cid] = rollout(policy, scenario)
         metrics[cid] = phase_metrics(trajs[cid], scenario)
@@ -363,9 +379,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         figures.append(_long_run_figure(out, summary["long_run"]["iae_per_period"], _period(scenario)))
 
     rows = []
-    for cid in CONTROLLERS:
+    for cid in controllers:
         m = metrics[cid]
-        rows.append(f"{cid:9s} " + "  ".join(
+        rows.append(f"{cid:10s} " + "  ".join(
             f"{m['iae_' + p] * 1e3:7.1f}" for p in ("during_learning", "after_learning", "around_change",
                                                      "after_change")
         ) + f"  {_pct(m['max_overshoot_after_change']):>8s}  {_s(m['recovery_time'])}")  # fmt: skip

@@ -46,6 +46,11 @@ class ANFC(FuzzyController):
     Anti-windup: weights stay in ``[-weight_bound, weight_bound]``, and while the valve is saturated an
     update that would push the action further into saturation is skipped.
 
+    ``leakage`` (not in the paper; default 0, off) adds sigma-modification to the fired rules, the
+    textbook remedy for parameter drift in adaptive control: ``w_j <- w_j - eta (mu_j / sum mu)
+    (s + leakage (w_j - w0_j))``, pulling each updated weight back towards its initial value ``w0_j``
+    (docs/results.md, "Long runs": eqs. 7-8 alone drift into a limit cycle at light loads).
+
     Parameters
     ----------
     k_e : float
@@ -70,6 +75,8 @@ class ANFC(FuzzyController):
         Rule-premise operator.
     weights : array_like, optional
         Initial weights, shape (7, 7) (rows error NB..PB, columns error change NB..PB); zeros if omitted.
+    leakage : float
+        Sigma-modification gain (>= 0; 0, the default, is eqs. 7-8 as printed).
 
     Examples
     --------
@@ -94,6 +101,7 @@ class ANFC(FuzzyController):
         learning: bool = True,
         premise: str = "min",
         weights: Any = None,
+        leakage: float = 0.0,
     ) -> None:
         super().__init__(k_e=k_e, k_de=k_de, k_o=k_o, rules=RULES, premise=premise)
         self.eta = _positive("eta", eta)
@@ -108,6 +116,10 @@ class ANFC(FuzzyController):
         self.feedback_gains = gains
         self.weight_bound = _positive("weight_bound", weight_bound)
         self.learning = bool(learning)
+        leakage = float(leakage)
+        if not (math.isfinite(leakage) and leakage >= 0.0):
+            raise ValueError(f"leakage must be a finite number >= 0, got {leakage!r}")
+        self.leakage = leakage
         self._initial = np.zeros(49)
         if weights is not None:
             self._initial = self._check_weights(weights, "weights").reshape(49).copy()
@@ -175,10 +187,17 @@ class ANFC(FuzzyController):
             if not ((u >= 1.0 and target > 0.0) or (u <= -1.0 and target < 0.0)):  # anti-windup
                 g = self.eta * target
                 b = self.weight_bound
-                w[r00] = min(b, max(-b, w00 + g * m00))
-                w[r01] = min(b, max(-b, w01 + g * m01))
-                w[r10] = min(b, max(-b, w10 + g * m10))
-                w[r11] = min(b, max(-b, w11 + g * m11))
+                if self.leakage:  # sigma-modification: w + m (g - eta leakage (w - w0)) per fired rule
+                    lk, w0 = self.eta * self.leakage, self._initial
+                    w[r00] = min(b, max(-b, w00 + m00 * (g - lk * (w00 - w0[r00]))))
+                    w[r01] = min(b, max(-b, w01 + m01 * (g - lk * (w01 - w0[r01]))))
+                    w[r10] = min(b, max(-b, w10 + m10 * (g - lk * (w10 - w0[r10]))))
+                    w[r11] = min(b, max(-b, w11 + m11 * (g - lk * (w11 - w0[r11]))))
+                else:
+                    w[r00] = min(b, max(-b, w00 + g * m00))
+                    w[r01] = min(b, max(-b, w01 + g * m01))
+                    w[r10] = min(b, max(-b, w10 + g * m10))
+                    w[r11] = min(b, max(-b, w11 + g * m11))
         return u
 
     def _step_batch(self, e: np.ndarray, de: np.ndarray, obs: np.ndarray) -> np.ndarray:
@@ -198,8 +217,13 @@ class ANFC(FuzzyController):
                 target = e_s
             push = ((u >= 1.0) & (target > 0.0)) | ((u <= -1.0) & (target < 0.0))
             g = np.where(push, 0.0, self.eta * target)
+            if self.leakage:  # sigma-modification, the same operations as the scalar path
+                lk = np.where(push, 0.0, self.eta * self.leakage)
+                step = mu * (g[:, None] - lk[:, None] * (w - self._initial[r]))
+            else:
+                step = g[:, None] * mu
             # the four rules of a row are distinct, rows are disjoint: plain fancy assignment is exact
-            wf[flat] = np.clip(w + g[:, None] * mu, -self.weight_bound, self.weight_bound)  # eqs. 7-8
+            wf[flat] = np.clip(w + step, -self.weight_bound, self.weight_bound)  # eqs. 7-8
         return u
 
     # -- persistence -----------------------------------------------------------------------------
@@ -215,6 +239,7 @@ class ANFC(FuzzyController):
             "weight_bound": self.weight_bound,
             "learning": self.learning,
             "premise": self.premise,
+            "leakage": self.leakage,
         }
 
     def save(self, path: str | os.PathLike[str]) -> None:

@@ -209,3 +209,63 @@ def test_save_writes_file_atomically_via_replace(tmp_path, monkeypatch):
     monkeypatch.setattr(os, "replace", lambda a, b: (calls.append((a, b)), real(a, b)))
     ANFC().save(tmp_path / "x.npz")
     assert len(calls) == 1 and str(calls[0][1]).endswith("x.npz")
+
+
+def test_leakage_pulls_fired_weights_back_geometrically():
+    """With zero error (target 0) only the leak acts: the fired rule's weight approaches its initial
+    value as (1 - eta leakage)^n, the analytic solution of the sigma-modified update; others stay."""
+    eta, leak = 0.2, 0.5
+    w0 = np.zeros((7, 7))
+    w0[3, 3] = 0.1
+    c = ANFC(eta=eta, leakage=leak, weights=w0)
+    start = w0.copy()
+    start[3, 3], start[0, 0] = 0.6, -0.4
+    c.weights = start
+    obs = np.array([0.0, 0.0, 0.0, 0.0])  # e = de = 0: only rule (ZE, ZE) fires, fully
+    for _ in range(25):
+        c.predict(obs)
+    expected = 0.1 + (0.6 - 0.1) * (1.0 - eta * leak) ** 25
+    assert c.weights[3, 3] == pytest.approx(expected, rel=1e-12)
+    assert c.weights[0, 0] == -0.4  # not fired: untouched
+
+
+def test_leakage_batched_equals_single_and_zero_leakage_is_eq8():
+    from pneumatic_gym import PneumaticPositionVectorEnv
+
+    n, steps = 3, 300
+    venv = PneumaticPositionVectorEnv(num_envs=n)
+    obs, _ = venv.reset(seed=4)
+    batch, plain = ANFC(eta=0.3, leakage=0.2), ANFC(eta=0.3, leakage=0.0)
+    log = []
+    for _ in range(steps):
+        a, _ = batch.predict(obs)
+        plain.predict(obs)
+        log.append((obs.copy(), a))
+        obs, *_ = venv.step(a)
+    assert not np.array_equal(batch.weights, plain.weights)  # the leak changes the learning
+    for i in range(n):
+        single = ANFC(eta=0.3, leakage=0.2)
+        for o, a in log:
+            b, _ = single.predict(o[i])
+            assert np.array_equal(b, a[i])  # the same operations: bit for bit
+        np.testing.assert_array_equal(single.weights, batch.weights[i])
+    with pytest.raises(ValueError, match="leakage"):
+        ANFC(leakage=-0.1)
+    with pytest.raises(ValueError, match="leakage"):
+        ANFC(leakage=float("nan"))
+
+
+def test_leaky_anfc_is_tuned_anfc_with_the_chosen_leakage_and_passes_its_guard():
+    import json
+
+    from benchmarks.registry import LEAKY_ANFC, load_overrides, make_controller
+    from benchmarks.tune_leakage import guard
+
+    doc = json.loads(LEAKY_ANFC.read_text())
+    c = make_controller("anfc-leaky")
+    assert c.leakage == doc["params"]["leakage"] > 0.0
+    tuned = load_overrides("tuned")["anfc"]
+    assert all(getattr(c, key) == value for key, value in tuned.items())
+    # the guard sees what it is for: the tuned ANFC without leakage drifts at the light load
+    assert guard(make_controller("anfc", overrides={"anfc": tuned}), periods=20)["drifts"]
+    assert not guard(c, periods=20)["drifts"]

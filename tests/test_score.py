@@ -135,6 +135,7 @@ def test_registry_skips_missing_learned_agents():
         "zero",
         "anfc",
         "anfc-pretrained",
+        "anfc-leaky",
         "afpdc",
         "pid",
         "fuzzy-pd",
@@ -247,7 +248,8 @@ def test_long_run_per_period_iae():
     period IAEs), and the ANFC at its defaults joins a run with tuned overrides."""
     overrides = {"anfc": {"eta": 0.2}}
     runs = reproduce_paper.long_run(6, PlantParams(), overrides, horizon_scale=0.25)
-    assert set(runs) == {*reproduce_paper.LONG_RUN_CONTROLLERS, "anfc (defaults)"}
+    expected = {*reproduce_paper.LONG_RUN_CONTROLLERS, *reproduce_paper.TUNED_ONLY, "anfc (defaults)"}
+    assert set(runs) == expected
     assert all(len(v) == 6 and all(x > 0 for x in v) for v in runs.values())
     fixed = np.array(runs["fuzzy-pd"][2:])  # no adaptation: the same every period once settled
     np.testing.assert_allclose(fixed, fixed[0], rtol=1e-6)

@@ -1,0 +1,102 @@
+"""Choose the ANFC's sigma-modification (``leakage``) on tuning data: the ``anfc-leaky`` controller.
+
+    python -m benchmarks.tune_leakage          # about a minute on two cores
+
+Eqs. 7-8 drift into a limit cycle at light loads when run long (docs/results.md, "Long runs"). The
+textbook remedy is sigma-modification (`controllers.ANFC`'s ``leakage``). This picks its gain for the
+tuned ANFC (``benchmarks/tuned_params.json``: its ``k_e``, ``k_de``, ``eta`` stay as the written
+protocol chose them) by the protocol's own objective plus a long-horizon guard, on tuning seeds only:
+
+1. candidates ``leakage`` in `CANDIDATES` (six points, log-spaced over 0.02-1);
+2. objective: the tuning objective of `benchmarks.tune` (mean IAE over its 16 tuning episodes,
+   end stop = failure);
+3. guard: the paper's square wave at a light load (`GUARD_SPRING`, 600 N/m, where drift is fastest)
+   for `GUARD_PERIODS` periods, learning on: a candidate fails if any period after the 12th is more than
+   `GUARD_TOLERANCE` worse than the 12th (drift), or it hits an end stop;
+4. the lowest objective among those passing wins. Six evaluations on top of the protocol's 49: a
+   larger budget for this variant than for the others, stated wherever it is scored.
+
+Writes ``benchmarks/anfc_leaky.json`` (the constructor arguments and every candidate's numbers), which
+the registry serves as ``anfc-leaky``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks.registry import LEAKY_ANFC, load_overrides, make_controller
+from benchmarks.tune import evaluate_candidates, tuning_scenarios
+from pneumatic_gym.evaluation.io import write_json_atomic
+from pneumatic_gym.evaluation.runner import rollout, score
+from pneumatic_gym.evaluation.scenarios import TUNING_SEEDS, ScoringWindow, get_scenario
+
+CANDIDATES: tuple[float, ...] = (0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
+GUARD_SPRING = 600.0
+GUARD_PERIODS = 60
+GUARD_TOLERANCE = 0.10
+
+
+def guard(policy: Any, periods: int = GUARD_PERIODS, spring: float = GUARD_SPRING) -> dict[str, Any]:
+    """Per-period IAE of ``policy`` on the long light-load square wave, and whether it drifts."""
+    base = get_scenario("paper-static")
+    period = base.env_kwargs["reference"].period
+    scenario = replace(
+        base, duration=periods * period, seeds=(TUNING_SEEDS[-1],),
+        reset_options={"spring_constant": float(spring)},
+        windows=tuple(ScoringWindow(f"p{k}", k * period, (k + 1) * period) for k in range(periods)),
+    )  # fmt: skip
+    traj = rollout(policy, scenario)
+    windows = score(traj, scenario)[0]["windows"]
+    iaes = [windows[f"p{k}"]["iae"] for k in range(periods)]
+    learned = iaes[min(11, periods - 1)]
+    worst_late = max(iaes[12:], default=learned)
+    drifts = bool(traj.terminated[0]) or worst_late > (1.0 + GUARD_TOLERANCE) * learned
+    return {"iae_period_12": learned, "worst_later_period": worst_late, "drifts": drifts,
+            "terminated": bool(traj.terminated[0])}  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--out", type=Path, default=LEAKY_ANFC, help=f"default {LEAKY_ANFC}")
+    args = parser.parse_args(argv)
+    wall = time.perf_counter()
+    base = dict(load_overrides("tuned")["anfc"])
+    candidates = [{**base, "leakage": leak} for leak in CANDIDATES]
+    factories = [lambda kw=kw: make_controller("anfc", overrides={"anfc": kw}) for kw in candidates]
+    objectives = evaluate_candidates(factories, tuning_scenarios())
+    rows = []
+    for kw, obj, make in zip(candidates, objectives, factories, strict=True):
+        g = guard(make())
+        rows.append({"leakage": kw["leakage"], "objective": obj["objective"], "guard": g})
+        print(f"leakage {kw['leakage']:5.2f}: objective {obj['objective']:.4f} m s, guard period 12 "
+              f"{1e3 * g['iae_period_12']:.1f} mm s, worst later {1e3 * g['worst_later_period']:.1f}"
+              f"{'  DRIFTS' if g['drifts'] else ''}", flush=True)  # fmt: skip
+    passing = [r for r in rows if not r["guard"]["drifts"] and np.isfinite(r["objective"])]
+    if not passing:
+        raise SystemExit("no leakage candidate passes the long-horizon guard")
+    best = min(passing, key=lambda r: r["objective"])  # ties: the smaller leakage (listed first)
+    chosen = {**base, "leakage": best["leakage"]}
+    doc = {
+        "command": "python -m benchmarks.tune_leakage",
+        "params": chosen,
+        "protocol": {"candidates": list(CANDIDATES), "objective": "benchmarks.tune tuning objective",
+                     "guard": {"spring": GUARD_SPRING, "periods": GUARD_PERIODS,
+                               "tolerance": GUARD_TOLERANCE, "seed": TUNING_SEEDS[-1]},
+                     "base": "the anfc entry of benchmarks/tuned_params.json"},  # fmt: skip
+        "candidates": rows,
+        "wall_time_s": round(time.perf_counter() - wall, 1),
+    }
+    write_json_atomic(args.out, doc)
+    print(f"chose leakage {best['leakage']} (objective {best['objective']:.4f} m s); wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
