@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import glob
-import statistics
 import sys
 from pathlib import Path
 from typing import Any
@@ -59,6 +58,16 @@ def chatter(traj: Trajectories, settle: float) -> np.ndarray:
         out = np.where(count > 0, (du * settled).sum(axis=1) / np.maximum(count, 1), np.nan)
     out[traj.terminated] = np.nan
     return out
+
+
+def _median(values: np.ndarray) -> float | None:
+    """Median of the finite values; None where there are none (every episode ended at a stop)."""
+    finite = values[np.isfinite(values)]
+    return float(np.median(finite)) if finite.size else None
+
+
+def _v(value: float | None) -> str:
+    return "  n/a" if value is None else f"{value:.3f}"
 
 
 def _expand(pattern: str) -> list[Path]:
@@ -117,18 +126,17 @@ def main(argv: list[str] | None = None) -> int:
             spring = traj.spring[:, -1]
             light = spring < LIGHT
             row = {"group": group, "iae_median_mm_s": 1e3 * med, "ratio_to_fuzzy_pd": med / base,
-                   "chatter_V": float(np.nanmedian(ch)),
-                   "chatter_light_V": float(np.nanmedian(ch[light])) if light.any() else None,
-                   "chatter_rest_V": float(np.nanmedian(ch[~light])) if (~light).any() else None,
+                   "chatter_V": _median(ch),
+                   "chatter_light_V": _median(ch[light]),
+                   "chatter_rest_V": _median(ch[~light]),
                    "limit_cycle_fraction": float(np.mean(np.nan_to_num(ch) > 0.1)),  # above 0.1 V
                    "terminated": int(traj.terminated.sum()),
                    # what the shipping protocol picks by: the run's best IAE on its held eval seeds
                    "selection_eval_iae": getattr(policy, "meta", {}).get("best_eval_iae_median")}  # fmt: skip
             results["runs"].setdefault(run, {})[name] = row
             print(f"  {run:34s} IAE {row['iae_median_mm_s']:7.1f} mm s  "
-                  f"ratio {row['ratio_to_fuzzy_pd']:5.2f}  "
-                  f"chatter {row['chatter_V']:.3f} V (light {row['chatter_light_V'] or float('nan'):.3f}, "
-                  f"rest {row['chatter_rest_V'] or float('nan'):.3f})  "
+                  f"ratio {row['ratio_to_fuzzy_pd']:5.2f}  chatter {_v(row['chatter_V'])} V "
+                  f"(light {_v(row['chatter_light_V'])}, rest {_v(row['chatter_rest_V'])})  "
                   f"limit cycles {100 * row['limit_cycle_fraction']:4.1f} %", flush=True)  # fmt: skip
             if name == "monte-carlo":
                 traces[run] = (group, spring, ch, traj)
@@ -136,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     for group in ["fuzzy-pd", *groups]:
         rows = [v for v in results["runs"].values() if next(iter(v.values()))["group"] == group]
         summary[group] = {
-            scen: {key: statistics.median(r[scen][key] for r in rows if r[scen][key] is not None)
+            scen: {key: _median(np.array([np.nan if r[scen][key] is None else r[scen][key] for r in rows]))
                    for key in ("iae_median_mm_s", "ratio_to_fuzzy_pd", "chatter_V", "chatter_light_V",
                                "limit_cycle_fraction")}  # fmt: skip
             for scen in args.scenarios.split(",")
@@ -147,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
         for scen, v in scens.items():
             print(f"  {group:16s} {scen:14s} IAE {v['iae_median_mm_s']:7.1f}  "
                   f"ratio {v['ratio_to_fuzzy_pd']:5.2f}  "
-                  f"chatter {v['chatter_V']:.3f} V (light {v['chatter_light_V']:.3f})  "
+                  f"chatter {_v(v['chatter_V'])} V (light {_v(v['chatter_light_V'])})  "
                   f"limit cycles {100 * v['limit_cycle_fraction']:4.1f} %")  # fmt: skip
     if args.out is not None:
         from pneumatic_gym.evaluation.io import write_json_atomic
