@@ -317,6 +317,8 @@ _STYLE = {
     "ppo": {"color": "tab:orange", "lw": 0.9},
     "sac": {"color": "tab:brown", "lw": 0.9},
     "td3": {"color": "tab:pink", "lw": 0.9},
+    "anfc-leaky": {"color": "tab:olive", "lw": 1.2},
+    "anfc-pretrained": {"color": "tab:cyan", "lw": 1.0, "ls": "--"},
 }
 
 
