@@ -46,6 +46,8 @@ def pretrain(
 
     if not (np.isfinite(seconds) and seconds > 0.0):
         raise ValueError(f"seconds must be a positive duration, got {seconds!r}")
+    if int(seed) not in TUNING_SEEDS:
+        raise ValueError(f"seed must be a tuning seed ({TUNING_SEEDS[0]}..{TUNING_SEEDS[-1]}), got {seed!r}")
     scenario = replace(get_scenario("random-steps"), duration=float(seconds), seeds=(int(seed),))
     anfc = make_controller("anfc", dt=scenario.dt, overrides=load_overrides(params))
     anfc.learning = True
@@ -85,6 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--params", default="tuned", help="tuned (default), defaults, or a JSON file")
     parser.add_argument("--out", type=Path, default=PRETRAINED_ANFC, help=f"default {PRETRAINED_ANFC}")
     args = parser.parse_args(argv)
+    if not (np.isfinite(args.seconds) and args.seconds > 0.0):
+        parser.error(f"--seconds must be a positive duration, got {args.seconds}")
     if args.seed not in TUNING_SEEDS:
         parser.error(f"--seed must be a tuning seed ({TUNING_SEEDS[0]}..{TUNING_SEEDS[-1]}), "
                      "not a scoring one")  # fmt: skip

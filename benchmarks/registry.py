@@ -55,7 +55,8 @@ class ZeroPolicy:
         return np.zeros(obs.shape[:-1] + (1,), dtype=np.float32), state
 
 
-_CONTROLLERS_DIR = Path(importlib.util.find_spec("controllers").origin).parent  # without importing it
+_SPEC = importlib.util.find_spec("controllers")  # located without importing it
+_CONTROLLERS_DIR = Path(_SPEC.origin).parent if _SPEC is not None and _SPEC.origin else Path("controllers")
 PRETRAINED_ANFC = _CONTROLLERS_DIR / "checkpoints" / "anfc_pretrained.npz"
 """The ``anfc-pretrained`` controller (``ANFC.save``; written by `benchmarks.pretrain_anfc`)."""
 
@@ -103,7 +104,12 @@ def _hand_written(params: PlantParams, dt: float) -> dict[str, Callable[..., Any
 HAND_WRITTEN: tuple[str, ...] = (
     "zero", "anfc", "anfc-pretrained", "anfc-leaky", "afpdc", "pid", "fuzzy-pd", "oracle"
 )
-"""Ids of the hand-written controllers (and the floor), always available."""
+"""Ids of the hand-written controllers (and the floor), available unless their file (`FILE_BACKED`) is
+missing."""
+
+FILE_BACKED: dict[str, Path] = {"anfc-pretrained": PRETRAINED_ANFC, "anfc-leaky": LEAKY_ANFC}
+"""Tuned variants whose parameters live in a file; a benchmark with the constructor defaults
+(``--params defaults``) leaves them out, as they are tuned by construction."""
 
 LEARNED: tuple[str, ...] = ("ppo", "sac", "td3")
 """Ids of the RL agents, available when `controllers.rl` and a checkpoint are."""
@@ -140,7 +146,9 @@ def available_controllers(ids: Iterable[str] = CONTROLLER_IDS) -> tuple[list[str
     ok: list[str] = []
     skipped: dict[str, str] = {}
     for cid in ids:
-        if cid in HAND_WRITTEN:
+        if cid in FILE_BACKED and not FILE_BACKED[cid].is_file():
+            skipped[cid] = f"{FILE_BACKED[cid]} is missing"
+        elif cid in HAND_WRITTEN:
             ok.append(cid)
         elif cid in LEARNED:
             reason = _learned_status(cid)

@@ -240,7 +240,8 @@ def long_run(
     if overrides.get("anfc"):
         cases["anfc (defaults)"] = make_controller("anfc", params=params, dt=scenario.dt)
     if overrides:
-        cases.update({cid: make_controller(cid, params=params, dt=scenario.dt) for cid in TUNED_ONLY})
+        cases.update({cid: make_controller(cid, params=params, dt=scenario.dt, overrides=overrides)
+                      for cid in TUNED_ONLY})  # fmt: skip
     out: dict[str, list[float]] = {}
     for name, policy in cases.items():
         record = score(rollout(policy, scenario), replace(scenario, windows=windows))[0]

@@ -27,6 +27,7 @@ from typing import Any
 
 from benchmarks.registry import (
     CONTROLLER_IDS,
+    FILE_BACKED,
     LEARNED,
     available_controllers,
     load_overrides,
@@ -158,9 +159,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     wall = time.perf_counter()
     out = Path(args.out)
     controllers, skipped = available_controllers(args.controllers)
+    overrides = load_overrides(args.params)
+    if not overrides:  # the constructor defaults: the tuned-by-construction variants do not belong
+        for cid in [c for c in controllers if c in FILE_BACKED]:
+            controllers.remove(cid)
+            skipped[cid] = "a tuned variant, left out of a run at the constructor defaults"
     for cid, reason in skipped.items():
         print(f"note: skipping {cid}: {reason}", file=sys.stderr)
-    overrides = load_overrides(args.params)
     scenarios: list[Scenario] = []
     for name in args.scenarios:
         s = get_scenario(name, quick=args.quick, horizon_scale=args.horizon_scale)

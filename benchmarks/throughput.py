@@ -276,7 +276,8 @@ def main(argv: list[str] | None = None) -> int:
         vec = _rounds(_vector_cases(n, steps, warmup), rounds)
         mine = vec[f"PneumaticPositionVectorEnv[{n}]"]
         for name, rate in vec.items():
-            print(f"  {name:40s} {rate:14,.0f}   ours / this = {mine / rate:5.2f}")
+            ratio = "" if name.endswith(", steady") else f"   ours / this = {mine / rate:5.2f}"
+            print(f"  {name:40s} {rate:14,.0f}{ratio}")
         if warmup:
             ratio = vec[f"PneumaticPositionVectorEnv[{n}], steady"] / vec[f"CartPoleVectorEnv[{n}]"]
             print(f"  {'steady / CartPoleVectorEnv':40s} {ratio:14.2f}   (after {warmup} warm-up steps)")

@@ -140,7 +140,9 @@ class ANFC(FuzzyController):
     def weights(self) -> np.ndarray:
         """The rule weights (normalised output positions): shape (7, 7), or (N, 7, 7) when batched.
 
-        Rows the error set NB..PB, columns the error-change set NB..PB. Assigning sets them.
+        Rows the error set NB..PB, columns the error-change set NB..PB. Assigning sets them (the
+        current weights only: ``forget()`` and the leakage still refer to the initial weights given to
+        the constructor).
         """
         w = self._w.reshape(self._n, 7, 7)
         return w[0].copy() if self._n == 1 else w.copy()

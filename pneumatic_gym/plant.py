@@ -344,9 +344,11 @@ def _motion_zoh(alpha: float, beta: float, gamma: float, h: float) -> tuple[floa
     ``b2 = gamma (a12 + beta a02)``. Where the step is short against the plant (``(beta + sqrt(alpha)) h
     <= 1``) those differences cancel, so ``a02`` and ``b0`` come from the Taylor series of the impulse
     response instead (``y'' + beta y' + alpha y = 0``, ``y(0) = 0``, ``y'(0) = 1``; ``a02`` is its
-    integral, ``b0 / gamma`` its double integral). Elementwise relative error is below 1e-12 against a
-    40-digit matrix exponential over the physical range (tests/test_plant.py); plain Python floats, so a
-    member's coefficients never depend on the batch it was computed in.
+    integral, ``b0 / gamma`` its double integral). Elementwise relative error against a 40-digit matrix
+    exponential (tests/test_plant.py): below 1e-12 for under- and critically damped plants (damping ratio
+    up to 1, the pneumatic range), below 1e-8 up to a damping ratio of about 100, where ``b0``'s
+    difference cancels. Plain Python floats, so a member's coefficients never depend on the batch it was
+    computed in.
     """
     s = 0.5 * beta
     w2 = alpha - s * s

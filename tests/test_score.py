@@ -257,3 +257,11 @@ def test_long_run_per_period_iae():
     assert "anfc (defaults)" not in reproduce_paper.long_run(2, PlantParams(), {}, horizon_scale=0.25)
     soft = reproduce_paper.long_run(2, PlantParams(), {}, horizon_scale=0.25, spring=600.0)
     assert soft["fuzzy-pd"] != reproduce_paper.long_run(2, PlantParams(), {}, horizon_scale=0.25)["fuzzy-pd"]
+
+
+def test_defaults_run_leaves_out_the_tuned_variants(tmp_path, capsys):
+    argv = ["--controllers", "zero,anfc-leaky,anfc-pretrained", "--params", "defaults", "--scenarios",
+            "paper-static", "--horizon-scale", "0.01", "--no-plots", "--out", str(tmp_path)]  # fmt: skip
+    records = score.run(score.parse_args(argv))["records"]
+    assert {r["controller"] for r in records} == {"zero"}
+    assert "anfc-leaky: a tuned variant" in capsys.readouterr().err
