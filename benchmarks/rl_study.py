@@ -13,7 +13,7 @@ samples where the setpoint has held for at least ``--settle`` s (default 1 s), w
 controller should hold a near-constant voltage; sustained ringing of the piston mode (about 12 Hz,
 damping ratio 0.13 at the defaults) shows as chatter of tenths of a volt per sample. The median
 chatter is given for light loads (spring < 1000 N/m), the rest and all episodes, and the share of
-episodes above 0.1 V.
+episodes above 0.1 V among those not ended at an end stop (the end stops are counted apart).
 
 Writes ``<out>.json`` (every number) and ``<out>.png`` (chatter against the spring constant per
 group, and the voltage on the lightest-load episode) when ``--out`` is given.
@@ -68,6 +68,10 @@ def _median(values: np.ndarray) -> float | None:
 
 def _v(value: float | None) -> str:
     return "  n/a" if value is None else f"{value:.3f}"
+
+
+def _pct(value: float | None) -> str:
+    return "  n/a" if value is None else f"{100 * value:4.1f} %"
 
 
 def _expand(pattern: str) -> list[Path]:
@@ -129,7 +133,9 @@ def main(argv: list[str] | None = None) -> int:
                    "chatter_V": _median(ch),
                    "chatter_light_V": _median(ch[light]),
                    "chatter_rest_V": _median(ch[~light]),
-                   "limit_cycle_fraction": float(np.mean(np.nan_to_num(ch) > 0.1)),  # above 0.1 V
+                   # share of the episodes with a chatter figure (not ended at a stop) above 0.1 V
+                   "limit_cycle_fraction": float(np.mean(ch[np.isfinite(ch)] > 0.1)) if np.isfinite(ch).any()
+                   else None,
                    "terminated": int(traj.terminated.sum()),
                    # what the shipping protocol picks by: the run's best IAE on its held eval seeds
                    "selection_eval_iae": getattr(policy, "meta", {}).get("best_eval_iae_median")}  # fmt: skip
@@ -137,7 +143,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {run:34s} IAE {row['iae_median_mm_s']:7.1f} mm s  "
                   f"ratio {row['ratio_to_fuzzy_pd']:5.2f}  chatter {_v(row['chatter_V'])} V "
                   f"(light {_v(row['chatter_light_V'])}, rest {_v(row['chatter_rest_V'])})  "
-                  f"limit cycles {100 * row['limit_cycle_fraction']:4.1f} %", flush=True)  # fmt: skip
+                  f"limit cycles {_pct(row['limit_cycle_fraction'])}, end stops {row['terminated']}",
+                  flush=True)  # fmt: skip
             if name == "monte-carlo":
                 traces[run] = (group, spring, ch, traj)
     summary: dict[str, Any] = {}
@@ -156,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {group:16s} {scen:14s} IAE {v['iae_median_mm_s']:7.1f}  "
                   f"ratio {v['ratio_to_fuzzy_pd']:5.2f}  "
                   f"chatter {_v(v['chatter_V'])} V (light {_v(v['chatter_light_V'])})  "
-                  f"limit cycles {100 * v['limit_cycle_fraction']:4.1f} %")  # fmt: skip
+                  f"limit cycles {_pct(v['limit_cycle_fraction'])}")  # fmt: skip
     if args.out is not None:
         from pneumatic_gym.evaluation.io import write_json_atomic
 
