@@ -215,6 +215,31 @@ TUNED_ONLY: tuple[str, ...] = ("anfc-leaky",)
 """Controllers that exist only as tuned variants: scored in a run with overrides, left out at the defaults."""
 
 
+def long_square_wave(
+    periods: int, spring: float | None = None, horizon_scale: float = 1.0, seed: int | None = None
+) -> Scenario:
+    """The ``paper-static`` task run for ``periods`` periods, one scoring window per period.
+
+    The spring is fixed (``spring``, default the paper's 1000 N/m); ``seed`` replaces the scenario's
+    (the run is deterministic: a fixed spring and the square wave draw nothing).
+    """
+    base = get_scenario("paper-static", horizon_scale=horizon_scale)
+    options = dict(base.reset_options)
+    if spring is not None:
+        options["spring_constant"] = float(spring)
+    scenario = replace(base, duration=periods * _period(base), reset_options=options, windows=(),
+                       seeds=base.seeds if seed is None else (int(seed),))  # fmt: skip
+    return replace(scenario, windows=_periods(scenario))
+
+
+def period_iaes(policy: Any, scenario: Scenario) -> tuple[list[float], bool]:
+    """IAE (m s) of each window of ``scenario`` (`long_square_wave`) for ``policy``, and whether its
+    first episode ended at an end stop."""
+    traj = rollout(policy, scenario)
+    windows = score(traj, scenario)[0]["windows"]
+    return [windows[w.name]["iae"] for w in scenario.windows], bool(traj.terminated[0])
+
+
 def long_run(
     periods: int,
     params: PlantParams,
@@ -229,12 +254,7 @@ def long_run(
     drifts shows a per-period IAE that grows after its learning phase. Where ``overrides`` tune the
     ANFC, ``anfc (defaults)`` (its constructor defaults) is run too.
     """
-    base = get_scenario("paper-static", horizon_scale=horizon_scale)
-    options = dict(base.reset_options)
-    if spring is not None:
-        options["spring_constant"] = float(spring)
-    scenario = replace(base, duration=periods * _period(base), windows=(), reset_options=options)
-    windows = _periods(scenario)
+    scenario = long_square_wave(periods, spring, horizon_scale)
     cases = {cid: make_controller(cid, params=params, dt=scenario.dt, overrides=overrides)
              for cid in LONG_RUN_CONTROLLERS}  # fmt: skip
     if overrides.get("anfc"):
@@ -242,11 +262,7 @@ def long_run(
     if overrides:
         cases.update({cid: make_controller(cid, params=params, dt=scenario.dt, overrides=overrides)
                       for cid in TUNED_ONLY})  # fmt: skip
-    out: dict[str, list[float]] = {}
-    for name, policy in cases.items():
-        record = score(rollout(policy, scenario), replace(scenario, windows=windows))[0]
-        out[name] = [record["windows"][w.name]["iae"] for w in windows]
-    return out
+    return {name: period_iaes(policy, scenario)[0] for name, policy in cases.items()}
 
 
 def _long_run_figure(out: Path, runs: Mapping[str, Mapping[str, Sequence[float]]], period: float) -> Path:

@@ -25,17 +25,16 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from benchmarks.registry import LEAKY_ANFC, load_overrides, make_controller
+from benchmarks.reproduce_paper import long_square_wave, period_iaes
 from benchmarks.tune import evaluate_candidates, tuning_scenarios
 from pneumatic_gym.evaluation.io import write_json_atomic
-from pneumatic_gym.evaluation.runner import rollout, score
-from pneumatic_gym.evaluation.scenarios import TUNING_SEEDS, ScoringWindow, get_scenario
+from pneumatic_gym.evaluation.scenarios import TUNING_SEEDS
 
 CANDIDATES: tuple[float, ...] = (0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
 GUARD_SPRING = 600.0
@@ -45,21 +44,12 @@ GUARD_TOLERANCE = 0.10
 
 def guard(policy: Any, periods: int = GUARD_PERIODS, spring: float = GUARD_SPRING) -> dict[str, Any]:
     """Per-period IAE of ``policy`` on the long light-load square wave, and whether it drifts."""
-    base = get_scenario("paper-static")
-    period = base.env_kwargs["reference"].period
-    scenario = replace(
-        base, duration=periods * period, seeds=(TUNING_SEEDS[-1],),
-        reset_options={"spring_constant": float(spring)},
-        windows=tuple(ScoringWindow(f"p{k}", k * period, (k + 1) * period) for k in range(periods)),
-    )  # fmt: skip
-    traj = rollout(policy, scenario)
-    windows = score(traj, scenario)[0]["windows"]
-    iaes = [windows[f"p{k}"]["iae"] for k in range(periods)]
+    iaes, terminated = period_iaes(policy, long_square_wave(periods, spring, seed=TUNING_SEEDS[-1]))
     learned = iaes[min(11, periods - 1)]
     worst_late = max(iaes[12:], default=learned)
-    drifts = bool(traj.terminated[0]) or worst_late > (1.0 + GUARD_TOLERANCE) * learned
+    drifts = terminated or worst_late > (1.0 + GUARD_TOLERANCE) * learned
     return {"iae_period_12": learned, "worst_later_period": worst_late, "drifts": drifts,
-            "terminated": bool(traj.terminated[0])}  # fmt: skip
+            "terminated": terminated}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
