@@ -1,0 +1,259 @@
+"""The job-list layer (benchmarks/jobs.py): order, atomic results, resume, faults, backends."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from benchmarks import jobs
+from benchmarks.jobs import Job, JobsFailed, parse_seeds, run_jobs, strip_timings
+from tests import job_functions as jf
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _squares(n: int, **kw) -> list[Job]:
+    return [Job(f"sq-{x}", jf.square, {"x": x, **kw}) for x in range(n)]
+
+
+def _files(folder: Path) -> dict[str, object]:
+    """Every result file of a job folder, without its timings."""
+    return {p.name: strip_timings(json.loads(p.read_text())) for p in sorted(folder.glob("*.json"))}
+
+
+def _expected(n: int) -> list[dict]:
+    return [{"x": x, "square": x * x, "pair": [x, 0.1 * x]} for x in range(n)]
+
+
+def test_results_in_list_order_as_json_gives_them_back(tmp_path: Path, capsys) -> None:
+    # reversed keys: the order is the list's, not the keys' or the finishing order
+    job_list = list(reversed(_squares(4)))
+    study = run_jobs(job_list, tmp_path / "j", progress=False)
+    assert study.ok
+    assert study.results == list(reversed(_expected(4)))  # the tuple comes back as a list, every backend
+    doc = json.loads((tmp_path / "j" / "sq-2.json").read_text())
+    assert doc["description"] == {"function": "tests.job_functions:square", "arguments": {"x": 2}}
+    assert doc["result"] == _expected(4)[2]
+    assert set(doc["timings"]) >= {"wall_s", "cpu_s", "host", "pid"}
+    # what the job printed is in its log file, not on the terminal
+    assert (tmp_path / "j" / "logs" / "sq-2.log").read_text() == "squaring 2\n"
+    assert "squaring" not in capsys.readouterr().out
+
+
+def test_no_temporary_files_left_and_files_shipped(tmp_path: Path) -> None:
+    study = run_jobs([Job("f-7", jf.with_files, {"x": 7})], tmp_path, progress=False)
+    assert study.results == [{"x": 7}]
+    assert (tmp_path / "f-7" / "model.bin").read_bytes() == bytes([7, 1, 2])
+    assert (tmp_path / "f-7" / "sub" / "curve.csv").read_text() == "t,x\n0,7\n"
+    assert json.loads((tmp_path / "f-7.json").read_text())["files"] == ["model.bin", "sub/curve.csv"]
+    assert not [p for p in tmp_path.rglob(".*") if p.is_file()]  # atomic writes leave no temporaries
+
+
+def test_process_pool_gives_the_in_process_files(tmp_path: Path) -> None:
+    one = run_jobs(_squares(5), tmp_path / "one", progress=False)
+    two = run_jobs(_squares(5), tmp_path / "two", workers=2, progress=False)
+    assert one.results == two.results == _expected(5)
+    assert _files(tmp_path / "one") == _files(tmp_path / "two")
+    assert two.timings["workers"] == 2
+    pids = {json.loads((tmp_path / "two" / f"sq-{x}.json").read_text())["timings"]["pid"] for x in range(5)}
+    assert os.getpid() not in pids  # really ran elsewhere
+
+
+def test_resume_runs_only_the_missing_jobs(tmp_path: Path) -> None:
+    marks = tmp_path / "marks"
+    run_jobs(_squares(4, marks=str(marks)), tmp_path / "j", progress=False)
+    (tmp_path / "j" / "sq-1.json").unlink()
+    before = _files(tmp_path / "j")
+    study = run_jobs(_squares(4, marks=str(marks)), tmp_path / "j", progress=False)
+    runs = {x: len((marks / str(x)).read_text().split()) for x in range(4)}
+    assert runs == {0: 1, 1: 2, 2: 1, 3: 1}
+    assert study.timings["jobs_run"] == 1 and study.timings["jobs_reused"] == 3
+    assert study.results == [{"x": x, "square": x * x, "pair": [x, 0.1 * x]} for x in range(4)]
+    assert {k: v for k, v in _files(tmp_path / "j").items() if k != "sq-1.json"} == before
+
+
+def test_a_result_of_another_job_is_not_reused(tmp_path: Path) -> None:
+    run_jobs([Job("a", jf.square, {"x": 2})], tmp_path, progress=False)
+    with pytest.raises(ValueError, match="different job"):
+        run_jobs([Job("a", jf.square, {"x": 3})], tmp_path, progress=False)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_failing_job_is_reported_and_the_others_finish(tmp_path: Path, workers: int) -> None:
+    job_list = [Job(f"f-{x}", jf.fail_on, {"x": x, "bad": 2}) for x in range(4)]
+    study = run_jobs(job_list, tmp_path, workers=workers, progress=False)
+    assert study.results == [{"x": 0}, {"x": 1}, None, {"x": 3}]
+    [failure] = study.failures
+    assert failure.key == "f-2" and failure.description["arguments"] == {"x": 2, "bad": 2}
+    assert failure.error == "ValueError: refusing x = 2"
+    assert "job_functions.py" in failure.traceback and "raise ValueError" in failure.traceback
+    assert not (tmp_path / "f-2.json").exists() and (tmp_path / "f-3.json").exists()
+    assert "refusing x = 2" in (tmp_path / "logs" / "f-2.log").read_text()
+    assert "FAILED f-2" in (tmp_path / "study.log").read_text()
+    with pytest.raises(JobsFailed, match=r"f-2 \(tests.job_functions:fail_on"):
+        study.raise_on_failure()
+
+
+def test_a_lost_pool_worker_is_a_failure_not_a_hang(tmp_path: Path) -> None:
+    job_list = [Job("d-0", jf.die_once, {"x": 0, "marks": str(tmp_path / "m")}), *_squares(1)]
+    study = run_jobs(job_list, tmp_path / "j", workers=2, progress=False)
+    assert study.results[0] is None and "worker lost" in study.failures[0].error
+    assert run_jobs(job_list, tmp_path / "j", workers=2, progress=False).ok  # resumed: runs it again
+
+
+def test_keys_and_descriptions_are_checked(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="unique"):
+        run_jobs([Job("a", jf.square, {"x": 1}), Job("a", jf.square, {"x": 2})], tmp_path, progress=False)
+    with pytest.raises(ValueError, match="file name"):
+        Job("a/b", jf.square, {"x": 1})
+    with pytest.raises(ValueError, match="plain JSON"):
+        Job("a", jf.square, {"x": object()})
+    with pytest.raises(ValueError, match="backend"):
+        run_jobs([], tmp_path, backend="dask")
+
+
+def test_parse_seeds() -> None:
+    assert parse_seeds("0-4") == [0, 1, 2, 3, 4]
+    assert parse_seeds("3,0,7-9,3") == [3, 0, 7, 8, 9]
+    assert parse_seeds("5") == [5]
+    for bad in ("", "4-2", "a", "1-"):
+        with pytest.raises(ValueError):
+            parse_seeds(bad)
+
+
+def test_missing_ray_says_how_to_install_it(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
+    with pytest.raises(SystemExit, match=r'pip install -e "\.\[ray\]"'):
+        run_jobs(_squares(1), tmp_path, backend="ray", progress=False)
+
+
+_DRIVER = textwrap.dedent(
+    """
+    import sys
+    from benchmarks.jobs import Job, run_jobs
+    from tests.job_functions import square
+    backend, folder, marks, delay = sys.argv[1], sys.argv[2], sys.argv[3], float(sys.argv[4])
+    jobs = [Job(f"sq-{x}", square, {"x": x, "delay": delay, "marks": marks}) for x in range(6)]
+    run_jobs(jobs, folder, backend=backend, workers=2 if backend == "local" else 1, progress=False)
+    """
+)
+
+
+def _driver(backend: str, folder: Path, marks: Path, delay: float, env: dict) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-c", _DRIVER, backend, str(folder), str(marks), str(delay)],
+                            cwd=ROOT, env=env, start_new_session=True)  # fmt: skip
+
+
+def _wait_for_results(folder: Path, n: int, proc: subprocess.Popen, timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while len(list(folder.glob("sq-*.json"))) < n:
+        assert proc.poll() is None, "the study ended before it could be killed"
+        assert time.monotonic() < deadline, "no results in time"
+        time.sleep(0.05)
+
+
+def _env(**extra: str) -> dict:
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+            **extra}  # fmt: skip
+
+
+def test_resume_after_a_killed_local_study(tmp_path: Path) -> None:
+    """SIGKILL the driver (and its pool) part-way; the same command runs only the rest."""
+    proc = _driver("local", tmp_path / "j", tmp_path / "marks", 0.4, _env())
+    _wait_for_results(tmp_path / "j", 2, proc)
+    os.killpg(proc.pid, signal.SIGKILL)  # the session this test started: the driver and its workers
+    proc.wait()
+    finished = {p.stem for p in (tmp_path / "j").glob("sq-*.json")}
+    assert 2 <= len(finished) < 6
+    again = _driver("local", tmp_path / "j", tmp_path / "marks", 0.4, _env())  # the same command
+    assert again.wait(timeout=120) == 0
+    # the finished jobs ran once; a result never came from a second run of them
+    for key in finished:
+        assert len((tmp_path / "marks" / key.split("-")[1]).read_text().split()) == 1
+    ref = run_jobs(_squares(6, delay=0.4, marks=str(tmp_path / "m2")), tmp_path / "ref", progress=False)
+    got = {k: v["result"] for k, v in _files(tmp_path / "j").items()}
+    assert got == {f"sq-{x}.json": r for x, r in enumerate(ref.results)}
+
+
+# -- Ray --------------------------------------------------------------------------------------------
+
+needs_ray = pytest.mark.skipif(importlib.util.find_spec("ray") is None,
+                               reason="the ray extra is not installed (pip install -e '.[ray]')")  # fmt: skip
+
+
+@pytest.fixture()
+def ray_env(tmp_path_factory: pytest.TempPathFactory, monkeypatch) -> Path:
+    """Ray's temporary folders inside the test's, loopback only, no usage statistics."""
+    tmp = tmp_path_factory.mktemp("ray")
+    monkeypatch.setenv("RAY_TMPDIR", str(tmp))
+    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
+    monkeypatch.setenv("RAY_AUTH_MODE", "disabled")  # loopback only; no token file in ~/.ray
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    return tmp
+
+
+def _no_new_processes(before: set[int]) -> None:
+    left = [p for p in jobs._descendants(os.getpid()) if p not in before and jobs._alive(p)]
+    assert not left, f"processes left running: {left}"
+
+
+@needs_ray
+def test_ray_gives_the_local_files_and_ends_its_instance(tmp_path: Path, ray_env: Path) -> None:
+    before = set(jobs._descendants(os.getpid()))
+    local = run_jobs(_squares(5), tmp_path / "local", progress=False)
+    marks = tmp_path / "marks"
+    lost = [Job("d-9", jf.die_once, {"x": 9, "marks": str(marks)})]
+    study = run_jobs(_squares(5) + lost, tmp_path / "ray", backend="ray", workers=2, progress=False)
+    import ray
+
+    assert not ray.is_initialized()
+    _no_new_processes(before)
+    assert study.ok and study.results[:5] == local.results
+    ray_files = {k: v for k, v in _files(tmp_path / "ray").items() if k != "d-9.json"}
+    assert ray_files == _files(tmp_path / "local")
+    assert (tmp_path / "ray" / "logs" / "sq-3.log").read_text() == "squaring 3\n"
+    # the job whose worker died was re-run by Ray, and the study log says so
+    assert study.results[5]["pid"] != int((marks / "died-9").read_text())
+    assert "job d-9 started again (attempt 2" in (tmp_path / "ray" / "study.log").read_text()
+    assert study.timings["retried_jobs"] == ["d-9"]
+    assert json.loads((tmp_path / "ray" / "d-9.json").read_text())["timings"]["attempts"] == 2
+
+
+@needs_ray
+def test_ray_reports_a_failing_job(tmp_path: Path, ray_env: Path) -> None:
+    job_list = [Job(f"f-{x}", jf.fail_on, {"x": x, "bad": 1}) for x in range(3)]
+    study = run_jobs(job_list, tmp_path, backend="ray", workers=2, progress=False)
+    assert study.results == [{"x": 0}, None, {"x": 2}]
+    assert study.failures[0].error == "ValueError: refusing x = 1"
+    assert "raise ValueError" in study.failures[0].traceback
+
+
+@needs_ray
+def test_resume_after_an_interrupted_ray_study(tmp_path: Path, ray_env: Path) -> None:
+    """Ctrl-C (SIGINT) part-way: the local instance ends; the same command runs only the rest."""
+    proc = _driver("ray", tmp_path / "j", tmp_path / "marks", 1.0, _env())
+    _wait_for_results(tmp_path / "j", 1, proc, timeout=180)
+    children = jobs._descendants(proc.pid)
+    os.kill(proc.pid, signal.SIGINT)
+    assert proc.wait(timeout=60) != 0
+    left = [p for p in children if jobs._alive(p)]
+    jobs._end_processes(left, timeout=5)  # ends by pid whatever Ray left (none expected)
+    assert not left, f"the interrupted study left Ray processes: {left}"
+    finished = {p.stem for p in (tmp_path / "j").glob("sq-*.json")}
+    assert 1 <= len(finished) < 6
+    again = _driver("ray", tmp_path / "j", tmp_path / "marks", 1.0, _env())  # the same command
+    assert again.wait(timeout=180) == 0
+    for key in finished:
+        assert len((tmp_path / "marks" / key.split("-")[1]).read_text().split()) == 1
+    got = {k: v["result"] for k, v in _files(tmp_path / "j").items()}
+    assert got == {f"sq-{x}.json": r for x, r in enumerate(_expected(6))}
