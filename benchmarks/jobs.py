@@ -166,6 +166,12 @@ class StudyResult:
             raise JobsFailed(self.failures)
         return self
 
+    def exit_on_failure(self) -> StudyResult:
+        """For command lines: exit with status 1 and every failure's description and traceback."""
+        if self.failures:
+            raise SystemExit(str(JobsFailed(self.failures)))
+        return self
+
     def files_dir(self, key: str) -> Path:
         """Where job ``key``'s files (`WithFiles`) are stored."""
         return self.jobs_dir / key

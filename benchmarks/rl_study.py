@@ -17,6 +17,14 @@ episodes above 0.1 V among those not ended at an end stop (the end stops are cou
 
 Writes ``<out>.json`` (every number) and ``<out>.png`` (chatter against the spring constant per
 group, and the voltage on the lightest-load episode) when ``--out`` is given.
+
+With ``--train`` it first trains the runs it compares, one job per (algorithm, seed) through
+`benchmarks.jobs` (``--backend local|ray``, ``--jobs N``, ``--address``), each run in
+``<out>.jobs/<algo>-<seed>/``, one group per algorithm; stopped part-way, the same command trains only
+the runs without a result::
+
+    python -m benchmarks.rl_study --train --algos ppo,sac --seeds 0-4 --timesteps 100000 \
+        --out results/rl_study --backend ray
 """
 
 from __future__ import annotations
@@ -29,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.jobs import add_backend_arguments, backend_options, parse_seeds, run_jobs
 from benchmarks.registry import load_overrides, make_controller
 from pneumatic_gym.evaluation.runner import Trajectories, rollout, score
 from pneumatic_gym.evaluation.scenarios import get_scenario
@@ -93,9 +102,38 @@ def _policies(groups: dict[str, list[Path]], action_repeat: int | None) -> dict[
     return out
 
 
+def _train(args: argparse.Namespace, backend: dict[str, Any], parser: argparse.ArgumentParser
+           ) -> dict[str, list[Path]]:  # fmt: skip
+    """Train every (algorithm, seed) as a job into ``<out>.jobs/``; the groups of run folders."""
+    from benchmarks.train_rl import seed_jobs
+    from controllers.rl import ALGOS
+
+    algos = [a.strip().lower() for a in args.algos.split(",") if a.strip()]
+    unknown = [a for a in algos if a not in ALGOS]
+    if unknown or not algos:
+        parser.error(f"--algos: unknown {unknown}; algorithms are {', '.join(ALGOS)}")
+    try:
+        seeds = parse_seeds(args.seeds)
+    except ValueError as exc:
+        parser.error(str(exc))
+    options = ["--threads", "1", "--verbose", "1"]
+    for flag, value in (("--timesteps", args.timesteps), ("--eval-freq", args.eval_freq),
+                        ("--eval-episodes", args.eval_episodes)):  # fmt: skip
+        if value is not None:
+            options += [flag, str(value)]
+    jobs = []
+    for algo in algos:
+        hp = None if args.hyperparams is None else args.hyperparams / f"{algo}.yml"
+        jobs += seed_jobs(algo, seeds, options, hp)
+    folder = args.out.with_name(args.out.name + ".jobs")
+    study = run_jobs(jobs, folder, name="rl_study --train", **backend).exit_on_failure()
+    args.training_timings = study.timings
+    return {algo: [study.files_dir(f"{algo}-{seed}") for seed in seeds] for algo in algos}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--group", action="append", required=True, metavar="NAME=GLOB",
+    parser.add_argument("--group", action="append", default=[], metavar="NAME=GLOB",
                         help="a named group of train_rl run directories (a glob)")  # fmt: skip
     parser.add_argument("--scenarios", default="random-steps,monte-carlo")
     parser.add_argument("--settle", type=float, default=1.0, help="hold time before chatter counts (s)")
@@ -104,8 +142,26 @@ def main(argv: list[str] | None = None) -> int:
                         help="deploy every agent deciding every N samples (default: each run's training "
                              "setting; the shipped SAC and TD3 are deployed with 1)")  # fmt: skip
     parser.add_argument("--out", type=Path, default=None, help="write <out>.json and <out>.png")
+    train = parser.add_argument_group("training the runs first (--train)")
+    train.add_argument("--train", action="store_true",
+                       help="train one run per (algorithm, seed) as a job list, then compare")  # fmt: skip
+    train.add_argument("--algos", default="ppo,sac", help="--train: algorithms (default ppo,sac)")
+    train.add_argument("--seeds", default="0-4", help="--train: seeds (default 0-4)")
+    train.add_argument("--timesteps", type=int, default=None, help="--train: default each YAML's n_timesteps")
+    train.add_argument("--hyperparams", type=Path, default=None, metavar="DIR",
+                       help="--train: a folder of <algo>.yml (default benchmarks/hyperparams)")  # fmt: skip
+    train.add_argument("--eval-freq", type=int, default=None, help="--train: as train_rl's")
+    train.add_argument("--eval-episodes", type=int, default=None, help="--train: as train_rl's")
+    add_backend_arguments(parser)
     args = parser.parse_args(argv)
+    backend = backend_options(args, parser)
+    if not args.group and not args.train:
+        parser.error("give --group NAME=GLOB (existing runs) or --train")
     groups: dict[str, list[Path]] = {}
+    if args.train:
+        if args.out is None:
+            parser.error("--train needs --out (the runs go to <out>.jobs/)")
+        groups.update(_train(args, backend, parser))
     for spec in args.group:
         name, sep, pattern = spec.partition("=")
         if not sep or not name:
@@ -157,6 +213,8 @@ def main(argv: list[str] | None = None) -> int:
             for scen in args.scenarios.split(",")
         }
     results["group_medians"] = summary
+    if getattr(args, "training_timings", None) is not None:  # backend-dependent: kept apart
+        results["timings"] = {"training": args.training_timings}
     print("\nmedians over each group's runs:")
     for group, scens in summary.items():
         for scen, v in scens.items():

@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.jobs import Job, WithFiles, add_backend_arguments, backend_options, parse_seeds, run_jobs
 from controllers.rl import ALGOS, LoadedAgent, import_sb3, make_sb3_vec_env, rollout_iae
 from pneumatic_gym.evaluation.io import write_atomic_path, write_json_atomic
 
@@ -178,6 +179,7 @@ def _callbacks(
         def __init__(self) -> None:
             super().__init__()
             self.rows: list[dict[str, Any]] = []
+            self.wall_times: list[float] = []
             self.best = np.inf
             self.last_eval = -np.inf
             self.last_ckpt = 0
@@ -197,9 +199,10 @@ def _callbacks(
             seeds = range(EVAL_SEED_BASE, EVAL_SEED_BASE + args.eval_episodes)
             scores = rollout_iae(policy, seeds, n_steps=args.eval_steps)
             ep_rew = [e["r"] for e in self.model.ep_info_buffer] if self.model.ep_info_buffer else []
+            wall = round(time.time() - t0, 2)
+            self.wall_times.append(wall)  # machine-dependent: meta.json's "timings", not the curve
             row = {
                 "timesteps": int(self.num_timesteps),
-                "wall_time_s": round(time.time() - t0, 2),
                 "eval_iae_mean": float(np.mean(scores)),
                 "eval_iae_median": float(np.median(scores)),
                 "eval_iae_std": float(np.std(scores)),
@@ -216,7 +219,7 @@ def _callbacks(
             write_curve(out, self.rows)
             if args.verbose:
                 print(f"[eval] t={row['timesteps']} IAE median {row['eval_iae_median']:.4f} "
-                      f"mean {row['eval_iae_mean']:.4f} m s ({row['wall_time_s']:.0f} s)",
+                      f"mean {row['eval_iae_mean']:.4f} m s ({wall:.0f} s)",
                       flush=True)  # fmt: skip
 
         def _on_step(self) -> bool:
@@ -297,7 +300,87 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="torch threads (1 when running several)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--verbose", type=int, default=1)
+    p.add_argument("--seeds", default=None, metavar="0-4",
+                   help="train one run per seed as a job list (benchmarks.jobs): --out is then the study "
+                   "folder, each run in <out>/<algo>-<seed>/, one torch thread each; resumable")  # fmt: skip
+    add_backend_arguments(p)
     return p
+
+
+SEED_RUN_OPTIONS = ("timesteps", "n_envs", "eval_freq", "eval_episodes", "eval_steps", "checkpoint_freq",
+                    "threads", "verbose")  # fmt: skip
+"""`train` options a job of ``--seeds`` passes on (the others name places, or depend on the machine)."""
+
+
+def train_job(algo: str, seed: int, options: list[str], hyperparams_yaml: str | None = None,
+              keep_replay_buffer: bool = False) -> WithFiles:  # fmt: skip
+    """One training run as a job: `train` into a temporary folder, its files shipped back.
+
+    ``options`` are `train`'s command-line options (no ``--out``/``--seed``); ``hyperparams_yaml`` the
+    text of the hyperparameter file (default: ``benchmarks/hyperparams/<algo>.yml`` as it is now), so
+    that the job's description holds everything it depends on. The result is meta.json's content
+    without its ``timings`` and ``provenance``. SAC/TD3's replay buffer is left out unless
+    ``keep_replay_buffer`` (it is large, and only a ``--resume`` needs it).
+    """
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix=f"train-{algo}-{seed}-") as tmp:
+        out = Path(tmp) / "run"
+        argv = ["--algo", algo, "--seed", str(seed), "--out", str(out), "--no-progress", *options]
+        if hyperparams_yaml is not None:
+            hp = Path(tmp) / f"{algo}.yml"
+            hp.write_text(hyperparams_yaml)
+            argv += ["--hyperparams", str(hp)]
+        meta = train(argv)
+        files = {
+            p.relative_to(out).as_posix(): p.read_bytes()
+            for p in sorted(out.rglob("*"))
+            if p.is_file() and (keep_replay_buffer or p.name != "replay_buffer.pkl")
+        }
+    return WithFiles({k: v for k, v in meta.items() if k not in ("timings", "provenance")}, files)
+
+
+def seed_jobs(algo: str, seeds: list[int], options: list[str], hyperparams: Path | None = None) -> list[Job]:
+    """The jobs of one training run per seed (keys ``<algo>-<seed>``), hyperparameters read now."""
+    path = HYPERPARAMS_DIR / f"{algo}.yml" if hyperparams is None else Path(hyperparams)
+    text = path.read_text()
+    return [Job(f"{algo}-{seed}", train_job, {"algo": algo, "seed": seed, "options": list(options),
+                                              "hyperparams_yaml": text}) for seed in seeds]  # fmt: skip
+
+
+def _seed_options(args: argparse.Namespace) -> list[str]:
+    out: list[str] = []
+    for name in SEED_RUN_OPTIONS:
+        value = getattr(args, name)
+        if name == "threads" and value is None:
+            value = 1  # several runs side by side, and the same numbers wherever a run lands
+        if value is not None:
+            out += [f"--{name.replace('_', '-')}", str(value)]
+    return out
+
+
+def main(argv: list[str] | None = None) -> Any:
+    """``python -m benchmarks.train_rl``: one run (`train`), or with ``--seeds`` one job per seed."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    options = backend_options(args, parser)
+    if args.seeds is None:
+        if args.backend != "local" or args.jobs is not None:
+            parser.error("--backend and --jobs run several seeds: give --seeds")
+        return train(argv)
+    for name in ("resume", "replay_buffer", "tensorboard", "max_minutes"):
+        if getattr(args, name) is not None:
+            parser.error(f"--{name.replace('_', '-')} is not available with --seeds (one run only: it names "
+                         "a place on this machine or depends on its speed)")  # fmt: skip
+    try:
+        seeds = parse_seeds(args.seeds)
+    except ValueError as exc:
+        parser.error(str(exc))
+    jobs = seed_jobs(args.algo, seeds, _seed_options(args), args.hyperparams)
+    study = run_jobs(jobs, args.out, name=f"train_rl {args.algo}", **options).exit_on_failure()
+    for job, meta in zip(jobs, study.results, strict=True):
+        print(f"{job.key}: best eval IAE {meta['best_eval_iae_median']} m s, run in {args.out / job.key}")
+    return study
 
 
 def train(argv: list[str] | None = None) -> dict[str, Any]:
@@ -358,7 +441,7 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
     )
     # a first meta.json now, so that checkpoints written during training load with the right
     # action repeat and frame stack (the final one below replaces it)
-    early = {"algo": args.algo, "env_id": ENV_ID, "command": command, "seed": args.seed,
+    early = {"algo": args.algo, "env_id": ENV_ID, "provenance": {"command": command}, "seed": args.seed,
              "frame_stack": hp["frame_stack"], "action_repeat": hp["action_repeat"],
              "env_requirements": requirements, "complete": False}  # fmt: skip
     write_json_atomic(out / "meta.json", early)
@@ -390,7 +473,6 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
     meta = {
         "algo": args.algo,
         "env_id": ENV_ID,
-        "command": command,
         "seed": args.seed,
         "timesteps": int(model.num_timesteps),
         "env_steps": int(model.num_timesteps) * hp["action_repeat"],
@@ -398,9 +480,6 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
         "resumed_from": None if args.resume is None else str(args.resume),
         "start_timesteps": int(start_steps),
         "stopped_on_wall_time": cb.stopped_on_time,
-        "wall_time_s": round(wall, 1),
-        "env_steps_per_s": round(decisions * hp["action_repeat"] / max(wall, 1e-9), 1),
-        "decisions_per_s": round(decisions / max(wall, 1e-9), 1),
         "n_envs": n_envs,
         "max_episode_steps_train": hp["max_episode_steps"],
         "frame_stack": hp["frame_stack"],
@@ -422,13 +501,23 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
         "env_requirements": requirements,
         "env_kwargs_train": {k: repr(v) for k, v in hp["env_kwargs"].items()},
         "torch_threads": torch.get_num_threads(),
-        "versions": {"stable_baselines3": sb3.__version__, "torch": torch.__version__},
         "complete": True,
+        # what depends on the machine or the run's place, kept apart (the rest is the same on any backend)
+        "timings": {
+            "wall_time_s": round(wall, 1),
+            "env_steps_per_s": round(decisions * hp["action_repeat"] / max(wall, 1e-9), 1),
+            "decisions_per_s": round(decisions / max(wall, 1e-9), 1),
+            "eval_wall_time_s": cb.wall_times,  # since training started, per learning-curve row
+        },
+        "provenance": {
+            "command": command,
+            "versions": {"stable_baselines3": sb3.__version__, "torch": torch.__version__},
+        },
     }
     write_json_atomic(out / "meta.json", meta)
     if args.verbose:
-        keys = ("algo", "seed", "timesteps", "wall_time_s", "final_eval_iae_median", "best_eval_iae_median")
-        print(json.dumps({k: meta[k] for k in keys}))
+        keys = ("algo", "seed", "timesteps", "final_eval_iae_median", "best_eval_iae_median")
+        print(json.dumps({**{k: meta[k] for k in keys}, "wall_time_s": meta["timings"]["wall_time_s"]}))
     env.close()
     return meta
 
@@ -488,4 +577,4 @@ def ship(run_dir: Path, algo: str, use_best: bool = True) -> Path:
 
 
 if __name__ == "__main__":
-    train()
+    main()

@@ -39,7 +39,6 @@ import re
 import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -47,6 +46,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import qmc
 
+from benchmarks.jobs import Job, add_backend_arguments, backend_options, run_jobs
 from benchmarks.registry import make_controller
 from pneumatic_gym import DEFAULT_DT
 from pneumatic_gym.evaluation.io import write_json_atomic
@@ -69,6 +69,9 @@ __all__ = [
     "evaluate_candidates",
     "tune_controller",
     "run_sensitivity",
+    "sensitivity_variants",
+    "sensitivity_dt",
+    "jobs_dir",
     "main",
 ]
 
@@ -399,9 +402,9 @@ def tune_controller(
         "budget": budget,
         "evaluations": len(candidates),
         "failed_candidates": sum(1 for c in candidates if c["terminated"] > 0),
-        "wall_time": seconds,
-        "cpu_time": time.process_time() - cpu,
         "candidates": candidates,
+        # machine-dependent: `main` moves these under the document's top-level "timings"
+        "timings": {"wall_s": seconds, "cpu_s": time.process_time() - cpu},
     }
 
 
@@ -452,24 +455,14 @@ def _sensitivity_variants() -> list[tuple[str, str, str, dict[str, Any]]]:
     ]  # fmt: skip
 
 
-def run_sensitivity(
-    tuned: Mapping[str, Mapping[str, Any]] | None = None,
-    quick: bool = False,
-    dts: Sequence[float] = (0.0025, 0.005, 0.01),
-    verbose: bool = True,
-) -> dict[str, Any]:
-    """The tuning objective under the reproduction notes' variants, at default and at tuned parameters.
+def sensitivity_variants(tuned: Mapping[str, Mapping[str, Any]] | None = None, quick: bool = False,
+                         verbose: bool = True) -> list[dict[str, Any]]:  # fmt: skip
+    """The tuning objective of each of the reproduction notes' variants (Ma sets, learning signal,
+    Table I) at dt = 5 ms, at default and (where ``tuned`` has the controller) at tuned parameters.
 
-    Ma sets, learning signal and Table I at dt = 5 ms; every tuned controller at each ``dts``. Each
-    variant is scored on the tuning episodes (tuned values, if given, are applied under the variant's
-    own overrides). Returns ``{"variants": [...], "dt": [...]}``.
+    One batch, as `run_sensitivity` has always run it (one job of ``benchmarks.tune --sensitivity``).
     """
     tuned = tuned or {}
-
-    def say(text: str) -> None:
-        if verbose:
-            print(f"[sensitivity] {text}", file=sys.stderr, flush=True)
-
     rows: list[dict[str, Any]] = []
     jobs: list[tuple[dict[str, Any], str, Callable[[], Any]]] = []
     for group, cid, variant, overrides in _sensitivity_variants():
@@ -478,23 +471,60 @@ def run_sensitivity(
         jobs.append((row, "default", _factory(cid, overrides, DEFAULT_DT)))
         if cid in tuned:
             jobs.append((row, "tuned", _factory(cid, {**tuned[cid], **overrides}, DEFAULT_DT)))
-    results = evaluate_candidates([f for _, _, f in jobs], tuning_scenarios(quick), say)
+    results = evaluate_candidates([f for _, _, f in jobs], tuning_scenarios(quick), _sayer(verbose))
     for (row, which, _), r in zip(jobs, results, strict=True):
         row[which] = r["objective"]
-    dt_rows: list[dict[str, Any]] = []
-    for dt in dts:
-        jobs = []
-        for cid in TUNED_IDS:
-            row = {"controller": cid, "dt": float(dt)}
-            dt_rows.append(row)
-            jobs.append((row, "default", _factory(cid, {}, dt)))
-            if cid in tuned:
-                jobs.append((row, "tuned", _factory(cid, tuned[cid], dt)))
-        say(f"dt = {dt * 1e3:g} ms")
-        results = evaluate_candidates([f for _, _, f in jobs], tuning_scenarios(quick, dt), say)
-        for (row, which, _), r in zip(jobs, results, strict=True):
-            row[which] = r["objective"]
-    return {"variants": rows, "dt": dt_rows}
+    return rows
+
+
+def sensitivity_dt(dt: float, tuned: Mapping[str, Mapping[str, Any]] | None = None, quick: bool = False,
+                   verbose: bool = True) -> list[dict[str, Any]]:  # fmt: skip
+    """The tuning objective of every tuned controller at sampling time ``dt`` (s), default and tuned.
+
+    One batch per ``dt`` (one job of ``benchmarks.tune --sensitivity``).
+    """
+    tuned = tuned or {}
+    rows: list[dict[str, Any]] = []
+    jobs = []
+    for cid in TUNED_IDS:
+        row = {"controller": cid, "dt": float(dt)}
+        rows.append(row)
+        jobs.append((row, "default", _factory(cid, {}, dt)))
+        if cid in tuned:
+            jobs.append((row, "tuned", _factory(cid, tuned[cid], dt)))
+    _sayer(verbose)(f"dt = {dt * 1e3:g} ms")
+    results = evaluate_candidates([f for _, _, f in jobs], tuning_scenarios(quick, dt), _sayer(verbose))
+    for (row, which, _), r in zip(jobs, results, strict=True):
+        row[which] = r["objective"]
+    return rows
+
+
+def _sayer(verbose: bool) -> Callable[[str], None]:
+    def say(text: str) -> None:
+        if verbose:
+            print(f"[sensitivity] {text}", file=sys.stderr, flush=True)
+
+    return say
+
+
+SENSITIVITY_DTS: tuple[float, ...] = (0.0025, 0.005, 0.01)
+"""Sampling times (s) of the sensitivity runs."""
+
+
+def run_sensitivity(
+    tuned: Mapping[str, Mapping[str, Any]] | None = None,
+    quick: bool = False,
+    dts: Sequence[float] = SENSITIVITY_DTS,
+    verbose: bool = True,
+) -> dict[str, Any]:
+    """The tuning objective under the reproduction notes' variants, at default and at tuned parameters.
+
+    Ma sets, learning signal and Table I at dt = 5 ms; every tuned controller at each ``dts``. Each
+    variant is scored on the tuning episodes (tuned values, if given, are applied under the variant's
+    own overrides). Returns ``{"variants": [...], "dt": [...]}``.
+    """
+    rows = sensitivity_variants(tuned, quick, verbose)
+    return {"variants": rows, "dt": [r for dt in dts for r in sensitivity_dt(dt, tuned, quick, verbose)]}
 
 
 # -- reporting -------------------------------------------------------------------------------------
@@ -510,8 +540,18 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def results_table(controllers: Mapping[str, Mapping[str, Any]]) -> str:
-    """Markdown table: default vs tuned objective and the chosen parameters per controller."""
+def _cpu(entry: Mapping[str, Any], seconds: float | None) -> str:
+    value = entry.get("cpu_time", seconds)  # files written before the job lists kept it in the entry
+    return "-" if value is None else f"{value:.0f} s"
+
+
+def results_table(controllers: Mapping[str, Mapping[str, Any]], cpu_s: Mapping[str, float] | None = None
+                  ) -> str:  # fmt: skip
+    """Markdown table: default vs tuned objective and the chosen parameters per controller.
+
+    ``cpu_s``: CPU seconds per controller (the document's ``timings``), for the last column.
+    """
+    cpu_s = cpu_s or {}
     lines = [
         "| controller | default objective | tuned objective | better by | chosen parameters (default) | "
         "stage | failed candidates | CPU time |",
@@ -524,7 +564,7 @@ def results_table(controllers: Mapping[str, Mapping[str, Any]]) -> str:
         lines.append(
             f"| {cid} | {_fmt(r['default_objective'])} | {_fmt(r['objective'])} | "
             f"{100 * r['improvement']:.1f} % | {chosen} | {r['chosen_stage']} | "
-            f"{r['failed_candidates']} / {r['evaluations']} | {r.get('cpu_time', r['wall_time']):.0f} s |"
+            f"{r['failed_candidates']} / {r['evaluations']} | {_cpu(r, cpu_s.get(cid))} |"
         )
     return "\n".join(lines)
 
@@ -579,7 +619,6 @@ def _parse(argv: Iterable[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--quick", action="store_true", help="short tuning episodes (smoke runs, tests)")
     parser.add_argument("--out", default="benchmarks/tuned_params.json", help="output JSON file")
-    parser.add_argument("--jobs", type=int, default=1, help="controllers tuned in parallel processes")
     parser.add_argument(
         "--sensitivity",
         action="store_true",
@@ -589,7 +628,10 @@ def _parse(argv: Iterable[str] | None) -> argparse.Namespace:
         "--docs", default=None, help="markdown file whose tuning-results / sensitivity sections to rewrite"
     )
     parser.add_argument("--quiet", action="store_true", help="no progress output")
+    add_backend_arguments(parser, jobs_help="local: controllers tuned in N processes (default 1); ray "
+                          "without an address: the local instance's CPUs")  # fmt: skip
     args = parser.parse_args(None if argv is None else list(argv))
+    args.backend_options = backend_options(args, parser)
     ids = [s.strip() for s in args.controllers.split(",") if s.strip()]
     unknown = [s for s in ids if s not in TUNED_IDS]
     if unknown or not ids:
@@ -597,46 +639,74 @@ def _parse(argv: Iterable[str] | None) -> argparse.Namespace:
     args.controllers = ids
     if args.budget < 1:
         parser.error("--budget must be at least 1 (the default point)")
-    if args.jobs < 1:
-        parser.error("--jobs must be at least 1")
     return args
 
 
-def _tune_job(job: tuple[str, int, bool, bool]) -> dict[str, Any]:
-    cid, budget, quick, verbose = job
-    return tune_controller(cid, budget=budget, quick=quick, verbose=verbose)
+def tune_job(controller_id: str, budget: int, quick: bool) -> dict[str, Any]:
+    """One job of ``benchmarks.tune``: `tune_controller`'s entry, its timings left to the job layer."""
+    entry = tune_controller(controller_id, budget=budget, quick=quick, verbose=True)
+    entry.pop("timings")
+    return entry
+
+
+def sensitivity_variants_job(tuned: dict[str, dict[str, float]], quick: bool) -> list[dict[str, Any]]:
+    """The job of `sensitivity_variants`."""
+    return sensitivity_variants(tuned, quick)
+
+
+def sensitivity_dt_job(dt: float, tuned: dict[str, dict[str, float]], quick: bool) -> list[dict[str, Any]]:
+    """The job of `sensitivity_dt`."""
+    return sensitivity_dt(dt, tuned, quick)
+
+
+def jobs_dir(out: str | os.PathLike[str]) -> Path:
+    """Where a run writing ``out`` keeps its per-job results: ``<out>.jobs/`` beside it."""
+    out = Path(out)
+    return out.with_name(out.name + ".jobs")
 
 
 def main(argv: Iterable[str] | None = None) -> dict[str, Any]:
-    """Command-line entry point; returns the written document."""
+    """Command-line entry point; returns the written document.
+
+    The controllers are tuned as one job each, then (``--sensitivity``) the variants and each sampling
+    time as one job each (`benchmarks.jobs`): a run stopped part-way and started again with the same
+    command reruns only the jobs without a result in ``<out>.jobs/``.
+    """
     args = _parse(argv)
     wall = time.perf_counter()
-    jobs = [(cid, args.budget, args.quick, not args.quiet) for cid in args.controllers]
-    if args.jobs > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs))) as pool:
-            results = list(pool.map(_tune_job, jobs))
-    else:
-        results = [_tune_job(j) for j in jobs]
-    controllers = dict(zip(args.controllers, results, strict=True))
+    folder = jobs_dir(args.out)
+    options = {**args.backend_options, "progress": not args.quiet}
+    jobs = [Job(cid, tune_job, {"controller_id": cid, "budget": args.budget, "quick": args.quick})
+            for cid in args.controllers]  # fmt: skip
+    study = run_jobs(jobs, folder, name="tune", **options).exit_on_failure()
+    controllers = dict(zip(args.controllers, study.results, strict=True))
+    timings: dict[str, Any] = {"tuning": study.timings}
     doc: dict[str, Any] = {
         "format": "pneumatic-gym tuned parameters",
         "protocol": _protocol(args.budget, args.quick, BOX_FACTOR, DEFAULT_DT),
         "controllers": controllers,
-        "wall_time": time.perf_counter() - wall,
-        "jobs": args.jobs,
     }
     if args.sensitivity:
-        doc["sensitivity"] = run_sensitivity({c: r["params"] for c, r in controllers.items()}, args.quick,
-                                             verbose=not args.quiet)  # fmt: skip
-        doc["wall_time"] = time.perf_counter() - wall
+        tuned = {c: r["params"] for c, r in controllers.items()}
+        same = {"tuned": tuned, "quick": args.quick}
+        sens_jobs = [Job("sensitivity-variants", sensitivity_variants_job, same)]
+        sens_jobs += [Job(f"sensitivity-dt-{dt * 1e3:g}ms", sensitivity_dt_job, {"dt": dt, **same})
+                      for dt in SENSITIVITY_DTS]  # fmt: skip
+        sens = run_jobs(sens_jobs, folder, name="tune --sensitivity", **options).exit_on_failure()
+        dt_rows = [r for rows in sens.results[1:] for r in rows]
+        doc["sensitivity"] = {"variants": sens.results[0], "dt": dt_rows}
+        timings["sensitivity"] = sens.timings
+    timings["wall_s"] = time.perf_counter() - wall
+    doc["timings"] = timings
     write_json_atomic(args.out, doc)
-    table = results_table(controllers)
+    cpu = {c: study.timings["per_job"].get(c, {}).get("cpu_s") for c in args.controllers}
+    table = results_table(controllers, {c: v for c, v in cpu.items() if v is not None})
     if not args.quiet:
         print(table)
         if args.sensitivity:
             print()
             print(sensitivity_tables(doc["sensitivity"]))
-        print(f"\nwrote {args.out} ({doc['wall_time']:.0f} s)", file=sys.stderr)
+        print(f"\nwrote {args.out} ({timings['wall_s']:.0f} s; per-job results in {folder})", file=sys.stderr)
     if args.docs:
         update_doc(args.docs, "tuning-results", table)
         if args.sensitivity:
