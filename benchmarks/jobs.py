@@ -89,6 +89,10 @@ class Job:
     description: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if getattr(self.function, "__module__", None) == "__main__":
+            # an entry point run as ``python -m benchmarks.x``: name (and pickle) its function by the
+            # module's real name, as every worker imports it, so results match however it was started
+            object.__setattr__(self, "function", _importable(self.function))
         if not _KEY.match(self.key):
             raise ValueError(f"job key {self.key!r}: use letters, digits and ._=+- (a file name)")
         try:
@@ -104,6 +108,19 @@ class Job:
     def describe(self) -> dict[str, Any]:
         """The job as stored: function name and arguments (JSON round-tripped)."""
         return {"function": self.name, "arguments": _plain(dict(self.description))}
+
+
+def _importable(function: Callable[..., Any]) -> Callable[..., Any]:
+    spec = getattr(sys.modules["__main__"], "__spec__", None)
+    if spec is None or not spec.name:
+        raise ValueError(f"job function {function.__qualname__} lives in a script: put it in a module")
+    import importlib
+
+    module = importlib.import_module(spec.name)
+    found = getattr(module, function.__qualname__, None)
+    if found is None:
+        raise ValueError(f"job function {function.__qualname__} is not a module-level name of {spec.name}")
+    return found
 
 
 @dataclass
@@ -597,7 +614,9 @@ def _run_ray(todo: list[Job], folder: Path, finish: Callable[..., None], bar: _P
     if ray.is_initialized():
         started = False  # a caller's session (tests, notebooks): use it, leave it running
     elif address:
-        ray.init(address=address, log_to_driver=False, logging_level="warning")
+        host = address.split("://")[-1].rsplit(":", 1)[0]
+        loopback = {"_node_ip_address": "127.0.0.1"} if host in ("127.0.0.1", "localhost") else {}
+        ray.init(address=address, log_to_driver=False, logging_level="warning", **loopback)
         started = True
     else:
         cpus = int(workers or os.cpu_count() or 1)

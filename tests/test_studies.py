@@ -1,0 +1,98 @@
+"""The entry points' job lists: tune, train_rl --seeds and rl_study --train give the same files on
+every backend, resumed or not, and the same numbers as the single-run commands."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from benchmarks import rl_study, train_rl, tune
+from tests import studies
+
+ROOT = Path(__file__).resolve().parents[1]
+needs_ray = pytest.mark.skipif(importlib.util.find_spec("ray") is None,
+                               reason="the ray extra is not installed (pip install -e '.[ray]')")  # fmt: skip
+
+
+def test_tune_gives_one_file_in_process_on_a_pool_and_resumed(tmp_path: Path) -> None:
+    one, two = tmp_path / "one" / "tuned.json", tmp_path / "two" / "tuned.json"
+    tune.main([*studies.TUNE_ARGS, "--out", str(one)])
+    tune.main([*studies.TUNE_ARGS, "--out", str(two), "--jobs", "2"])
+    studies.assert_same_tune(one, two)
+    doc = json.loads(two.read_text())
+    assert doc["timings"]["tuning"]["workers"] == 2 and "wall_time" not in doc["controllers"]["pid"]
+    # the same numbers as tuning the controller directly (the command before job lists)
+    direct = tune.tune_controller("pid", budget=3, quick=True, verbose=False)
+    assert doc["controllers"]["pid"]["candidates"] == direct["candidates"]
+    # a run stopped after one controller: the same command tunes only the other
+    (two.parent / "tuned.json.jobs" / "fuzzy-pd.json").unlink()
+    two.unlink()
+    again = tune.main([*studies.TUNE_ARGS, "--out", str(two)])
+    assert again["timings"]["tuning"]["jobs_run"] == 1 and again["timings"]["tuning"]["jobs_reused"] == 1
+    studies.assert_same_tune(one, two)
+
+
+def test_train_rl_seeds_are_the_single_run_commands(tmp_path: Path) -> None:
+    hp = studies.hyperparams_dir(tmp_path / "hp") / "ppo.yml"
+    common = ["--hyperparams", str(hp), "--eval-freq", "128", "--eval-episodes", "2", "--verbose", "0"]
+    train_rl.main(["--algo", "ppo", "--seeds", "0-1", "--out", str(tmp_path / "study"), *common])
+    for seed in (0, 1):
+        train_rl.main(["--algo", "ppo", "--seed", str(seed), "--out", str(tmp_path / f"single-{seed}"),
+                       "--threads", "1", "--no-progress", *common])  # fmt: skip
+        studies.assert_same_run(tmp_path / "study" / f"ppo-{seed}", tmp_path / f"single-{seed}")
+    meta = json.loads((tmp_path / "study" / "ppo-1.json").read_text())["result"]
+    assert meta["seed"] == 1 and "timings" not in meta and meta["torch_threads"] == 1
+    with pytest.raises(SystemExit):
+        train_rl.main(["--algo", "ppo", "--seeds", "0-1", "--out", str(tmp_path / "x"), "--max-minutes", "1"])
+
+
+def _ray_env(tmp: Path) -> dict[str, str]:
+    from tests.ray_cluster import ray_env
+
+    return ray_env(tmp, os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+
+
+def test_rl_study_resumes_to_the_same_files(local_rl_study: dict[str, Path], tmp_path: Path) -> None:
+    """A study with one training missing (killed before it finished) ends as the uninterrupted one."""
+    out = tmp_path / "study"
+    shutil.copytree(local_rl_study["study"].with_name("study.jobs"), tmp_path / "study.jobs")
+    (tmp_path / "study.jobs" / "ppo-1.json").unlink()  # as a kill leaves it: files maybe, no result
+    assert rl_study.main(studies.rl_study_args(out, local_rl_study["hp"])) == 0
+    studies.assert_same_rl_study(local_rl_study["study"], out)
+    assert json.loads(out.with_suffix(".json").read_text())["timings"]["training"]["jobs_run"] == 1
+
+
+@needs_ray
+def test_rl_study_on_a_local_ray_instance_equals_local(
+    local_rl_study: dict[str, Path], tmp_path: Path, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    import subprocess
+    import sys
+
+    from benchmarks.jobs import _alive, _descendants, _end_processes
+
+    out = tmp_path / "study"
+    hp = local_rl_study["hp"]
+    env = _ray_env(tmp_path_factory.mktemp("ray"))  # short: Ray's socket paths have a 107-byte limit
+    proc = subprocess.Popen([sys.executable, "-m", "benchmarks.rl_study", *studies.rl_study_args(out, hp),
+                             "--backend", "ray", "--jobs", "2"], cwd=ROOT, env=env,
+                            start_new_session=True)  # fmt: skip
+    seen: set[int] = set()
+    while proc.poll() is None:  # the local instance's processes, to check they end with the command
+        seen |= set(_descendants(proc.pid))
+        try:
+            proc.wait(timeout=0.5)
+        except subprocess.TimeoutExpired:
+            pass
+    left = [p for p in seen if _alive(p)]
+    _end_processes(left, timeout=5)  # by pid, so that a failure leaves nothing behind either
+    assert proc.returncode == 0
+    assert seen and not left, f"the command left Ray processes running: {left}"
+    studies.assert_same_rl_study(local_rl_study["study"], out)
+    timings = json.loads(out.with_suffix(".json").read_text())["timings"]["training"]
+    assert timings["backend"] == "ray" and timings["cluster_cpus"] == 2
