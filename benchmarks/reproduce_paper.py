@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -38,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.jobs import Job, add_backend_arguments, backend_options, run_jobs
 from benchmarks.registry import load_overrides, make_controller
 from pneumatic_gym import PlantParams
 from pneumatic_gym.evaluation import report
@@ -188,23 +190,31 @@ def _variants() -> list[tuple[str, str, dict[str, Any], dict[str, Any]]]:
     ]
 
 
+def sensitivity_variant(
+    name: str, scenario: Scenario, params: PlantParams, overrides: Mapping[str, Mapping[str, Any]]
+) -> dict[str, Any]:
+    """One sensitivity variant (by its name in `_variants`): its phase IAEs, overshoot and recovery."""
+    variants = {v[0]: v for v in _variants()}
+    if name not in variants:
+        raise KeyError(f"no sensitivity variant {name!r}; variants: {', '.join(variants)}")
+    _, cid, kwargs, env = variants[name]
+    s = replace(scenario, env_kwargs={**scenario.env_kwargs, **env}) if env else scenario
+    merged = {cid: {**dict(overrides.get(cid, {})), **kwargs}}
+    policy = make_controller(cid, params=params, dt=s.dt, overrides=merged)
+    m = phase_metrics(rollout(policy, s), s)
+    return {
+        "variant": name, "controller": cid,
+        "iae_after_learning": m["iae_after_learning"], "iae_after_change": m["iae_after_change"],
+        "max_overshoot_after_change": m["max_overshoot_after_change"],
+        "recovery_time": m["recovery_time"],
+    }  # fmt: skip
+
+
 def sensitivity(
     scenario: Scenario, params: PlantParams, overrides: Mapping[str, Mapping[str, Any]]
 ) -> list[dict[str, Any]]:
     """Each variant's ``iae_after_learning`` and ``iae_after_change`` on ``scenario``."""
-    out = []
-    for name, cid, kwargs, env in _variants():
-        s = replace(scenario, env_kwargs={**scenario.env_kwargs, **env}) if env else scenario
-        merged = {cid: {**dict(overrides.get(cid, {})), **kwargs}}
-        policy = make_controller(cid, params=params, dt=s.dt, overrides=merged)
-        m = phase_metrics(rollout(policy, s), s)
-        out.append({
-            "variant": name, "controller": cid,
-            "iae_after_learning": m["iae_after_learning"], "iae_after_change": m["iae_after_change"],
-            "max_overshoot_after_change": m["max_overshoot_after_change"],
-            "recovery_time": m["recovery_time"],
-        })  # fmt: skip
-    return out
+    return [sensitivity_variant(name, scenario, params, overrides) for name, *_ in _variants()]
 
 
 LONG_RUN_CONTROLLERS: tuple[str, ...] = ("anfc", "afpdc", "fuzzy-pd", "pid")
@@ -240,6 +250,34 @@ def period_iaes(policy: Any, scenario: Scenario) -> tuple[list[float], bool]:
     return [windows[w.name]["iae"] for w in scenario.windows], bool(traj.terminated[0])
 
 
+def long_run_cases(overrides: Mapping[str, Any]) -> list[str]:
+    """The names of `long_run`'s runs: `LONG_RUN_CONTROLLERS`, and with overrides tuning the ANFC
+    ``anfc (defaults)``, and with any overrides `TUNED_ONLY`."""
+    cases = list(LONG_RUN_CONTROLLERS)
+    if overrides.get("anfc"):
+        cases.append("anfc (defaults)")
+    if overrides:
+        cases += TUNED_ONLY
+    return cases
+
+
+def long_run_case(
+    case: str,
+    periods: int,
+    params: PlantParams,
+    overrides: Mapping[str, Any],
+    horizon_scale: float = 1.0,
+    spring: float | None = None,
+) -> list[float]:
+    """The IAE (m s) of every period of one of `long_run`'s runs (``case``, from `long_run_cases`)."""
+    scenario = long_square_wave(periods, spring, horizon_scale)
+    if case == "anfc (defaults)":
+        policy = make_controller("anfc", params=params, dt=scenario.dt)
+    else:
+        policy = make_controller(case, params=params, dt=scenario.dt, overrides=overrides)
+    return period_iaes(policy, scenario)[0]
+
+
 def long_run(
     periods: int,
     params: PlantParams,
@@ -254,15 +292,45 @@ def long_run(
     drifts shows a per-period IAE that grows after its learning phase. Where ``overrides`` tune the
     ANFC, ``anfc (defaults)`` (its constructor defaults) is run too.
     """
-    scenario = long_square_wave(periods, spring, horizon_scale)
-    cases = {cid: make_controller(cid, params=params, dt=scenario.dt, overrides=overrides)
-             for cid in LONG_RUN_CONTROLLERS}  # fmt: skip
-    if overrides.get("anfc"):
-        cases["anfc (defaults)"] = make_controller("anfc", params=params, dt=scenario.dt)
-    if overrides:
-        cases.update({cid: make_controller(cid, params=params, dt=scenario.dt, overrides=overrides)
-                      for cid in TUNED_ONLY})  # fmt: skip
-    return {name: period_iaes(policy, scenario)[0] for name, policy in cases.items()}
+    return {case: long_run_case(case, periods, params, overrides, horizon_scale, spring)
+            for case in long_run_cases(overrides)}  # fmt: skip
+
+
+# -- the job lists (benchmarks.jobs): one job per sensitivity variant and per long run ------------
+
+
+def sensitivity_job(variant: str, quick: bool, horizon_scale: float, overrides: dict[str, Any]
+                    ) -> dict[str, Any]:  # fmt: skip
+    """`sensitivity_variant` on the run's ``paper-load-change`` scenario, the default plant."""
+    scenario = get_scenario("paper-load-change", quick=quick, horizon_scale=horizon_scale)
+    return sensitivity_variant(variant, scenario, PlantParams(), overrides)
+
+
+def long_run_job(case: str, periods: int, spring: float, horizon_scale: float, overrides: dict[str, Any]
+                 ) -> list[float]:  # fmt: skip
+    """`long_run_case` on the default plant."""
+    return long_run_case(case, periods, PlantParams(), overrides, horizon_scale, spring)
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9.=+-]+", "_", text).strip("_")
+
+
+def study_jobs(args: argparse.Namespace, overrides: Mapping[str, Any]) -> tuple[list[Job], list[Job]]:
+    """The sensitivity and long-run jobs of a command line (either list may be empty)."""
+    common = {"horizon_scale": args.horizon_scale, "overrides": dict(overrides)}
+    sens = [] if args.no_sensitivity else [
+        Job(f"sensitivity-{k:02d}-{_slug(name)}", sensitivity_job,
+            {"variant": name, "quick": args.quick, **common})
+        for k, (name, *_) in enumerate(_variants())
+    ]  # fmt: skip
+    longs = [
+        Job(f"long-run-k{spring:g}-{_slug(case)}", long_run_job,
+            {"case": case, "periods": args.long_run, "spring": spring, **common})
+        for spring in (args.long_run_springs if args.long_run else [])
+        for case in long_run_cases(overrides)
+    ]  # fmt: skip
+    return sens, longs
 
 
 def _long_run_figure(out: Path, runs: Mapping[str, Mapping[str, Sequence[float]]], period: float) -> Path:
@@ -339,7 +407,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                              "summary['long_run']); 0 (default) skips it")  # fmt: skip
     parser.add_argument("--long-run-springs", default="1000", metavar="K,K,...",
                         help="spring constants (N/m) of the long runs (default 1000: the paper's)")
+    add_backend_arguments(parser)
     args = parser.parse_args(argv)
+    args.backend_options = backend_options(args, parser)
     if not (args.horizon_scale > 0 and math.isfinite(args.horizon_scale)):
         parser.error(f"--horizon-scale must be positive, got {args.horizon_scale}")
     if args.long_run < 0:
@@ -363,13 +433,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     overrides = load_overrides(args.params)
     trajs: dict[str, Trajectories] = {}
     metrics: dict[str, dict[str, Any]] = {}
+    timings: dict[str, Any] = {"rollout_s": {}}  # machine-dependent, apart from the numbers
     controllers = (*CONTROLLERS, *TUNED_ONLY) if overrides else CONTROLLERS
     for cid in controllers:
         policy = make_controller(cid, params=params, dt=scenario.dt, overrides=overrides)
         trajs[cid] = rollout(policy, scenario)
         metrics[cid] = phase_metrics(trajs[cid], scenario)
         metrics[cid]["config"] = policy.config() if hasattr(policy, "config") else {}
-        metrics[cid]["wall_time_s"] = round(trajs[cid].wall_time, 3)
+        timings["rollout_s"][cid] = round(trajs[cid].wall_time, 3)
     claims = summarize(metrics)
     parameters = f"overrides from --params {args.params}" if overrides else "constructor defaults (not tuned)"
     summary: dict[str, Any] = {
@@ -379,12 +450,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         "controllers": metrics,
         "claims": claims,
     }
-    if not args.no_sensitivity:
-        summary["sensitivity"] = sensitivity(scenario, params, overrides)
-    if args.long_run:
-        summary["long_run"] = {"periods": args.long_run, "iae_per_period": {
-            f"{k:g}": long_run(args.long_run, params, overrides, args.horizon_scale, spring=k)
-            for k in args.long_run_springs}}  # fmt: skip
+    sens_jobs, long_jobs = study_jobs(args, overrides)
+    if sens_jobs or long_jobs:
+        study = run_jobs([*sens_jobs, *long_jobs], out / "jobs", name="reproduce_paper",
+                         **args.backend_options).exit_on_failure()  # fmt: skip
+        timings["jobs"] = study.timings
+        results = dict(zip([j.key for j in study.jobs], study.results, strict=True))
+        if sens_jobs:
+            summary["sensitivity"] = [results[j.key] for j in sens_jobs]
+        if long_jobs:
+            per_spring: dict[str, dict[str, list[float]]] = {}
+            for j in long_jobs:
+                spring, case = f"{j.description['spring']:g}", j.description["case"]
+                per_spring.setdefault(spring, {})[case] = results[j.key]
+            summary["long_run"] = {"periods": args.long_run, "iae_per_period": per_spring}
+    summary["timings"] = timings
     summary["provenance"] = report.provenance(
         params=params, dt=scenario.dt,
         command_line=["python", "-m", "benchmarks.reproduce_paper", *sys.argv[1:]] if argv is None

@@ -96,3 +96,22 @@ def test_rl_study_on_a_local_ray_instance_equals_local(
     studies.assert_same_rl_study(local_rl_study["study"], out)
     timings = json.loads(out.with_suffix(".json").read_text())["timings"]["training"]
     assert timings["backend"] == "ray" and timings["cluster_cpus"] == 2
+
+
+def test_reproduce_paper_jobs_are_the_direct_runs(tmp_path: Path) -> None:
+    from benchmarks import reproduce_paper
+    from benchmarks.registry import load_overrides
+    from pneumatic_gym import PlantParams
+    from pneumatic_gym.evaluation.scenarios import get_scenario
+
+    argv = ["--quick", "--horizon-scale", "0.25", "--long-run", "2", "--long-run-springs", "600,1000",
+            "--no-plots", "--params", "tuned"]  # fmt: skip
+    assert reproduce_paper.main([*argv, "--out", str(tmp_path / "a"), "--jobs", "2"]) == 0
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    overrides = load_overrides("tuned")
+    scenario = get_scenario("paper-load-change", quick=True, horizon_scale=0.25)
+    assert summary["sensitivity"] == reproduce_paper.sensitivity(scenario, PlantParams(), overrides)
+    for spring in (600.0, 1000.0):
+        direct = reproduce_paper.long_run(2, PlantParams(), overrides, 0.25, spring=spring)
+        assert summary["long_run"]["iae_per_period"][f"{spring:g}"] == direct
+    assert "wall_time_s" not in summary["controllers"]["anfc"] and summary["timings"]["jobs"]["workers"] == 2
