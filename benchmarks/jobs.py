@@ -611,6 +611,8 @@ def _run_ray(todo: list[Job], folder: Path, finish: Callable[..., None], bar: _P
     ray = _import_ray()
     info: dict[str, Any] = {"address": address or "local instance", "retries": retries}
     before = set(_descendants(os.getpid()))
+    # the workers import the code this driver runs: Ray hands them the driver's sys.path (on a cluster the
+    # nodes need the checkout at the same path, or the package installed)
     if ray.is_initialized():
         started = False  # a caller's session (tests, notebooks): use it, leave it running
     elif address:

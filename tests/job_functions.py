@@ -41,3 +41,13 @@ def die_once(x: int, marks: str) -> dict:
         marker.write_text(str(os.getpid()))
         os.kill(os.getpid(), signal.SIGKILL)
     return {"x": x, "pid": os.getpid()}
+
+
+def where() -> dict:
+    """Where this worker imports the project's packages from."""
+    import benchmarks
+    import controllers
+    import pneumatic_gym
+
+    return {m.__name__: str(Path(m.__file__).resolve().parent.parent)
+            for m in (benchmarks, controllers, pneumatic_gym)}

@@ -230,6 +230,16 @@ def test_ray_gives_the_local_files_and_ends_its_instance(tmp_path: Path, ray_env
 
 
 @needs_ray
+def test_ray_workers_import_this_checkout(tmp_path: Path, ray_env: Path, monkeypatch) -> None:
+    """Without PYTHONPATH, the workers still import the driver's code (Ray gives them its sys.path), not
+    another installed copy of the packages (this venv's editable install points at another checkout)."""
+    monkeypatch.delenv("PYTHONPATH")
+    study = run_jobs([Job("where", jf.where)], tmp_path, backend="ray", workers=1, progress=False)
+    assert study.ok, study.failures
+    assert study.results[0] == dict.fromkeys(("benchmarks", "controllers", "pneumatic_gym"), str(ROOT))
+
+
+@needs_ray
 def test_ray_reports_a_failing_job(tmp_path: Path, ray_env: Path) -> None:
     job_list = [Job(f"f-{x}", jf.fail_on, {"x": x, "bad": 1}) for x in range(3)]
     study = run_jobs(job_list, tmp_path, backend="ray", workers=2, progress=False)
