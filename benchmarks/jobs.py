@@ -277,6 +277,18 @@ def _captured(log: io.TextIOBase) -> Iterator[None]:
         yield
 
 
+BLAS_THREADS = 1
+"""BLAS threads of every job, on every backend: a batched product's last bit depends on the thread count
+(measured here: one ulp in a tuning objective between 1 and 2 OpenBLAS threads, and Ray's workers run with
+one, its default ``OMP_NUM_THREADS``); OpenBLAS defaults to the machine's core count otherwise."""
+
+
+def _one_blas_thread() -> Any:
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=BLAS_THREADS, user_api="blas")
+
+
 def _execute(job: Job, log_path: str | None = None) -> dict[str, Any]:
     """Run ``job``; never raises for the job's own errors. Returns an outcome dict."""
     wall, cpu, started = time.perf_counter(), time.process_time(), time.time()
@@ -287,7 +299,7 @@ def _execute(job: Job, log_path: str | None = None) -> dict[str, Any]:
         log = open(log_path, "w", buffering=1)  # noqa: SIM115 - closed below
     outcome: dict[str, Any]
     try:
-        with _captured(log):
+        with _captured(log), _one_blas_thread():
             try:
                 value = job.function(**dict(job.description))
                 files: dict[str, bytes] = {}

@@ -51,3 +51,11 @@ def where() -> dict:
 
     return {m.__name__: str(Path(m.__file__).resolve().parent.parent)
             for m in (benchmarks, controllers, pneumatic_gym)}
+
+
+def blas_threads() -> list[int]:
+    """The thread count of every BLAS library loaded here (numpy's OpenBLAS)."""
+    import numpy  # noqa: F401 - loads the BLAS
+    from threadpoolctl import threadpool_info
+
+    return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]

@@ -110,6 +110,20 @@ def test_a_lost_pool_worker_is_a_failure_not_a_hang(tmp_path: Path) -> None:
     assert run_jobs(job_list, tmp_path / "j", workers=2, progress=False).ok  # resumed: runs it again
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_every_job_runs_on_one_blas_thread(tmp_path: Path, workers: int) -> None:
+    """A batched product's last bit depends on the BLAS thread count: one thread in every job, every
+    backend (Ray's workers have one too), whatever the machine's default."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=2, user_api="blas"):  # a two-core default, as on this machine
+        outside = jf.blas_threads()
+        study = run_jobs([Job(f"b-{i}", jf.blas_threads) for i in range(2)], tmp_path, workers=workers,
+                         progress=False)  # fmt: skip
+        assert jf.blas_threads() == outside  # the driver's own setting is left as it was
+    assert study.results == [[1], [1]] and outside == [2]
+
+
 def test_keys_and_descriptions_are_checked(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="unique"):
         run_jobs([Job("a", jf.square, {"x": 1}), Job("a", jf.square, {"x": 2})], tmp_path, progress=False)
@@ -213,13 +227,15 @@ def test_ray_gives_the_local_files_and_ends_its_instance(tmp_path: Path, ray_env
     local = run_jobs(_squares(5), tmp_path / "local", progress=False)
     marks = tmp_path / "marks"
     lost = [Job("d-9", jf.die_once, {"x": 9, "marks": str(marks)})]
-    study = run_jobs(_squares(5) + lost, tmp_path / "ray", backend="ray", workers=2, progress=False)
+    blas = [Job("blas", jf.blas_threads)]
+    study = run_jobs(_squares(5) + lost + blas, tmp_path / "ray", backend="ray", workers=2, progress=False)
     import ray
 
     assert not ray.is_initialized()
     _no_new_processes(before)
     assert study.ok and study.results[:5] == local.results
-    ray_files = {k: v for k, v in _files(tmp_path / "ray").items() if k != "d-9.json"}
+    assert study.results[6] == [1]
+    ray_files = {k: v for k, v in _files(tmp_path / "ray").items() if k not in ("d-9.json", "blas.json")}
     assert ray_files == _files(tmp_path / "local")
     assert (tmp_path / "ray" / "logs" / "sq-3.log").read_text() == "squaring 3\n"
     # the job whose worker died was re-run by Ray, and the study log says so
