@@ -7,7 +7,7 @@ The ANFC learns from its experience; scored from zero weights on 10-20 s episode
 to. This gives it experience first, on episodes the scoring never sees: one run of ``--seconds`` of the
 ``random-steps`` task (random setpoint steps, training loads drawn and changed at random) on the first
 of the reserved tuning seeds (`pneumatic_gym.evaluation.scenarios.TUNING_SEEDS`), with the tuned
-parameters of ``benchmarks/tuned_params.json`` and learning on (eqs. 7-8), exactly as the harness runs
+parameters of ``controllers/tuned_params.json`` and learning on (eqs. 7-8), exactly as the harness runs
 the ANFC. The learned rule weights become the controller's *initial* weights: in the benchmark
 (``anfc-pretrained``) every episode starts from them and keeps learning. The default, 192 s, is the
 learning time the paper's Fig. 6 gives its ANFC before the comparison.
@@ -49,7 +49,7 @@ def pretrain(
     if int(seed) not in TUNING_SEEDS:
         raise ValueError(f"seed must be a tuning seed ({TUNING_SEEDS[0]}..{TUNING_SEEDS[-1]}), got {seed!r}")
     scenario = replace(get_scenario("random-steps"), duration=float(seconds), seeds=(int(seed),))
-    anfc = make_controller("anfc", dt=scenario.dt, overrides=load_overrides(params))
+    anfc = make_controller("anfc", dt=scenario.dt, overrides=load_overrides(params), tuned=False)
     anfc.learning = True
     anfc.forget()  # from zero weights, as the harness starts it
     env = PneumaticPositionEnv(**make_env_kwargs(scenario, anfc))

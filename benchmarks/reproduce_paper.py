@@ -196,7 +196,7 @@ def sensitivity(
     for name, cid, kwargs, env in _variants():
         s = replace(scenario, env_kwargs={**scenario.env_kwargs, **env}) if env else scenario
         merged = {cid: {**dict(overrides.get(cid, {})), **kwargs}}
-        policy = make_controller(cid, params=params, dt=s.dt, overrides=merged)
+        policy = make_controller(cid, params=params, dt=s.dt, overrides=merged, tuned=False)
         m = phase_metrics(rollout(policy, s), s)
         out.append({
             "variant": name, "controller": cid,
@@ -255,12 +255,13 @@ def long_run(
     ANFC, ``anfc (defaults)`` (its constructor defaults) is run too.
     """
     scenario = long_square_wave(periods, spring, horizon_scale)
-    cases = {cid: make_controller(cid, params=params, dt=scenario.dt, overrides=overrides)
+    cases = {cid: make_controller(cid, params=params, dt=scenario.dt, overrides=overrides, tuned=False)
              for cid in LONG_RUN_CONTROLLERS}  # fmt: skip
     if overrides.get("anfc"):
-        cases["anfc (defaults)"] = make_controller("anfc", params=params, dt=scenario.dt)
+        cases["anfc (defaults)"] = make_controller("anfc", params=params, dt=scenario.dt, tuned=False)
     if overrides:
-        cases.update({cid: make_controller(cid, params=params, dt=scenario.dt, overrides=overrides)
+        cases.update({cid: make_controller(cid, params=params, dt=scenario.dt, overrides=overrides,
+                                           tuned=False)
                       for cid in TUNED_ONLY})  # fmt: skip
     return {name: period_iaes(policy, scenario)[0] for name, policy in cases.items()}
 
@@ -330,7 +331,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--horizon-scale", type=float, default=1.0,
                         help="multiply every time by this factor (tests)")  # fmt: skip
     parser.add_argument("--params", default="tuned",
-                        help="'tuned' (default: benchmarks/tuned_params.json), 'defaults', or a JSON file "
+                        help="'tuned' (default: controllers/tuned_params.json), 'defaults', or a JSON file "
                         "of controller keyword overrides")  # fmt: skip
     parser.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity runs")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
@@ -365,7 +366,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     metrics: dict[str, dict[str, Any]] = {}
     controllers = (*CONTROLLERS, *TUNED_ONLY) if overrides else CONTROLLERS
     for cid in controllers:
-        policy = make_controller(cid, params=params, dt=scenario.dt, overrides=overrides)
+        policy = make_controller(cid, params=params, dt=scenario.dt, overrides=overrides, tuned=False)
         trajs[cid] = rollout(policy, scenario)
         metrics[cid] = phase_metrics(trajs[cid], scenario)
         metrics[cid]["config"] = policy.config() if hasattr(policy, "config") else {}

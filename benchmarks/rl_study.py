@@ -6,7 +6,7 @@
 Each run directory (from `benchmarks.train_rl`) contributes its ``best_model.zip`` (the checkpoint the
 shipping protocol picks: best on the held training-evaluation seeds), loaded with `load_agent`, so an
 agent trained on extra observations gets them (``env_requirements``). Every agent and the best tuned
-hand-written controller (FuzzyPD, `benchmarks/tuned_params.json`) run the same harness scenarios
+hand-written controller (FuzzyPD, `controllers/tuned_params.json`) run the same harness scenarios
 (``--scenarios``, default ``random-steps`` and ``monte-carlo``); per run the table gives the median IAE
 and its ratio to FuzzyPD's, and the *chatter*: the mean absolute voltage change per sample (V) over the
 samples where the setpoint has held for at least ``--settle`` s (default 1 s), when a settled
@@ -121,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         base = None
         for run, (group, policy) in policies.items():
             if policy is None:
-                policy = make_controller("fuzzy-pd", dt=scenario.dt, overrides=overrides)
+                policy = make_controller("fuzzy-pd", dt=scenario.dt, overrides=overrides, tuned=False)
             traj = rollout(policy, scenario)
             iae = np.array([r["iae"] for r in score(traj, scenario)])
             med = float(np.median(iae))

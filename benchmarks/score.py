@@ -12,13 +12,30 @@ every metric, null where it does not apply), ``results.csv`` (the same records, 
 ``window.metric`` columns) and PNG plots: ``trajectories_<scenario>.png`` (the first seed of every
 controller overlaid) and ``metrics.png`` (IAE per scenario relative to the do-nothing policy).
 Results files are rewritten after every scenario, each whole or not at all, so an interrupted run
-keeps what finished (``"complete": false``). Learned agents (``ppo``, ``sac``, ``td3``) are included
-when their checkpoints exist, and skipped with a note otherwise.
+keeps what finished (``"complete": false``).
+
+Every controller is built before the first scenario runs: one that cannot be built (a bad ``--params``
+value, a corrupt checkpoint) stops the run with the reason and exit status 2, as do an unknown id in a
+``--params`` file and an ``--out`` that cannot be written. Only a learned agent (``ppo``, ``sac``,
+``td3``) that was not asked for by name and whose checkpoint is missing is skipped, with a line on
+stdout saying so, recorded in ``results.json`` (``provenance.skipped_controllers``).
+
+Your own controller, beside the others in the same tables, plots and files (its records' ``controller``
+is ``--policy-name``, default the file's stem or the callable's name)::
+
+    python -m benchmarks.score --policy path/to/model.zip [--policy-name mine] [--policy-algo ppo]
+        [--policy-vecnormalize path/to/vecnormalize.pkl]        # an SB3 checkpoint (PPO, SAC, TD3, A2C, DDPG)
+    python -m benchmarks.score --policy my_module:MyController  # any object with predict(), or a
+                                                                # callable returning one (one per scenario)
+
+PyTorch inference runs on ``--threads`` threads (default 1: the agents' small batches are slower on
+more, and a benchmark on a shared machine should not take every core).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -32,6 +49,7 @@ from benchmarks.registry import (
     available_controllers,
     load_overrides,
     make_controller,
+    policy_from_spec,
 )
 from pneumatic_gym import PlantParams
 from pneumatic_gym.evaluation import report
@@ -39,7 +57,12 @@ from pneumatic_gym.evaluation.protocol import reset_policy
 from pneumatic_gym.evaluation.runner import Trajectories, rollout, score
 from pneumatic_gym.evaluation.scenarios import SCENARIO_NAMES, Scenario, describe_scenario, get_scenario
 
-__all__ = ["main", "parse_args", "run"]
+__all__ = ["BenchmarkError", "main", "parse_args", "run"]
+
+
+class BenchmarkError(Exception):
+    """A run that cannot do what was asked (a controller that cannot be built, an unwritable --out):
+    `main` prints it and exits with status 2."""
 
 
 def _names(text: str, valid: Sequence[str], what: str, parser: argparse.ArgumentParser) -> list[str]:
@@ -53,7 +76,8 @@ def _names(text: str, valid: Sequence[str], what: str, parser: argparse.Argument
 
 
 def _seeds(text: str, parser: argparse.ArgumentParser) -> int | list[int]:
-    """``N`` (the first N seeds of each scenario) or a list ``0,1,5`` / range ``0-9`` of seeds."""
+    """``N`` (the first N seeds of each scenario) or a list ``0,1,5`` / range ``0-9`` of seeds (>= 0, each
+    once)."""
     try:
         if "," not in text and "-" not in text:
             n = int(text)
@@ -62,17 +86,26 @@ def _seeds(text: str, parser: argparse.ArgumentParser) -> int | list[int]:
             return n
         seeds: list[int] = []
         for part in text.split(","):
-            if "-" in part.strip()[1:]:
-                lo, hi = part.split("-", 1)
-                seeds += list(range(int(lo), int(hi) + 1))
+            part = part.strip()
+            if "-" in part[1:]:
+                cut = part.index("-", 1)
+                lo, hi = int(part[:cut]), int(part[cut + 1:])
+                if lo > hi:
+                    raise ValueError
+                seeds += list(range(lo, hi + 1))
             else:
                 seeds.append(int(part))
         if not seeds:
             raise ValueError
-        return seeds
     except ValueError:
         parser.error(f"--seeds must be a positive count N or a list like 0,1,2 or 0-9, got {text!r}")
-        raise  # unreachable: parser.error exits
+    negative = [s for s in seeds if s < 0]
+    if negative:
+        parser.error(f"--seeds must be non-negative (Gymnasium seeds), got {negative[0]} in {text!r}")
+    twice = sorted({s for s in seeds if seeds.count(s) > 1})
+    if twice:
+        parser.error(f"--seeds lists seed(s) {', '.join(map(str, twice))} more than once in {text!r}")
+    return seeds
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -81,7 +114,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         prog="python -m benchmarks.score", description=__doc__.split("\n\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )  # fmt: skip
-    parser.add_argument("--controllers", default=",".join(CONTROLLER_IDS),
+    parser.add_argument("--controllers", default=None,
                         help=f"comma-separated ids (default all): {', '.join(CONTROLLER_IDS)}")  # fmt: skip
     parser.add_argument("--scenarios", default=",".join(SCENARIO_NAMES),
                         help=f"comma-separated names (default all): {', '.join(SCENARIO_NAMES)}")  # fmt: skip
@@ -95,11 +128,31 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--params",
         default="tuned",
-        help="controller parameters: 'tuned' (default: benchmarks/tuned_params.json, chosen by the fair "
-        "tuning protocol), 'defaults' (constructor defaults), or a JSON file {id: {kw: value}}",
+        help="controller parameters: 'tuned' (default: the package's controllers/tuned_params.json, chosen "
+        "by the fair tuning protocol), 'defaults' (constructor defaults), or a JSON file {id: {kw: value}}",
     )
+    parser.add_argument("--policy", default=None, metavar="MODEL.zip|MODULE:CALLABLE",
+                        help="also score your own policy: an SB3 checkpoint (zip or folder) or an object "
+                             "with predict() (or a callable returning one) as module:name")  # fmt: skip
+    parser.add_argument("--policy-name", default=None,
+                        help="its id in the results (default: the file's stem or the callable's name)")
+    parser.add_argument("--policy-algo", default=None,
+                        help="the SB3 algorithm of --policy (ppo, sac, td3, a2c, ddpg; default: inferred)")
+    parser.add_argument("--policy-vecnormalize", default=None, metavar="PATH",
+                        help="VecNormalize statistics of --policy (default: a vecnormalize.pkl beside it)")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="PyTorch threads for the learned agents' inference (default 1)")
     args = parser.parse_args(argv)
+    args.named_controllers = args.controllers is not None  # asked for by name: must be built
+    if args.controllers is None:
+        args.controllers = ",".join(CONTROLLER_IDS)
     args.controllers = _names(args.controllers, CONTROLLER_IDS, "controllers", parser)
+    if args.threads < 1:
+        parser.error(f"--threads must be a positive integer, got {args.threads}")
+    if args.policy is None and (args.policy_name or args.policy_algo or args.policy_vecnormalize):
+        parser.error("--policy-name, --policy-algo and --policy-vecnormalize need --policy")
+    if args.policy_name is not None and args.policy_name in CONTROLLER_IDS:
+        parser.error(f"--policy-name {args.policy_name!r} is a controller id already; choose another")
     args.scenarios = _names(args.scenarios, SCENARIO_NAMES, "scenarios", parser)
     args.seeds = None if args.seeds is None else _seeds(args.seeds, parser)
     if not (args.horizon_scale > 0):
@@ -154,24 +207,94 @@ def _checkpoint_key(controller_id: str) -> Path | None:
         return None
 
 
-def run(args: argparse.Namespace) -> dict[str, Any]:
-    """Run the benchmark described by parsed arguments; returns ``{"records", "trajectories", ...}``."""
-    wall = time.perf_counter()
-    out = Path(args.out)
-    controllers, skipped = available_controllers(args.controllers)
-    overrides = load_overrides(args.params)
+def check_out_dir(out: Path) -> None:
+    """Create ``out`` and write a file into it now, so that a bad ``--out`` fails at start-up."""
+    probe = out / f".write-test-{os.getpid()}"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        reason = f"{exc.__class__.__name__}: {exc}"
+        raise BenchmarkError(f"--out {out}: cannot write results there ({reason})") from None
+
+
+def _set_threads(n: int, needed: bool) -> None:
+    """PyTorch inference on ``n`` threads (where torch is already needed: never import it for nothing)."""
+    if not needed and "torch" not in sys.modules:
+        return
+    try:
+        import torch
+    except ImportError:
+        return
+    torch.set_num_threads(n)
+
+
+def _build_controllers(
+    args: argparse.Namespace, overrides: dict[str, Any], skipped: dict[str, str], dt: float
+) -> tuple[list[str], dict[str, Any]]:
+    """Check every controller builds (before any scenario runs); returns the ids and one policy of each.
+
+    A learned agent not asked for by name and whose checkpoint is missing is skipped (``skipped``);
+    every other failure is a `BenchmarkError` naming the controller and the reason.
+    """
+    controllers, missing = available_controllers(args.controllers)
+    for cid, reason in missing.items():
+        if args.named_controllers or cid not in LEARNED:
+            raise BenchmarkError(f"controller {cid!r} cannot be built: {reason}")
+        skipped[cid] = reason
     if not overrides:  # the constructor defaults: the tuned-by-construction variants do not belong
         for cid in [c for c in controllers if c in FILE_BACKED]:
             controllers.remove(cid)
             skipped[cid] = "a tuned variant, left out of a run at the constructor defaults"
-    for cid, reason in skipped.items():
-        print(f"note: skipping {cid}: {reason}", file=sys.stderr)
+    built: dict[str, Any] = {}
+    for cid in controllers:
+        try:
+            built[cid] = make_controller(cid, params=PlantParams(), dt=dt, overrides=overrides, tuned=False)
+        except Exception as exc:  # the reason goes to the user; the run stops before it starts
+            reason = f"{exc.__class__.__name__}: {exc}"
+            raise BenchmarkError(f"controller {cid!r} cannot be built: {reason}") from exc
+    return controllers, built
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    """Run the benchmark described by parsed arguments; returns ``{"records", "trajectories", ...}``.
+
+    Raises
+    ------
+    BenchmarkError
+        A controller (or ``--policy``) that cannot be built, an unknown id in a ``--params`` file, an
+        ``--out`` that cannot be written: before the first scenario runs.
+    """
+    wall = time.perf_counter()
+    out = Path(args.out)
+    check_out_dir(out)
+    try:
+        overrides = load_overrides(args.params)
+    except (OSError, ValueError, KeyError) as exc:
+        raise BenchmarkError(f"--params {args.params}: {exc}") from None
     scenarios: list[Scenario] = []
     for name in args.scenarios:
         s = get_scenario(name, quick=args.quick, horizon_scale=args.horizon_scale)
         if args.seeds is not None:
             s = s.with_seeds(args.seeds)
         scenarios.append(s)
+    skipped: dict[str, str] = {}
+    _set_threads(args.threads, needed=any(c in LEARNED for c in args.controllers) or args.policy is not None)
+    controllers, built = _build_controllers(args, overrides, skipped, scenarios[0].dt)
+    own: Any = None
+    if args.policy is not None:
+        try:
+            own = policy_from_spec(args.policy, name=args.policy_name, algo=args.policy_algo,
+                                   vecnormalize=args.policy_vecnormalize)  # fmt: skip
+        except Exception as exc:
+            raise BenchmarkError(f"--policy {args.policy}: {exc.__class__.__name__}: {exc}") from exc
+        if own.name in controllers:
+            raise BenchmarkError(f"--policy-name {own.name!r} is a controller id already; choose another")
+        controllers.append(own.name)
+        _set_threads(args.threads, needed=False)  # a user's policy may have imported torch just now
+    for cid, reason in skipped.items():
+        print(f"note: skipping {cid}: {reason}", flush=True)
     params = PlantParams()
     prov = report.provenance(
         params=params, dt=scenarios[0].dt, command_line=["python", "-m", "benchmarks.score", *sys.argv[1:]],
@@ -181,6 +304,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "controllers": controllers,
             "skipped_controllers": skipped,
             "controller_overrides": overrides,
+            "policy": None if own is None else {"name": own.name, "spec": own.spec, "kind": own.kind},
+            "torch_threads": args.threads,
             "scenarios": [describe_scenario(s) for s in scenarios],
         },
     )  # fmt: skip
@@ -190,26 +315,27 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     trajectories: dict[str, dict[str, Trajectories]] = {}
     timings: dict[str, dict[str, float]] = {}
     agents: dict[Path, Any] = {}  # learned agents by checkpoint file: each loaded once per run
+    first = scenarios[0]
     try:
         for s in scenarios:
             trajectories[s.name] = {}
             timings[s.name] = {}
-            for cid in list(controllers):
+            for cid in controllers:
                 progress.job(f"{cid} on {s.name}")
                 key = _checkpoint_key(cid)
-                try:
-                    if key in agents:
-                        policy = agents[key]
-                        reset_policy(policy)  # a new episode; rollout resets it again
-                    else:
-                        policy = make_controller(cid, params=params, dt=s.dt, overrides=overrides)
-                        if key is not None:
-                            agents[key] = policy
-                except Exception as exc:  # a learned agent that fails to load must not stop the run
-                    print(f"note: skipping {cid}: {exc}", file=sys.stderr)
-                    controllers.remove(cid)
-                    skipped[cid] = str(exc)
-                    continue
+                if own is not None and cid == own.name:
+                    policy = own.policy()
+                elif s is first and cid in built:  # the policy built at start-up, fresh
+                    policy = built.pop(cid)
+                    if key is not None:
+                        agents[key] = policy
+                elif key in agents:
+                    policy = agents[key]
+                    reset_policy(policy)  # a new episode; rollout resets it again
+                else:
+                    policy = make_controller(cid, params=params, dt=s.dt, overrides=overrides, tuned=False)
+                    if key is not None:
+                        agents[key] = policy
                 traj = rollout(policy, s, progress=progress.update)
                 for rec in score(traj, s):
                     records.append({"controller": cid, "scenario": s.name, **rec})
@@ -249,8 +375,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``python -m benchmarks.score``."""
-    run(parse_args(argv))
+    """Entry point of ``python -m benchmarks.score``: 0 on success, 2 on a `BenchmarkError` (printed)."""
+    args = parse_args(argv)
+    try:
+        run(args)
+    except BenchmarkError as exc:
+        print(f"python -m benchmarks.score: error: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

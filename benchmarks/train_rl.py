@@ -405,6 +405,7 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
         "max_episode_steps_train": hp["max_episode_steps"],
         "frame_stack": hp["frame_stack"],
         "action_repeat": hp["action_repeat"],
+        "norm_obs": bool(vecnorm is not None and vecnorm.norm_obs),  # load_agent needs its statistics
         "load_split_train": "train",
         "hyperparams": {
             k: (v if isinstance(v, (int, float, str, bool, type(None))) else str(v))

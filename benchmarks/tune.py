@@ -26,13 +26,17 @@ The protocol is the same for every controller (ANFC, AFPDC, FuzzyPD, PID):
 
 All candidates of a stage run as one batch through the native vector env (`CandidateStack`, one block of
 rows per candidate) with the harness's `rollout`, so the search costs about one rollout per stage.
-The output (``benchmarks/tuned_params.json``) is read by ``benchmarks.score --params`` and
-``benchmarks.reproduce_paper --params`` (`benchmarks.registry.load_overrides`).
+The output goes into ``controllers/tuned_params.json`` (package data, `controllers.registry.TUNED_PARAMS`):
+the chosen keywords under ``"linear"`` (``{id: {keyword: value}}``, what ``make_controller(id)`` and the
+benchmarks' ``--params tuned`` apply), the whole record (protocol, every candidate, sensitivity) under
+``"provenance"`` / ``"linear"`` / ``"benchmarks.tune"``; other entries of the file (``anfc-leaky``) are
+kept. `write_tuned` does the update.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import re
@@ -47,7 +51,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import qmc
 
-from benchmarks.registry import make_controller
+from benchmarks.registry import TUNED_FORMAT, TUNED_PARAMS, make_controller
 from pneumatic_gym import DEFAULT_DT
 from pneumatic_gym.evaluation.io import write_json_atomic
 from pneumatic_gym.evaluation.metrics import iae
@@ -147,7 +151,7 @@ def search_space(controller_id: str, box_factor: float = BOX_FACTOR, dt: float =
     if not (math.isfinite(box_factor) and box_factor > 1.0):
         raise ValueError(f"box_factor must be a number above 1, got {box_factor!r}")
     names = SEARCH_PARAMETERS[controller_id]
-    config = make_controller(controller_id, dt=dt).config()
+    config = make_controller(controller_id, dt=dt, tuned=False).config()
     default = {n: float(config[n]) for n in names}
     centre = tuple(default[n] if default[n] > 0.0 else 0.5 * dt for n in names)  # PID td = 0: dt / 2
     return SearchSpace(
@@ -327,7 +331,7 @@ def evaluate_candidates(
 
 def _factory(controller_id: str, params: Mapping[str, Any], dt: float) -> Callable[[], Any]:
     kwargs = dict(params)
-    return lambda: make_controller(controller_id, dt=dt, overrides={controller_id: kwargs})
+    return lambda: make_controller(controller_id, dt=dt, overrides={controller_id: kwargs}, tuned=False)
 
 
 def split_budget(budget: int) -> tuple[int, int]:
@@ -564,6 +568,32 @@ def update_doc(path: str | os.PathLike[str], section: str, text: str) -> bool:
     return True
 
 
+def write_tuned(
+    path: str | os.PathLike[str], params: Mapping[str, Mapping[str, Any]], writer: str,
+    record: Mapping[str, Any], plant: str = "linear",
+) -> dict[str, Any]:
+    """Update a tuned-parameters file (the layout of `TUNED_PARAMS`) atomically; returns the document.
+
+    ``params`` (``{id: {keyword: value}}``) replaces those ids' entries under ``plant``; ``record`` becomes
+    ``provenance[plant][writer]``. Other ids, plants and writers' records in the file are kept; a missing
+    file, or one in another layout, starts afresh.
+    """
+    p = Path(path)
+    doc: dict[str, Any] = {}
+    if p.is_file():
+        try:
+            doc = json.loads(p.read_text())
+        except ValueError:
+            doc = {}
+        if not (isinstance(doc, dict) and doc.get("format") == TUNED_FORMAT):
+            doc = {}
+    doc["format"] = TUNED_FORMAT
+    doc.setdefault(plant, {}).update({cid: dict(kw) for cid, kw in params.items()})
+    doc.setdefault("provenance", {}).setdefault(plant, {})[writer] = dict(record)
+    write_json_atomic(p, doc)
+    return doc
+
+
 # -- command line ----------------------------------------------------------------------------------
 
 
@@ -578,7 +608,8 @@ def _parse(argv: Iterable[str] | None) -> argparse.Namespace:
         help=f"evaluations per controller, the default point included (default {DEFAULT_BUDGET})",
     )
     parser.add_argument("--quick", action="store_true", help="short tuning episodes (smoke runs, tests)")
-    parser.add_argument("--out", default="benchmarks/tuned_params.json", help="output JSON file")
+    parser.add_argument("--out", default=str(TUNED_PARAMS),
+                        help="tuned-parameters file to update (default: controllers/tuned_params.json)")
     parser.add_argument("--jobs", type=int, default=1, help="controllers tuned in parallel processes")
     parser.add_argument(
         "--sensitivity",
@@ -608,7 +639,7 @@ def _tune_job(job: tuple[str, int, bool, bool]) -> dict[str, Any]:
 
 
 def main(argv: Iterable[str] | None = None) -> dict[str, Any]:
-    """Command-line entry point; returns the written document."""
+    """Command-line entry point; returns the tuning record (written as the file's provenance)."""
     args = _parse(argv)
     wall = time.perf_counter()
     jobs = [(cid, args.budget, args.quick, not args.quiet) for cid in args.controllers]
@@ -619,7 +650,6 @@ def main(argv: Iterable[str] | None = None) -> dict[str, Any]:
         results = [_tune_job(j) for j in jobs]
     controllers = dict(zip(args.controllers, results, strict=True))
     doc: dict[str, Any] = {
-        "format": "pneumatic-gym tuned parameters",
         "protocol": _protocol(args.budget, args.quick, BOX_FACTOR, DEFAULT_DT),
         "controllers": controllers,
         "wall_time": time.perf_counter() - wall,
@@ -629,7 +659,7 @@ def main(argv: Iterable[str] | None = None) -> dict[str, Any]:
         doc["sensitivity"] = run_sensitivity({c: r["params"] for c, r in controllers.items()}, args.quick,
                                              verbose=not args.quiet)  # fmt: skip
         doc["wall_time"] = time.perf_counter() - wall
-    write_json_atomic(args.out, doc)
+    write_tuned(args.out, {c: r["params"] for c, r in controllers.items()}, "benchmarks.tune", doc)
     table = results_table(controllers)
     if not args.quiet:
         print(table)

@@ -4,8 +4,9 @@
 
 Eqs. 7-8 drift into a limit cycle at light loads when run long (docs/results.md, "Long runs"). The
 textbook remedy is sigma-modification (`controllers.ANFC`'s ``leakage``). This picks its gain for the
-tuned ANFC (``benchmarks/tuned_params.json``: its ``k_e``, ``k_de``, ``eta`` stay as the written
-protocol chose them) by the protocol's own objective plus a long-horizon guard, on tuning seeds only:
+tuned ANFC (the ``anfc`` entry of ``controllers/tuned_params.json``: its ``k_e``, ``k_de``, ``eta`` stay as
+the written protocol chose them) by the protocol's own objective plus a long-horizon guard, on tuning
+seeds only:
 
 1. candidates ``leakage`` in `CANDIDATES` (six points, log-spaced over 0.02-1);
 2. objective: the tuning objective of `benchmarks.tune` (mean IAE over its 16 tuning episodes,
@@ -16,8 +17,9 @@ protocol chose them) by the protocol's own objective plus a long-horizon guard, 
 4. the lowest objective among those passing wins. Six evaluations on top of the protocol's 49: a
    larger budget for this variant than for the others, stated wherever it is scored.
 
-Writes ``benchmarks/anfc_leaky.json`` (the constructor arguments and every candidate's numbers), which
-the registry serves as ``anfc-leaky``.
+Writes the constructor arguments into the ``anfc-leaky`` entry of ``controllers/tuned_params.json``
+(``"linear"``), which the registry serves as ``anfc-leaky``, and every candidate's numbers under
+``"provenance"`` / ``"linear"`` / ``"benchmarks.tune_leakage"``.
 """
 
 from __future__ import annotations
@@ -30,10 +32,9 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.registry import LEAKY_ANFC, load_overrides, make_controller
+from benchmarks.registry import TUNED_PARAMS, load_overrides, make_controller
 from benchmarks.reproduce_paper import long_square_wave, period_iaes
-from benchmarks.tune import evaluate_candidates, tuning_scenarios
-from pneumatic_gym.evaluation.io import write_json_atomic
+from benchmarks.tune import evaluate_candidates, tuning_scenarios, write_tuned
 from pneumatic_gym.evaluation.scenarios import TUNING_SEEDS
 
 CANDIDATES: tuple[float, ...] = (0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
@@ -54,12 +55,14 @@ def guard(policy: Any, periods: int = GUARD_PERIODS, spring: float = GUARD_SPRIN
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--out", type=Path, default=LEAKY_ANFC, help=f"default {LEAKY_ANFC}")
+    parser.add_argument("--out", type=Path, default=TUNED_PARAMS,
+                        help=f"tuned-parameters file to update (default {TUNED_PARAMS})")
     args = parser.parse_args(argv)
     wall = time.perf_counter()
     base = dict(load_overrides("tuned")["anfc"])
     candidates = [{**base, "leakage": leak} for leak in CANDIDATES]
-    factories = [lambda kw=kw: make_controller("anfc", overrides={"anfc": kw}) for kw in candidates]
+    factories = [lambda kw=kw: make_controller("anfc", overrides={"anfc": kw}, tuned=False)
+                 for kw in candidates]
     objectives = evaluate_candidates(factories, tuning_scenarios())
     rows = []
     for kw, obj, make in zip(candidates, objectives, factories, strict=True):
@@ -75,15 +78,14 @@ def main(argv: list[str] | None = None) -> int:
     chosen = {**base, "leakage": best["leakage"]}
     doc = {
         "command": "python -m benchmarks.tune_leakage",
-        "params": chosen,
         "protocol": {"candidates": list(CANDIDATES), "objective": "benchmarks.tune tuning objective",
                      "guard": {"spring": GUARD_SPRING, "periods": GUARD_PERIODS,
                                "tolerance": GUARD_TOLERANCE, "seed": TUNING_SEEDS[-1]},
-                     "base": "the anfc entry of benchmarks/tuned_params.json"},  # fmt: skip
+                     "base": "the linear anfc entry of controllers/tuned_params.json"},  # fmt: skip
         "candidates": rows,
         "wall_time_s": round(time.perf_counter() - wall, 1),
     }
-    write_json_atomic(args.out, doc)
+    write_tuned(args.out, {"anfc-leaky": chosen}, "benchmarks.tune_leakage", doc)
     print(f"chose leakage {best['leakage']} (objective {best['objective']:.4f} m s); wrote {args.out}")
     return 0
 

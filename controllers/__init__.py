@@ -9,6 +9,10 @@ observations ``(d,)`` and batches ``(N, d)``, one independent controller per row
 * `PID`: discrete PID with anti-windup and a filtered derivative, tuned from eq. 22;
 * `Oracle`: LQG with integral action on the exact model, knowing the load (the bound).
 
+`make_controller` builds any controller of the benchmark by its id (``"anfc"``, ``"fuzzy-pd"``, ``"ppo"``,
+...) with the tuned parameters the leaderboard uses (``tuned=False``: the constructor defaults);
+`ZeroPolicy` is the do-nothing floor.
+
 Choices the paper leaves open are recorded in docs/reproduction-controllers.md.
 """
 
@@ -17,5 +21,9 @@ from controllers.anfc import ANFC
 from controllers.fuzzy import RULES, RULES_CORRECTED, FuzzyPD
 from controllers.oracle import Oracle
 from controllers.pid import PID
+from controllers.registry import ZeroPolicy, make_controller
 
-__all__ = ["ANFC", "AFPDC", "FuzzyPD", "PID", "Oracle", "RULES", "RULES_CORRECTED", "META_RULES"]
+__all__ = [
+    "ANFC", "AFPDC", "FuzzyPD", "PID", "Oracle", "RULES", "RULES_CORRECTED", "META_RULES", "ZeroPolicy",
+    "make_controller",
+]

@@ -19,6 +19,7 @@ Stable-Baselines3 and PyTorch are optional: they are imported lazily, with an er
 
 from __future__ import annotations
 
+import ast
 import json
 import pickle
 import zipfile
@@ -39,6 +40,7 @@ from pneumatic_gym.loads import LoadContext
 __all__ = [
     "ALGOS",
     "CHECKPOINT_DIR",
+    "SB3_ALGOS",
     "ActionRepeater",
     "FrameStacker",
     "LoadedAgent",
@@ -47,12 +49,16 @@ __all__ = [
     "import_sb3",
     "load_agent",
     "make_sb3_vec_env",
+    "meta_norm_obs",
     "rollout_iae",
     "vecnormalize_stats",
 ]
 
 ALGOS = ("ppo", "sac", "td3")
 """Algorithm ids of the shipped agents (lowercase, as in the benchmark's results)."""
+
+SB3_ALGOS = ("ppo", "sac", "td3", "a2c", "ddpg")
+"""Stable-Baselines3 algorithms whose checkpoints `load_agent` loads (a user's own models)."""
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
 """Where the shipped agents live: ``CHECKPOINT_DIR / <algo> / {model.zip, vecnormalize.pkl, meta.json}``."""
@@ -78,8 +84,8 @@ def import_sb3() -> Any:
 def _algo_class(algo: str) -> Any:
     sb3 = import_sb3()
     name = algo.lower()
-    if name not in ALGOS:
-        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    if name not in SB3_ALGOS:
+        raise ValueError(f"algo must be one of {', '.join(SB3_ALGOS)}, got {algo!r}")
     return getattr(sb3, name.upper())
 
 
@@ -311,12 +317,18 @@ def _read_meta(directory: Path) -> dict[str, Any]:
 
 
 def _algo_of_zip(model: Path, meta: dict[str, Any], directory: Path) -> str:
+    """The algorithm of a model zip: from ``meta.json``, the shipped folder's name, else the zip itself.
+
+    In the zip, SAC and TD3 are told by their policy classes; DDPG saves TD3's policy (and predicts as
+    TD3 does: one deterministic actor), PPO and A2C share ``ActorCriticPolicy`` (PPO's data holds a
+    ``clip_range``, A2C's does not); where two algorithms share a policy class their deterministic
+    predictions are the same.
+    """
     algo = str(meta.get("algo", "")).lower()
-    if algo in ALGOS:
+    if algo in SB3_ALGOS:
         return algo
-    if directory.name.lower() in ALGOS:
+    if directory.resolve().parent == CHECKPOINT_DIR.resolve() and directory.name.lower() in ALGOS:
         return directory.name.lower()
-    # SB3 zips hold a JSON "data" entry naming the policy class; fall back to trying each algo
     try:
         with zipfile.ZipFile(model) as zf:
             data = zf.read("data").decode("utf-8", "replace")
@@ -325,9 +337,38 @@ def _algo_of_zip(model: Path, meta: dict[str, Any], directory: Path) -> str:
     for name in ("sac", "td3"):
         if f"stable_baselines3.{name}." in data:
             return name
-    if "ActorCriticPolicy" in data:  # PPO's policy lives in stable_baselines3.common.policies
-        return "ppo"
-    raise ValueError(f"cannot tell the algorithm of {model}: give meta.json an 'algo' entry")
+    if "ActorCriticPolicy" in data:  # PPO's and A2C's policy lives in stable_baselines3.common.policies
+        try:
+            keys = json.loads(data)
+        except ValueError:
+            keys = {}
+        return "ppo" if "clip_range" in keys or not keys else "a2c"
+    raise ValueError(
+        f"cannot tell the algorithm of {model}: pass it (--policy-algo, algo=) or give meta.json an 'algo'"
+    )
+
+
+def meta_norm_obs(meta: dict[str, Any]) -> bool | None:
+    """Whether a checkpoint was trained on normalised observations, by its ``meta.json``; None if unknown.
+
+    The top-level ``norm_obs`` entry where present; else (folders written before it) the string
+    ``hyperparams.normalize`` (``"{'norm_obs': True, 'norm_reward': True}"``, ``"True"``, ...), read with
+    `ast.literal_eval` (``VecNormalize`` normalises observations unless ``norm_obs`` is False).
+    """
+    if isinstance(meta.get("norm_obs"), bool):
+        return meta["norm_obs"]
+    hp = meta.get("hyperparams")
+    if not isinstance(hp, dict) or "normalize" not in hp:
+        return None
+    value = hp["normalize"]
+    if isinstance(value, str):
+        try:
+            value = ast.literal_eval(value.strip())
+        except (ValueError, SyntaxError):
+            value = value.strip().lower() == "true"
+    if isinstance(value, dict):
+        return bool(value.get("norm_obs", True))
+    return bool(value)
 
 
 def load_vecnormalize_stats(path: Path) -> dict[str, Any]:
@@ -431,7 +472,7 @@ class LoadedAgent:
     Attributes
     ----------
     algo : str
-        ``"ppo"``, ``"sac"`` or ``"td3"``.
+        One of `SB3_ALGOS` (``"ppo"``, ``"sac"``, ``"td3"`` for the shipped agents).
     model : stable_baselines3 model
         The loaded SB3 model (device CPU).
     env_requirements : dict
@@ -535,7 +576,13 @@ def checkpoint_file(algo_id_or_path: str | Path) -> Path:
     return _resolve_checkpoint(algo_id_or_path)[1].resolve()
 
 
-def load_agent(algo_id_or_path: str | Path, action_repeat: int | None = None) -> LoadedAgent:
+def load_agent(
+    algo_id_or_path: str | Path,
+    action_repeat: int | None = None,
+    *,
+    algo: str | None = None,
+    vecnormalize: str | Path | None = None,
+) -> LoadedAgent:
     """Load a trained agent as a policy object.
 
     Parameters
@@ -543,17 +590,23 @@ def load_agent(algo_id_or_path: str | Path, action_repeat: int | None = None) ->
     algo_id_or_path : str or Path
         ``"ppo"``, ``"sac"`` or ``"td3"`` for a shipped checkpoint (``controllers/checkpoints/<algo>/``),
         a checkpoint directory (with ``model.zip`` and optionally ``vecnormalize.pkl``, ``meta.json``)
-        or a model zip (its sibling ``vecnormalize.pkl`` is used if present).
+        or a model zip of any of `SB3_ALGOS` (its sibling ``vecnormalize.pkl`` is used if present).
     action_repeat : int, optional
         Hold each action for this many samples, overriding the checkpoint's ``deploy_action_repeat``
         (or, without one, its training ``action_repeat``). The shipped SAC and TD3 were trained deciding
         every 4th sample and are deployed deciding every sample (``deploy_action_repeat: 1``), which
         scores better on the held evaluation seeds (docs/rl.md).
+    algo : str, optional
+        The algorithm (one of `SB3_ALGOS`); default: from ``meta.json``, else inferred from the zip.
+    vecnormalize : str or Path, optional
+        The ``VecNormalize`` statistics (``VecNormalize.save``) to apply; default: the checkpoint's own.
 
     Raises
     ------
     FileNotFoundError
-        No model file; the message names the path looked for.
+        No model file, a ``vecnormalize`` path that does not exist, or a checkpoint whose ``meta.json``
+        says it was trained on normalised observations (`meta_norm_obs`) without its
+        ``vecnormalize.pkl``: the message names the missing file.
     ValueError
         A corrupt model, normalisation or metadata file; the message names it.
     ImportError
@@ -561,21 +614,31 @@ def load_agent(algo_id_or_path: str | Path, action_repeat: int | None = None) ->
     """
     directory, model_path = _resolve_checkpoint(algo_id_or_path)
     meta = _read_meta(directory)
-    algo = _algo_of_zip(model_path, meta, directory)
+    algo = _algo_of_zip(model_path, meta, directory) if algo is None else str(algo).lower()
     cls = _algo_class(algo)
     try:
         model = cls.load(str(model_path), device="cpu")
     except Exception as exc:  # noqa: BLE001 - SB3 raises many kinds on a bad zip
         raise ValueError(f"corrupt RL checkpoint {model_path}: {exc!r}") from exc
-    norm_name = meta.get("vecnormalize", VECNORM_FILE)
-    stem_norm = model_path.with_name(model_path.stem + "_" + VECNORM_FILE)
-    norm_path = stem_norm if stem_norm.is_file() else directory / norm_name
+    if vecnormalize is not None:
+        norm_path = Path(vecnormalize)
+        if not norm_path.is_file():
+            raise FileNotFoundError(f"observation-normalisation file {norm_path} does not exist")
+    else:
+        stem_norm = model_path.with_name(model_path.stem + "_" + VECNORM_FILE)
+        norm_path = stem_norm if stem_norm.is_file() else directory / meta.get("vecnormalize", VECNORM_FILE)
+        if not norm_path.is_file() and meta_norm_obs(meta):
+            raise FileNotFoundError(
+                f"{norm_path} is missing: {directory / META_FILE} says the agent was trained on normalised "
+                f"observations (norm_obs), and without its statistics it would see raw ones"
+            )
     stats = load_vecnormalize_stats(norm_path) if norm_path.is_file() else None
     if stats is not None and stats["mean"].shape != model.observation_space.shape:
         raise ValueError(
             f"observation normalisation {norm_path} has shape {stats['mean'].shape}, "
             f"the model expects {model.observation_space.shape}"
         )
+    meta = {**meta, "algo": algo}
     if action_repeat is not None:
         meta = {**meta, "deploy_action_repeat": int(action_repeat)}
     return LoadedAgent(algo, model, stats, meta)

@@ -258,14 +258,15 @@ def test_leakage_batched_equals_single_and_zero_leakage_is_eq8():
 def test_leaky_anfc_is_tuned_anfc_with_the_chosen_leakage_and_passes_its_guard():
     import json
 
-    from benchmarks.registry import LEAKY_ANFC, load_overrides, make_controller
+    from benchmarks.registry import TUNED_PARAMS, load_overrides, make_controller
     from benchmarks.tune_leakage import guard
 
-    doc = json.loads(LEAKY_ANFC.read_text())
+    doc = json.loads(TUNED_PARAMS.read_text())
     c = make_controller("anfc-leaky")
-    assert c.leakage == doc["params"]["leakage"] > 0.0
+    assert c.leakage == doc["linear"]["anfc-leaky"]["leakage"] > 0.0
+    assert make_controller("anfc-leaky", tuned=False).leakage == c.leakage  # tuned by construction
     tuned = load_overrides("tuned")["anfc"]
     assert all(getattr(c, key) == value for key, value in tuned.items())
     # the guard sees what it is for: the tuned ANFC without leakage drifts at the light load
-    assert guard(make_controller("anfc", overrides={"anfc": tuned}), periods=20)["drifts"]
+    assert guard(make_controller("anfc", overrides={"anfc": tuned}, tuned=False), periods=20)["drifts"]
     assert not guard(c, periods=20)["drifts"]

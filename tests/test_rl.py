@@ -333,12 +333,88 @@ def test_hyperparams_parse_in_rl_zoo_format() -> None:
 
 # -- shipped agents -------------------------------------------------------------------------------
 @pytest.mark.parametrize("algo", ALGOS)
-def test_shipped_agent_beats_doing_nothing(algo: str) -> None:
+def test_shipped_agent_is_within_2_5x_of_the_tuned_fuzzy_pd(algo: str) -> None:
+    """A meaningful bar (the shipped SAC is at about 1.5x, PPO and TD3 closer): an agent that lost its
+    observation normalisation scores 8-16x worse and fails it."""
     if not (CHECKPOINT_DIR / algo / "model.zip").is_file():
         pytest.skip(f"no shipped {algo} checkpoint")
+    from controllers import make_controller
+
     agent = load_agent(algo)
     assert agent.env_requirements == {}
-    seeds = range(500, 504)
-    ours = np.median(rollout_iae(agent, seeds, n_steps=800))
-    zero = np.median(rollout_iae(Zero(), seeds, n_steps=800))
-    assert ours < zero
+    seeds = range(500, 516)  # random steps, training loads (the agents' own evaluation task), unseen seeds
+    ours = np.median(rollout_iae(agent, seeds))
+    fuzzy_pd = np.median(rollout_iae(make_controller("fuzzy-pd"), seeds))
+    assert ours < 2.5 * fuzzy_pd
+    assert ours < np.median(rollout_iae(Zero(), seeds))
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_shipped_agent_normalises_as_sb3_does(algo: str) -> None:
+    """The loaded agent's network input is SB3's ``VecNormalize.normalize_obs`` on the shipped statistics."""
+    import pickle
+
+    folder = CHECKPOINT_DIR / algo
+    if not (folder / "vecnormalize.pkl").is_file():
+        pytest.skip(f"no shipped {algo} checkpoint")
+    meta = json.loads((folder / "meta.json").read_text())
+    assert meta["norm_obs"] is True  # the top-level flag load_agent checks
+    with open(folder / "vecnormalize.pkl", "rb") as fh:
+        vecnorm = pickle.load(fh)  # noqa: S301 - the shipped file
+    agent = load_agent(algo)
+    obs = np.random.default_rng(3).normal(0.0, [0.05, 0.05, 0.05, 2.0], (64, 4)).astype(np.float32)
+    np.testing.assert_allclose(agent.normalize(obs), vecnorm.normalize_obs(obs), rtol=1e-6, atol=1e-6)
+    assert not np.allclose(agent.normalize(obs), obs, atol=1e-3)  # it is not the identity
+
+
+@pytest.mark.parametrize("old_meta", [False, True])
+def test_checkpoint_without_its_normalisation_does_not_load(tmp_path: Path, old_meta: bool) -> None:
+    """Deleting vecnormalize.pkl beside a model trained on normalised observations is an error naming it;
+    older folders say so only in the string ``hyperparams.normalize`` (read with ast.literal_eval)."""
+    import shutil
+
+    src = CHECKPOINT_DIR / "sac"
+    if not (src / "model.zip").is_file():
+        pytest.skip("no shipped sac checkpoint")
+    folder = tmp_path / "sac-copy"
+    folder.mkdir()
+    shutil.copy(src / "model.zip", folder / "model.zip")
+    meta = json.loads((src / "meta.json").read_text())
+    if old_meta:
+        del meta["norm_obs"]
+        assert "'norm_obs': True" in meta["hyperparams"]["normalize"]
+    (folder / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(FileNotFoundError, match="vecnormalize.pkl"):
+        load_agent(folder)
+    with pytest.raises(FileNotFoundError, match="nowhere.pkl"):
+        load_agent(folder, vecnormalize=tmp_path / "nowhere.pkl")
+    agent = load_agent(folder, vecnormalize=src / "vecnormalize.pkl")  # given explicitly: loads
+    assert agent.obs_stats is not None and agent.obs_stats["norm_obs"]
+    # a model trained without normalisation loads without a file
+    (folder / "meta.json").write_text(json.dumps({**meta, "norm_obs": False}))
+    assert load_agent(folder).obs_stats is None
+
+
+def test_meta_norm_obs_reads_old_and_new_folders() -> None:
+    from controllers.rl import meta_norm_obs
+
+    assert meta_norm_obs({"norm_obs": False, "hyperparams": {"normalize": "True"}}) is False
+    assert meta_norm_obs({"hyperparams": {"normalize": "{'norm_obs': True, 'norm_reward': False}"}}) is True
+    assert meta_norm_obs({"hyperparams": {"normalize": "{'norm_obs': False, 'norm_reward': True}"}}) is False
+    assert meta_norm_obs({"hyperparams": {"normalize": "{'norm_reward': True}"}}) is True  # SB3's default
+    assert meta_norm_obs({"hyperparams": {"normalize": "False"}}) is False
+    assert meta_norm_obs({"hyperparams": {}}) is None and meta_norm_obs({}) is None
+
+
+def test_train_rl_records_norm_obs(tmp_path: Path) -> None:
+    hp = tmp_path / "ppo.yml"
+    hp.write_text(
+        "PneumaticPosition-v0:\n  n_timesteps: 64\n  policy: 'MlpPolicy'\n  n_envs: 2\n  n_steps: 32\n"
+        "  batch_size: 32\n  normalize: \"{'norm_obs': True, 'norm_reward': False}\"\n"
+        '  policy_kwargs: "dict(net_arch=[8])"\n'
+    )
+    meta = train(["--algo", "ppo", "--seed", "0", "--timesteps", "64", "--out", str(tmp_path / "run"),
+                  "--hyperparams", str(hp), "--eval-freq", "0", "--threads", "1", "--no-progress",
+                  "--verbose", "0"])  # fmt: skip
+    assert meta["norm_obs"] is True
+    assert json.loads((tmp_path / "run" / "meta.json").read_text())["norm_obs"] is True

@@ -264,4 +264,4 @@ def test_defaults_run_leaves_out_the_tuned_variants(tmp_path, capsys):
             "paper-static", "--horizon-scale", "0.01", "--no-plots", "--out", str(tmp_path)]  # fmt: skip
     records = score.run(score.parse_args(argv))["records"]
     assert {r["controller"] for r in records} == {"zero"}
-    assert "anfc-leaky: a tuned variant" in capsys.readouterr().err
+    assert "anfc-leaky: a tuned variant" in capsys.readouterr().out  # skip notes go to stdout

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from benchmarks import tune
-from benchmarks.registry import make_controller
+from benchmarks.registry import TUNED_FORMAT, load_overrides, make_controller
 from pneumatic_gym.evaluation.metrics import iae
 from pneumatic_gym.evaluation.runner import rollout
 from pneumatic_gym.evaluation.scenarios import SCENARIOS, TUNING_SEEDS, get_scenario
@@ -20,8 +20,15 @@ from pneumatic_gym.evaluation.scenarios import SCENARIOS, TUNING_SEEDS, get_scen
 def quick_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
     """One end-to-end `--quick` run with a tiny budget (default + 2 global + 1 local per controller)."""
     out = tmp_path_factory.mktemp("tune") / "tuned.json"
-    tune.main(["--quick", "--budget", "4", "--out", str(out), "--quiet"])
-    return json.loads(out.read_text())
+    out.write_text(json.dumps({"format": TUNED_FORMAT, "linear": {"anfc-leaky": {"leakage": 0.3}}}))
+    record = tune.main(["--quick", "--budget", "4", "--out", str(out), "--quiet"])
+    doc = json.loads(out.read_text())
+    # the file's layout: chosen keywords per plant (other entries kept), the record as provenance
+    assert doc["linear"] == {"anfc-leaky": {"leakage": 0.3},
+                             **{cid: e["params"] for cid, e in record["controllers"].items()}}  # fmt: skip
+    assert doc["provenance"]["linear"]["benchmarks.tune"] == json.loads(json.dumps(record))
+    assert load_overrides(out) == doc["linear"]  # what --params FILE reads
+    return doc["provenance"]["linear"]["benchmarks.tune"]
 
 
 def test_quick_run_writes_valid_json_with_every_controller(quick_run: dict) -> None:

@@ -1,0 +1,418 @@
+"""Every controller of the benchmark by its id, built with the parameters the leaderboard uses.
+
+``make_controller(id)`` returns a fresh policy (the policy protocol of
+`pneumatic_gym.evaluation.protocol`) with the tuned parameters of the shipped ``tuned_params.json``
+(package data, chosen by ``benchmarks.tune`` and ``benchmarks.tune_leakage``; docs/tuning.md);
+``make_controller(id, tuned=False)`` with the constructor defaults (docs/reproduction-controllers.md).
+``overrides`` replaces keyword arguments on top of either. The learned agents (``ppo``, ``sac``, ``td3``)
+come from `controllers.rl.load_agent`; where that module, its dependencies or a checkpoint are missing,
+`available_controllers` leaves the id out and says why. ``anfc-pretrained`` is the tuned ANFC with the
+rule weights it learned in `benchmarks.pretrain_anfc` (192 s of random steps on a tuning seed) as its
+initial weights; ``anfc-leaky`` is the tuned ANFC with sigma-modification (``leakage``) chosen by
+`benchmarks.tune_leakage`. Both are tuned by construction: ``tuned=False`` does not change them.
+
+``tuned_params.json`` is ``{"format": ..., "<plant>": {id: {keyword: value}}, "provenance": {"<plant>":
+{...}}}``: the parameters per plant (``"linear"``, the plant of ``PneumaticPosition-v0``), and how each
+set was chosen (protocol, candidates, sensitivity runs).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pneumatic_gym import DEFAULT_DT, PlantParams
+
+__all__ = [
+    "CONTROLLER_IDS",
+    "FILE_BACKED",
+    "HAND_WRITTEN",
+    "LEARNED",
+    "PLANTS",
+    "PRETRAINED_ANFC",
+    "TUNED_FORMAT",
+    "TUNED_PARAMS",
+    "UserPolicy",
+    "ZeroPolicy",
+    "available_controllers",
+    "load_overrides",
+    "make_controller",
+    "policy_from_spec",
+    "tuned_params",
+]
+
+_HERE = Path(__file__).resolve().parent
+
+TUNED_FORMAT = (
+    "pneumatic-gym tuned parameters: {plant: {controller id: {keyword: value}}}; "
+    "provenance: how each was chosen"
+)
+"""The ``format`` entry of `TUNED_PARAMS`."""
+
+TUNED_PARAMS = _HERE / "tuned_params.json"
+"""The tuned parameters the leaderboard uses, per plant (package data; written by `benchmarks.tune`)."""
+
+PLANTS: tuple[str, ...] = ("linear", "nonlinear")
+"""Plant keys of `TUNED_PARAMS` (``"nonlinear"`` reserved for ``PneumaticPositionNonlinear-v0``)."""
+
+PRETRAINED_ANFC = _HERE / "checkpoints" / "anfc_pretrained.npz"
+"""The ``anfc-pretrained`` controller (``ANFC.save``; written by `benchmarks.pretrain_anfc`)."""
+
+
+class ZeroPolicy:
+    """The do-nothing floor: valve voltage zero, whatever the observation (batched)."""
+
+    batched = True
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        """Zeros of shape ``(1,)`` or ``(N, 1)``."""
+        obs = np.asarray(observation)
+        return np.zeros(obs.shape[:-1] + (1,), dtype=np.float32), state
+
+
+def _check_plant(plant: str) -> str:
+    if plant not in PLANTS:
+        raise ValueError(f"plant must be one of {', '.join(map(repr, PLANTS))}, got {plant!r}")
+    return plant
+
+
+def tuned_params(
+    plant: str = "linear", path: str | os.PathLike[str] | None = None
+) -> dict[str, dict[str, Any]]:
+    """``{id: {keyword: value}}``: the tuned constructor arguments for ``plant`` (a fresh copy).
+
+    Raises ``FileNotFoundError`` if the file is missing and ``KeyError`` if it holds no parameters for
+    ``plant`` (the message says which command writes them).
+    """
+    _check_plant(plant)
+    path = TUNED_PARAMS if path is None else Path(path)
+    try:
+        doc = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path} is missing: run python -m benchmarks.tune") from None
+    if plant not in doc:
+        raise KeyError(f"{path} holds no tuned parameters for the {plant} plant (python -m benchmarks.tune)")
+    return {cid: dict(kw) for cid, kw in doc[plant].items()}
+
+
+def _pretrained_anfc(**kwargs: Any) -> Any:
+    from controllers import ANFC
+
+    if kwargs:
+        raise ValueError(
+            f"anfc-pretrained takes its parameters from {PRETRAINED_ANFC.name} (rerun "
+            f"benchmarks.pretrain_anfc to change them), got overrides {sorted(kwargs)}"
+        )
+    if not PRETRAINED_ANFC.is_file():
+        raise FileNotFoundError(f"{PRETRAINED_ANFC} is missing: run python -m benchmarks.pretrain_anfc")
+    return ANFC.load(PRETRAINED_ANFC)
+
+
+def _hand_written(params: PlantParams, dt: float) -> dict[str, Callable[..., Any]]:
+    import controllers
+
+    return {
+        "zero": lambda **kw: ZeroPolicy(**kw),
+        "anfc": lambda **kw: controllers.ANFC(**kw),
+        "anfc-pretrained": _pretrained_anfc,
+        "anfc-leaky": lambda **kw: controllers.ANFC(**kw),  # its tuned entry holds the leakage
+        "afpdc": lambda **kw: controllers.AFPDC(**kw),
+        "pid": lambda **kw: controllers.PID(**{"dt": dt, **kw}),
+        "fuzzy-pd": lambda **kw: controllers.FuzzyPD(**kw),
+        "oracle": lambda **kw: controllers.Oracle(**{"params": params, "dt": dt, **kw}),
+    }
+
+
+HAND_WRITTEN: tuple[str, ...] = (
+    "zero", "anfc", "anfc-pretrained", "anfc-leaky", "afpdc", "pid", "fuzzy-pd", "oracle"
+)
+"""Ids of the hand-written controllers (and the floor), available unless their file (`FILE_BACKED`) is
+missing."""
+
+FILE_BACKED: dict[str, Path] = {"anfc-pretrained": PRETRAINED_ANFC, "anfc-leaky": TUNED_PARAMS}
+"""Tuned variants whose parameters live in a file (``anfc-leaky``: its entry of `TUNED_PARAMS`); they
+are tuned by construction (``tuned=False`` leaves them as they are), and a benchmark at the constructor
+defaults (``--params defaults``) leaves them out."""
+
+LEARNED: tuple[str, ...] = ("ppo", "sac", "td3")
+"""Ids of the RL agents, available when `controllers.rl` and a checkpoint are."""
+
+CONTROLLER_IDS: tuple[str, ...] = HAND_WRITTEN + LEARNED
+"""Every id the benchmark knows, in leaderboard order."""
+
+
+def _learned_status(controller_id: str) -> str | None:
+    """None if the learned agent can be loaded, else the reason it cannot."""
+    try:
+        from controllers import rl
+    except Exception as exc:  # the module or its dependencies are missing
+        return f"controllers.rl is not importable ({exc.__class__.__name__}: {exc})"
+    try:
+        rl.checkpoint_file(controller_id)
+    except Exception as exc:
+        return str(exc)
+    return None
+
+
+def _file_backed_status(controller_id: str) -> str | None:
+    """None if a tuned variant's file (and, for ``anfc-leaky``, its entry) exists, else the reason."""
+    path = FILE_BACKED[controller_id]
+    if not path.is_file():
+        return f"{path} is missing"
+    if path == TUNED_PARAMS:
+        try:
+            if controller_id not in tuned_params():
+                return f"{path} has no {controller_id!r} entry (run python -m benchmarks.tune_leakage)"
+        except (KeyError, ValueError) as exc:
+            return str(exc)
+    return None
+
+
+def _unknown(controller_id: str) -> KeyError:
+    valid = ", ".join(CONTROLLER_IDS)
+    return KeyError(f"unknown controller {controller_id!r}; valid controllers are {valid}")
+
+
+def available_controllers(ids: Iterable[str] = CONTROLLER_IDS) -> tuple[list[str], dict[str, str]]:
+    """Split ``ids`` into those that can be built and those that cannot (with the reason).
+
+    Returns
+    -------
+    (list of str, dict of str to str)
+        The available ids in the given order, and ``{id: reason}`` for the skipped ones.
+
+    Raises
+    ------
+    KeyError
+        For an unknown id (the message lists the valid ones).
+    """
+    ok: list[str] = []
+    skipped: dict[str, str] = {}
+    for cid in ids:
+        if cid not in CONTROLLER_IDS:
+            raise _unknown(cid)
+        reason = _file_backed_status(cid) if cid in FILE_BACKED else (
+            _learned_status(cid) if cid in LEARNED else None)  # fmt: skip
+        if reason is None:
+            ok.append(cid)
+        else:
+            skipped[cid] = reason
+    return ok, skipped
+
+
+def make_controller(
+    controller_id: str,
+    *,
+    params: PlantParams | None = None,
+    dt: float = DEFAULT_DT,
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
+    tuned: bool = True,
+    plant: str = "linear",
+) -> Any:
+    """A fresh policy for a controller id, as the benchmark's leaderboard builds it.
+
+    Parameters
+    ----------
+    controller_id : str
+        One of `CONTROLLER_IDS`.
+    params : PlantParams, optional
+        The plant (for the model-based oracle); default plant if omitted.
+    dt : float
+        Sampling time (s), for the controllers that need it (PID, oracle).
+    overrides : mapping, optional
+        ``{id: {keyword: value}}``: constructor arguments replacing those of the tuned set (or of the
+        constructor defaults with ``tuned=False``); ignored for the learned agents.
+    tuned : bool
+        True (default): the tuned parameters of `TUNED_PARAMS` for ``plant``, those the leaderboard uses;
+        False: the constructor defaults. The tuned variants (``anfc-pretrained``, ``anfc-leaky``) and the
+        learned agents are the same either way.
+    plant : str
+        Whose tuned parameters: ``"linear"`` (``PneumaticPosition-v0``); ``"nonlinear"`` is reserved.
+
+    Returns
+    -------
+    Policy
+
+    Raises
+    ------
+    KeyError
+        For an unknown id (the message lists the valid ones).
+    RuntimeError
+        For a learned agent that cannot be loaded.
+
+    Examples
+    --------
+    >>> from controllers import make_controller
+    >>> make_controller("fuzzy-pd").config()["k_o"] > make_controller("fuzzy-pd", tuned=False).config()["k_o"]
+    True
+    """
+    if controller_id not in CONTROLLER_IDS:
+        raise _unknown(controller_id)
+    _check_plant(plant)
+    params = PlantParams() if params is None else params
+    kwargs: dict[str, Any] = {}
+    if controller_id in HAND_WRITTEN and (tuned or controller_id == "anfc-leaky"):
+        table = tuned_params(plant)
+        if controller_id == "anfc-leaky" and controller_id not in table:
+            raise FileNotFoundError(
+                f"{TUNED_PARAMS} has no 'anfc-leaky' entry: run python -m benchmarks.tune_leakage"
+            )
+        kwargs.update(table.get(controller_id, {}))
+    kwargs.update((overrides or {}).get(controller_id, {}))
+    if controller_id in HAND_WRITTEN:
+        return _hand_written(params, dt)[controller_id](**kwargs)
+    reason = _learned_status(controller_id)
+    if reason is not None:
+        raise RuntimeError(f"learned agent {controller_id!r} unavailable: {reason}")
+    from controllers import rl
+
+    return rl.load_agent(controller_id)
+
+
+def load_overrides(path: str | os.PathLike[str] | None, plant: str = "linear") -> dict[str, dict[str, Any]]:
+    """Read ``{id: {keyword: value}}`` controller overrides (the ``--params`` of the benchmarks).
+
+    ``"tuned"`` means the shipped `TUNED_PARAMS` (for ``plant``); ``None`` or ``"defaults"`` means no
+    overrides (every controller at its constructor defaults). A file may be flat ``{id: {kw: value}}``,
+    keyed by plant as `TUNED_PARAMS` is, or nest each entry as ``{"params": {...}}`` (also under
+    ``"controllers"``, the layout older ``benchmarks.tune`` runs wrote).
+
+    Raises
+    ------
+    ValueError
+        For a file that is not such a JSON object, or that names an unknown controller id (the message
+        names it and lists the valid ones).
+    """
+    if path is None or str(path) == "defaults":
+        return {}
+    if str(path) == "tuned":
+        return tuned_params(plant)
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"controller parameter file {path} does not exist") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not a JSON file of controller parameters ({exc})") from None
+    if isinstance(data, dict) and isinstance(data.get(plant), dict):
+        data = data[plant]
+    elif isinstance(data, dict) and isinstance(data.get("controllers"), dict):
+        data = data["controllers"]
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a JSON object of controller overrides {{id: {{keyword: value}}}}")
+    unknown = [cid for cid in data if cid not in CONTROLLER_IDS]
+    if unknown:
+        raise ValueError(
+            f"{path}: unknown controller id(s) {', '.join(map(repr, unknown))}; valid controllers are "
+            f"{', '.join(CONTROLLER_IDS)}"
+        )
+    out: dict[str, dict[str, Any]] = {}
+    for cid, value in data.items():
+        if isinstance(value, dict) and isinstance(value.get("params"), dict):
+            value = value["params"]
+        if not isinstance(value, dict):
+            raise ValueError(f"{path}: overrides of {cid!r} must be an object of keyword arguments")
+        out[cid] = dict(value)
+    return out
+
+
+@dataclass(frozen=True)
+class UserPolicy:
+    """A user's own policy for the benchmark (`policy_from_spec`): its id and how to get it per scenario."""
+
+    name: str
+    """Its id in the results (``controller`` of its records)."""
+    spec: str
+    """What was given: a checkpoint path or ``module:callable``."""
+    kind: str
+    """``"sb3"`` (a loaded checkpoint, `controllers.rl.LoadedAgent`) or ``"python"`` (object or factory)."""
+    make: Callable[[], Any]
+    """Returns the policy for the next scenario (the same loaded agent, or a fresh object of a factory)."""
+
+    def policy(self) -> Any:
+        """The policy for the next scenario."""
+        return self.make()
+
+
+def _import_attr(spec: str) -> Any:
+    """``module:attr`` (``attr`` may be dotted; ``module`` may be a ``.py`` file path)."""
+    import importlib
+    import importlib.util
+
+    module_name, _, attr = spec.rpartition(":")
+    if not module_name or not attr:
+        raise ValueError(f"expected a model file or folder, or module:callable, got {spec!r}")
+    if module_name.endswith(".py"):
+        path = Path(module_name)
+        if not path.is_file():
+            raise FileNotFoundError(f"no Python file {path}")
+        mod_spec = importlib.util.spec_from_file_location(path.stem, path)
+        assert mod_spec is not None and mod_spec.loader is not None
+        module = importlib.util.module_from_spec(mod_spec)
+        mod_spec.loader.exec_module(module)
+    else:
+        module = importlib.import_module(module_name)
+    obj: Any = module
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise AttributeError(f"{module_name} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    return obj
+
+
+def _check_protocol(obj: Any, spec: str) -> Any:
+    if not callable(getattr(obj, "predict", None)):
+        raise TypeError(f"{spec} gave {type(obj).__name__}, which has no predict(observation, ...) method")
+    return obj
+
+
+def policy_from_spec(
+    spec: str, *, name: str | None = None, algo: str | None = None, vecnormalize: str | None = None
+) -> UserPolicy:
+    """A user's policy for the benchmark (``benchmarks.score --policy``).
+
+    Parameters
+    ----------
+    spec : str
+        An SB3 checkpoint (a model zip, or a folder with ``model.zip``; PPO, SAC, TD3, A2C or DDPG), loaded
+        by `controllers.rl.load_agent` with its ``VecNormalize`` statistics (a ``vecnormalize.pkl`` beside
+        it, or ``vecnormalize``); or ``module:name`` (``module`` importable, or a ``.py`` file): an
+        object with the policy protocol's ``predict``, used for every scenario, or a callable (a class, a
+        factory) returning one, called with no arguments for each scenario.
+    name : str, optional
+        Its id in the results; default the file's stem (the folder's name) or ``name`` in lowercase.
+    algo, vecnormalize : str, optional
+        For a checkpoint: the algorithm (default inferred) and the statistics file (default beside it).
+    """
+    path = Path(spec)
+    if path.exists() or spec.endswith(".zip"):
+        from controllers import rl
+
+        agent = rl.load_agent(path, algo=algo, vecnormalize=vecnormalize)
+        default = path.name if path.is_dir() else path.stem
+        return UserPolicy(name or default, spec, "sb3", lambda: agent)
+    if algo is not None or vecnormalize is not None:
+        raise ValueError(f"algo and vecnormalize apply to an SB3 checkpoint file, not to {spec!r}")
+    obj = _import_attr(spec)
+    default = spec.rpartition(":")[2].split(".")[-1].lower()
+    if callable(getattr(obj, "predict", None)) and not isinstance(obj, type):
+        return UserPolicy(name or default, spec, "python", lambda: obj)
+    if not callable(obj):
+        raise TypeError(f"{spec} is neither an object with predict() nor a callable returning one")
+    first = [_check_protocol(obj(), spec)]  # built now: a broken factory fails before the run starts
+
+    def make() -> Any:
+        return first.pop() if first else _check_protocol(obj(), spec)
+
+    return UserPolicy(name or default, spec, "python", make)
