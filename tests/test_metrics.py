@@ -245,7 +245,7 @@ def test_multi_step_setpoint_per_segment_and_aggregate() -> None:
         start = int(np.flatnonzero(setpoint == level)[0])
         stop = start + int(round(hold / dt))
         assert segment["start_time"] == pytest.approx(k * hold, abs=dt)
-        assert segment["end_time"] == t[stop] if stop < t.shape[0] else t[-1]
+        assert segment["end_time"] == (t[stop] if stop < t.shape[0] else t[-1])
         assert segment["setpoint"] == level
         assert segment["step_size"] == pytest.approx(level - position[start], abs=1e-12)
         # step_info on the slice, shifted to start at 0 and scored against the setpoint

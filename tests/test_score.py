@@ -63,7 +63,8 @@ def test_score_quick_end_to_end(tmp_path, capsys):
     assert len(rows) == len(records) and "after_learning.iae" in rows[0]
     pngs = {p.name for p in out.glob("*.png")}
     assert "metrics.png" in pngs and {f"trajectories_{s}.png" for s in SCENARIO_NAMES} <= pngs
-    assert not list(out.glob(".*.tmp"))
+    # the atomic writer's temporary files (".results.json.XXXX.json", ...) are all gone
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]
 
 
 def test_score_loads_each_checkpoint_once(tmp_path, monkeypatch):
@@ -155,24 +156,26 @@ def test_killed_run_leaves_no_half_written_results(tmp_path):
          "--controllers", "zero,anfc,afpdc", "--scenarios", "paper-static,random-steps,monte-carlo"],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
-    results = out / "results.json"
+    results, csv_path = out / "results.json", out / "results.csv"
     try:
         deadline = time.monotonic() + 60
-        while not results.exists() and proc.poll() is None and time.monotonic() < deadline:
+        # kill once the first scenario's files are written (the run has more to do), or at its end
+        while not csv_path.exists() and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.005)
         proc.send_signal(signal.SIGKILL if hasattr(signal, "SIGKILL") else signal.SIGTERM)
         proc.wait(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
-    if results.exists():  # whatever finished, written whole
-        data = json.loads(results.read_text())
-        assert isinstance(data["records"], list) and "provenance" in data
-        if not data["complete"]:
-            assert {r["scenario"] for r in data["records"]} <= {"paper-static", "random-steps"}
-    csv_path = out / "results.csv"
-    if csv_path.exists():
-        assert csv_path.read_text().startswith("controller,")
+    assert results.exists() and csv_path.exists(), "the run wrote no results before it was killed"
+    data = json.loads(results.read_text())  # whatever finished, written whole
+    assert isinstance(data["records"], list) and data["records"] and "provenance" in data
+    if not data["complete"]:
+        assert {r["scenario"] for r in data["records"]} <= {"paper-static", "random-steps"}
+    with open(csv_path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    # whole: every row complete (the CSV follows the JSON, so it may hold one scenario fewer)
+    assert rows and all(r["controller"] in ("zero", "anfc", "afpdc") and r["iae"] for r in rows)
 
 
 def test_reproduce_paper_end_to_end(tmp_path, capsys):
