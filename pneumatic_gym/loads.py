@@ -15,6 +15,8 @@ from typing import Any, Literal
 
 import numpy as np
 
+from pneumatic_gym.validation import real_number
+
 __all__ = ["SpringSchedule", "LoadContext", "PAPER_CHANGE_TIME"]
 
 PAPER_CHANGE_TIME = 196.0
@@ -22,10 +24,7 @@ PAPER_CHANGE_TIME = 196.0
 
 
 def _check_spring(name: str, value: Any) -> float:
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a spring constant in N/m, got {value!r}") from None
+    value = real_number(f"{name} (a spring constant in N/m)", value)
     if not math.isfinite(value) or value < 0.0:
         raise ValueError(f"{name} must be finite and non-negative (N/m), got {value!r}")
     return value
@@ -53,10 +52,7 @@ class SpringSchedule:
         object.__setattr__(self, "before", _check_spring("spring_constant", self.before))
         after = self.before if self.after is None else _check_spring("spring_after", self.after)
         object.__setattr__(self, "after", after)
-        try:
-            change_time = float(self.change_time)
-        except (TypeError, ValueError):
-            raise ValueError(f"change_time must be a time in s, got {self.change_time!r}") from None
+        change_time = real_number("change_time (a time in s)", self.change_time)
         if math.isnan(change_time) or change_time < 0.0:
             raise ValueError(f"change_time must be a non-negative time in s, got {change_time!r}")
         object.__setattr__(self, "change_time", change_time)
@@ -124,11 +120,11 @@ class LoadContext:
                 "LoadContext.distribution must be 'uniform' or 'log-uniform', "
                 f"got {self.distribution!r}"
             )
-        if not 0.0 <= float(self.change_probability) <= 1.0:
+        if not 0.0 <= real_number("LoadContext.change_probability", self.change_probability) <= 1.0:
             raise ValueError(
                 f"LoadContext.change_probability must lie in [0, 1], got {self.change_probability!r}"
             )
-        lo, hi = (float(v) for v in self.change_time_range)
+        lo, hi = (real_number("LoadContext.change_time_range", v) for v in self.change_time_range)
         if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi):
             raise ValueError("LoadContext.change_time_range must be (low, high) s with 0 <= low <= high")
         object.__setattr__(self, "change_time_range", (lo, hi))

@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from pneumatic_gym.validation import real_number
+
 __all__ = [
     "PlantParams",
     "DiscretePlant",
@@ -131,10 +133,7 @@ class PlantParams:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-                raise ValueError(f"PlantParams.{f.name} must be a real number, got {value!r}")
-            value = float(value)
+            value = real_number(f"PlantParams.{f.name}", getattr(self, f.name))
             if not math.isfinite(value):
                 raise ValueError(f"PlantParams.{f.name} must be finite, got {value!r}")
             object.__setattr__(self, f.name, value)  # normalise numpy scalars and ints to float
@@ -310,8 +309,7 @@ class DiscretePlant:
 
 
 def _check_dt(dt: float) -> float:
-    if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating)):
-        raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+    dt = real_number("dt", dt)
     if not (math.isfinite(dt) and dt > 0.0):
         raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
     return float(dt)

@@ -318,7 +318,8 @@ def test_render_rgb_array() -> None:
     env.reset(seed=0)
     frame0 = env.render()
     for _ in range(100):
-        env.step(np.ones(1, dtype=np.float32))
+        if env.step(np.ones(1, dtype=np.float32))[2]:
+            break  # at the end stop
     frame1 = env.render()
     assert frame0.dtype == np.uint8 and frame0.ndim == 3 and frame0.shape[2] == 3
     assert not np.array_equal(frame0, frame1)  # the piston moved

@@ -7,6 +7,7 @@ the common code so that the two envs differ only in holding one state or a batch
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -16,6 +17,7 @@ from gymnasium import spaces
 from pneumatic_gym.loads import LoadContext, SpringSchedule
 from pneumatic_gym.plant import PlantParams, motion_from_paper_state, sum_mode_gain
 from pneumatic_gym.references import Constant, RandomSteps, Reference
+from pneumatic_gym.validation import real_number
 
 DEFAULT_DT = 0.005
 """Default sampling time (s): 200 Hz, 14x the fastest natural frequency of the default plant (89 rad/s,
@@ -31,6 +33,12 @@ cannot see the time limit ``gym.make`` wraps it in, and the draws must not depen
 env and a sync vector env of the same seed must draw the same profiles.)"""
 
 RESET_OPTIONS = ("spring_constant", "spring_after", "change_time", "reference", "initial_state")
+
+MAX_EPISODE_DURATION = 30_000.0
+"""Largest ``episode_duration`` (s, 8.3 h): the setpoint draws at reset cost time and memory in proportion
+to it (about 4 ms at this cap on the default RandomSteps). Longer runs: let the episode run past it
+(the last setpoint holds), use a profile evaluated in time (`Sine`, `Ramp`), or chain episodes with
+``reset(options={"initial_state": env.unwrapped.state, ...})``."""
 
 
 @dataclass(frozen=True)
@@ -59,24 +67,29 @@ class EnvConfig:
         if not isinstance(self.load, LoadContext):
             raise ValueError(f"load must be a LoadContext, got {type(self.load).__name__}")
         object.__setattr__(self, "reference", check_reference("reference", self.reference, self.params))
-        for name in ("dt", "error_scale"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        for name in ("dt", "error_scale", "episode_duration"):
+            value = real_number(name, getattr(self, name))
+            if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-            object.__setattr__(self, name, float(value))
+            object.__setattr__(self, name, value)
         for name in ("effort_weight", "sensor_noise_std", "valve_deadband"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+            value = real_number(name, getattr(self, name))
+            if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
-            object.__setattr__(self, name, float(value))
+            object.__setattr__(self, name, value)
+        for name in ("observe_pressures", "terminate_on_invalid_pressure"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
         if self.valve_deadband >= self.params.max_voltage:
             raise ValueError("valve_deadband must be below params.max_voltage (V)")
-        if not (
-            isinstance(self.episode_duration, (int, float))
-            and math.isfinite(self.episode_duration)
-            and self.episode_duration > 0
-        ):
-            raise ValueError(f"episode_duration must be positive, got {self.episode_duration!r}")
+        if self.episode_duration > MAX_EPISODE_DURATION:
+            raise ValueError(
+                f"episode_duration must be at most {MAX_EPISODE_DURATION:g} s, got {self.episode_duration!r}:"
+                " "
+                "the setpoints are drawn for it at every reset. To run longer, let the episode run past it "
+                "(the last setpoint holds), use a setpoint profile evaluated in time (Sine, Ramp), or chain "
+                "episodes with reset(options={'initial_state': env.unwrapped.state, ...})"
+            )
         if self.observe_spring is None:
             object.__setattr__(self, "observe_spring", self.load.observable)
 
@@ -152,9 +165,23 @@ class Episode:
     motion: tuple[float, float, float, float]  # (dx, dxdot, q, sigma) at t = 0
 
 
+def check_options(options: Any) -> dict[str, Any]:
+    """Reset options as a fresh dict: a mapping (or None), with ``spring_after`` only beside ``change_time``
+    (without it, the change would happen only in the episodes that drew one)."""
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        kind = type(options).__name__
+        raise ValueError(f"reset options must be a dict of {list(RESET_OPTIONS)}, got a {kind}")
+    options = dict(options)
+    if "spring_after" in options and "change_time" not in options:
+        raise ValueError("reset option spring_after needs change_time as well (the time of the change, s)")
+    return options
+
+
 def draw_episode(config: EnvConfig, rng: np.random.Generator, options: dict[str, Any] | None) -> Episode:
     """Draw one episode (load schedule, then setpoint profile) and apply the reset options."""
-    options = dict(options or {})
+    options = check_options(options)
     unknown = sorted(set(options) - set(RESET_OPTIONS))
     if unknown:
         raise ValueError(f"unknown reset option(s) {unknown}; valid options are {list(RESET_OPTIONS)}")
@@ -166,8 +193,6 @@ def draw_episode(config: EnvConfig, rng: np.random.Generator, options: dict[str,
         # a fixed initial spring drops the drawn change unless the change is also given
         after = options.get("spring_after", before if fixed else schedule.after)
         change = options.get("change_time", math.inf if fixed else schedule.change_time)
-        if "spring_after" in options and "change_time" not in options and fixed:
-            raise ValueError("reset option spring_after needs change_time as well")
         schedule = SpringSchedule(before, after, change)
     if "reference" in options:
         reference = check_reference("reset option reference", options["reference"], config.params)

@@ -26,6 +26,7 @@ from pneumatic_gym.plant import (
     paper_state_from_motion,
     pressure_coefficients,
 )
+from pneumatic_gym.validation import check_real_dtype
 
 
 class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -227,6 +228,7 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         self._change_step = ep.change_step
         self._x, self._v, self._q, self._sigma = ep.motion
         self._k = 0
+        self._warned_after_end = False
         self._voltage = 0.0
         self._spring = ep.schedule.before
         if ep.steps is not None:
@@ -251,7 +253,9 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         # same order, so the numbers are theirs
         if self._episode is None:
             raise RuntimeError("call reset() before step()")
-        if type(action) is np.ndarray and action.shape == (1,):
+        if self._x >= self._half_stroke or self._x <= -self._half_stroke or (self._extras and self._ended()):
+            return self._step_after_end(action)  # past `terminated` (an end stop, or a pressure)
+        if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
             a = float(action[0])
         else:
             a = self._action_float(action)
@@ -349,7 +353,7 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
     # -- helpers ---------------------------------------------------------------------------------
     @staticmethod
     def _action_float(action: Any) -> float:
-        arr = np.asarray(action, dtype=float)
+        arr = check_real_dtype("action (voltage / max_voltage)", np.asarray(action)).astype(float)
         if arr.shape not in ((1,), ()):
             raise ValueError(
                 f"action must have shape (1,) (voltage / max_voltage), got shape {arr.shape}"
@@ -361,6 +365,31 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         if not math.isfinite(a):
             raise ValueError(f"action must be finite, got {a!r}")
         return 1.0 if a > 1.0 else -1.0
+
+    def _ended(self) -> bool:
+        """A step ended the episode on an invalid chamber pressure (``terminate_on_invalid_pressure``)."""
+        c = self.config
+        return bool(self._k and c.terminate_on_invalid_pressure and not self._info()["pressure_valid"])
+
+    def _step_after_end(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """A step past ``terminated``: warn once (as CartPole does) and hold the plant where it ended.
+
+        The linear model knows no end stop, so integrating on would carry the piston through it (0.45 m
+        on a 0.1 m half-stroke); instead nothing moves, the reward is 0 and ``terminated`` stays True.
+        """
+        a = self._action_float(action)  # still a valid action, or the same error as before the end
+        if not -1.0 <= a <= 1.0:
+            self._clip_action(a)
+        if not self._warned_after_end:
+            gym.logger.warn(
+                "You are calling 'step()' even though this environment has already returned terminated = "
+                "True. You should always call 'reset()' once you receive 'terminated = True'; the plant is "
+                "held where the episode ended until then."
+            )
+            self._warned_after_end = True
+        half = self._half_stroke
+        held = half if self._x > half else (-half if self._x < -half else self._x)
+        return self._observation(held, 0.0), 0.0, True, False, self._info()
 
     def _measure(self) -> float:
         half = self._half_stroke

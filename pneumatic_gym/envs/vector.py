@@ -32,6 +32,7 @@ from pneumatic_gym.plant import (
     motion_step,
     pressure_coefficients,
 )
+from pneumatic_gym.validation import check_real_dtype
 
 INFO_KEYS = ("time", "position", "setpoint", "voltage", "spring_constant", "pressure_valid")
 """The ``info`` keys of every step and reset (each with its ``_key`` mask)."""
@@ -306,7 +307,10 @@ class PneumaticPositionVectorEnv(VectorEnv):
 
     # -- internals -------------------------------------------------------------------------------
     def _check_actions(self, actions: Any) -> np.ndarray:
-        arr = np.asarray(actions, dtype=float)
+        arr = np.asarray(actions)
+        if arr.dtype.kind != "f":  # bools, strings, complex: an error, not a conversion
+            check_real_dtype("actions (voltage / max_voltage)", arr)
+        arr = np.asarray(arr, dtype=float)
         n = self.num_envs
         if arr.shape == (n, 1):
             arr = arr[:, 0]
