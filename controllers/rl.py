@@ -501,6 +501,13 @@ class LoadedAgent:
         if total % self.frame_stack:
             raise ValueError(f"model input size {total} is not a multiple of frame_stack {self.frame_stack}")
         self._dim = total // self.frame_stack
+        self._torch: Any = None  # the fast path of `_policy_actions`, for SB3 policies on a Box space
+        policy = getattr(model, "policy", None)
+        if hasattr(policy, "_predict") and type(model.observation_space).__name__ == "Box":
+            import torch
+
+            policy.set_training_mode(False)
+            self._torch = torch
 
     def __repr__(self) -> str:
         return f"LoadedAgent(algo={self.algo!r}, timesteps={self.meta.get('timesteps')})"
@@ -556,11 +563,28 @@ class LoadedAgent:
 
         def decide() -> np.ndarray:
             net_in = self.normalize(self._stacker(flat, episode_start))
-            action, _ = self.model.predict(net_in, deterministic=deterministic)
+            action = self._policy_actions(net_in, deterministic)
             return np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0).reshape(-1, 1)
 
         action = self._repeater(flat.shape[0], episode_start, decide)
         return action.reshape(obs.shape[:-1] + (1,)), None
+
+    def _policy_actions(self, net_in: np.ndarray, deterministic: bool) -> np.ndarray:
+        """``model.predict(net_in, deterministic)[0]``, without its per-call overhead.
+
+        The steps of SB3's ``BasePolicy.predict`` for a Box observation and action space, in order (the
+        same network call on the same float32 tensor, then the same unscaling or clipping): the same
+        bits, at about half the cost of a one-row call, which the harness makes at every sample.
+        """
+        policy = getattr(self.model, "policy", None)
+        if self._torch is None or not hasattr(policy, "_predict"):
+            return self.model.predict(net_in, deterministic=deterministic)[0]
+        with self._torch.no_grad():
+            actions = policy._predict(self._torch.as_tensor(net_in), deterministic=deterministic)
+        actions = actions.cpu().numpy().reshape((-1, *policy.action_space.shape))
+        if policy.squash_output:
+            return policy.unscale_action(actions)
+        return np.clip(actions, policy.action_space.low, policy.action_space.high)
 
     def reset(self) -> None:
         """A new episode for every row: clears the frame-stack history and the held action."""

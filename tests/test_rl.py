@@ -418,3 +418,18 @@ def test_train_rl_records_norm_obs(tmp_path: Path) -> None:
                   "--verbose", "0"])  # fmt: skip
     assert meta["norm_obs"] is True
     assert json.loads((tmp_path / "run" / "meta.json").read_text())["norm_obs"] is True
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_loaded_agent_acts_exactly_as_sb3_predict(algo: str) -> None:
+    """The direct network call of `LoadedAgent` gives SB3's ``model.predict`` bit for bit."""
+    if not (CHECKPOINT_DIR / algo / "model.zip").is_file():
+        pytest.skip(f"no shipped {algo} checkpoint")
+    agent = load_agent(algo)
+    assert agent._torch is not None  # the fast path is the one under test
+    obs = np.random.default_rng(4).normal(0.0, [0.05, 0.05, 0.05, 2.0], (40, 4)).astype(np.float32)
+    expected = np.clip(agent.model.predict(agent.normalize(obs), deterministic=True)[0], -1, 1).reshape(-1, 1)
+    np.testing.assert_array_equal(agent.predict(obs)[0], expected)
+    for row in range(0, 40, 7):
+        one = np.clip(agent.model.predict(agent.normalize(obs[row:row + 1]), deterministic=True)[0], -1, 1)
+        np.testing.assert_array_equal(agent.predict(obs[row])[0], one.reshape(1))

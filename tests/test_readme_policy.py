@@ -1,0 +1,65 @@
+"""The README's "Score your own controller" examples, run as printed (from a scratch folder).
+
+The fenced blocks of that section run in order: a Python block starting with ``# <file>.py`` is written
+to that file, other Python blocks run as scripts, bash blocks run in bash, all with the repository on
+``PYTHONPATH``. One substitution keeps the suite short: the example's ``.learn(20_000)`` trains 512
+steps here (the number of training steps changes nothing the benchmark does with the model).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+pytest.importorskip("matplotlib")
+
+ROOT = Path(__file__).resolve().parents[1]
+SECTION = "## Score your own controller"
+
+
+def readme_blocks() -> list[tuple[str, str]]:
+    text = (ROOT / "README.md").read_text()
+    assert SECTION in text, f"README.md has no {SECTION!r} section"
+    section = text.split(SECTION, 1)[1].split("\n## ", 1)[0]
+    return re.findall(r"```(python|bash)\n(.*?)```", section, flags=re.S)
+
+
+def test_readme_policy_examples_run_as_printed(tmp_path):
+    blocks = readme_blocks()
+    assert [lang for lang, _ in blocks].count("bash") == 2
+    env = {**os.environ, "PYTHONPATH": str(ROOT),
+           "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}  # fmt: skip
+    scored: list[str] = []
+    for i, (lang, code) in enumerate(blocks):
+        first = code.splitlines()[0]
+        if lang == "python" and re.fullmatch(r"# [\w.]+\.py", first):
+            (tmp_path / first[2:]).write_text(code)
+            continue
+        if lang == "python":
+            assert ".learn(20_000)" in code
+            script = tmp_path / f"block{i}.py"
+            script.write_text(code.replace(".learn(20_000)", ".learn(512)"))
+            cmd = [sys.executable, str(script)]
+        else:
+            cmd = ["bash", "-euo", "pipefail", "-c", code]
+            scored.append(re.search(r"--policy-name (\S+)", code).group(1))
+        done = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+        output = f"{done.stdout[-2000:]}\n{done.stderr[-3000:]}"
+        assert done.returncode == 0, f"README block {i} failed:\n{code}\n{output}"
+        if lang == "bash":
+            data = json.loads((tmp_path / "results" / "results.json").read_text())
+            assert data["complete"] is True
+            names = {r["controller"] for r in data["records"]}
+            assert names == {scored[-1], "zero", "fuzzy-pd", *(["pid"] if "pid" in code else [])}
+            ours = [r for r in data["records"] if r["controller"] == scored[-1]]
+            assert {r["scenario"] for r in ours} == {"paper-load-change", "random-steps"}
+            assert all(r["iae"] > 0 for r in ours)
+    assert scored == ["my-pd", "my-ppo"]
+    assert (tmp_path / "vecnormalize.pkl").is_file()  # the statistics the SB3 example saves beside its zip
