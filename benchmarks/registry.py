@@ -1,39 +1,11 @@
 """The benchmark's controller registry: `controllers.registry`, re-exported (one registry, not two).
 
 ``make_controller(id, params=..., dt=..., overrides=..., tuned=True, plant="linear")`` builds any
-leaderboard controller by its id; see `controllers.registry`.
+leaderboard controller by its id; `ZeroPolicy`, `load_overrides`, `policy_from_spec`, the id lists and
+`TUNED_PARAMS` are here too. See `controllers.registry`.
 """
 
-from controllers.registry import (
-    CONTROLLER_IDS,
-    FILE_BACKED,
-    HAND_WRITTEN,
-    LEARNED,
-    PLANTS,
-    PRETRAINED_ANFC,
-    TUNED_FORMAT,
-    TUNED_PARAMS,
-    ZeroPolicy,
-    available_controllers,
-    load_overrides,
-    make_controller,
-    policy_from_spec,
-    tuned_params,
-)
+from controllers import registry as _registry
+from controllers.registry import *  # noqa: F403 - the whole public surface, by its own __all__
 
-__all__ = [
-    "CONTROLLER_IDS",
-    "FILE_BACKED",
-    "HAND_WRITTEN",
-    "LEARNED",
-    "PLANTS",
-    "PRETRAINED_ANFC",
-    "TUNED_FORMAT",
-    "TUNED_PARAMS",
-    "ZeroPolicy",
-    "available_controllers",
-    "load_overrides",
-    "make_controller",
-    "policy_from_spec",
-    "tuned_params",
-]
+__all__ = list(_registry.__all__)
