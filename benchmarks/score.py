@@ -2,8 +2,8 @@
 
 Run from the repository root::
 
-    python -m benchmarks.score                    # everything (about two minutes on 2 cores)
-    python -m benchmarks.score --quick            # the short suite (under a minute)
+    python -m benchmarks.score                    # everything (about 95 s of CPU time)
+    python -m benchmarks.score --quick            # the short suite (about 35 s of CPU time)
     python -m benchmarks.score --controllers anfc,afpdc --scenarios paper-load-change --out results/
 
 Prints a leaderboard per scenario (mean ± std over seeds) and writes into ``--out`` (default
