@@ -36,7 +36,15 @@ from controllers.fuzzy import _positive
 from pneumatic_gym.evaluation.protocol import observation_batch
 from pneumatic_gym.plant import motion_coefficients
 
-__all__ = ["Oracle", "motion_model", "solve_dare_batch"]
+__all__ = [
+    "Oracle",
+    "kalman_gains",
+    "kalman_predict",
+    "motion_model",
+    "observation_columns",
+    "process_noise",
+    "solve_dare_batch",
+]
 
 #: Measurement noise variances of the Kalman filter: position (m^2) and acc from the pressures
 #: ((m/s^2)^2).
@@ -113,6 +121,51 @@ def solve_dare_batch(
     return h
 
 
+def process_noise(bd: np.ndarray) -> np.ndarray:
+    """The Kalman filters' process noise on ``[x, xdot, acc]``: mostly through the valve, a little on every
+    state. ``bd`` ``(m, 3)`` per unit of normalised action; returns ``(m, 3, 3)``."""
+    return 1e-2 * bd[:, :, None] * bd[:, None, :] + np.diag([1e-12, 1e-8, 1e-2])
+
+
+def kalman_gains(a: np.ndarray, c: np.ndarray, w: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Steady-state Kalman gains (current-estimator form) for a stack of models.
+
+    ``x[k+1] = A x[k] + B u[k] + w``, ``y = C x + v``: ``a`` ``(m, n, n)``, ``c`` ``(m, p, n)``, process
+    noise ``w`` ``(m, n, n)``, measurement noise ``v`` ``(m, p, p)``. The gain ``L = P C' (C P C' + V)^-1``
+    (``(m, n, p)``) corrects the prediction with the new measurement, ``x = x_pred + L (y - C x_pred)``,
+    with ``P`` the a-priori covariance from the filter's Riccati equation (`solve_dare_batch`).
+    """
+    pk = solve_dare_batch(np.swapaxes(a, -1, -2), np.swapaxes(c, -1, -2), w, v)
+    ct = np.swapaxes(c, -1, -2)
+    return np.swapaxes(np.linalg.solve(c @ pk @ ct + v, c @ pk), -1, -2)  # P C' S^-1
+
+
+def kalman_predict(
+    ad: np.ndarray, bd: np.ndarray, z: np.ndarray, u: np.ndarray, fresh: np.ndarray
+) -> np.ndarray:
+    """The filters' prediction ``Ad z + Bd u`` row by row (``(n, s, s)``, ``(n, s)``, ``(n, s)``, ``(n,)``);
+    rows whose episode starts (``fresh``) predict zero: the piston starts at rest at the linearisation
+    point."""
+    pred = np.einsum("nij,nj->ni", ad, z) + bd * u[:, None]
+    pred[fresh] = 0.0
+    return pred
+
+
+def observation_columns(d: int, fields: Sequence[str] | None = None) -> tuple[int, int, int, int]:
+    """``(d, pressure_p, pressure_n, spring_constant)`` column indices of an observation (-1: absent).
+
+    From the env's ``observation_fields`` if given, else inferred from the width ``d``: 4 position only;
+    5 adds ``spring_constant``; 6 adds ``pressure_p``, ``pressure_n``; 7 both.
+    """
+    if fields is not None:
+        idx = {name: i for i, name in enumerate(fields)}
+        return d, idx.get("pressure_p", -1), idx.get("pressure_n", -1), idx.get("spring_constant", -1)
+    layouts = {4: (-1, -1, -1), 5: (-1, -1, 4), 6: (4, 5, -1), 7: (4, 5, 6)}
+    if d not in layouts:
+        raise ValueError(f"cannot infer the observation layout of width {d}; pass observation_fields")
+    return (d, *layouts[d])
+
+
 class Oracle:
     """Discrete LQG (LQR with integral action + steady-state Kalman filter) on the exact model.
 
@@ -187,9 +240,8 @@ class Oracle:
         p = solve_dare_batch(a4, b4, q, np.ones((1, 1)))
         bt = np.swapaxes(b4, -1, -2)
         k = np.linalg.solve(1.0 + bt @ p @ b4, bt @ p @ a4)[:, 0, :]
-        # Kalman filters (from the position; from position and acc): process noise enters with the
-        # valve (and a little on every state). Both solved in one stack.
-        w = 1e-2 * bd[:, :, None] * bd[:, None, :] + np.diag([1e-12, 1e-8, 1e-2])
+        # Kalman filters (from the position; from position and acc), both solved in one stack
+        w = process_noise(bd)
         c2 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
         v2 = np.diag(_MEAS_VAR)
         cs = np.zeros((2 * m, 2, 3))
@@ -198,11 +250,7 @@ class Oracle:
         vs[:m, 0, 0] = _MEAS_VAR[0]
         cs[m:] = c2
         vs[m:] = v2
-        adt = np.swapaxes(ad, -1, -2)
-        pk = solve_dare_batch(np.concatenate([adt, adt]), np.swapaxes(cs, -1, -2),
-                              np.concatenate([w, w]), vs)  # fmt: skip
-        ct = np.swapaxes(cs, -1, -2)
-        gain = np.swapaxes(np.linalg.solve(cs @ pk @ ct + vs, cs @ pk), -1, -2)  # P C' S^-1
+        gain = kalman_gains(np.concatenate([ad, ad]), cs, np.concatenate([w, w]), vs)
         gain_pos, gain_full = gain[:m, :, 0], gain[m:]
         for i, s in enumerate(springs):
             self._designs[self._key(s)] = (ad[i], bd[i], k[i], gain_pos[i], gain_full[i])
@@ -224,20 +272,7 @@ class Oracle:
 
     # -- protocol --------------------------------------------------------------------------------
     def _columns(self, d: int) -> tuple[int, int, int, int]:
-        if self.observation_fields is not None:
-            f = self.observation_fields
-            idx = {name: i for i, name in enumerate(f)}
-            pp, pn = idx.get("pressure_p", -1), idx.get("pressure_n", -1)
-            return d, pp, pn, idx.get("spring_constant", -1)
-        if d == 4:
-            return d, -1, -1, -1
-        if d == 5:
-            return d, -1, -1, 4
-        if d == 6:
-            return d, 4, 5, -1
-        if d == 7:
-            return d, 4, 5, 6
-        raise ValueError(f"cannot infer the observation layout of width {d}; pass observation_fields")
+        return observation_columns(d, self.observation_fields)
 
     def reset(self, num_envs: int | None = None) -> None:
         """New episode on every row: estimator, integrator and last action cleared."""
@@ -309,8 +344,7 @@ class Oracle:
         self._update_designs(springs)
         x, r = obs[:, 0], obs[:, 1]
         # Kalman filter, current-estimator form: predict with the last action, correct with y_k
-        pred = np.einsum("nij,nj->ni", self._ad, self._z) + self._bd * self._u[:, None]
-        pred[self._fresh] = 0.0  # the episode starts at rest at the linearisation point
+        pred = kalman_predict(self._ad, self._bd, self._z, self._u, self._fresh)
         self._fresh[:] = False
         innov_x = (x - pred[:, 0])[:, None]
         if ipp >= 0 and ipn >= 0:
