@@ -9,7 +9,8 @@ from `controllers.rl.load_agent`; where that module, its dependencies or a check
 ``anfc-pretrained`` is the tuned ANFC with the rule weights it learned in `benchmarks.pretrain_anfc`
 (192 s of random steps on a tuning seed) as its initial weights: each episode starts from them.
 ``anfc-leaky`` is the tuned ANFC with sigma-modification (``leakage``) chosen by
-`benchmarks.tune_leakage` on tuning data (``benchmarks/anfc_leaky.json``).
+`benchmarks.tune_leakage` on tuning data (``benchmarks/anfc_leaky.json``). ``mpc`` (constrained MPC,
+`controllers.mpc`) needs ``osqp`` (`OPTIONAL_DEPENDENCY`); without it the id is skipped with the reason.
 """
 
 from __future__ import annotations
@@ -98,11 +99,12 @@ def _hand_written(params: PlantParams, dt: float) -> dict[str, Callable[..., Any
         "pid": lambda **kw: controllers.PID(**{"dt": dt, **kw}),
         "fuzzy-pd": lambda **kw: controllers.FuzzyPD(**kw),
         "oracle": lambda **kw: controllers.Oracle(**{"params": params, "dt": dt, **kw}),
+        "mpc": lambda **kw: controllers.MPC(**{"params": params, "dt": dt, **kw}),
     }
 
 
 HAND_WRITTEN: tuple[str, ...] = (
-    "zero", "anfc", "anfc-pretrained", "anfc-leaky", "afpdc", "pid", "fuzzy-pd", "oracle"
+    "zero", "anfc", "anfc-pretrained", "anfc-leaky", "afpdc", "pid", "fuzzy-pd", "oracle", "mpc"
 )
 """Ids of the hand-written controllers (and the floor), available unless their file (`FILE_BACKED`) is
 missing."""
@@ -110,6 +112,9 @@ missing."""
 FILE_BACKED: dict[str, Path] = {"anfc-pretrained": PRETRAINED_ANFC, "anfc-leaky": LEAKY_ANFC}
 """Tuned variants whose parameters live in a file; a benchmark with the constructor defaults
 (``--params defaults``) leaves them out, as they are tuned by construction."""
+
+OPTIONAL_DEPENDENCY: dict[str, tuple[str, str]] = {"mpc": ("osqp", 'pip install "pneumatic-gym[mpc]"')}
+"""Hand-written controllers that need an optional package: ``{id: (module, install command)}``."""
 
 LEARNED: tuple[str, ...] = ("ppo", "sac", "td3")
 """Ids of the RL agents, available when `controllers.rl` and a checkpoint are."""
@@ -148,6 +153,8 @@ def available_controllers(ids: Iterable[str] = CONTROLLER_IDS) -> tuple[list[str
     for cid in ids:
         if cid in FILE_BACKED and not FILE_BACKED[cid].is_file():
             skipped[cid] = f"{FILE_BACKED[cid]} is missing"
+        elif cid in OPTIONAL_DEPENDENCY and importlib.util.find_spec(OPTIONAL_DEPENDENCY[cid][0]) is None:
+            skipped[cid] = f"{OPTIONAL_DEPENDENCY[cid][0]} is not installed ({OPTIONAL_DEPENDENCY[cid][1]})"
         elif cid in HAND_WRITTEN:
             ok.append(cid)
         elif cid in LEARNED:
@@ -175,9 +182,9 @@ def make_controller(
     controller_id : str
         One of `CONTROLLER_IDS`.
     params : PlantParams, optional
-        The plant (for the model-based oracle); default plant if omitted.
+        The plant (for the model-based oracle and MPC); default plant if omitted.
     dt : float
-        Sampling time (s), for the controllers that need it (PID, oracle).
+        Sampling time (s), for the controllers that need it (PID, oracle, MPC).
     overrides : mapping, optional
         ``{id: {keyword: value}}``: constructor arguments replacing the defaults (ignored for the learned
         agents and ``zero``).

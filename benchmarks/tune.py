@@ -5,7 +5,7 @@
     python -m benchmarks.tune --quick --out /tmp/tuned.json   # a smoke run (short episodes)
     python -m benchmarks.tune --sensitivity --docs docs/tuning.md
 
-The protocol is the same for every controller (ANFC, AFPDC, FuzzyPD, PID):
+The protocol is the same for every controller (ANFC, AFPDC, FuzzyPD, PID, MPC):
 
 * **Search space.** Three free parameters each (`SEARCH_PARAMETERS`), a log-uniform box around the
   constructor default, a factor ``box_factor`` (4) each way. PID's default ``td = 0`` has no log box:
@@ -51,7 +51,7 @@ from benchmarks.registry import make_controller
 from pneumatic_gym import DEFAULT_DT
 from pneumatic_gym.evaluation.io import write_json_atomic
 from pneumatic_gym.evaluation.metrics import iae
-from pneumatic_gym.evaluation.protocol import reset_policy
+from pneumatic_gym.evaluation.protocol import env_requirements, reset_policy
 from pneumatic_gym.evaluation.runner import rollout
 from pneumatic_gym.evaluation.scenarios import TUNING_SEEDS, Scenario, describe_scenario, get_scenario
 from pneumatic_gym.loads import LoadContext
@@ -72,7 +72,7 @@ __all__ = [
     "main",
 ]
 
-TUNED_IDS: tuple[str, ...] = ("anfc", "afpdc", "pid", "fuzzy-pd")
+TUNED_IDS: tuple[str, ...] = ("anfc", "afpdc", "pid", "fuzzy-pd", "mpc")
 """Controllers the protocol tunes (benchmark ids)."""
 
 SEARCH_PARAMETERS: dict[str, tuple[str, str, str]] = {
@@ -80,6 +80,7 @@ SEARCH_PARAMETERS: dict[str, tuple[str, str, str]] = {
     "fuzzy-pd": ("k_e", "k_de", "k_o"),
     "afpdc": ("k_e", "k_de", "ma_max"),
     "anfc": ("k_e", "k_de", "eta"),
+    "mpc": ("position_weight", "velocity_weight", "acceleration_weight"),  # horizon and blocks fixed
 }
 """The three free constructor parameters of each controller."""
 
@@ -189,6 +190,14 @@ class CandidateStack:
             raise ValueError("CandidateStack needs at least one policy and one row each")
         self.policies = list(policies)
         self.rows_each = int(rows_each)
+
+    @property
+    def env_requirements(self) -> dict[str, Any]:
+        """What the members ask of the environment (``observe_spring`` for the MPC), merged."""
+        merged: dict[str, Any] = {}
+        for p in self.policies:
+            merged.update(env_requirements(p))
+        return merged
 
     @property
     def num_rows(self) -> int:

@@ -7,7 +7,8 @@ observations ``(d,)`` and batches ``(N, d)``, one independent controller per row
 * `AFPDC`: Xiang et al.'s adaptive fuzzy-PD controller as the paper describes it (Table II);
 * `FuzzyPD`: Table I with fixed singletons, the non-adaptive ablation;
 * `PID`: discrete PID with anti-windup and a filtered derivative, tuned from eq. 22;
-* `Oracle`: LQG with integral action on the exact model, knowing the load (the bound).
+* `Oracle`: LQG with integral action on the exact model, knowing the load (the bound);
+* `MPC`: constrained linear MPC on the same model, the valve limit a hard bound (needs ``osqp``).
 
 Choices the paper leaves open are recorded in docs/reproduction-controllers.md.
 """
@@ -15,7 +16,8 @@ Choices the paper leaves open are recorded in docs/reproduction-controllers.md.
 from controllers.afpdc import AFPDC, META_RULES
 from controllers.anfc import ANFC
 from controllers.fuzzy import RULES, RULES_CORRECTED, FuzzyPD
+from controllers.mpc import MPC
 from controllers.oracle import Oracle
 from controllers.pid import PID
 
-__all__ = ["ANFC", "AFPDC", "FuzzyPD", "PID", "Oracle", "RULES", "RULES_CORRECTED", "META_RULES"]
+__all__ = ["ANFC", "AFPDC", "FuzzyPD", "PID", "Oracle", "MPC", "RULES", "RULES_CORRECTED", "META_RULES"]

@@ -131,7 +131,8 @@ class MPC:
     terminal_cost : bool
         Weight the last predicted state by the LQR's cost-to-go (default) rather than by ``Q``.
     tolerance : float
-        OSQP's absolute and relative tolerance (the solution is polished to the active set).
+        OSQP's absolute and relative tolerance (no polishing: at 1e-6 the plan agrees with an exact
+        solve to about 1e-5 of full voltage).
     observation_fields : sequence of str, optional
         Column names (``env.unwrapped.observation_fields``); inferred from the width if omitted
         (`controllers.oracle.observation_columns`).
@@ -151,7 +152,7 @@ class MPC:
         acceleration_weight: float = 1.0e-3,
         disturbance_variance: float = 1.0e-6,
         terminal_cost: bool = True,
-        tolerance: float = 1.0e-5,
+        tolerance: float = 1.0e-6,
         observation_fields: Sequence[str] | None = None,
     ) -> None:
         self._osqp = _osqp()
@@ -325,7 +326,7 @@ class MPC:
             solver.update(q=q, l=lo, u=hi)
         self._solver_key[row] = key
         solver.warm_start(x=warm)
-        result = solver.solve()
+        result = solver.solve(raise_error=False)
         if result.info.status_val not in (1, 2):  # solved, solved inaccurate
             raise RuntimeError(f"OSQP failed on an MPC step: {result.info.status}")
         self.qp_solves += 1

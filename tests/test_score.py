@@ -140,6 +140,7 @@ def test_registry_skips_missing_learned_agents():
         "pid",
         "fuzzy-pd",
         "oracle",
+        "mpc",
         "ppo",
         "sac",
         "td3",

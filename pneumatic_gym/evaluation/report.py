@@ -314,6 +314,7 @@ _STYLE = {
     "pid": {"color": "tab:green", "lw": 0.9, "ls": "--"},
     "fuzzy-pd": {"color": "tab:purple", "lw": 0.9, "ls": "-."},
     "oracle": {"color": "black", "lw": 0.8, "ls": "--"},
+    "mpc": {"color": "0.35", "lw": 0.8, "ls": (0, (1, 1))},
     "ppo": {"color": "tab:orange", "lw": 0.9},
     "sac": {"color": "tab:brown", "lw": 0.9},
     "td3": {"color": "tab:pink", "lw": 0.9},
