@@ -185,6 +185,7 @@ class MPC:
         self._n = 0
         self._layout: tuple[int, int, int, int] | None = None
         self.qp_solves = 0  # rows that needed OSQP (the others' unconstrained plan was feasible)
+        self.largest_violation = 0.0  # largest excess of a plan over the valve limit (diagnostic)
 
     def config(self) -> dict[str, Any]:
         """Constructor arguments (without the plant)."""
@@ -330,7 +331,7 @@ class MPC:
         if result.info.status_val not in (1, 2):  # solved, solved inaccurate
             raise RuntimeError(f"OSQP failed on an MPC step: {result.info.status}")
         self.qp_solves += 1
-        return np.clip(result.x, lo, hi)
+        return np.clip(result.x, lo, hi)  # inside the bounds to OSQP's tolerance before the clip
 
     def predict(
         self,
@@ -368,6 +369,8 @@ class MPC:
             moves[i] = self._qp(i, self._lin[i] @ e0[i], np.full(len(self.blocks), lo[i, 0]),
                                 np.full(len(self.blocks), hi[i, 0]), warm + dist[i])  # fmt: skip
         self._previous = moves - dist[:, None]
+        excess = float(np.abs(self._previous).max()) - 1.0
+        self.largest_violation = max(self.largest_violation, excess)
         u = np.clip(moves[:, 0] - dist, -1.0, 1.0)
         self._u = u
         out = u.astype(np.float32)[:, None]
