@@ -159,29 +159,15 @@ def _square_iae(controller, spring: float) -> float:
     return total
 
 
-def _least_iae(spring: float, start: float, target: float, steps: int = 300) -> float:
-    """The least IAE (m s) any controller can reach for a move from rest at ``start``: an LP."""
-    import scipy.optimize
-
-    ad, bd = _model(spring)
-    phi, gamma = prediction_matrices(ad[None], bd[None], (1,) * steps)
-    z0 = np.array([start, 0.0, spring / PlantParams().mass * start])
-    free, g = phi[0][:, 0] @ z0, gamma[0][:, 0]  # the position k + 1 steps on is free + g u
-    eye = np.eye(steps)
-    res = scipy.optimize.linprog(
-        np.r_[np.zeros(steps), np.full(steps, DT)],
-        A_ub=np.block([[g, -eye], [-g, -eye]]), b_ub=np.r_[target - free, free - target],
-        bounds=[(-1.0, 1.0)] * steps + [(0.0, None)] * steps, method="highs",
-    )  # fmt: skip
-    assert res.status == 0
-    return res.fun + abs(target - start) * DT
-
-
 @pytest.mark.parametrize("spring", [1000.0, 3000.0])
 def test_mpc_beats_the_oracle_and_sits_on_the_lp_bound(spring):
-    # one 16 s square-wave period: a 0.05 m move from the start, then a 0.1 m move back
+    # one 16 s square-wave period: a 0.05 m move from the start, then a 0.1 m move back; the bound is
+    # the least IAE of the two moves under the valve limit (an LP on the exact model)
     mpc, oracle = _square_iae(MPC(), spring), _square_iae(Oracle(), spring)
-    bound = _least_iae(spring, 0.0, 0.05) + _least_iae(spring, 0.05, -0.05)
+    from benchmarks.iae_bound import least_iae
+
+    p = PlantParams()
+    bound = least_iae(p, DT, 0.0, 0.05, spring) + least_iae(p, DT, 0.05, -0.05, spring)
     assert bound <= mpc < oracle
     assert mpc < 1.01 * bound
 
