@@ -50,14 +50,13 @@ import numpy as np
 from controllers.fuzzy import _positive
 from controllers.oracle import (
     _MEAS_VAR,
+    SpringDesigned,
     _motion_models,
     kalman_gains,
     kalman_predict,
-    observation_columns,
     process_noise,
     solve_dare_batch,
 )
-from pneumatic_gym.evaluation.protocol import observation_batch
 
 __all__ = ["DEFAULT_BLOCKS", "MPC", "prediction_matrices"]
 
@@ -104,7 +103,7 @@ def prediction_matrices(
     return phi, gamma
 
 
-class MPC:
+class MPC(SpringDesigned):
     """Constrained linear MPC with an input-disturbance observer, solved by OSQP.
 
     Parameters
@@ -199,10 +198,6 @@ class MPC:
         return "MPC(" + ", ".join(f"{k}={v!r}" for k, v in self.config().items()) + ")"
 
     # -- design ----------------------------------------------------------------------------------
-    @staticmethod
-    def _key(spring: float) -> float:
-        return round(float(spring), 9)
-
     def _solve(self, springs: np.ndarray) -> None:
         """Design for every spring of ``springs`` (N/m, distinct, not cached yet) at once, and cache."""
         springs = np.asarray(springs, dtype=float)
@@ -249,17 +244,6 @@ class MPC:
         return self._designs[key]
 
     # -- protocol --------------------------------------------------------------------------------
-    def reset(self, num_envs: int | None = None) -> None:
-        """New episode on every row: estimator, disturbance estimate, plans and solvers cleared."""
-        if num_envs is not None:
-            self._allocate(int(num_envs))
-        elif self._n:
-            self._clear(np.ones(self._n, dtype=bool))
-
-    def forget(self) -> None:
-        """Same as `reset` (the MPC learns nothing)."""
-        self.reset()
-
     def _allocate(self, n: int) -> None:
         if n < 1:
             raise ValueError(f"number of rows must be positive, got {n}")
@@ -269,7 +253,7 @@ class MPC:
         self._u = np.zeros(n)
         self._fresh = np.ones(n, dtype=bool)
         self._spring = np.full(n, np.nan)
-        self._key_of = [0.0] * n
+        self._row_key = [math.nan] * n
         self._a = np.zeros((n, 4, 4))
         self._b = np.zeros((n, 4))
         self._l = np.zeros((n, 4))
@@ -288,26 +272,12 @@ class MPC:
             self._solvers[i] = None  # a fresh OSQP object per episode: its numbers depend on that alone
             self._solver_key[i] = math.nan
 
-    def _update_designs(self, springs: np.ndarray) -> None:
-        changed = springs != self._spring
-        if not changed.any():
-            return
-        rows = np.flatnonzero(changed)
-        unique, inverse = np.unique(springs[rows], return_inverse=True)
-        keys = [self._key(s) for s in unique]
-        missing = [s for s, key in zip(unique, keys, strict=True) if key not in self._designs]
-        if missing:
-            self._solve(np.array(missing))
-        designs = [self._designs[key] for key in keys]
-        for target, j in ((self._a, 0), (self._b, 1), (self._l, 2), (self._lin, 4), (self._plan, 5)):
-            target[rows] = np.stack([d[j] for d in designs])[inverse]
-        for r, j in zip(rows, inverse, strict=True):
-            self._key_of[r] = keys[j]
-        self._spring[rows] = springs[rows]
+    def _design_rows(self) -> tuple[tuple[np.ndarray, int], ...]:
+        return ((self._a, 0), (self._b, 1), (self._l, 2), (self._lin, 4), (self._plan, 5))
 
     def _qp(self, row: int, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, warm: np.ndarray) -> np.ndarray:
         """OSQP on one row's QP (the row's solver, set up or given the new Hessian as needed)."""
-        key = self._key_of[row]
+        key = self._row_key[row]
         hess = self._designs[key][3]
         solver = self._solvers[row]
         if solver is None:
@@ -341,18 +311,8 @@ class MPC:
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
         """Action for ``(d,)`` -> ``(1,)`` or ``(N, d)`` -> ``(N, 1)`` (see the policy protocol)."""
-        obs, single = observation_batch(observation)
-        n, d = obs.shape
-        if n != self._n:
-            self._allocate(n)
-        if self._layout is None or self._layout[0] != d:
-            self._layout = observation_columns(d, self.observation_fields)
-        isp = self._layout[3]
-        if episode_start is not None:
-            self._clear(np.asarray(episode_start, dtype=bool).reshape(-1))
+        obs, single, springs = self._begin(observation, episode_start)
         p = self.params
-        springs = obs[:, isp] if isp >= 0 else np.full(n, float(p.spring))
-        self._update_designs(springs)
         x, r = obs[:, 0], obs[:, 1]
         pred = kalman_predict(self._a, self._b, self._s, self._u, self._fresh)
         self._fresh[:] = False

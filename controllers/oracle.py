@@ -38,6 +38,7 @@ from pneumatic_gym.plant import motion_coefficients
 
 __all__ = [
     "Oracle",
+    "SpringDesigned",
     "kalman_gains",
     "kalman_predict",
     "motion_model",
@@ -166,7 +167,85 @@ def observation_columns(d: int, fields: Sequence[str] | None = None) -> tuple[in
     return (d, *layouts[d])
 
 
-class Oracle:
+
+class SpringDesigned:
+    """What the oracle and the MPC share: rows of a batch, each with the design for its spring.
+
+    A subclass designs for a stack of new springs at once in ``_solve`` (caching each design under
+    ``_key(spring)`` in ``_designs``), says in ``_design_rows`` which per-row arrays take which item of
+    a design, allocates its rows in ``_allocate`` (``_spring`` NaN, ``_row_key`` NaN) and clears
+    episode memory in ``_clear``. `_begin` then reads an observation batch: rows, layout, episode
+    starts and the spring of each row, with every row's design in place.
+    """
+
+    params: Any
+    observation_fields: tuple[str, ...] | None
+    _designs: dict[float, tuple[np.ndarray, ...]]
+    _n: int
+    _layout: tuple[int, int, int, int] | None
+    _spring: np.ndarray
+    _row_key: list[float]
+
+    @staticmethod
+    def _key(spring: float) -> float:
+        return round(float(spring), 9)
+
+    def _solve(self, springs: np.ndarray) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _allocate(self, n: int) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _clear(self, rows: np.ndarray) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _design_rows(self) -> tuple[tuple[np.ndarray, int], ...]:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def reset(self, num_envs: int | None = None) -> None:
+        """New episode on every row (``num_envs``: that many rows)."""
+        if num_envs is not None:
+            self._allocate(int(num_envs))
+        elif self._n:
+            self._clear(np.ones(self._n, dtype=bool))
+
+    def forget(self) -> None:
+        """Same as `reset` (nothing is learned)."""
+        self.reset()
+
+    def _update_designs(self, springs: np.ndarray) -> None:
+        changed = springs != self._spring
+        if not changed.any():
+            return
+        rows = np.flatnonzero(changed)
+        unique, inverse = np.unique(springs[rows], return_inverse=True)
+        keys = [self._key(s) for s in unique]
+        missing = [s for s, key in zip(unique, keys, strict=True) if key not in self._designs]
+        if missing:
+            self._solve(np.array(missing))
+        designs = [self._designs[key] for key in keys]
+        for target, j in self._design_rows():
+            target[rows] = np.stack([d[j] for d in designs])[inverse]
+        for r, j in zip(rows.tolist(), inverse.tolist(), strict=True):
+            self._row_key[r] = keys[j]
+        self._spring[rows] = springs[rows]
+
+    def _begin(self, observation: Any, episode_start: Any) -> tuple[np.ndarray, bool, np.ndarray]:
+        """``(obs (N, d), single, springs (N,))`` with every row's design for its spring in place."""
+        obs, single = observation_batch(observation)
+        n, d = obs.shape
+        if n != self._n:
+            self._allocate(n)
+        if self._layout is None or self._layout[0] != d:
+            self._layout = observation_columns(d, self.observation_fields)
+        if episode_start is not None:
+            self._clear(np.asarray(episode_start, dtype=bool).reshape(-1))
+        isp = self._layout[3]
+        springs = obs[:, isp] if isp >= 0 else np.full(n, float(self.params.spring))
+        self._update_designs(springs)
+        return obs, single, springs
+
+class Oracle(SpringDesigned):
     """Discrete LQG (LQR with integral action + steady-state Kalman filter) on the exact model.
 
     Parameters
@@ -218,10 +297,6 @@ class Oracle:
         self._layout: tuple[int, int, int, int] | None = None
 
     # -- design ----------------------------------------------------------------------------------
-    @staticmethod
-    def _key(spring: float) -> float:
-        return round(float(spring), 9)
-
     def _solve(self, springs: np.ndarray) -> None:
         """Design for every spring of ``springs`` (N/m, distinct, not cached yet) at once, and cache."""
         springs = np.asarray(springs, dtype=float)
@@ -271,20 +346,6 @@ class Oracle:
         return ad, bd, k, gain_pos[:, None], np.array([[1.0, 0.0, 0.0]])
 
     # -- protocol --------------------------------------------------------------------------------
-    def _columns(self, d: int) -> tuple[int, int, int, int]:
-        return observation_columns(d, self.observation_fields)
-
-    def reset(self, num_envs: int | None = None) -> None:
-        """New episode on every row: estimator, integrator and last action cleared."""
-        if num_envs is not None:
-            self._allocate(int(num_envs))
-        elif self._n:
-            self._clear(np.ones(self._n, dtype=bool))
-
-    def forget(self) -> None:
-        """Same as `reset` (the oracle learns nothing)."""
-        self.reset()
-
     def _allocate(self, n: int) -> None:
         if n < 1:
             raise ValueError(f"number of rows must be positive, got {n}")
@@ -294,6 +355,7 @@ class Oracle:
         self._u = np.zeros(n)
         self._fresh = np.ones(n, dtype=bool)
         self._spring = np.full(n, np.nan)
+        self._row_key = [math.nan] * n
         self._ad = np.zeros((n, 3, 3))
         self._bd = np.zeros((n, 3))
         self._k = np.zeros((n, 4))
@@ -306,21 +368,8 @@ class Oracle:
         self._u[rows] = 0.0
         self._fresh[rows] = True
 
-    def _update_designs(self, springs: np.ndarray) -> None:
-        changed = springs != self._spring
-        if not changed.any():
-            return
-        rows = np.flatnonzero(changed)
-        unique, inverse = np.unique(springs[rows], return_inverse=True)
-        keys = [self._key(s) for s in unique]
-        missing = [s for s, key in zip(unique, keys, strict=True) if key not in self._designs]
-        if missing:
-            self._solve(np.array(missing))
-        designs = [self._designs[key] for key in keys]
-        for target, j in ((self._ad, 0), (self._bd, 1), (self._k, 2), (self._l_pos, 3),
-                          (self._l_full, 4)):  # fmt: skip
-            target[rows] = np.stack([d[j] for d in designs])[inverse]
-        self._spring[rows] = springs[rows]
+    def _design_rows(self) -> tuple[tuple[np.ndarray, int], ...]:
+        return ((self._ad, 0), (self._bd, 1), (self._k, 2), (self._l_pos, 3), (self._l_full, 4))
 
     def predict(
         self,
@@ -330,18 +379,9 @@ class Oracle:
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
         """Action for ``(d,)`` -> ``(1,)`` or ``(N, d)`` -> ``(N, 1)`` (see the policy protocol)."""
-        obs, single = observation_batch(observation)
-        n, d = obs.shape
-        if n != self._n:
-            self._allocate(n)
-        if self._layout is None or self._layout[0] != d:
-            self._layout = self._columns(d)
-        _, ipp, ipn, isp = self._layout
-        if episode_start is not None:
-            self._clear(np.asarray(episode_start, dtype=bool).reshape(-1))
+        obs, single, springs = self._begin(observation, episode_start)
+        _, ipp, ipn, _ = self._layout
         p = self.params
-        springs = obs[:, isp] if isp >= 0 else np.full(n, float(p.spring))
-        self._update_designs(springs)
         x, r = obs[:, 0], obs[:, 1]
         # Kalman filter, current-estimator form: predict with the last action, correct with y_k
         pred = kalman_predict(self._ad, self._bd, self._z, self._u, self._fresh)

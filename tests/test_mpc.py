@@ -16,7 +16,7 @@ from controllers.mpc import prediction_matrices  # noqa: E402
 from controllers.oracle import motion_model  # noqa: E402
 from pneumatic_gym import PlantParams, PneumaticPositionEnv  # noqa: E402
 from pneumatic_gym.evaluation import runner, scenarios  # noqa: E402
-from pneumatic_gym.references import SquareWave  # noqa: E402
+from tests.test_pid_oracle import _square_iae  # noqa: E402  (one 16 s square-wave period)
 
 DT = 0.005
 
@@ -144,19 +144,6 @@ def test_batched_equals_single():
     batched = runner.rollout(MPC(), s, mode="batched")
     np.testing.assert_array_equal(batched.voltage, single.voltage)
     np.testing.assert_array_equal(batched.position, single.position)
-
-
-def _square_iae(controller, spring: float) -> float:
-    from pneumatic_gym.evaluation.protocol import env_requirements
-
-    env = PneumaticPositionEnv(reference=SquareWave(), episode_duration=16.0, **env_requirements(controller))
-    obs, info = env.reset(seed=0, options={"spring_constant": spring})
-    controller.reset()
-    total = 0.0
-    for _ in range(3200):
-        total += abs(info["setpoint"] - info["position"]) * env.dt
-        obs, *_, info = env.step(controller.predict(obs)[0])
-    return total
 
 
 @pytest.mark.parametrize("spring", [1000.0, 3000.0])
