@@ -175,3 +175,17 @@ def test_validation():
     with pytest.raises(ValueError, match="velocity_weight"):
         MPC(velocity_weight=-1.0)
     assert MPC().horizon == 30 and MPC(blocks=(2, 3)).horizon == 5
+
+
+def test_tuning_stack_gives_the_mpc_its_spring():
+    # benchmarks.tune scores candidates as one CandidateStack: it must pass on the MPC's
+    # env_requirements, or the stacked MPCs would run on the default spring instead of the load's
+    from benchmarks import tune
+    from pneumatic_gym.evaluation.scenarios import TUNING_SEEDS
+
+    s = replace(scenarios.get_scenario("random-steps"), duration=2.0).with_seeds(TUNING_SEEDS[:2])
+    stack = tune.CandidateStack([MPC(), MPC(position_weight=1e5)], 2)
+    assert stack.env_requirements == {"observe_spring": True}
+    together = runner.rollout(stack, s, seeds=list(s.seeds) * 2, mode="batched")
+    alone = runner.rollout(MPC(position_weight=1e5), s, mode="batched")
+    np.testing.assert_array_equal(together.position[2:], alone.position)
