@@ -135,6 +135,14 @@ class MPC(SpringDesigned):
     observation_fields : sequence of str, optional
         Column names (``env.unwrapped.observation_fields``); inferred from the width if omitted
         (`controllers.oracle.observation_columns`).
+
+    Attributes
+    ----------
+    qp_solves : int
+        Row-steps that needed OSQP (on the others the unconstrained plan was inside the valve limit).
+    largest_violation : float
+        The largest amount by which any planned move (all of a plan, not only the applied one) left the
+        valve limit before the final clip: about zero when the constraint is handled (diagnostic).
     """
 
     #: What the MPC asks of the environment: the load (the model's spring).
