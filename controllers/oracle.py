@@ -36,7 +36,16 @@ from controllers.fuzzy import _positive
 from pneumatic_gym.evaluation.protocol import observation_batch
 from pneumatic_gym.plant import motion_coefficients
 
-__all__ = ["Oracle", "motion_model", "solve_dare_batch"]
+__all__ = [
+    "Oracle",
+    "SpringDesigned",
+    "kalman_gains",
+    "kalman_predict",
+    "motion_model",
+    "observation_columns",
+    "process_noise",
+    "solve_dare_batch",
+]
 
 #: Measurement noise variances of the Kalman filter: position (m^2) and acc from the pressures
 #: ((m/s^2)^2).
@@ -113,7 +122,130 @@ def solve_dare_batch(
     return h
 
 
-class Oracle:
+def process_noise(bd: np.ndarray) -> np.ndarray:
+    """The Kalman filters' process noise on ``[x, xdot, acc]``: mostly through the valve, a little on every
+    state. ``bd`` ``(m, 3)`` per unit of normalised action; returns ``(m, 3, 3)``."""
+    return 1e-2 * bd[:, :, None] * bd[:, None, :] + np.diag([1e-12, 1e-8, 1e-2])
+
+
+def kalman_gains(a: np.ndarray, c: np.ndarray, w: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Steady-state Kalman gains (current-estimator form) for a stack of models.
+
+    ``x[k+1] = A x[k] + B u[k] + w``, ``y = C x + v``: ``a`` ``(m, n, n)``, ``c`` ``(m, p, n)``, process
+    noise ``w`` ``(m, n, n)``, measurement noise ``v`` ``(m, p, p)``. The gain ``L = P C' (C P C' + V)^-1``
+    (``(m, n, p)``) corrects the prediction with the new measurement, ``x = x_pred + L (y - C x_pred)``,
+    with ``P`` the a-priori covariance from the filter's Riccati equation (`solve_dare_batch`).
+    """
+    pk = solve_dare_batch(np.swapaxes(a, -1, -2), np.swapaxes(c, -1, -2), w, v)
+    ct = np.swapaxes(c, -1, -2)
+    return np.swapaxes(np.linalg.solve(c @ pk @ ct + v, c @ pk), -1, -2)  # P C' S^-1
+
+
+def kalman_predict(
+    ad: np.ndarray, bd: np.ndarray, z: np.ndarray, u: np.ndarray, fresh: np.ndarray
+) -> np.ndarray:
+    """The filters' prediction ``Ad z + Bd u`` row by row (``(n, s, s)``, ``(n, s)``, ``(n, s)``, ``(n,)``);
+    rows whose episode starts (``fresh``) predict zero: the piston starts at rest at the linearisation
+    point."""
+    pred = np.einsum("nij,nj->ni", ad, z) + bd * u[:, None]
+    pred[fresh] = 0.0
+    return pred
+
+
+def observation_columns(d: int, fields: Sequence[str] | None = None) -> tuple[int, int, int, int]:
+    """``(d, pressure_p, pressure_n, spring_constant)`` column indices of an observation (-1: absent).
+
+    From the env's ``observation_fields`` if given, else inferred from the width ``d``: 4 position only;
+    5 adds ``spring_constant``; 6 adds ``pressure_p``, ``pressure_n``; 7 both.
+    """
+    if fields is not None:
+        idx = {name: i for i, name in enumerate(fields)}
+        return d, idx.get("pressure_p", -1), idx.get("pressure_n", -1), idx.get("spring_constant", -1)
+    layouts = {4: (-1, -1, -1), 5: (-1, -1, 4), 6: (4, 5, -1), 7: (4, 5, 6)}
+    if d not in layouts:
+        raise ValueError(f"cannot infer the observation layout of width {d}; pass observation_fields")
+    return (d, *layouts[d])
+
+
+
+class SpringDesigned:
+    """What the oracle and the MPC share: rows of a batch, each with the design for its spring.
+
+    A subclass designs for a stack of new springs at once in ``_solve`` (caching each design under
+    ``_key(spring)`` in ``_designs``), says in ``_design_rows`` which per-row arrays take which item of
+    a design, allocates its rows in ``_allocate`` (``_spring`` NaN, ``_row_key`` NaN) and clears
+    episode memory in ``_clear``. `_begin` then reads an observation batch: rows, layout, episode
+    starts and the spring of each row, with every row's design in place.
+    """
+
+    params: Any
+    observation_fields: tuple[str, ...] | None
+    _designs: dict[float, tuple[np.ndarray, ...]]
+    _n: int
+    _layout: tuple[int, int, int, int] | None
+    _spring: np.ndarray
+    _row_key: list[float]
+
+    @staticmethod
+    def _key(spring: float) -> float:
+        return round(float(spring), 9)
+
+    def _solve(self, springs: np.ndarray) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _allocate(self, n: int) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _clear(self, rows: np.ndarray) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _design_rows(self) -> tuple[tuple[np.ndarray, int], ...]:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def reset(self, num_envs: int | None = None) -> None:
+        """New episode on every row (``num_envs``: that many rows)."""
+        if num_envs is not None:
+            self._allocate(int(num_envs))
+        elif self._n:
+            self._clear(np.ones(self._n, dtype=bool))
+
+    def forget(self) -> None:
+        """Same as `reset` (nothing is learned)."""
+        self.reset()
+
+    def _update_designs(self, springs: np.ndarray) -> None:
+        changed = springs != self._spring
+        if not changed.any():
+            return
+        rows = np.flatnonzero(changed)
+        unique, inverse = np.unique(springs[rows], return_inverse=True)
+        keys = [self._key(s) for s in unique]
+        missing = [s for s, key in zip(unique, keys, strict=True) if key not in self._designs]
+        if missing:
+            self._solve(np.array(missing))
+        designs = [self._designs[key] for key in keys]
+        for target, j in self._design_rows():
+            target[rows] = np.stack([d[j] for d in designs])[inverse]
+        for r, j in zip(rows.tolist(), inverse.tolist(), strict=True):
+            self._row_key[r] = keys[j]
+        self._spring[rows] = springs[rows]
+
+    def _begin(self, observation: Any, episode_start: Any) -> tuple[np.ndarray, bool, np.ndarray]:
+        """``(obs (N, d), single, springs (N,))`` with every row's design for its spring in place."""
+        obs, single = observation_batch(observation)
+        n, d = obs.shape
+        if n != self._n:
+            self._allocate(n)
+        if self._layout is None or self._layout[0] != d:
+            self._layout = observation_columns(d, self.observation_fields)
+        if episode_start is not None:
+            self._clear(np.asarray(episode_start, dtype=bool).reshape(-1))
+        isp = self._layout[3]
+        springs = obs[:, isp] if isp >= 0 else np.full(n, float(self.params.spring))
+        self._update_designs(springs)
+        return obs, single, springs
+
+class Oracle(SpringDesigned):
     """Discrete LQG (LQR with integral action + steady-state Kalman filter) on the exact model.
 
     Parameters
@@ -165,10 +297,6 @@ class Oracle:
         self._layout: tuple[int, int, int, int] | None = None
 
     # -- design ----------------------------------------------------------------------------------
-    @staticmethod
-    def _key(spring: float) -> float:
-        return round(float(spring), 9)
-
     def _solve(self, springs: np.ndarray) -> None:
         """Design for every spring of ``springs`` (N/m, distinct, not cached yet) at once, and cache."""
         springs = np.asarray(springs, dtype=float)
@@ -187,9 +315,8 @@ class Oracle:
         p = solve_dare_batch(a4, b4, q, np.ones((1, 1)))
         bt = np.swapaxes(b4, -1, -2)
         k = np.linalg.solve(1.0 + bt @ p @ b4, bt @ p @ a4)[:, 0, :]
-        # Kalman filters (from the position; from position and acc): process noise enters with the
-        # valve (and a little on every state). Both solved in one stack.
-        w = 1e-2 * bd[:, :, None] * bd[:, None, :] + np.diag([1e-12, 1e-8, 1e-2])
+        # Kalman filters (from the position; from position and acc), both solved in one stack
+        w = process_noise(bd)
         c2 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
         v2 = np.diag(_MEAS_VAR)
         cs = np.zeros((2 * m, 2, 3))
@@ -198,11 +325,7 @@ class Oracle:
         vs[:m, 0, 0] = _MEAS_VAR[0]
         cs[m:] = c2
         vs[m:] = v2
-        adt = np.swapaxes(ad, -1, -2)
-        pk = solve_dare_batch(np.concatenate([adt, adt]), np.swapaxes(cs, -1, -2),
-                              np.concatenate([w, w]), vs)  # fmt: skip
-        ct = np.swapaxes(cs, -1, -2)
-        gain = np.swapaxes(np.linalg.solve(cs @ pk @ ct + vs, cs @ pk), -1, -2)  # P C' S^-1
+        gain = kalman_gains(np.concatenate([ad, ad]), cs, np.concatenate([w, w]), vs)
         gain_pos, gain_full = gain[:m, :, 0], gain[m:]
         for i, s in enumerate(springs):
             self._designs[self._key(s)] = (ad[i], bd[i], k[i], gain_pos[i], gain_full[i])
@@ -223,33 +346,6 @@ class Oracle:
         return ad, bd, k, gain_pos[:, None], np.array([[1.0, 0.0, 0.0]])
 
     # -- protocol --------------------------------------------------------------------------------
-    def _columns(self, d: int) -> tuple[int, int, int, int]:
-        if self.observation_fields is not None:
-            f = self.observation_fields
-            idx = {name: i for i, name in enumerate(f)}
-            pp, pn = idx.get("pressure_p", -1), idx.get("pressure_n", -1)
-            return d, pp, pn, idx.get("spring_constant", -1)
-        if d == 4:
-            return d, -1, -1, -1
-        if d == 5:
-            return d, -1, -1, 4
-        if d == 6:
-            return d, 4, 5, -1
-        if d == 7:
-            return d, 4, 5, 6
-        raise ValueError(f"cannot infer the observation layout of width {d}; pass observation_fields")
-
-    def reset(self, num_envs: int | None = None) -> None:
-        """New episode on every row: estimator, integrator and last action cleared."""
-        if num_envs is not None:
-            self._allocate(int(num_envs))
-        elif self._n:
-            self._clear(np.ones(self._n, dtype=bool))
-
-    def forget(self) -> None:
-        """Same as `reset` (the oracle learns nothing)."""
-        self.reset()
-
     def _allocate(self, n: int) -> None:
         if n < 1:
             raise ValueError(f"number of rows must be positive, got {n}")
@@ -259,6 +355,7 @@ class Oracle:
         self._u = np.zeros(n)
         self._fresh = np.ones(n, dtype=bool)
         self._spring = np.full(n, np.nan)
+        self._row_key = [math.nan] * n
         self._ad = np.zeros((n, 3, 3))
         self._bd = np.zeros((n, 3))
         self._k = np.zeros((n, 4))
@@ -271,21 +368,8 @@ class Oracle:
         self._u[rows] = 0.0
         self._fresh[rows] = True
 
-    def _update_designs(self, springs: np.ndarray) -> None:
-        changed = springs != self._spring
-        if not changed.any():
-            return
-        rows = np.flatnonzero(changed)
-        unique, inverse = np.unique(springs[rows], return_inverse=True)
-        keys = [self._key(s) for s in unique]
-        missing = [s for s, key in zip(unique, keys, strict=True) if key not in self._designs]
-        if missing:
-            self._solve(np.array(missing))
-        designs = [self._designs[key] for key in keys]
-        for target, j in ((self._ad, 0), (self._bd, 1), (self._k, 2), (self._l_pos, 3),
-                          (self._l_full, 4)):  # fmt: skip
-            target[rows] = np.stack([d[j] for d in designs])[inverse]
-        self._spring[rows] = springs[rows]
+    def _design_rows(self) -> tuple[tuple[np.ndarray, int], ...]:
+        return ((self._ad, 0), (self._bd, 1), (self._k, 2), (self._l_pos, 3), (self._l_full, 4))
 
     def predict(
         self,
@@ -295,22 +379,12 @@ class Oracle:
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
         """Action for ``(d,)`` -> ``(1,)`` or ``(N, d)`` -> ``(N, 1)`` (see the policy protocol)."""
-        obs, single = observation_batch(observation)
-        n, d = obs.shape
-        if n != self._n:
-            self._allocate(n)
-        if self._layout is None or self._layout[0] != d:
-            self._layout = self._columns(d)
-        _, ipp, ipn, isp = self._layout
-        if episode_start is not None:
-            self._clear(np.asarray(episode_start, dtype=bool).reshape(-1))
+        obs, single, springs = self._begin(observation, episode_start)
+        _, ipp, ipn, _ = self._layout
         p = self.params
-        springs = obs[:, isp] if isp >= 0 else np.full(n, float(p.spring))
-        self._update_designs(springs)
         x, r = obs[:, 0], obs[:, 1]
         # Kalman filter, current-estimator form: predict with the last action, correct with y_k
-        pred = np.einsum("nij,nj->ni", self._ad, self._z) + self._bd * self._u[:, None]
-        pred[self._fresh] = 0.0  # the episode starts at rest at the linearisation point
+        pred = kalman_predict(self._ad, self._bd, self._z, self._u, self._fresh)
         self._fresh[:] = False
         innov_x = (x - pred[:, 0])[:, None]
         if ipp >= 0 and ipn >= 0:

@@ -10,6 +10,8 @@ come from `controllers.rl.load_agent`; where that module, its dependencies or a 
 rule weights it learned in `benchmarks.pretrain_anfc` (192 s of random steps on a tuning seed) as its
 initial weights; ``anfc-leaky`` is the tuned ANFC with sigma-modification (``leakage``) chosen by
 `benchmarks.tune_leakage`. Both are tuned by construction: ``tuned=False`` does not change them.
+``mpc`` (constrained MPC, `controllers.mpc`) needs ``osqp`` (`OPTIONAL_DEPENDENCY`); without it
+`available_controllers` skips the id with the install command.
 
 ``tuned_params.json`` is ``{"format": ..., "<plant>": {id: {keyword: value}}, "provenance": {"<plant>":
 {...}}}``: the parameters per plant (``"linear"``, the plant of ``PneumaticPosition-v0``), and how each
@@ -18,6 +20,7 @@ set was chosen (protocol, candidates, sensitivity runs).
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 from collections.abc import Callable, Iterable, Mapping
@@ -34,6 +37,7 @@ __all__ = [
     "FILE_BACKED",
     "HAND_WRITTEN",
     "LEARNED",
+    "OPTIONAL_DEPENDENCY",
     "PLANTS",
     "PRETRAINED_ANFC",
     "TUNED_FORMAT",
@@ -132,11 +136,12 @@ def _hand_written(params: PlantParams, dt: float) -> dict[str, Callable[..., Any
         "pid": lambda **kw: controllers.PID(**{"dt": dt, **kw}),
         "fuzzy-pd": lambda **kw: controllers.FuzzyPD(**kw),
         "oracle": lambda **kw: controllers.Oracle(**{"params": params, "dt": dt, **kw}),
+        "mpc": lambda **kw: controllers.MPC(**{"params": params, "dt": dt, **kw}),
     }
 
 
 HAND_WRITTEN: tuple[str, ...] = (
-    "zero", "anfc", "anfc-pretrained", "anfc-leaky", "afpdc", "pid", "fuzzy-pd", "oracle"
+    "zero", "anfc", "anfc-pretrained", "anfc-leaky", "afpdc", "pid", "fuzzy-pd", "oracle", "mpc"
 )
 """Ids of the hand-written controllers (and the floor), available unless their file (`FILE_BACKED`) is
 missing."""
@@ -145,6 +150,9 @@ FILE_BACKED: dict[str, Path] = {"anfc-pretrained": PRETRAINED_ANFC, "anfc-leaky"
 """Tuned variants whose parameters live in a file (``anfc-leaky``: its entry of `TUNED_PARAMS`); they
 are tuned by construction (``tuned=False`` leaves them as they are), and a benchmark at the constructor
 defaults (``--params defaults``) leaves them out."""
+
+OPTIONAL_DEPENDENCY: dict[str, tuple[str, str]] = {"mpc": ("osqp", 'pip install "pneumatic-gym[mpc]"')}
+"""Hand-written controllers that need an optional package: ``{id: (module, install command)}``."""
 
 LEARNED: tuple[str, ...] = ("ppo", "sac", "td3")
 """Ids of the RL agents, available when `controllers.rl` and a checkpoint are."""
@@ -180,6 +188,16 @@ def _file_backed_status(controller_id: str) -> str | None:
     return None
 
 
+def _dependency_status(controller_id: str) -> str | None:
+    """None unless a hand-written controller's optional package (`OPTIONAL_DEPENDENCY`) is missing."""
+    if controller_id not in OPTIONAL_DEPENDENCY:
+        return None
+    module, install = OPTIONAL_DEPENDENCY[controller_id]
+    if importlib.util.find_spec(module) is None:
+        return f"{module} is not installed ({install})"
+    return None
+
+
 def _unknown(controller_id: str) -> KeyError:
     valid = ", ".join(CONTROLLER_IDS)
     return KeyError(f"unknown controller {controller_id!r}; valid controllers are {valid}")
@@ -204,7 +222,7 @@ def available_controllers(ids: Iterable[str] = CONTROLLER_IDS) -> tuple[list[str
         if cid not in CONTROLLER_IDS:
             raise _unknown(cid)
         reason = _file_backed_status(cid) if cid in FILE_BACKED else (
-            _learned_status(cid) if cid in LEARNED else None)  # fmt: skip
+            _learned_status(cid) if cid in LEARNED else _dependency_status(cid))  # fmt: skip
         if reason is None:
             ok.append(cid)
         else:
@@ -228,9 +246,9 @@ def make_controller(
     controller_id : str
         One of `CONTROLLER_IDS`.
     params : PlantParams, optional
-        The plant (for the model-based oracle); default plant if omitted.
+        The plant (for the model-based oracle and MPC); default plant if omitted.
     dt : float
-        Sampling time (s), for the controllers that need it (PID, oracle).
+        Sampling time (s), for the controllers that need it (PID, oracle, MPC).
     overrides : mapping, optional
         ``{id: {keyword: value}}``: constructor arguments replacing those of the tuned set (or of the
         constructor defaults with ``tuned=False``); ignored for the learned agents.
