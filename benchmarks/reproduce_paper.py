@@ -200,7 +200,7 @@ def sensitivity_variant(
     _, cid, kwargs, env = variants[name]
     s = replace(scenario, env_kwargs={**scenario.env_kwargs, **env}) if env else scenario
     merged = {cid: {**dict(overrides.get(cid, {})), **kwargs}}
-    policy = make_controller(cid, params=params, dt=s.dt, overrides=merged)
+    policy = make_controller(cid, params=params, dt=s.dt, overrides=merged, tuned=False)
     m = phase_metrics(rollout(policy, s), s)
     return {
         "variant": name, "controller": cid,
@@ -272,9 +272,9 @@ def long_run_case(
     """The IAE (m s) of every period of one of `long_run`'s runs (``case``, from `long_run_cases`)."""
     scenario = long_square_wave(periods, spring, horizon_scale)
     if case == "anfc (defaults)":
-        policy = make_controller("anfc", params=params, dt=scenario.dt)
+        policy = make_controller("anfc", params=params, dt=scenario.dt, tuned=False)
     else:
-        policy = make_controller(case, params=params, dt=scenario.dt, overrides=overrides)
+        policy = make_controller(case, params=params, dt=scenario.dt, overrides=overrides, tuned=False)
     return period_iaes(policy, scenario)[0]
 
 
@@ -398,7 +398,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--horizon-scale", type=float, default=1.0,
                         help="multiply every time by this factor (tests)")  # fmt: skip
     parser.add_argument("--params", default="tuned",
-                        help="'tuned' (default: benchmarks/tuned_params.json), 'defaults', or a JSON file "
+                        help="'tuned' (default: controllers/tuned_params.json), 'defaults', or a JSON file "
                         "of controller keyword overrides")  # fmt: skip
     parser.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity runs")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
@@ -436,7 +436,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     timings: dict[str, Any] = {"rollout_s": {}}  # machine-dependent, apart from the numbers
     controllers = (*CONTROLLERS, *TUNED_ONLY) if overrides else CONTROLLERS
     for cid in controllers:
-        policy = make_controller(cid, params=params, dt=scenario.dt, overrides=overrides)
+        policy = make_controller(cid, params=params, dt=scenario.dt, overrides=overrides, tuned=False)
         trajs[cid] = rollout(policy, scenario)
         metrics[cid] = phase_metrics(trajs[cid], scenario)
         metrics[cid]["config"] = policy.config() if hasattr(policy, "config") else {}

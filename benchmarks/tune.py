@@ -5,7 +5,7 @@
     python -m benchmarks.tune --quick --out /tmp/tuned.json   # a smoke run (short episodes)
     python -m benchmarks.tune --sensitivity --docs docs/tuning.md
 
-The protocol is the same for every controller (ANFC, AFPDC, FuzzyPD, PID):
+The protocol is the same for every controller (ANFC, AFPDC, FuzzyPD, PID, MPC):
 
 * **Search space.** Three free parameters each (`SEARCH_PARAMETERS`), a log-uniform box around the
   constructor default, a factor ``box_factor`` (4) each way. PID's default ``td = 0`` has no log box:
@@ -26,13 +26,17 @@ The protocol is the same for every controller (ANFC, AFPDC, FuzzyPD, PID):
 
 All candidates of a stage run as one batch through the native vector env (`CandidateStack`, one block of
 rows per candidate) with the harness's `rollout`, so the search costs about one rollout per stage.
-The output (``benchmarks/tuned_params.json``) is read by ``benchmarks.score --params`` and
-``benchmarks.reproduce_paper --params`` (`benchmarks.registry.load_overrides`).
+The output goes into ``controllers/tuned_params.json`` (package data, `controllers.registry.TUNED_PARAMS`):
+the chosen keywords under ``"linear"`` (``{id: {keyword: value}}``, what ``make_controller(id)`` and the
+benchmarks' ``--params tuned`` apply), the whole record (protocol, every candidate, sensitivity) under
+``"provenance"`` / ``"linear"`` / ``"benchmarks.tune"``; other entries of the file (``anfc-leaky``) are
+kept. `write_tuned` does the update.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import re
@@ -47,11 +51,11 @@ import numpy as np
 from scipy.stats import qmc
 
 from benchmarks.jobs import Job, add_backend_arguments, backend_options, run_jobs
-from benchmarks.registry import make_controller
+from benchmarks.registry import TUNED_FORMAT, TUNED_PARAMS, make_controller
 from pneumatic_gym import DEFAULT_DT
 from pneumatic_gym.evaluation.io import write_json_atomic
 from pneumatic_gym.evaluation.metrics import iae
-from pneumatic_gym.evaluation.protocol import reset_policy
+from pneumatic_gym.evaluation.protocol import env_requirements, reset_policy
 from pneumatic_gym.evaluation.runner import rollout
 from pneumatic_gym.evaluation.scenarios import TUNING_SEEDS, Scenario, describe_scenario, get_scenario
 from pneumatic_gym.loads import LoadContext
@@ -75,7 +79,7 @@ __all__ = [
     "main",
 ]
 
-TUNED_IDS: tuple[str, ...] = ("anfc", "afpdc", "pid", "fuzzy-pd")
+TUNED_IDS: tuple[str, ...] = ("anfc", "afpdc", "pid", "fuzzy-pd", "mpc")
 """Controllers the protocol tunes (benchmark ids)."""
 
 SEARCH_PARAMETERS: dict[str, tuple[str, str, str]] = {
@@ -83,6 +87,7 @@ SEARCH_PARAMETERS: dict[str, tuple[str, str, str]] = {
     "fuzzy-pd": ("k_e", "k_de", "k_o"),
     "afpdc": ("k_e", "k_de", "ma_max"),
     "anfc": ("k_e", "k_de", "eta"),
+    "mpc": ("position_weight", "velocity_weight", "acceleration_weight"),  # horizon and blocks fixed
 }
 """The three free constructor parameters of each controller."""
 
@@ -150,7 +155,7 @@ def search_space(controller_id: str, box_factor: float = BOX_FACTOR, dt: float =
     if not (math.isfinite(box_factor) and box_factor > 1.0):
         raise ValueError(f"box_factor must be a number above 1, got {box_factor!r}")
     names = SEARCH_PARAMETERS[controller_id]
-    config = make_controller(controller_id, dt=dt).config()
+    config = make_controller(controller_id, dt=dt, tuned=False).config()
     default = {n: float(config[n]) for n in names}
     centre = tuple(default[n] if default[n] > 0.0 else 0.5 * dt for n in names)  # PID td = 0: dt / 2
     return SearchSpace(
@@ -192,6 +197,14 @@ class CandidateStack:
             raise ValueError("CandidateStack needs at least one policy and one row each")
         self.policies = list(policies)
         self.rows_each = int(rows_each)
+
+    @property
+    def env_requirements(self) -> dict[str, Any]:
+        """What the members ask of the environment (``observe_spring`` for the MPC), merged."""
+        merged: dict[str, Any] = {}
+        for p in self.policies:
+            merged.update(env_requirements(p))
+        return merged
 
     @property
     def num_rows(self) -> int:
@@ -330,7 +343,7 @@ def evaluate_candidates(
 
 def _factory(controller_id: str, params: Mapping[str, Any], dt: float) -> Callable[[], Any]:
     kwargs = dict(params)
-    return lambda: make_controller(controller_id, dt=dt, overrides={controller_id: kwargs})
+    return lambda: make_controller(controller_id, dt=dt, overrides={controller_id: kwargs}, tuned=False)
 
 
 def split_budget(budget: int) -> tuple[int, int]:
@@ -604,6 +617,32 @@ def update_doc(path: str | os.PathLike[str], section: str, text: str) -> bool:
     return True
 
 
+def write_tuned(
+    path: str | os.PathLike[str], params: Mapping[str, Mapping[str, Any]], writer: str,
+    record: Mapping[str, Any], plant: str = "linear",
+) -> dict[str, Any]:
+    """Update a tuned-parameters file (the layout of `TUNED_PARAMS`) atomically; returns the document.
+
+    ``params`` (``{id: {keyword: value}}``) replaces those ids' entries under ``plant``; ``record`` becomes
+    ``provenance[plant][writer]``. Other ids, plants and writers' records in the file are kept; a missing
+    file, or one in another layout, starts afresh.
+    """
+    p = Path(path)
+    doc: dict[str, Any] = {}
+    if p.is_file():
+        try:
+            doc = json.loads(p.read_text())
+        except ValueError:
+            doc = {}
+        if not (isinstance(doc, dict) and doc.get("format") == TUNED_FORMAT):
+            doc = {}
+    doc["format"] = TUNED_FORMAT
+    doc.setdefault(plant, {}).update({cid: dict(kw) for cid, kw in params.items()})
+    doc.setdefault("provenance", {}).setdefault(plant, {})[writer] = dict(record)
+    write_json_atomic(p, doc)
+    return doc
+
+
 # -- command line ----------------------------------------------------------------------------------
 
 
@@ -618,7 +657,8 @@ def _parse(argv: Iterable[str] | None) -> argparse.Namespace:
         help=f"evaluations per controller, the default point included (default {DEFAULT_BUDGET})",
     )
     parser.add_argument("--quick", action="store_true", help="short tuning episodes (smoke runs, tests)")
-    parser.add_argument("--out", default="benchmarks/tuned_params.json", help="output JSON file")
+    parser.add_argument("--out", default=str(TUNED_PARAMS),
+                        help="tuned-parameters file to update (default: controllers/tuned_params.json)")
     parser.add_argument(
         "--sensitivity",
         action="store_true",
@@ -666,7 +706,7 @@ def jobs_dir(out: str | os.PathLike[str]) -> Path:
 
 
 def main(argv: Iterable[str] | None = None) -> dict[str, Any]:
-    """Command-line entry point; returns the written document.
+    """Command-line entry point; returns the tuning record (written as the file's provenance).
 
     The controllers are tuned as one job each, then (``--sensitivity``) the variants and each sampling
     time as one job each (`benchmarks.jobs`): a run stopped part-way and started again with the same
@@ -682,7 +722,6 @@ def main(argv: Iterable[str] | None = None) -> dict[str, Any]:
     controllers = dict(zip(args.controllers, study.results, strict=True))
     timings: dict[str, Any] = {"tuning": study.timings}
     doc: dict[str, Any] = {
-        "format": "pneumatic-gym tuned parameters",
         "protocol": _protocol(args.budget, args.quick, BOX_FACTOR, DEFAULT_DT),
         "controllers": controllers,
     }
@@ -698,7 +737,7 @@ def main(argv: Iterable[str] | None = None) -> dict[str, Any]:
         timings["sensitivity"] = sens.timings
     timings["wall_s"] = time.perf_counter() - wall
     doc["timings"] = timings
-    write_json_atomic(args.out, doc)
+    write_tuned(args.out, {c: r["params"] for c, r in controllers.items()}, "benchmarks.tune", doc)
     cpu = {c: study.timings["per_job"].get(c, {}).get("cpu_s") for c in args.controllers}
     table = results_table(controllers, {c: v for c, v in cpu.items() if v is not None})
     if not args.quiet:

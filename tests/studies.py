@@ -97,7 +97,14 @@ def assert_same_rl_study(a: Path, b: Path) -> None:
         assert_same_run(ja / run, jb / run)
 
 
+def tune_record(path: Path) -> dict:
+    """``benchmarks.tune``'s record in a tuned-parameters file (its provenance for the linear plant)."""
+    return json.loads(path.read_text())["provenance"]["linear"]["benchmarks.tune"]
+
+
 def assert_same_tune(a: Path, b: Path) -> None:
-    """Two tune outputs: identical apart from their timings."""
+    """Two tune outputs: identical apart from their timings (the tuning record's included)."""
     assert strip_timings(json.loads(a.read_text())) == strip_timings(json.loads(b.read_text()))
+    assert strip_timings(tune_record(a)) == strip_timings(tune_record(b))
+    assert tune_record(a)["controllers"]  # the comparison above compared something
     assert job_results(a.with_name(a.name + ".jobs")) == job_results(b.with_name(b.name + ".jobs"))

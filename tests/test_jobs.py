@@ -121,7 +121,8 @@ def test_every_job_runs_on_one_blas_thread(tmp_path: Path, workers: int) -> None
         study = run_jobs([Job(f"b-{i}", jf.blas_threads) for i in range(2)], tmp_path, workers=workers,
                          progress=False)  # fmt: skip
         assert jf.blas_threads() == outside  # the driver's own setting is left as it was
-    assert study.results == [[1], [1]] and outside == [2]
+    # (numpy's OpenBLAS, and any other BLAS loaded by then: scipy's, torch's)
+    assert [set(r) for r in study.results] == [{1}, {1}] and set(outside) == {2}
 
 
 def test_keys_and_descriptions_are_checked(tmp_path: Path) -> None:
@@ -234,7 +235,7 @@ def test_ray_gives_the_local_files_and_ends_its_instance(tmp_path: Path, ray_env
     assert not ray.is_initialized()
     _no_new_processes(before)
     assert study.ok and study.results[:5] == local.results
-    assert study.results[6] == [1]
+    assert set(study.results[6]) == {1}
     ray_files = {k: v for k, v in _files(tmp_path / "ray").items() if k not in ("d-9.json", "blas.json")}
     assert ray_files == _files(tmp_path / "local")
     assert (tmp_path / "ray" / "logs" / "sq-3.log").read_text() == "squaring 3\n"

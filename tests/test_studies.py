@@ -24,8 +24,9 @@ def test_tune_gives_one_file_in_process_on_a_pool_and_resumed(tmp_path: Path) ->
     tune.main([*studies.TUNE_ARGS, "--out", str(one)])
     tune.main([*studies.TUNE_ARGS, "--out", str(two), "--jobs", "2"])
     studies.assert_same_tune(one, two)
-    doc = json.loads(two.read_text())
+    doc = studies.tune_record(two)
     assert doc["timings"]["tuning"]["workers"] == 2 and "wall_time" not in doc["controllers"]["pid"]
+    assert json.loads(two.read_text())["linear"]["pid"] == doc["controllers"]["pid"]["params"]
     # the same numbers as tuning the controller directly (the command before job lists)
     direct = tune.tune_controller("pid", budget=3, quick=True, verbose=False)
     assert doc["controllers"]["pid"]["candidates"] == direct["candidates"]
