@@ -223,20 +223,24 @@ def _no_new_processes(before: set[int]) -> None:
 
 
 @needs_ray
-def test_ray_gives_the_local_files_and_ends_its_instance(tmp_path: Path, ray_env: Path) -> None:
+def test_ray_gives_the_local_files_and_ends_its_instance(tmp_path: Path, ray_env: Path, monkeypatch) -> None:
+    """One local Ray instance (its start costs seconds) for: the local backend's files; a worker killed
+    mid-job and the job re-run; a failing job reported; one BLAS thread; the driver's code imported."""
+    # without PYTHONPATH the workers still import the driver's checkout (Ray gives them its sys.path),
+    # not another installed copy (this venv's editable install points at another checkout)
+    monkeypatch.delenv("PYTHONPATH")
     before = set(jobs._descendants(os.getpid()))
     local = run_jobs(_squares(5), tmp_path / "local", progress=False)
     marks = tmp_path / "marks"
-    lost = [Job("d-9", jf.die_once, {"x": 9, "marks": str(marks)})]
-    blas = [Job("blas", jf.blas_threads)]
-    study = run_jobs(_squares(5) + lost + blas, tmp_path / "ray", backend="ray", workers=2, progress=False)
+    extra = [Job("d-9", jf.die_once, {"x": 9, "marks": str(marks)}), Job("blas", jf.blas_threads),
+             Job("where", jf.where), Job("f-1", jf.fail_on, {"x": 1, "bad": 1})]  # fmt: skip
+    study = run_jobs(_squares(5) + extra, tmp_path / "ray", backend="ray", workers=2, progress=False)
     import ray
 
     assert not ray.is_initialized()
     _no_new_processes(before)
-    assert study.ok and study.results[:5] == local.results
-    assert set(study.results[6]) == {1}
-    ray_files = {k: v for k, v in _files(tmp_path / "ray").items() if k not in ("d-9.json", "blas.json")}
+    assert study.results[:5] == local.results
+    ray_files = {k: v for k, v in _files(tmp_path / "ray").items() if k.startswith("sq-")}
     assert ray_files == _files(tmp_path / "local")
     assert (tmp_path / "ray" / "logs" / "sq-3.log").read_text() == "squaring 3\n"
     # the job whose worker died was re-run by Ray, and the study log says so
@@ -244,25 +248,12 @@ def test_ray_gives_the_local_files_and_ends_its_instance(tmp_path: Path, ray_env
     assert "job d-9 started again (attempt 2" in (tmp_path / "ray" / "study.log").read_text()
     assert study.timings["retried_jobs"] == ["d-9"]
     assert json.loads((tmp_path / "ray" / "d-9.json").read_text())["timings"]["attempts"] == 2
-
-
-@needs_ray
-def test_ray_workers_import_this_checkout(tmp_path: Path, ray_env: Path, monkeypatch) -> None:
-    """Without PYTHONPATH, the workers still import the driver's code (Ray gives them its sys.path), not
-    another installed copy of the packages (this venv's editable install points at another checkout)."""
-    monkeypatch.delenv("PYTHONPATH")
-    study = run_jobs([Job("where", jf.where)], tmp_path, backend="ray", workers=1, progress=False)
-    assert study.ok, study.failures
-    assert study.results[0] == dict.fromkeys(("benchmarks", "controllers", "pneumatic_gym"), str(ROOT))
-
-
-@needs_ray
-def test_ray_reports_a_failing_job(tmp_path: Path, ray_env: Path) -> None:
-    job_list = [Job(f"f-{x}", jf.fail_on, {"x": x, "bad": 1}) for x in range(3)]
-    study = run_jobs(job_list, tmp_path, backend="ray", workers=2, progress=False)
-    assert study.results == [{"x": 0}, None, {"x": 2}]
-    assert study.failures[0].error == "ValueError: refusing x = 1"
-    assert "raise ValueError" in study.failures[0].traceback
+    assert set(study.results[6]) == {1}
+    assert study.results[7] == dict.fromkeys(("benchmarks", "controllers", "pneumatic_gym"), str(ROOT))
+    # the job that raised: reported with its traceback, the others done, not retried
+    [failure] = study.failures
+    assert failure.key == "f-1" and failure.error == "ValueError: refusing x = 1"
+    assert "raise ValueError" in failure.traceback and study.results[8] is None
 
 
 @needs_ray
