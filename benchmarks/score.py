@@ -42,6 +42,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from benchmarks.jobs import add_backend_arguments, backend_options
 from benchmarks.registry import (
     CONTROLLER_IDS,
     FILE_BACKED,
@@ -142,6 +143,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                         help="VecNormalize statistics of --policy (default: a vecnormalize.pkl beside it)")
     parser.add_argument("--threads", type=int, default=1,
                         help="PyTorch threads for the learned agents' inference (default 1)")
+    add_backend_arguments(parser, jobs_help="run the controller x scenario cells as jobs on N local "
+                          "processes (default: one process, as ever); ray: docs/scaling.md")  # fmt: skip
     args = parser.parse_args(argv)
     args.named_controllers = args.controllers is not None  # asked for by name: must be built
     if args.controllers is None:
@@ -149,6 +152,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args.controllers = _names(args.controllers, CONTROLLER_IDS, "controllers", parser)
     if args.threads < 1:
         parser.error(f"--threads must be a positive integer, got {args.threads}")
+    args.backend_options = backend_options(args, parser)
     if args.policy is None and (args.policy_name or args.policy_algo or args.policy_vecnormalize):
         parser.error("--policy-name, --policy-algo and --policy-vecnormalize need --policy")
     if args.policy_name is not None and args.policy_name in CONTROLLER_IDS:
@@ -257,6 +261,63 @@ def _build_controllers(
     return controllers, built
 
 
+def score_cell(controller_id: str, scenario: str, quick: bool, horizon_scale: float, seeds: Any,
+               params: str, threads: int, policy: dict[str, Any] | None = None
+               ) -> dict[str, Any]:  # fmt: skip
+    """One controller on one scenario (a job of ``--backend ray`` / ``--jobs N``): its records, and its
+    first episode (for the trajectory plots)."""
+    s = get_scenario(scenario, quick=quick, horizon_scale=horizon_scale)
+    if seeds is not None:
+        s = s.with_seeds(seeds)
+    _set_threads(threads, needed=controller_id in LEARNED or policy is not None)
+    if policy is not None:
+        built = policy_from_spec(policy["spec"], name=policy["name"], algo=policy["algo"],
+                                 vecnormalize=policy["vecnormalize"]).policy()  # fmt: skip
+    else:
+        overrides = load_overrides(params)
+        built = make_controller(controller_id, params=PlantParams(), dt=s.dt, overrides=overrides,
+                                tuned=False)  # fmt: skip
+    traj = rollout(built, s)
+    fields = ("position", "setpoint", "voltage", "spring", "terminated")
+    first = {f: getattr(traj, f)[:1].tolist() for f in fields}
+    return {"records": [{"controller": controller_id, "scenario": s.name, **rec} for rec in score(traj, s)],
+            "first_episode": {"time": traj.time.tolist(), "seed": traj.seeds[0], **first}}  # fmt: skip
+
+
+Cells = tuple[list[dict[str, Any]], dict[str, dict[str, "Trajectories"]], dict[str, Any]]
+
+
+def _run_cells(args: argparse.Namespace, controllers: list[str], own: Any) -> Cells:
+    """The controller x scenario cells as a job list (``<out>/jobs/``, resumable; docs/scaling.md)."""
+    import numpy as np
+
+    from benchmarks.jobs import Job, JobsFailed, run_jobs
+
+    spec = None if own is None else {"spec": own.spec, "name": own.name, "algo": args.policy_algo,
+                                     "vecnormalize": args.policy_vecnormalize}  # fmt: skip
+    common = {"quick": bool(args.quick), "horizon_scale": args.horizon_scale, "seeds": args.seeds,
+              "params": str(args.params), "threads": args.threads}  # fmt: skip
+    jobs = [Job(f"{name}--{cid}", score_cell,
+                {"controller_id": cid, "scenario": name, **common,
+                 "policy": spec if own is not None and cid == own.name else None})
+            for name in args.scenarios for cid in controllers]  # fmt: skip
+    study = run_jobs(jobs, Path(args.out) / "jobs", name="score", **args.backend_options)
+    if study.failures:
+        raise BenchmarkError(str(JobsFailed(study.failures)))
+    records: list[dict[str, Any]] = []
+    trajectories: dict[str, dict[str, Trajectories]] = {}
+    for job, result in zip(jobs, study.results, strict=True):
+        records += result["records"]
+        ep = dict(result["first_episode"])
+        seed = ep.pop("seed")
+        ep = {k: np.asarray(v) for k, v in ep.items()}
+        cell = Trajectories(time=ep["time"], position=ep["position"], setpoint=ep["setpoint"],
+                            voltage=ep["voltage"], spring=ep["spring"], seeds=(seed,),
+                            terminated=ep["terminated"].astype(bool))  # fmt: skip
+        trajectories.setdefault(job.description["scenario"], {})[job.description["controller_id"]] = cell
+    return records, trajectories, {"jobs": study.timings}
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Run the benchmark described by parsed arguments; returns ``{"records", "trajectories", ...}``.
 
@@ -316,8 +377,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     timings: dict[str, dict[str, float]] = {}
     agents: dict[Path, Any] = {}  # learned agents by checkpoint file: each loaded once per run
     first = scenarios[0]
+    if args.backend == "ray" or (args.jobs or 1) > 1:
+        progress.close()
+        records, trajectories, prov["timings_s"] = _run_cells(args, controllers, own)
+        scenarios_done: list[Scenario] = []
+    else:
+        scenarios_done = scenarios
     try:
-        for s in scenarios:
+        for s in scenarios_done:
             trajectories[s.name] = {}
             timings[s.name] = {}
             for cid in controllers:

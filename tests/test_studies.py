@@ -116,3 +116,23 @@ def test_reproduce_paper_jobs_are_the_direct_runs(tmp_path: Path) -> None:
         direct = reproduce_paper.long_run(2, PlantParams(), overrides, 0.25, spring=spring)
         assert summary["long_run"]["iae_per_period"][f"{spring:g}"] == direct
     assert "wall_time_s" not in summary["controllers"]["anfc"] and summary["timings"]["jobs"]["workers"] == 2
+
+
+def test_score_cells_as_jobs_are_the_single_process_run_on_one_blas_thread(tmp_path: Path) -> None:
+    """``score --jobs 2`` (a job per controller x scenario, resumable) gives the single-process run's
+    records and leaderboard, bit for bit, when that run has the jobs' one BLAS thread too."""
+    from threadpoolctl import threadpool_limits
+
+    from benchmarks import score
+
+    argv = ["--quick", "--horizon-scale", "0.25", "--controllers", "pid,zero,fuzzy-pd", "--no-plots",
+            "--scenarios", "paper-static,random-steps"]  # fmt: skip
+    with threadpool_limits(limits=1, user_api="blas"):
+        assert score.main([*argv, "--out", str(tmp_path / "one")]) == 0
+    assert score.main([*argv, "--out", str(tmp_path / "jobs"), "--jobs", "2"]) == 0
+    one, jobs = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("one", "jobs"))
+    assert one["records"] == jobs["records"] and len(one["records"]) > 6
+    assert (tmp_path / "one" / "results.csv").read_bytes() == (tmp_path / "jobs" / "results.csv").read_bytes()
+    assert jobs["provenance"]["timings_s"]["jobs"]["workers"] == 2
+    cells = sorted(p.name for p in (tmp_path / "jobs" / "jobs").glob("*.json"))
+    assert cells[0] == "paper-static--fuzzy-pd.json" and len(cells) == 6
