@@ -181,22 +181,27 @@ def _env(**extra: str) -> dict:
             **extra}  # fmt: skip
 
 
+def _resume_and_check(backend: str, tmp_path: Path, delay: float, at_least: int, expected: list) -> None:
+    """Start the stopped study again with the same command: the jobs with a result are not run again,
+    and the final results are the uninterrupted study's."""
+    finished = {p.stem for p in (tmp_path / "j").glob("sq-*.json")}
+    assert at_least <= len(finished) < 6
+    again = _driver(backend, tmp_path / "j", tmp_path / "marks", delay, _env())  # the same command
+    assert again.wait(timeout=180) == 0
+    for key in finished:  # each ran once: no result came from a second run of it
+        assert len((tmp_path / "marks" / key.split("-")[1]).read_text().split()) == 1
+    got = {k: v["result"] for k, v in _files(tmp_path / "j").items()}
+    assert got == {f"sq-{x}.json": r for x, r in enumerate(expected)}
+
+
 def test_resume_after_a_killed_local_study(tmp_path: Path) -> None:
     """SIGKILL the driver (and its pool) part-way; the same command runs only the rest."""
     proc = _driver("local", tmp_path / "j", tmp_path / "marks", 0.4, _env())
     _wait_for_results(tmp_path / "j", 2, proc)
     os.killpg(proc.pid, signal.SIGKILL)  # the session this test started: the driver and its workers
     proc.wait()
-    finished = {p.stem for p in (tmp_path / "j").glob("sq-*.json")}
-    assert 2 <= len(finished) < 6
-    again = _driver("local", tmp_path / "j", tmp_path / "marks", 0.4, _env())  # the same command
-    assert again.wait(timeout=120) == 0
-    # the finished jobs ran once; a result never came from a second run of them
-    for key in finished:
-        assert len((tmp_path / "marks" / key.split("-")[1]).read_text().split()) == 1
     ref = run_jobs(_squares(6, delay=0.4, marks=str(tmp_path / "m2")), tmp_path / "ref", progress=False)
-    got = {k: v["result"] for k, v in _files(tmp_path / "j").items()}
-    assert got == {f"sq-{x}.json": r for x, r in enumerate(ref.results)}
+    _resume_and_check("local", tmp_path, 0.4, 2, ref.results)
 
 
 # -- Ray --------------------------------------------------------------------------------------------
@@ -267,11 +272,4 @@ def test_resume_after_an_interrupted_ray_study(tmp_path: Path, ray_env: Path) ->
     left = [p for p in children if jobs._alive(p)]
     jobs._end_processes(left, timeout=5)  # ends by pid whatever Ray left (none expected)
     assert not left, f"the interrupted study left Ray processes: {left}"
-    finished = {p.stem for p in (tmp_path / "j").glob("sq-*.json")}
-    assert 1 <= len(finished) < 6
-    again = _driver("ray", tmp_path / "j", tmp_path / "marks", 1.0, _env())  # the same command
-    assert again.wait(timeout=180) == 0
-    for key in finished:
-        assert len((tmp_path / "marks" / key.split("-")[1]).read_text().split()) == 1
-    got = {k: v["result"] for k, v in _files(tmp_path / "j").items()}
-    assert got == {f"sq-{x}.json": r for x, r in enumerate(_expected(6))}
+    _resume_and_check("ray", tmp_path, 1.0, 1, _expected(6))
