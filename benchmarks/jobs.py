@@ -584,6 +584,24 @@ def _end_processes(pids: Sequence[int], timeout: float = 10.0) -> list[int]:
     return killed
 
 
+@contextlib.contextmanager
+def _loopback(ray: Any) -> Iterator[None]:
+    """Let ``_node_ip_address="127.0.0.1"`` mean the loopback address.
+
+    Ray 2.61 replaces 127.0.0.1 by the network interface's address on Linux (``resolve_ip_for_localhost``,
+    unless ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` was set before ``import ray``), so a local instance
+    would listen on the network; a single-node instance needs no other address.
+    """
+    from ray._private import ray_constants
+
+    saved = ray_constants.ENABLE_RAY_CLUSTER
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    try:
+        yield
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = saved
+
+
 def _start_tracker(ray: Any) -> Any:
     """An actor on the driver's node that records each job's starts (a second start is a retry)."""
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
@@ -629,13 +647,18 @@ def _run_ray(todo: list[Job], folder: Path, finish: Callable[..., None], bar: _P
         started = False  # a caller's session (tests, notebooks): use it, leave it running
     elif address:
         host = address.split("://")[-1].rsplit(":", 1)[0]
-        loopback = {"_node_ip_address": "127.0.0.1"} if host in ("127.0.0.1", "localhost") else {}
-        ray.init(address=address, log_to_driver=False, logging_level="warning", **loopback)
+        if host in ("127.0.0.1", "localhost"):  # a cluster on this machine's loopback address
+            with _loopback(ray):
+                ray.init(address=address, log_to_driver=False, logging_level="warning",
+                         _node_ip_address="127.0.0.1")  # fmt: skip
+        else:
+            ray.init(address=address, log_to_driver=False, logging_level="warning")
         started = True
     else:
         cpus = int(workers or os.cpu_count() or 1)
-        ray.init(num_cpus=cpus, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False,
-                 logging_level="warning")  # fmt: skip
+        with _loopback(ray):
+            ray.init(num_cpus=cpus, include_dashboard=False, _node_ip_address="127.0.0.1",
+                     log_to_driver=False, logging_level="warning")  # fmt: skip
         started = True
     local_instance = started and not address
     try:

@@ -59,3 +59,10 @@ def blas_threads() -> list[int]:
     from threadpoolctl import threadpool_info
 
     return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+
+def node_ip() -> str:
+    """The address of the Ray node this job runs on."""
+    import ray
+
+    return ray.util.get_node_ip_address()

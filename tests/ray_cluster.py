@@ -17,6 +17,13 @@ from pathlib import Path
 
 from benchmarks.jobs import _alive, _descendants, _end_processes
 
+RAY_START = (
+    "import sys; import ray._private.services as s; s.resolve_ip_for_localhost = lambda host: host; "
+    "from ray.scripts.scripts import main; sys.argv[0] = 'ray'; main()"
+)
+"""``ray start`` that keeps ``--node-ip-address 127.0.0.1``: Ray 2.61's command replaces a loopback
+address by the network interface's (``resolve_ip_for_localhost``), so the nodes would listen on it."""
+
 
 def free_ports(n: int) -> list[int]:
     """``n`` distinct free TCP ports on 127.0.0.1."""
@@ -43,10 +50,10 @@ class Node:
     """One ``ray start --block`` node."""
 
     def __init__(self, args: list[str], env: dict[str, str], log: Path) -> None:
-        ray = Path(sys.executable).with_name("ray")
         self.log = open(log, "w")  # noqa: SIM115 - closed in stop()
-        self.proc = subprocess.Popen([str(ray), "start", "--block", *args], env=env, stdout=self.log,
-                                     stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
+        cmd = [sys.executable, "-c", RAY_START, "start", "--block", *args]
+        self.proc = subprocess.Popen(cmd, env=env, stdout=self.log, stderr=subprocess.STDOUT,
+                                     start_new_session=True)  # fmt: skip
         self.pids: set[int] = set()
 
     def record(self) -> None:
@@ -109,8 +116,10 @@ class LocalCluster:
 
     def _wait_for(self, n: int, timeout: float = 90.0) -> None:
         """Until ``n`` nodes are alive (asked through ``ray status``-like python in a subprocess)."""
-        code = (f"import ray; ray.init(address={self.address!r}, _node_ip_address='127.0.0.1', "
-                "logging_level='error'); print(sum(1 for x in ray.nodes() if x['Alive']))")  # fmt: skip
+        # as benchmarks.jobs._loopback: 127.0.0.1 kept as the loopback address
+        code = ("import ray, ray._private.ray_constants as c; c.ENABLE_RAY_CLUSTER = False; "
+                f"ray.init(address={self.address!r}, _node_ip_address='127.0.0.1', logging_level='error'); "
+                "print(sum(1 for x in ray.nodes() if x['Alive']))")  # fmt: skip
         deadline = time.monotonic() + timeout
         while True:
             for node in self.nodes:

@@ -238,7 +238,8 @@ def test_ray_gives_the_local_files_and_ends_its_instance(tmp_path: Path, ray_env
     local = run_jobs(_squares(5), tmp_path / "local", progress=False)
     marks = tmp_path / "marks"
     extra = [Job("d-9", jf.die_once, {"x": 9, "marks": str(marks)}), Job("blas", jf.blas_threads),
-             Job("where", jf.where), Job("f-1", jf.fail_on, {"x": 1, "bad": 1})]  # fmt: skip
+             Job("where", jf.where), Job("f-1", jf.fail_on, {"x": 1, "bad": 1}),
+             Job("ip", jf.node_ip)]  # fmt: skip
     study = run_jobs(_squares(5) + extra, tmp_path / "ray", backend="ray", workers=2, progress=False)
     import ray
 
@@ -259,6 +260,7 @@ def test_ray_gives_the_local_files_and_ends_its_instance(tmp_path: Path, ray_env
     [failure] = study.failures
     assert failure.key == "f-1" and failure.error == "ValueError: refusing x = 1"
     assert "raise ValueError" in failure.traceback and study.results[8] is None
+    assert study.results[9] == "127.0.0.1"  # loopback only (Ray 2.61 would take the network's address)
 
 
 @needs_ray

@@ -52,12 +52,23 @@ def cluster(tmp_path_factory: pytest.TempPathFactory):
     """A head and one more node, one CPU each; stopped (every process ended by pid) afterwards."""
     from tests.ray_cluster import LocalCluster
 
-    c = LocalCluster(tmp_path_factory.mktemp("rc"), PYTHONPATH, workers=1, cpus=1)
+    tmp = tmp_path_factory.mktemp("rc")
+    c = LocalCluster(tmp, PYTHONPATH, workers=1, cpus=1)
     try:
+        assert (tmp / "ray" / "ray_current_cluster").read_text().startswith("127.0.0.1:")  # loopback only
+        for log in ("head.log", "node1.log"):
+            assert "Local node IP: 127.0.0.1" in _plain((tmp / log).read_text()), log
         yield c
     finally:
         c.stop()
         assert not c.alive_pids(), "cluster processes left running"
+
+
+def _plain(text: str) -> str:
+    """Without the terminal colour codes of ``ray start``'s output."""
+    import re
+
+    return re.sub(r"\x1b\[[0-9;]*m", "", text)
 
 
 def _driver(args: list[str], cluster, log: Path) -> subprocess.Popen:
