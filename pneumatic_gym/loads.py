@@ -151,15 +151,19 @@ class LoadContext:
             return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
         return float(rng.uniform(lo, hi))
 
-    def sample(self, rng: np.random.Generator, default_spring: float) -> SpringSchedule:
-        """Draw an episode's schedule (``default_spring`` when not randomised)."""
+    def draw(self, rng: np.random.Generator, default_spring: float) -> tuple[float, float, float]:
+        """The draws of `sample` as ``(before, after, change_time)`` (N/m, N/m, s; inf: no change)."""
         if not self.randomize:
-            return SpringSchedule(default_spring)
+            return default_spring, default_spring, math.inf
         before = self.draw_spring(rng)
         if self.change_probability > 0.0 and rng.uniform() < self.change_probability:
             change_time = rng.uniform(*self.change_time_range)
-            return SpringSchedule(before, self.draw_spring(rng), change_time)
-        return SpringSchedule(before)
+            return before, self.draw_spring(rng), change_time
+        return before, before, math.inf
+
+    def sample(self, rng: np.random.Generator, default_spring: float) -> SpringSchedule:
+        """Draw an episode's schedule (``default_spring`` when not randomised)."""
+        return SpringSchedule(*self.draw(rng, default_spring))
 
     def with_split(self, split: Literal["train", "test"]) -> LoadContext:
         """The same context drawing from the other range."""

@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from pneumatic_gym.kernels.linear import motion_update, motion_update_batch, motion_zoh, motion_zoh_batch
+
 __all__ = [
     "PlantParams",
     "DiscretePlant",
@@ -332,62 +334,8 @@ MOTION_COEFFICIENTS = ("a01", "a02", "a11", "a12", "a21", "a22", "b0", "b1", "b2
 """Layout of `motion_coefficients`: the ZOH ``Ad`` entries that are not structurally 0 or 1, then ``Bd``."""
 
 
-def _motion_zoh(alpha: float, beta: float, gamma: float, h: float) -> tuple[float, ...]:
-    """Exact ZOH of the motion model in closed form, one member, in the `MOTION_COEFFICIENTS` layout.
-
-    The model ``dx' = dxdot``, ``dxdot' = -beta dxdot + q``, ``q' = -alpha dxdot + gamma u`` has the
-    poles ``0`` and ``-beta/2 +- sqrt(beta^2/4 - alpha)``. With ``s = beta/2`` and ``w^2 = alpha - s^2``,
-    the ``(dxdot, q)`` block of ``expm(A h)`` is ``e^{-sh} [[C - sS, S], [-alpha S, C + sS]]`` where
-    ``C = cos(wh)``, ``S = sin(wh)/w`` (``cosh``, ``sinh`` when overdamped, ``S = h`` at ``w = 0``). The
-    integrals this block gives the position row and ``Bd`` follow from ``int_0^h Phi = M^-1 (Phi - I)``:
-    ``a01 = a12``, ``a02 = (1 - a22)/alpha``, ``b0 = gamma (h - a12 - beta a02)/alpha``, ``b1 = gamma a02``,
-    ``b2 = gamma (a12 + beta a02)``. Where the step is short against the plant (``(beta + sqrt(alpha)) h
-    <= 1``) those differences cancel, so ``a02`` and ``b0`` come from the Taylor series of the impulse
-    response instead (``y'' + beta y' + alpha y = 0``, ``y(0) = 0``, ``y'(0) = 1``; ``a02`` is its
-    integral, ``b0 / gamma`` its double integral). Elementwise relative error against a 40-digit matrix
-    exponential (tests/test_plant.py): below 1e-12 for under- and critically damped plants (damping ratio
-    up to 1, the pneumatic range), below 1e-8 up to a damping ratio of about 100, where ``b0``'s
-    difference cancels. Plain Python floats, so a member's coefficients never depend on the batch it was
-    computed in.
-    """
-    s = 0.5 * beta
-    w2 = alpha - s * s
-    if w2 >= 0.0:  # a complex (or double) pole pair
-        w = math.sqrt(w2)
-        e = math.exp(-s * h)
-        half = math.sin(0.5 * w * h)
-        ec = e * (1.0 - 2.0 * half * half)  # e^{-sh} cos(wh), accurate where cos(wh) is near 1
-        es = e * (math.sin(w * h) / w if w > 0.0 else h)
-    else:  # overdamped: two real poles
-        w = math.sqrt(-w2)
-        if w * h <= 1.0:
-            e = math.exp(-s * h)
-            ec = e * math.cosh(w * h)
-            es = e * math.sinh(w * h) / w
-        else:  # e^{-sh} cosh(wh) and e^{-sh} sinh(wh)/w as two decaying exponentials (no overflow)
-            fast, slow = math.exp(-(s + w) * h), math.exp(-(s - w) * h)
-            ec, es = 0.5 * (slow + fast), (slow - fast) / (2.0 * w)
-    a22 = ec + s * es
-    bh, ah2 = beta * h, alpha * h * h
-    if bh + math.sqrt(ah2) <= 1.0:
-        # scaled Taylor coefficients d_n = y^(n)(0) h^n / n!; a02 = h sum d_n/(n+1), b0 = gamma h^2 sum
-        # d_n/((n+1)(n+2)); |d_n| falls like rho^n/n!, so some 20 terms reach double precision
-        d0, d1 = 0.0, h
-        i1 = i2 = 0.0
-        n = 0
-        while True:
-            i1 += d0 / (n + 1)
-            i2 += d0 / ((n + 1) * (n + 2))
-            d0, d1 = d1, -(bh * (n + 1) * d1 + ah2 * d0) / ((n + 2) * (n + 1))
-            n += 1
-            if n > 3 and abs(d0) + abs(d1) <= 1e-18 * h:
-                break
-        a02 = h * i1
-        b0 = gamma * h * h * i2
-    else:
-        a02 = (1.0 - a22) / alpha
-        b0 = gamma * (h - es - beta * a02) / alpha
-    return (es, a02, ec - s * es, es, -alpha * es, a22, b0, gamma * a02, gamma * (es + beta * a02))
+_motion_zoh = motion_zoh
+"""The closed-form ZOH of one member (`pneumatic_gym.kernels.linear.motion_zoh`, compiled)."""
 
 
 def motion_coefficients(
@@ -421,8 +369,9 @@ def motion_coefficients(
     if not np.all(np.isfinite(k)) or np.any(k < 0.0):
         raise ValueError("springs must be finite and non-negative (N/m)")
     m, kp, beta, gamma = params.mass, params.pneumatic_stiffness, params.damping / params.mass, params.k1
-    rows = [_motion_zoh((spring + kp) / m, beta, gamma, dt) for spring in k.ravel().tolist()]
-    return np.array(rows, dtype=float).reshape(k.size, 9).T.copy()
+    out = np.empty((9, k.size))
+    motion_zoh_batch(np.ascontiguousarray(k.ravel()), kp, m, beta, gamma, dt, out)
+    return out
 
 
 @lru_cache(maxsize=4096)
@@ -443,25 +392,8 @@ def motion_step(coef: Any, x: Any, v: Any, q: Any, u: Any, out: Any = None) -> t
     """
     c = coef
     if out is None:
-        return (
-            x + c[0] * v + c[1] * q + c[6] * u,
-            c[2] * v + c[3] * q + c[7] * u,
-            c[4] * v + c[5] * q + c[8] * u,
-        )
-    tmp = out[3]
-    np.multiply(c[0], v, out=out[0])
-    out[0] += x
-    np.multiply(c[1], q, out=tmp)
-    out[0] += tmp
-    np.multiply(c[6], u, out=tmp)
-    out[0] += tmp
-    for row in (1, 2):
-        o = out[row]
-        np.multiply(c[2 * row], v, out=o)
-        np.multiply(c[2 * row + 1], q, out=tmp)
-        o += tmp
-        np.multiply(c[5 + row + 1], u, out=tmp)
-        o += tmp
+        return motion_update(c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], x, v, q, u)
+    motion_update_batch(c, x, v, q, u, out)
     return out[0], out[1], out[2]
 
 

@@ -15,6 +15,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from pneumatic_gym.kernels.references import random_steps
+
 __all__ = [
     "Reference",
     "Constant",
@@ -265,36 +267,20 @@ class RandomSteps:
         if not 0.0 <= self.min_step < 0.5 * (self.high - self.low):
             raise ValueError("RandomSteps.min_step must lie in [0, (high - low) / 2)")
 
+    def draws_per_episode(self, duration: float) -> int:
+        """How many uniforms `sample` draws for an episode of ``duration`` s (``2 n_max``)."""
+        return 2 * max(1, math.ceil(duration / self.min_hold))
+
     def sample(self, rng: np.random.Generator, duration: float) -> PiecewiseConstant:
         duration = _positive("duration", duration)
-        n_max = max(1, math.ceil(duration / self.min_hold))
         # one draw of 2n uniforms per episode (holds, then levels): the stream length is fixed,
-        # so equal seeds give equal profiles
-        draws = rng.random(2 * n_max)
-        times = np.empty(n_max + 1)
-        times[0] = 0.0
-        np.cumsum(self.min_hold + (self.max_hold - self.min_hold) * draws[:n_max], out=times[1:])
-        n = int(np.searchsorted(times, duration))  # segments that start before the end
-        low, high, min_step = self.low, self.high, self.min_step
-        span = high - low
-        level_draws = draws[n_max : n_max + n].tolist()
-        # each level is uniform over [low, high] minus a band of +-min_step around its predecessor
-        # (the band clipped to [low, high]: the conditionals are max(low, .) and min(high, .) spelled
-        # out, which this autoreset-path loop runs some 30 times per episode)
-        prev = low + span * level_draws[0]
-        levels = [prev]
-        append = levels.append
-        for d in level_draws[1:]:
-            lo_gap = prev - min_step
-            lo_gap = lo_gap if lo_gap > low else low
-            hi_gap = prev + min_step
-            hi_gap = hi_gap if hi_gap < high else high
-            gap = hi_gap - lo_gap
-            prev = low + d * (span - gap)
-            if prev >= lo_gap:
-                prev += gap
-            append(prev)
-        return PiecewiseConstant._trusted(tuple(times[:n].tolist()), tuple(levels))
+        # so equal seeds give equal profiles; the arithmetic after it is a compiled kernel
+        # (kernels.references, shared with the vector env's autoreset)
+        count = self.draws_per_episode(duration)
+        draws = rng.random(count)
+        times, levels = random_steps(draws, count // 2, duration, self.min_hold, self.max_hold,
+                                     self.low, self.high, self.min_step)  # fmt: skip
+        return PiecewiseConstant._trusted(tuple(times.tolist()), tuple(levels.tolist()))
 
     def __call__(self, t: Any) -> Any:
         raise TypeError("RandomSteps is a generator: call .sample(rng, duration) for a profile")

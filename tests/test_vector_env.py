@@ -11,7 +11,6 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 from pneumatic_gym import LoadContext, PlantParams, PneumaticPositionVectorEnv
-from pneumatic_gym.plant import pressure_coefficients
 from pneumatic_gym.references import Constant, Sine, SquareWave
 
 KEYS = ("time", "position", "setpoint", "voltage", "spring_constant", "pressure_valid")
@@ -28,19 +27,21 @@ def make_pair(num_envs: int, max_steps: int, **kwargs):
 def compare(sync, native, steps: int, seed: int, action_scale: float = 1.0) -> int:
     o1, i1 = sync.reset(seed=seed)
     o2, i2 = native.reset(seed=seed)
-    np.testing.assert_allclose(o1, o2, rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(o1, o2, strict=True)
+    for key in KEYS:
+        np.testing.assert_array_equal(i1[key], i2[key], err_msg=key)
     rng = np.random.default_rng(seed)
     ends = 0
     n = sync.num_envs
     for t in range(steps):
         a = (action_scale * rng.uniform(-1, 1, (n, 1))).astype(np.float32)
         s, v = sync.step(a), native.step(a)
-        np.testing.assert_allclose(s[0], v[0], rtol=0, atol=1e-6, err_msg=f"obs at step {t}")
-        np.testing.assert_allclose(s[1], v[1], rtol=0, atol=1e-6, err_msg=f"reward at step {t}")
+        np.testing.assert_array_equal(s[0], v[0], err_msg=f"obs at step {t}", strict=True)
+        np.testing.assert_array_equal(s[1], v[1], err_msg=f"reward at step {t}")
         np.testing.assert_array_equal(s[2], v[2], err_msg=f"terminated at step {t}")
         np.testing.assert_array_equal(s[3], v[3], err_msg=f"truncated at step {t}")
         for key in KEYS:
-            np.testing.assert_allclose(s[4][key], v[4][key], rtol=1e-9, atol=1e-9, err_msg=key)
+            np.testing.assert_array_equal(s[4][key], v[4][key], err_msg=f"{key} at step {t}")
             np.testing.assert_array_equal(s[4][f"_{key}"], v[4][f"_{key}"])
         ends += int(np.sum(s[2] | s[3]))
     return ends
@@ -65,17 +66,7 @@ def test_native_equals_sync_for_an_asymmetric_cylinder() -> None:
     kwargs = {"params": PlantParams(p_n0=3.0e5, v_p0=4.5e-5), "observe_pressures": True,
               "terminate_on_invalid_pressure": True}  # fmt: skip
     sync, native = make_pair(3, max_steps=300, **kwargs)
-    assert not native.unwrapped._mirrored
     assert compare(sync, native, steps=1200, seed=8, action_scale=0.6) > 3
-
-
-def test_symmetric_cylinder_pressure_coefficients_mirror_exactly() -> None:
-    """The vector env's shortcut (dPn = -dPp bit for bit when the chambers are equal) rests on this."""
-    springs = np.random.default_rng(2).uniform(0.0, 2.0e4, 2000)
-    for params in (PlantParams(), PlantParams(area=7.1e-4, p_p0=3.3e5, p_n0=3.3e5, v_p0=6e-5, v_n0=6e-5)):
-        _, pq, px, _, nq, nx = pressure_coefficients(params, springs)
-        assert np.array_equal(np.negative(nq), pq) and np.array_equal(np.negative(nx), px)
-        assert PneumaticPositionVectorEnv(num_envs=2, params=params)._mirrored
 
 
 @pytest.mark.parametrize("reference", [Sine(), SquareWave(period=0.4), Constant(0.01)])
@@ -128,7 +119,7 @@ def test_sub_env_trajectory_does_not_depend_on_batch() -> None:
         a = np.full((6, 1), 0.3, dtype=np.float32)
         ob = big.step(a)[0]
         oo = one.step(a[:1])[0]
-        np.testing.assert_allclose(ob[3], oo[0], rtol=0, atol=1e-7)
+        np.testing.assert_array_equal(ob[3], oo[0])
 
 
 def test_bad_actions_raise() -> None:
@@ -173,18 +164,18 @@ def test_same_step_autoreset_equals_sync() -> None:
         a = rng.uniform(-1, 1, (4, 1)).astype(np.float32)
         s, v = sync.step(a), native.step(a)
         for j in range(4):
-            np.testing.assert_allclose(s[j], v[j], rtol=0, atol=1e-6, err_msg=f"item {j} at step {t}")
+            np.testing.assert_array_equal(s[j], v[j], err_msg=f"item {j} at step {t}")
         assert ("final_obs" in s[4]) == ("final_obs" in v[4])
         if "final_obs" in s[4]:
             done = s[4]["_final_obs"]
             np.testing.assert_array_equal(done, v[4]["_final_obs"])
             for i in np.flatnonzero(done):
-                np.testing.assert_allclose(s[4]["final_obs"][i], v[4]["final_obs"][i], rtol=0, atol=1e-6)
+                np.testing.assert_array_equal(s[4]["final_obs"][i], v[4]["final_obs"][i])
             for key in KEYS:
-                np.testing.assert_allclose(s[4]["final_info"][key][done], v[4]["final_info"][key][done])
+                np.testing.assert_array_equal(s[4]["final_info"][key][done], v[4]["final_info"][key][done])
             ends += int(done.sum())
         for key in KEYS:
-            np.testing.assert_allclose(s[4][key], v[4][key], rtol=1e-9, atol=1e-9, err_msg=key)
+            np.testing.assert_array_equal(s[4][key], v[4][key], err_msg=key)
     assert ends > 50
     with pytest.raises(ValueError, match="autoreset_mode"):
         PneumaticPositionVectorEnv(2, autoreset_mode=AutoresetMode.DISABLED)

@@ -190,14 +190,26 @@ def draw_episode(config: EnvConfig, rng: np.random.Generator, options: dict[str,
         start = config.params.replace(spring=schedule.before)
         motion = tuple(float(v) for v in motion_from_paper_state(start, state))
     if config.observe_spring:
-        top = float(config.observation_bounds()[1][-1])
-        if max(schedule.before, schedule.after) > top:
-            raise ValueError(
-                f"reset option spring constant {max(schedule.before, schedule.after)} N/m exceeds the "
-                f"observation bound {top} N/m (twice the LoadContext's largest spring)"
-            )
-    change_step = first_step_at(schedule.change_time, config.dt) if schedule.changes else math.inf
-    return Episode(schedule, profile, steps, change_step, motion)
+        check_observed_spring(config, max(schedule.before, schedule.after))
+    change = change_step(schedule.before, schedule.after, schedule.change_time, config.dt)
+    return Episode(schedule, profile, steps, change, motion)
+
+
+def check_observed_spring(config: EnvConfig, spring: float) -> None:
+    """An observed spring constant must lie inside the observation box."""
+    top = float(config.observation_bounds()[1][-1])
+    if spring > top:
+        raise ValueError(
+            f"reset option spring constant {spring} N/m exceeds the "
+            f"observation bound {top} N/m (twice the LoadContext's largest spring)"
+        )
+
+
+def change_step(before: float, after: float, change_time: float, dt: float) -> float:
+    """The first sample that uses the spring ``after`` (inf if the spring does not change)."""
+    if math.isfinite(change_time) and after != before:
+        return first_step_at(change_time, dt)
+    return math.inf
 
 
 def reward(

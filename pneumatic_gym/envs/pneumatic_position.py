@@ -15,14 +15,14 @@ from pneumatic_gym.envs.core import (
     EnvConfig,
     Episode,
     draw_episode,
-    reward,
 )
+from pneumatic_gym.kernels import env as ke
+from pneumatic_gym.kernels import env_kernels
+from pneumatic_gym.kernels.linear import LINEAR
 from pneumatic_gym.loads import LoadContext
 from pneumatic_gym.plant import (
     PlantParams,
     chamber_pressure_deviations,
-    motion_coefficients,
-    motion_step,
     paper_state_from_motion,
     pressure_coefficients,
 )
@@ -169,20 +169,20 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         self.observation_space = self.config.observation_space()
         self._renderer: Any = None
         self._episode: Episode | None = None
-        self._params = self.config.params
-        # constants of the hot path, read once
-        p = self.config.params
-        self._half_stroke = 0.5 * p.stroke
-        self._sum_gain_dt = self.config.sum_gain_dt
-        self._p_limits = (p.p_atm - p.p_p0, p.p_supply - p.p_p0, p.p_atm - p.p_n0, p.p_supply - p.p_n0)
-        self._max_voltage = p.max_voltage  # the same in every PlantParams.replace(spring=...)
-        self._dt = self.config.dt
-        # the default observation (four columns) is built in `step` itself, from a zero template
-        self._plain_obs = not (self.config.observe_pressures or self.config.observe_spring)
-        self._obs_template = np.zeros(4, dtype=np.float32)
-        # rig imperfections and options that the common path skips with one test
-        self._extras = bool(self.config.valve_deadband or self.config.sensor_noise_std
-                            or self.config.terminate_on_invalid_pressure)  # fmt: skip
+        # the tables of pneumatic_gym.kernels.env for one sub-env, in two blocks (few kernel arguments)
+        plant = self._plant
+        self._kernels = env_kernels(plant)
+        pc = plant.constants(self.config)
+        prm = ke.env_constants(self.config, None, mark_pending=False)
+        self._fb, _ = ke.single_blocks(plant.n_state, plant.n_coef, pc, prm, 2)
+        self._kb = np.zeros((ke.N_INT, 1), dtype=np.int64)
+        self._noise_std = self.config.sensor_noise_std
+        self._obs_dim = len(self.config.observation_fields)
+        self._generic = False  # a setpoint profile evaluated every step (not piecewise constant)
+        self._voltage = 0.0
+        self._params_now = (self.config.params.spring, self.config.params)
+
+    _plant = LINEAR
 
     # -- public properties -----------------------------------------------------------------------
     @property
@@ -193,7 +193,10 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
     @property
     def params(self) -> PlantParams:
         """Plant parameters in force now (the spring changes when the load does)."""
-        return self._params
+        spring = float(self._tables()[3][ke.SPRING, 0])
+        if self._params_now[0] != spring:
+            self._params_now = (spring, self.config.params.replace(spring=spring))
+        return self._params_now[1]
 
     @property
     def observation_fields(self) -> tuple[str, ...]:
@@ -203,124 +206,92 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
     @property
     def chamber_pressures(self) -> tuple[float, float]:
         """Absolute pressures ``(p_p, p_n)`` of the two chambers in the linear model (Pa)."""
-        dpp, dpn = chamber_pressure_deviations(self._pcoef, self._x, self._q, self._sigma)
-        return self._params.p_p0 + dpp, self._params.p_n0 + dpn
+        params = self.params
+        x, _, q, sigma = self._tables()[0][:, 0].tolist()
+        dpp, dpn = chamber_pressure_deviations(pressure_coefficients(params), x, q, sigma)
+        return params.p_p0 + dpp, params.p_n0 + dpn
 
     @property
     def state(self) -> np.ndarray:
         """The plant state in the paper's variables ``[dPp, dPn, dx, dxdot]`` (Pa, Pa, m, m/s)."""
-        return np.array(paper_state_from_motion(self._params, self._x, self._v, self._q, self._sigma))
+        x, v, q, sigma = self._tables()[0][:, 0].tolist()
+        return np.array(paper_state_from_motion(self.params, x, v, q, sigma))
+
+    def _tables(self) -> tuple[np.ndarray, ...]:
+        """Views ``(z, c, pc, fs, prm, switch, levels)`` of the kernel tables (see `kernels.env`)."""
+        return ke.block_views(self._fb, self._plant.n_state, self._plant.n_coef)
 
     # -- gym API ---------------------------------------------------------------------------------
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
-        ep = draw_episode(self.config, self.np_random, options)
+        c = self.config
+        plant = self._plant
+        ep = draw_episode(c, self.np_random, options)
         self._episode = ep
-        base = self.config.params
-        # both springs in one batched call (random draws never repeat: a per-spring cache would not help)
-        coef = motion_coefficients(base, self.dt, np.array([ep.schedule.before, ep.schedule.after]))
-        self._coef, self._coef_after = tuple(coef[:, 0].tolist()), tuple(coef[:, 1].tolist())
-        self._params = base.replace(spring=ep.schedule.before)
-        self._pcoef = pressure_coefficients(base, ep.schedule.before)
-        self._change_step = ep.change_step
-        self._x, self._v, self._q, self._sigma = ep.motion
-        self._k = 0
-        self._voltage = 0.0
-        self._spring = ep.schedule.before
-        if ep.steps is not None:
-            self._switch_steps = ep.steps[0].tolist() + [math.inf]
-            self._levels = ep.steps[1].tolist()
-            self._cursor = 0
-            self._next_switch = self._switch_steps[1]
-            self._setpoint = self._levels[0]
+        noise = np.zeros(1)
+        if self._noise_std:
+            noise[0] = self._noise_std * float(self.np_random.standard_normal())
+        if ep.steps is None:
+            steps = levels = np.zeros(0)
+            seg_hi = np.zeros(1, dtype=np.int64)
+            setpoint0 = np.array([float(ep.profile(0.0))])
         else:
-            self._next_switch = math.inf
-            self._setpoint = float(ep.profile(0.0))
-        measured = self._measure()
-        self._error = self._setpoint - measured
-        obs = self._observation(measured, 0.0)
+            steps, levels = ep.steps
+            seg_hi = np.array([len(steps)], dtype=np.int64)
+            setpoint0 = np.zeros(1)
+        self._generic = ep.steps is None
+        z, coef, pc, fs, prm, switch, table = self._tables()
+        if len(steps) + 1 > switch.shape[0]:  # a wider setpoint table
+            self._fb, (z, coef, pc, fs, prm, switch, table) = ke.single_blocks(
+                plant.n_state, plant.n_coef, pc.copy(), prm.copy(), len(steps) + 1
+            )
+        obs = np.empty(self._obs_dim, dtype=np.float32)
+        info = np.empty((ke.N_INFO, 1))
+        valid = np.empty(1, dtype=bool)
+        s = ep.schedule
+        self._kernels.reset_rows(
+            np.zeros(1, dtype=np.int64), np.array([s.before]), np.array([s.after]),
+            np.array([ep.change_step]), np.array([plant.initial_state(c, ep)], dtype=float),
+            np.asarray(steps, dtype=float), np.asarray(levels, dtype=float), np.zeros(1, dtype=np.int64),
+            seg_hi, setpoint0, noise, z, coef, pc, fs, self._kb, switch, table, prm,
+            obs.reshape(1, -1), np.empty(1), np.empty(1, dtype=bool), np.empty(1, dtype=bool), info, valid,
+        )  # fmt: skip
+        self._voltage = 0.0
         if self.render_mode == "human":
             self.render()
-        return obs, self._info()
+        t, x, setpoint, voltage, spring = info[:, 0].tolist()
+        return obs, {"time": t, "position": x, "setpoint": setpoint, "voltage": voltage,
+                     "spring_constant": spring, "pressure_valid": bool(valid[0])}  # fmt: skip
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        # one pass of plain float arithmetic: the helpers (`_measure`, `_info`, `_observation`) are
-        # inlined for the default configuration, with the same operations in the
-        # same order, so the numbers are theirs
+        # the whole step is one compiled call (kernels.env.single_step, the vector env's row step)
         if self._episode is None:
             raise RuntimeError("call reset() before step()")
         if type(action) is np.ndarray and action.shape == (1,):
             a = float(action[0])
         else:
             a = self._action_float(action)
-        if not -1.0 <= a <= 1.0:  # out of range, or NaN
-            a = self._clip_action(a)
-        c = self.config
-        extras = self._extras
-        u = a * self._max_voltage
-        if extras and c.valve_deadband and abs(u) <= c.valve_deadband:
-            u = 0.0
+        noise = 0.0
+        if self._noise_std:
+            if not math.isfinite(a):  # before the draw: a refused action changes nothing
+                raise ValueError(f"action must be finite, got {a!r}")
+            noise = self._noise_std * float(self.np_random.standard_normal())
+        if self._generic:
+            self._generic_setpoint()
+        obs = np.empty(self._obs_dim, dtype=np.float32)
+        ok, r, terminated, u, valid, t, x, setpoint, spring = self._kernels.single_step(
+            a, noise, self._fb, self._kb, obs
+        )
+        if not ok:
+            raise ValueError(f"action must be finite, got {a!r}")
         self._voltage = u
-        x, v, q = motion_step(self._coef, self._x, self._v, self._q, u)
-        self._v = v
-        sigma = self._sigma
-        if self._sum_gain_dt:
-            sigma = self._sigma = sigma + self._sum_gain_dt * u
-        k = self._k = self._k + 1
-        if k >= self._change_step:  # the load changes (eq. 12's k steps, as at t = 196 s)
-            after = self._episode.schedule.after
-            self._coef = self._coef_after
-            q += (self._spring - after) / self._params.mass * x  # q is taken with k
-            self._spring = after
-            self._params = c.params.replace(spring=after)
-            self._pcoef = pressure_coefficients(self._params)
-            self._change_step = math.inf
-        self._x, self._q = x, q
-        if k >= self._next_switch:
-            while k >= self._switch_steps[self._cursor + 1]:
-                self._cursor += 1
-            self._next_switch = self._switch_steps[self._cursor + 1]
-            self._setpoint = self._levels[self._cursor]
-        elif self._episode.steps is None:
-            self._setpoint = float(self._episode.profile(k * c.dt))
-        half = self._half_stroke
-        if extras and c.sensor_noise_std:
-            measured = self._measure()
-        else:
-            measured = half if x > half else (-half if x < -half else x)
-        setpoint = self._setpoint
-        error = setpoint - measured
-        error_change = (error - self._error) / self._dt
-        self._error = error
-        terminated = x >= half or x <= -half
-        ps, pq, px, ns, nq, nx = self._pcoef
-        dpp = pq * q + px * x + ps * sigma
-        dpn = nq * q + nx * x + ns * sigma
-        lo_p, hi_p, lo_n, hi_n = self._p_limits
-        valid = lo_p <= dpp <= hi_p and lo_n <= dpn <= hi_n
-        info = {
-            "time": k * self._dt,
-            "position": x,
-            "setpoint": setpoint,
-            "voltage": u,
-            "spring_constant": self._spring,
-            "pressure_valid": valid,
-        }
-        if extras and c.terminate_on_invalid_pressure and not valid:
-            terminated = True
-        if self._plain_obs:  # as np.array([...], dtype=np.float32) gives it: the same casts
-            obs = self._obs_template.copy()
-            obs[0] = measured
-            obs[1] = setpoint
-            obs[2] = error
-            obs[3] = error_change
-        else:
-            obs = self._observation(measured, error_change)
         if self.render_mode == "human":
             self.render()
-        return obs, reward(error, a, c.error_scale, c.effort_weight), terminated, False, info
+        info = {"time": t, "position": x, "setpoint": setpoint, "voltage": u, "spring_constant": spring,
+                "pressure_valid": valid}  # fmt: skip
+        return obs, r, terminated, False, info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
@@ -329,10 +300,11 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         from pneumatic_gym.envs.rendering import HumanRenderer, render_frame
 
         pp, pn = self.chamber_pressures
+        p = self.config.params
+        z, _, _, fs, *_ = self._tables()
         frame = render_frame(
-            self._x, self._setpoint, self._params.stroke, p_p=pp, p_n=pn,
-            p_atm=self._params.p_atm, p_supply=self._params.p_supply,
-            voltage=self._voltage, max_voltage=self._params.max_voltage,
+            float(z[0, 0]), float(fs[ke.SETPOINT, 0]), p.stroke, p_p=pp, p_n=pn,
+            p_atm=p.p_atm, p_supply=p.p_supply, voltage=self._voltage, max_voltage=p.max_voltage,
         )  # fmt: skip
         if self.render_mode == "rgb_array":
             return frame
@@ -356,36 +328,16 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
             )
         return float(arr.reshape(-1)[0])
 
-    @staticmethod
-    def _clip_action(a: float) -> float:
-        if not math.isfinite(a):
-            raise ValueError(f"action must be finite, got {a!r}")
-        return 1.0 if a > 1.0 else -1.0
+    def _generic_setpoint(self) -> None:
+        """The next step's setpoint of a profile that is not piecewise constant (evaluated here)."""
+        k = int(self._kb[ke.K, 0]) + 1
+        self._tables()[3][ke.SETPOINT, 0] = float(self._episode.profile(k * self.config.dt))
 
-    def _measure(self) -> float:
-        half = self._half_stroke
-        x = self._x
-        if self.config.sensor_noise_std:
-            x += self.config.sensor_noise_std * float(self.np_random.standard_normal())
-        return half if x > half else (-half if x < -half else x)
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        del state["_kernels"]  # compiled code: looked up again from the plant
+        return state
 
-    def _observation(self, measured: float, error_change: float) -> np.ndarray:
-        values = [measured, self._setpoint, self._error, error_change]
-        if self.config.observe_pressures:
-            p = self._params
-            values += [min(max(v, p.p_atm), p.p_supply) for v in self.chamber_pressures]
-        if self.config.observe_spring:
-            values.append(self._spring)
-        return np.array(values, dtype=np.float32)
-
-    def _info(self) -> dict[str, Any]:
-        dpp, dpn = chamber_pressure_deviations(self._pcoef, self._x, self._q, self._sigma)
-        lo_p, hi_p, lo_n, hi_n = self._p_limits
-        return {
-            "time": self._k * self.config.dt,
-            "position": self._x,
-            "setpoint": self._setpoint,
-            "voltage": self._voltage,
-            "spring_constant": self._spring,
-            "pressure_valid": lo_p <= dpp <= hi_p and lo_n <= dpn <= hi_n,
-        }
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._kernels = env_kernels(self._plant)

@@ -1,21 +1,22 @@
 """`PneumaticPositionVectorEnv`: N independent cylinders stepped as one batch.
 
-Same physics (`pneumatic_gym.plant.motion_step`), same episode draws (`core.draw_episode`) as the single
-env; sub-environment ``i`` has its own generator, seeded with ``seed + i`` as Gymnasium's
-``SyncVectorEnv`` seeds its sub-envs, so a native vector env and ``gym.make_vec(...,
-vectorization_mode="sync")`` give the same trajectories. It handles the time limit and autoreset itself
-(``AutoresetMode.NEXT_STEP``: the step after an episode ends returns the reset observation, reward 0).
+Same physics and bookkeeping as the single env (the compiled kernels of `pneumatic_gym.kernels.env`: the
+single env steps the same per-sub-env row), same episode draws (`core.draw_episode`, or for autoresets
+the same calls of `LoadContext.draw` and `RandomSteps`' one draw); sub-environment ``i`` has its own
+generator, seeded with ``seed + i`` as Gymnasium's ``SyncVectorEnv`` seeds its sub-envs, so a native
+vector env and ``gym.make_vec(..., vectorization_mode="sync")`` give the same trajectories, bit for bit.
+It handles the time limit and autoreset itself (``AutoresetMode.NEXT_STEP``: the step after an episode
+ends returns the reset observation, reward 0; or ``SAME_STEP``).
 
-The step is written for throughput (docs/performance.md): the plant is updated in place, per-sub-env
-events (setpoint switches, load changes, time limits) sit in a calendar keyed by step, so a step does
-not scan every sub-env for them, and whole-batch checks (end stops, pressure validity, action range)
-use two reductions where nothing is out of range. Every number is the one the straightforward
-elementwise code gives: same operations, same order.
+A step is one compiled call over the batch (`kernels.env.vector_step`: action check and clip, plant,
+load changes, setpoint switches, time limits, measurement, reward, pressure validity, observation and
+``info`` rows), plus, for the sub-envs due for an autoreset, their draws from their own generators in
+Python and one compiled call for the rest of their reset (`kernels.env.reset_rows`). docs/performance.md
+has the figures.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -24,14 +25,19 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from pneumatic_gym.envs.core import EnvConfig, draw_episode, reward
-from pneumatic_gym.plant import (
-    PlantParams,
-    chamber_pressure_deviations,
-    motion_coefficients,
-    motion_step,
-    pressure_coefficients,
+from pneumatic_gym.envs.core import (
+    EnvConfig,
+    change_step,
+    check_observed_spring,
+    draw_episode,
+    first_step_at,
 )
+from pneumatic_gym.kernels import env as ke
+from pneumatic_gym.kernels import env_kernels
+from pneumatic_gym.kernels.linear import LINEAR
+from pneumatic_gym.kernels.references import random_steps_tables
+from pneumatic_gym.plant import PlantParams
+from pneumatic_gym.references import RandomSteps, _Deterministic
 
 INFO_KEYS = ("time", "position", "setpoint", "voltage", "spring_constant", "pressure_valid")
 """The ``info`` keys of every step and reset (each with its ``_key`` mask)."""
@@ -95,61 +101,31 @@ class PneumaticPositionVectorEnv(VectorEnv):
 
         n = self.num_envs
         c = self.config
-        p = c.params
+        plant = self._plant
+        self._kernels = env_kernels(plant)
         self._rngs: list[np.random.Generator | None] = [None] * n
-        # plant state in motion coordinates, double-buffered: rows dx, dxdot, acc and a work row
-        self._z, self._z_next = np.zeros((4, n)), np.zeros((4, n))
-        self._x, self._v, self._q = self._z[0], self._z[1], self._z[2]
-        self._sigma = np.zeros(n)
-        self._sigma_zero = True  # sigma is zero in every sub-env (its pressure terms can be skipped)
-        # the error, double-buffered: the previous step's buffer receives the error change
-        self._error, self._error_spare = np.zeros(n), np.zeros(n)
-        self._setpoint = np.zeros(n)
-        self._voltage = np.zeros(n)
-        self._spring = np.zeros(n)
-        self._spring_after = np.zeros(n)
-        self._k = np.zeros(n)  # steps into the episode, as floats (exact integers)
-        self._change_step = np.full(n, np.inf)
-        self._coef = np.zeros((9, n))
-        self._coef_after = np.zeros((9, n))
-        # piecewise-constant setpoints: switch steps and levels per sub-env, followed by a cursor
-        self._switch = np.full((n, 2), np.inf)
-        self._levels = np.zeros((n, 1))
-        self._cursor = np.zeros(n, dtype=np.int64)
-        self._next_switch = np.full(n, np.inf)
+        # the tables of pneumatic_gym.kernels.env, one column per sub-env
+        self._z = np.zeros((plant.n_state, n))
+        self._c = np.zeros((plant.n_coef, n))
+        self._pc = plant.constants(c)
+        self._fs = np.zeros((ke.N_FLOAT, n))
+        self._fs[ke.CHANGE_STEP] = self._fs[ke.NEXT_SWITCH] = np.inf
+        self._ks = np.zeros((ke.N_INT, n), dtype=np.int64)
+        self._switch = np.full((2, n), np.inf)
+        self._levels = np.zeros((2, n))
+        self._prm = ke.env_constants(c, self.max_episode_steps, mark_pending=not self._same_step)
+        # NEXT_STEP autoreset: sub-envs whose episode ended in the last step (reset in this one)
+        self._pending = np.zeros(n, dtype=bool)
+        self._pending_rows = np.zeros(0, dtype=np.int64)
+        self._ended = np.empty(n, dtype=np.int64)
+        self._no_noise = np.zeros(n)
+        self._noise_std = c.sensor_noise_std
+        self._obs_dim = len(c.observation_fields)
+        # setpoint profiles that are not piecewise constant are evaluated in Python before each step
         self._profiles: list[Any] = [None] * n
-        self._generic = np.zeros(n, dtype=bool)  # sub-envs whose setpoint is evaluated every step
-        self._generic_rows = np.zeros(0, dtype=np.intp)
-        self._needs_reset = np.zeros(n, dtype=bool)
-        self._measured = np.zeros(n)
-        self._rows = np.arange(n)
+        self._generic: set[int] = set()
         self._started = False
-        # event calendar: global step -> sub-envs with a setpoint switch, load change or time limit
-        # due then (entries are hints: each is checked against the sub-env's own state when it pops)
-        self._clock = 0
-        self._events: dict[int, set[int]] = {}
-        # dPp, dPn as linear forms of the state (see plant.pressure_coefficients): coefficients that
-        # do not depend on the spring stay scalars, the others are columns per sub-env
-        probe = pressure_coefficients(p, np.zeros(2))
-        self._pvarying = tuple(np.ndim(value) > 0 for value in probe)
-        self._pcoef = tuple(np.zeros(n) if vary else float(value)
-                            for vary, value in zip(self._pvarying, probe, strict=True))  # fmt: skip
-        self._p_limits = (p.p_atm - p.p_p0, p.p_supply - p.p_p0, p.p_atm - p.p_n0, p.p_supply - p.p_n0)
-        lo_p, hi_p, lo_n, hi_n = self._p_limits
-        self._mirror_limits = (max(lo_p, -hi_n), min(hi_p, -lo_n))  # limits on dPp when dPn = -dPp
-        # mirrored: in a symmetric cylinder (equal alpha_p, alpha_n) dPn's coefficients are minus dPp's
-        # for every spring, computed by the same operations (plant.pressure_coefficients), so with
-        # sigma = 0, dPn = -dPp bit for bit (rounding is symmetric) and one chamber decides the validity
-        # of both (checked against the coefficients in tests/test_vector_env.py)
-        alpha_p, alpha_n = p._alpha
-        self._mirrored = alpha_p == alpha_n
-        # constants and work buffers of the hot path
-        self._half = 0.5 * p.stroke
-        self._dt = c.dt
-        self._vmax = p.max_voltage
-        self._sum_gain_dt = c.sum_gain_dt
-        self._work = np.empty(n)
-        self._dp = (np.empty(n), np.empty(n), np.empty(n))
+        self._fast = self._fast_reset_draws()
         mask = np.ones(n, dtype=bool)
         mask.flags.writeable = False  # every key is present for every sub-env; one shared mask
         self._mask = mask
@@ -168,7 +144,7 @@ class PneumaticPositionVectorEnv(VectorEnv):
     @property
     def spring_constants(self) -> np.ndarray:
         """Spring constant in force in each sub-env (N/m)."""
-        return self._spring.copy()
+        return self._fs[ke.SPRING].copy()
 
     @property
     def observation_fields(self) -> tuple[str, ...]:
@@ -190,374 +166,232 @@ class PneumaticPositionVectorEnv(VectorEnv):
         for i, s in enumerate(seeds):
             if s is not None or self._rngs[i] is None:
                 self._rngs[i], _ = seeding.np_random(s)
-        self._events.clear()
-        self._sigma_zero = True
-        self._reset_rows(self._rows, options)
-        self._needs_reset = np.zeros(n, dtype=bool)
+        out = self._outputs()
+        self._reset_rows(np.arange(n, dtype=np.int64), options, out)
+        self._pending[:] = False
+        self._pending_rows = np.zeros(0, dtype=np.int64)
         self._started = True
-        return self._observation(self._measured), self._info()
+        return out[0], self._info_dict(out[4], out[5])
 
     def step(
         self, actions: Any
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        a = self._check_actions(actions)
-        c = self.config
-        n = self.num_envs
-        u = a * self._vmax
-        if c.valve_deadband:
-            u[np.abs(u) <= c.valve_deadband] = 0.0
-        self._voltage = u
-        z = self._z_next
-        motion_step(self._coef, self._x, self._v, self._q, u, out=z)
-        self._z_next, self._z = self._z, z
-        x = self._x = z[0]
-        self._v, self._q = z[1], z[2]
-        work = self._work
-        if self._sum_gain_dt:
-            np.multiply(u, self._sum_gain_dt, out=work)
-            self._sigma += work
-        k = self._k
-        k += 1.0
-        self._clock += 1
-        truncated = np.zeros(n, dtype=bool)
-        due = self._events.pop(self._clock, None)
-        if due is not None:
-            self._process_events(np.fromiter(due, np.intp, len(due)), truncated)
-        if self._generic_rows.size:
-            dt = self._dt
-            for i in self._generic_rows.tolist():
-                self._setpoint[i] = float(self._profiles[i](int(k[i]) * dt))
-        half = self._half
-        if c.sensor_noise_std:
-            measured = self._measure(~self._needs_reset)
-            terminated = np.abs(x) >= half
-        elif x.min() > -half and x.max() < half:  # no piston at an end stop: nothing to clip either
-            measured = x
-            terminated = np.zeros(n, dtype=bool)
-        else:
-            measured = np.clip(x, -half, half)
-            terminated = np.abs(x) >= half
-        error = self._error_spare
-        np.subtract(self._setpoint, measured, out=error)
-        error_change = self._error  # the previous error's buffer
-        np.subtract(error, error_change, out=error_change)
-        error_change /= self._dt
-        self._error, self._error_spare = error, error_change
-        rewards = reward(error, a, c.error_scale, c.effort_weight, out=np.empty(n), work=work)
-        valid = None
-        if c.observe_pressures or c.terminate_on_invalid_pressure:
-            dpp, dpn = self._pressure_deviations()
-            valid = self._pressure_valid(dpp, dpn)
-            if c.terminate_on_invalid_pressure:
-                terminated |= ~valid
-        obs = np.empty((n, len(c.observation_fields)), dtype=np.float32)
-        obs[:, 0] = measured
-        obs[:, 1] = self._setpoint
-        obs[:, 2] = error
-        obs[:, 3] = error_change
-        if c.observe_pressures:
-            self._pressure_columns(obs, dpp, dpn)
-        if c.observe_spring:
-            obs[:, -1] = self._spring
-        if self._needs_reset.any():  # NEXT_STEP autoreset: these return their reset observation
-            rows = np.flatnonzero(self._needs_reset)
-            self._reset_rows(rows, None)
-            obs[rows] = self._observation(self._measured[rows], rows=rows)
-            rewards[rows] = 0.0
-            terminated[rows] = False
-            truncated[rows] = False
-            if valid is not None:
-                valid[rows] = self._pressure_valid_rows(rows)
-        if valid is None:
-            valid = self._pressure_valid_all()
+        arr = self._action_array(actions)
+        noise = self._draw_noise(arr) if self._noise_std else self._no_noise
+        if self._generic:
+            self._generic_setpoints()
+        out = self._outputs()
+        obs, rewards, terminated, truncated, info, valid = out
+        count = self._kernels.vector_step(
+            arr, self._pending, noise, self._z, self._c, self._pc, self._fs, self._ks, self._switch,
+            self._levels, self._prm, obs, rewards, terminated, truncated, info, valid, self._ended,
+        )  # fmt: skip
+        if count < 0:
+            self._raise_bad_actions(arr)
+        if self._pending_rows.size:  # NEXT_STEP: these return their reset observation, reward 0
+            self._reset_rows(self._pending_rows, None, out)
+        ended = self._ended[:count].copy()
         if self._same_step:
-            return self._same_step_reset(obs, rewards, terminated, truncated, valid)
-        self._needs_reset = terminated | truncated
-        return obs, rewards, terminated, truncated, self._info_dict(valid)
+            return self._same_step_reset(ended, out)
+        self._pending_rows = ended
+        return obs, rewards, terminated, truncated, self._info_dict(info, valid)
 
-    def _same_step_reset(
-        self, obs: np.ndarray, rewards: np.ndarray, terminated: np.ndarray, truncated: np.ndarray,
-        valid: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        """SAME_STEP autoreset: ended rows start their next episode now; the last step goes to info."""
-        done = terminated | truncated
-        if not done.any():
-            return obs, rewards, terminated, truncated, self._info_dict(valid)
-        rows = np.flatnonzero(done)
-        final_obs = np.full(self.num_envs, None, dtype=object)
-        for i in rows.tolist():
-            final_obs[i] = obs[i].copy()
-        final_info = {key: value for key, value in self._info_dict(valid).items() if not key.startswith("_")}
-        for key in list(final_info):
-            final_info[f"_{key}"] = done
-        self._reset_rows(rows, None)
-        obs[rows] = self._observation(self._measured[rows], rows=rows)
-        valid = valid.copy()
-        valid[rows] = self._pressure_valid_rows(rows)
-        info = self._info_dict(valid)
-        info.update(final_obs=final_obs, _final_obs=done, final_info=final_info, _final_info=done)
-        return obs, rewards, terminated, truncated, info
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        del state["_kernels"]  # compiled code: looked up again from the plant
+        return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
+        self._kernels = env_kernels(self._plant)
         self._mask.flags.writeable = False  # a copied array comes back writeable
 
     # -- internals -------------------------------------------------------------------------------
-    def _check_actions(self, actions: Any) -> np.ndarray:
-        arr = np.asarray(actions, dtype=float)
+    _plant = LINEAR
+
+    def _outputs(self) -> tuple[np.ndarray, ...]:
+        """Fresh output arrays of a step: obs, rewards, terminated, truncated, the info rows, validity."""
         n = self.num_envs
+        return (np.empty((n, self._obs_dim), dtype=np.float32), np.empty(n), np.empty(n, dtype=bool),
+                np.empty(n, dtype=bool), np.empty((ke.N_INFO, n)), np.empty(n, dtype=bool))  # fmt: skip
+
+    def _same_step_reset(
+        self, ended: np.ndarray, out: tuple[np.ndarray, ...]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """SAME_STEP autoreset: ended rows start their next episode now; the last step goes to info."""
+        obs, rewards, terminated, truncated, info, valid = out
+        if not ended.size:
+            return obs, rewards, terminated, truncated, self._info_dict(info, valid)
+        done = terminated | truncated
+        final_obs = np.full(self.num_envs, None, dtype=object)
+        for i in ended.tolist():
+            final_obs[i] = obs[i].copy()
+        final_info = {key: value.copy() for key, value in self._info_dict(info, valid).items()
+                      if not key.startswith("_")}  # fmt: skip
+        for key in list(final_info):
+            final_info[f"_{key}"] = done
+        # the ending step keeps its reward and flags: the reset writes those into scratch arrays
+        scratch = (obs, np.empty_like(rewards), np.empty_like(terminated), np.empty_like(truncated),
+                   info, valid)  # fmt: skip
+        self._reset_rows(ended, None, scratch)
+        result = self._info_dict(info, valid)
+        result.update(final_obs=final_obs, _final_obs=done, final_info=final_info, _final_info=done)
+        return obs, rewards, terminated, truncated, result
+
+    def _action_array(self, actions: Any) -> np.ndarray:
+        """The actions as a contiguous float32 or float64 array of shape ``(N,)`` (checked in the kernel)."""
+        n = self.num_envs
+        if type(actions) is np.ndarray and (actions.dtype == np.float32 or actions.dtype == np.float64):
+            arr = actions
+        else:
+            arr = np.asarray(actions, dtype=float)
         if arr.shape == (n, 1):
-            arr = arr[:, 0]
+            arr = arr.reshape(n)
         elif arr.shape != (n,):
             raise ValueError(f"actions must have shape ({n}, 1), got shape {arr.shape}")
-        # min and max propagate NaN and infinity: two reductions, no temporary array; inside the
-        # range there is nothing to clip (the array is only read, never kept)
-        lo, hi = arr.min(), arr.max()
-        if lo >= -1.0 and hi <= 1.0:
-            return arr
-        if not (np.isfinite(lo) and np.isfinite(hi)):
-            bad = np.flatnonzero(~np.isfinite(arr)).tolist()
-            raise ValueError(f"actions must be finite; sub-env(s) {bad[:10]} got NaN or infinity")
-        return np.clip(arr, -1.0, 1.0)
+        if not arr.flags.c_contiguous:
+            arr = np.ascontiguousarray(arr)
+        return arr
 
-    def _process_events(self, rows: np.ndarray, truncated: np.ndarray) -> None:
-        """Load changes, setpoint switches and time limits of the sub-envs the calendar names now."""
+    @staticmethod
+    def _raise_bad_actions(arr: np.ndarray) -> None:
+        bad = np.flatnonzero(~np.isfinite(arr)).tolist()
+        raise ValueError(f"actions must be finite; sub-env(s) {bad[:10]} got NaN or infinity")
+
+    def _draw_noise(self, arr: np.ndarray) -> np.ndarray:
+        """Sensor noise of this step from each stepping sub-env's generator (after the action check)."""
+        if not np.isfinite(arr).all():
+            self._raise_bad_actions(arr)
+        noise = np.zeros(self.num_envs)
+        std = self._noise_std
+        pending = self._pending
+        for i, rng in enumerate(self._rngs):
+            if not pending[i]:
+                noise[i] = std * float(rng.standard_normal())
+        return noise
+
+    def _generic_setpoints(self) -> None:
+        """The setpoint of the next step for profiles that are not piecewise constant."""
+        dt = self.config.dt
+        fs, ks, pending = self._fs, self._ks, self._pending
+        for i in self._generic:
+            if not pending[i]:
+                fs[ke.SETPOINT, i] = float(self._profiles[i](int(ks[ke.K, i] + 1) * dt))
+
+    def _fast_reset_draws(self) -> tuple[str, Any] | None:
+        """How an autoreset draws (no reset options): from `LoadContext.draw` and, for the reference,
+        ``("random", RandomSteps)``, ``("steps", (steps, levels))`` for a fixed piecewise-constant profile,
+        ``("generic", profile)`` for another fixed profile; None: through `core.draw_episode`."""
         c = self.config
-        k = self._k
-        k_rows = k[rows]
-        change = rows[k_rows >= self._change_step[rows]]
-        if change.size:  # the load changes in these sub-envs
-            self._change_step[change] = np.inf
-            self._coef[:, change] = self._coef_after[:, change]
-            dk = (self._spring[change] - self._spring_after[change]) / c.params.mass
-            self._q[change] += dk * self._x[change]  # q is taken with the spring constant
-            self._spring = self._spring.copy()  # copy on write: the last info keeps its array
-            self._spring[change] = self._spring_after[change]
-            self._set_pressure_coefficients(change)
-        switch = rows[k_rows >= self._next_switch[rows]]
-        if switch.size:
-            self._advance_setpoints(switch)
-        if self.max_episode_steps is not None:
-            truncated[rows[k_rows >= self.max_episode_steps]] = True
+        ref = c.reference
+        if type(ref) is RandomSteps:
+            return ("random", ref)
+        if not isinstance(ref, _Deterministic):
+            return None  # a user's generator: its own sample()
+        steps = ref.as_steps(c.episode_duration)
+        if steps is None:
+            return ("generic", ref)
+        table = (np.asarray(first_step_at(steps[0], c.dt), dtype=float), np.asarray(steps[1], dtype=float))
+        return ("steps", table)
 
-    def _schedule(self, rows: list[int], steps: list[float]) -> None:
-        """Enter sub-envs ``rows`` in the calendar ``steps`` (floats, >= 1, inf for never) from now."""
-        events = self._events
-        clock = self._clock
-        limit = math.inf if self.max_episode_steps is None else self.max_episode_steps
-        for i, s in zip(rows, steps, strict=True):
-            if s <= limit and s != math.inf:  # not never, not past the time limit (reset before)
-                key = clock + int(s)
-                if key in events:
-                    events[key].add(i)
-                else:
-                    events[key] = {i}
-
-    def _reset_rows(self, rows: np.ndarray, options: dict[str, Any] | None) -> None:
+    def _reset_rows(
+        self, rows: np.ndarray, options: dict[str, Any] | None, out: tuple[np.ndarray, ...]
+    ) -> None:
+        """New episodes in sub-envs ``rows``: the draws from each one's generator here, the rest compiled."""
         c = self.config
-        rows = np.asarray(rows, dtype=np.intp)
+        plant = self._plant
+        m = len(rows)
         index = rows.tolist()
         rngs = self._rngs
-        episodes = [draw_episode(c, rngs[i], options) for i in index]
-        m = len(index)
-        before = [ep.schedule.before for ep in episodes]
-        coef = motion_coefficients(c.params, c.dt, np.array(before + [ep.schedule.after for ep in episodes]))
-        self._coef[:, rows] = coef[:, :m]
-        self._coef_after[:, rows] = coef[:, m:]
-        width = max((len(ep.steps[0]) for ep in episodes if ep.steps is not None), default=1)
-        if width + 1 > self._switch.shape[1]:
-            grow = width + 1 - self._switch.shape[1]
-            self._switch = np.pad(self._switch, ((0, 0), (0, grow)), constant_values=np.inf)
-            self._levels = np.pad(self._levels, ((0, 0), (0, grow)), mode="edge")
-        # copy on write: the last info keeps these arrays
-        spring = self._spring = self._spring.copy()
-        voltage = self._voltage = self._voltage.copy()
-        x, v, q, sigma, k = self._x, self._v, self._q, self._sigma, self._k
-        spring_after, change_step = self._spring_after, self._change_step
-        switch, levels, setpoint, generic = self._switch, self._levels, self._setpoint, self._generic
-        profiles, cursor, next_switch = self._profiles, self._cursor, self._next_switch
-        was_generic = bool(generic[rows].any())
-        # item writes per sub-env: an autoreset resets one or two sub-envs at a time, where the fixed
-        # cost of a fancy-indexed write per field would dominate (docs/performance.md)
-        for i, ep, spring_i in zip(index, episodes, before, strict=True):
-            spring[i] = spring_i
-            spring_after[i] = ep.schedule.after
-            change_step[i] = ep.change_step
-            x[i], v[i], q[i], sigma[i] = ep.motion
-            k[i] = 0.0
-            voltage[i] = 0.0
-            profiles[i] = ep.profile
-            cursor[i] = 0
-            if ep.steps is None:  # evaluated every step
-                generic[i] = True
-                switch[i] = np.inf
-                levels[i] = 0.0
-                setpoint[i] = float(ep.profile(0.0))
-            else:  # the switch table: steps then inf; levels then the last level repeated
-                times, values = ep.steps
-                length = len(values)
-                generic[i] = False
-                switch[i, :length] = times
-                switch[i, length:] = np.inf
-                levels[i, :length] = values
-                levels[i, length:] = values[-1]
-                setpoint[i] = values[0]
-            next_switch[i] = switch[i, 1]
-        if self._sigma_zero and (self._sum_gain_dt or any(ep.motion[3] for ep in episodes)):
-            self._sigma_zero = False
-        self._set_pressure_coefficients(rows)
-        if was_generic or any(ep.steps is None for ep in episodes):
-            self._generic_rows = np.flatnonzero(generic)
-        # calendar: the first switch, the load change and the time limit (all checked at k >= 1)
-        self._schedule(index, [max(next_switch[i], 1.0) for i in index])
-        self._schedule(index, [max(ep.change_step, 1.0) for ep in episodes])
-        if self.max_episode_steps is not None:
-            self._events.setdefault(self._clock + self.max_episode_steps, set()).update(index)
-        measured = self._measure_rows(rows)
-        self._measured[rows] = measured
-        self._error[rows] = setpoint[rows] - measured
-
-    def _advance_setpoints(self, rows: np.ndarray) -> None:
-        """Move the setpoint cursors of ``rows`` (due now) past every switch reached."""
-        k = self._k
-        done = rows
-        while rows.size:  # the switch table is padded with inf, so cursor + 1 stays inside it
-            cursor = self._cursor[rows] + 1
-            self._cursor[rows] = cursor
-            self._setpoint[rows] = self._levels[rows, cursor]
-            self._next_switch[rows] = self._switch[rows, cursor + 1]
-            rows = rows[k[rows] >= self._next_switch[rows]]
-        self._schedule(done.tolist(), (self._next_switch[done] - k[done]).tolist())
-
-    def _measure(self, draw: np.ndarray) -> np.ndarray:
-        """Measured positions, clipped to the stroke; sensor noise drawn for the rows in ``draw``."""
-        c = self.config
-        half = self._half
-        x = self._x
-        if c.sensor_noise_std:
-            noise = np.zeros(self.num_envs)
-            for i in np.flatnonzero(draw):
-                noise[i] = c.sensor_noise_std * float(self._rngs[i].standard_normal())
-            x = x + noise
-        return np.clip(x, -half, half)
-
-    def _measure_rows(self, rows: np.ndarray) -> np.ndarray:
-        """`_measure` for the sub-envs ``rows`` only (noise drawn for each of them)."""
-        c = self.config
-        x = self._x[rows]
-        if c.sensor_noise_std:
-            noise = np.zeros(len(rows))
-            for j, i in enumerate(rows.tolist()):
-                noise[j] = c.sensor_noise_std * float(self._rngs[i].standard_normal())
-            x = x + noise
-        return np.clip(x, -self._half, self._half)
-
-    def _set_pressure_coefficients(self, rows: np.ndarray) -> None:
-        coef = pressure_coefficients(self.config.params, self._spring[rows])
-        for vary, column, value in zip(self._pvarying, self._pcoef, coef, strict=True):
-            if vary:
-                column[rows] = value
-
-    def _chamber_deviation(self, out: np.ndarray, cq: Any, cx: Any, cs: Any) -> np.ndarray:
-        """``cq q + cx x + cs sigma`` into ``out`` (`plant.chamber_pressure_deviations`, in place; the
-        sigma term is exactly zero, and skipped, while no sub-env has a pressure-sum deviation)."""
-        tmp = self._dp[2]
-        np.multiply(self._q, cq, out=out)
-        np.multiply(self._x, cx, out=tmp)
-        out += tmp
-        if not self._sigma_zero:
-            np.multiply(self._sigma, cs, out=tmp)
-            out += tmp
-        return out
-
-    def _pressure_deviations(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(dPp, dPn)`` of every sub-env, in work buffers (valid until the next call)."""
-        ps, pq, px, ns, nq, nx = self._pcoef
-        dpp, dpn, _ = self._dp
-        self._chamber_deviation(dpp, pq, px, ps)
-        if self._mirrored and self._sigma_zero:
-            np.negative(dpp, out=dpn)
-        else:
-            self._chamber_deviation(dpn, nq, nx, ns)
-        return dpp, dpn
-
-    def _pressure_valid(self, dpp: np.ndarray, dpn: np.ndarray) -> np.ndarray:
-        """Both absolute chamber pressures inside ``[p_atm, p_supply]``, per sub-env (a fresh array).
-
-        Where every sub-env is inside, two reductions per chamber tell, and the array is all True.
-        """
-        if self._mirrored and self._sigma_zero:  # dpn = -dpp: the limits on dPn are limits on dPp
-            lo, hi = self._mirror_limits
-            if dpp.min() >= lo and dpp.max() <= hi:
-                return np.ones(self.num_envs, dtype=bool)
-            valid = dpp >= lo
-            valid &= dpp <= hi
-            return valid
-        lo_p, hi_p, lo_n, hi_n = self._p_limits
-        if dpp.min() >= lo_p and dpp.max() <= hi_p and dpn.min() >= lo_n and dpn.max() <= hi_n:
-            return np.ones(self.num_envs, dtype=bool)
-        valid = dpp >= lo_p
-        valid &= dpp <= hi_p
-        valid &= dpn >= lo_n
-        valid &= dpn <= hi_n
-        return valid
-
-    def _pressure_valid_all(self) -> np.ndarray:
-        """`_pressure_valid` of the current state (dPp alone when the chambers mirror each other)."""
-        if self._mirrored and self._sigma_zero:
-            ps, pq, px = self._pcoef[:3]
-            dpp = self._chamber_deviation(self._dp[0], pq, px, ps)
-            return self._pressure_valid(dpp, dpp)
-        return self._pressure_valid(*self._pressure_deviations())
-
-    def _pressure_deviations_rows(self, rows: Any) -> tuple[np.ndarray, np.ndarray]:
-        """``(dPp, dPn)`` of the sub-envs ``rows`` (fresh arrays)."""
-        coef = tuple(value[rows] if vary else value
-                     for vary, value in zip(self._pvarying, self._pcoef, strict=True))  # fmt: skip
-        return chamber_pressure_deviations(coef, self._x[rows], self._q[rows], self._sigma[rows])
-
-    def _pressure_valid_rows(self, rows: np.ndarray) -> np.ndarray:
-        dpp, dpn = self._pressure_deviations_rows(rows)
-        lo_p, hi_p, lo_n, hi_n = self._p_limits
-        return (dpp >= lo_p) & (dpp <= hi_p) & (dpn >= lo_n) & (dpn <= hi_n)
-
-    def _pressure_columns(self, obs: np.ndarray, dpp: Any, dpn: Any) -> None:
-        p = self.config.params
-        obs[:, 4] = np.clip(p.p_p0 + dpp, p.p_atm, p.p_supply)
-        obs[:, 5] = np.clip(p.p_n0 + dpn, p.p_atm, p.p_supply)
-
-    def _observation(
-        self, measured: np.ndarray, error_change: Any = 0.0, rows: Any = slice(None)
-    ) -> np.ndarray:
-        c = self.config
-        obs = np.empty((len(measured), len(c.observation_fields)), dtype=np.float32)
-        obs[:, 0] = measured
-        obs[:, 1] = self._setpoint[rows]
-        obs[:, 2] = self._error[rows]
-        obs[:, 3] = error_change
-        if c.observe_pressures:
-            if isinstance(rows, slice):
-                dpp, dpn = self._pressure_deviations()
-                self._pressure_columns(obs, dpp[rows], dpn[rows])
+        before, after, change = np.empty(m), np.empty(m), np.empty(m)
+        init = np.zeros((m, plant.n_state))
+        setpoint0 = np.zeros(m)
+        seg_lo, seg_hi = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
+        fast = self._fast if options is None else None
+        generic: list[tuple[int, Any]] = []
+        if fast is not None:
+            load, spring0, dt = c.load, c.params.spring, c.dt
+            kind, ref = fast
+            if kind == "random":
+                count = ref.draws_per_episode(c.episode_duration)
+                draws = np.empty((m, count))
+            for j, i in enumerate(index):
+                rng = rngs[i]
+                b, a, t = load.draw(rng, spring0)
+                before[j], after[j], change[j] = b, a, change_step(b, a, t, dt)
+                if kind == "random":
+                    rng.random(out=draws[j])
+            if c.observe_spring:
+                check_observed_spring(c, float(max(before.max(), after.max())))
+            if kind == "random":
+                n_max = count // 2
+                self._ensure_width(n_max + 1)
+                steps, levels = np.empty(m * (n_max + 1)), np.empty(m * (n_max + 1))
+                random_steps_tables(draws, n_max, c.episode_duration, ref.min_hold, ref.max_hold, ref.low,
+                                    ref.high, ref.min_step, dt, steps, levels, seg_lo, seg_hi)  # fmt: skip
+            elif kind == "steps":
+                steps, levels = ref
+                self._ensure_width(len(steps) + 1)
+                seg_hi[:] = len(steps)
             else:
-                self._pressure_columns(obs, *self._pressure_deviations_rows(rows))
-        if c.observe_spring:
-            obs[:, -1] = self._spring[rows]
-        return obs
+                steps = levels = np.zeros(0)
+                setpoint0[:] = float(ref(0.0))
+                generic = [(i, ref) for i in index]
+        else:
+            episodes = [draw_episode(c, rngs[i], options) for i in index]
+            tables_steps, tables_levels = [], []
+            pos = 0
+            for j, (i, ep) in enumerate(zip(index, episodes, strict=True)):
+                before[j], after[j], change[j] = ep.schedule.before, ep.schedule.after, ep.change_step
+                init[j] = plant.initial_state(c, ep)
+                if ep.steps is None:
+                    setpoint0[j] = float(ep.profile(0.0))
+                    generic.append((i, ep.profile))
+                else:
+                    tables_steps.append(ep.steps[0])
+                    tables_levels.append(ep.steps[1])
+                    seg_lo[j] = pos
+                    pos += len(ep.steps[0])
+                seg_hi[j] = pos
+            width = max((len(s) for s in tables_steps), default=0)
+            self._ensure_width(width + 1)
+            steps = np.concatenate(tables_steps) if tables_steps else np.zeros(0)
+            levels = np.concatenate(tables_levels) if tables_levels else np.zeros(0)
+        noise = np.zeros(m)
+        if self._noise_std:
+            std = self._noise_std
+            for j, i in enumerate(index):
+                noise[j] = std * float(rngs[i].standard_normal())
+        if self._generic or generic:
+            self._generic.difference_update(index)
+            for i, profile in generic:
+                self._generic.add(i)
+                self._profiles[i] = profile
+        obs, rewards, terminated, truncated, info, valid = out
+        self._kernels.reset_rows(
+            rows, before, after, change, init, steps, levels, seg_lo, seg_hi, setpoint0, noise,
+            self._z, self._c, self._pc, self._fs, self._ks, self._switch, self._levels, self._prm,
+            obs, rewards, terminated, truncated, info, valid,
+        )  # fmt: skip
 
-    def _info(self) -> dict[str, Any]:
-        return self._info_dict(self._pressure_valid_all())
+    def _ensure_width(self, width: int) -> None:
+        """Widen the setpoint tables to at least ``width`` entries (inf switches, the last level)."""
+        have = self._switch.shape[0]
+        if width > have:
+            grow = width - have
+            self._switch = np.pad(self._switch, ((0, grow), (0, 0)), constant_values=np.inf)
+            self._levels = np.pad(self._levels, ((0, grow), (0, 0)), mode="edge")
 
-    def _info_dict(self, valid: np.ndarray) -> dict[str, Any]:
-        # voltage and spring arrays are replaced, never written in place, so they need no copy
+    def _info_dict(self, info: np.ndarray, valid: np.ndarray) -> dict[str, Any]:
+        # rows of a block that is fresh every step: an array handed out never changes afterwards
         mask = self._mask
         return {
-            "time": self._k * self._dt, "_time": mask,
-            "position": self._x.copy(), "_position": mask,
-            "setpoint": self._setpoint.copy(), "_setpoint": mask,
-            "voltage": self._voltage, "_voltage": mask,
-            "spring_constant": self._spring, "_spring_constant": mask,
+            "time": info[ke.INFO_TIME], "_time": mask,
+            "position": info[ke.INFO_POSITION], "_position": mask,
+            "setpoint": info[ke.INFO_SETPOINT], "_setpoint": mask,
+            "voltage": info[ke.INFO_VOLTAGE], "_voltage": mask,
+            "spring_constant": info[ke.INFO_SPRING], "_spring_constant": mask,
             "pressure_valid": valid, "_pressure_valid": mask,
         }  # fmt: skip

@@ -1,0 +1,139 @@
+"""Compiled step kernels (numba): one source for the single and the vector env, and the plant plug-in point.
+
+Layout
+------
+* `pneumatic_gym.kernels.env` holds the env's step and reset as one source (``step_row``, the per-sub-env
+  step with all its bookkeeping; ``vector_step``, the fused loop over the batch; ``single_step``, the same
+  row as the N = 1 case; ``reset_rows``, everything of a reset after the random draws).
+* `pneumatic_gym.kernels.linear` is the linear plant of eqs. 12-22 (`plant.motion_step`'s reduced
+  coordinates; the closed-form ZOH `motion_zoh`).
+* `pneumatic_gym.kernels.references` is the arithmetic of `RandomSteps` after its one draw.
+
+Every kernel is ``@njit(cache=True)`` without ``fastmath`` (the numbers are those of the NumPy code they
+replaced, bit for bit: tests/test_reference_trajectories.py), takes plain arrays and scalars, and runs as
+plain Python under ``NUMBA_DISABLE_JIT=1`` (tests/test_kernels.py runs both ways in subprocesses).
+
+The plant plug-in point
+-----------------------
+The env kernels do not know the plant: they call four plant functions by name, and `env_kernels`
+compiles the env kernels once per plant with those names bound to that plant's functions (the source of
+`kernels.env` is shared; each plant gets its own machine code, with the plant inlined, cached under its
+own name). A plant is a `PlantModel`:
+
+* ``functions``: four ``@njit(inline="always")`` functions over the tables below, for sub-env ``i``:
+
+  - ``plant_step(z, c, pc, i, u)``: advance the state ``z[:, i]`` over one control period with the valve
+    voltage ``u`` (V) held;
+  - ``plant_observe(z, c, pc, i) -> (p_p, p_n, valid)``: the observed absolute chamber pressures (Pa)
+    and whether the state is physical (``info["pressure_valid"]``);
+  - ``plant_load_change(z, c, pc, i, spring_before, spring_after)``: the load spring steps (N/m) at
+    the start of the current sample (the env's load schedule);
+  - ``plant_reset(z, c, pc, i, spring_before, spring_after, init)``: a new episode: compute the
+    sub-env's coefficient column ``c[:, i]`` for the two springs of its schedule and set ``z[:, i]`` to
+    ``init`` (a row of ``n_state`` floats).
+
+* the tables: ``z`` is the plant state, shape ``(n_state, N)``, with **row 0 the piston position** (m from
+  mid-stroke: the env measures it, clips it to the stroke and ends the episode at the end stops);
+  ``c`` the per-sub-env coefficients or parameters, ``(n_coef, N)`` (column ``i`` belongs to sub-env
+  ``i``); ``pc`` the plant's constants, a 1-D float array from ``constants(config)``.
+* ``constants(config) -> np.ndarray`` (Python): ``pc`` from the env's `EnvConfig`;
+  ``initial_state(config, episode) -> tuple`` (Python): the ``init`` row of a reset from the drawn
+  `core.Episode` (the ``initial_state`` reset option);
+* ``name`` and ``sources``: the cache name and the files whose text is hashed into it (a plant file
+  that changes gets newly compiled env kernels; numba itself only watches the file of the kernel).
+
+The linear plant is `kernels.linear.LINEAR`: ``z = [dx, dxdot, q, sigma]``, ``c`` the 9 ZOH coefficients
+for the spring in force, the 9 for the spring after the load change, and the two spring-dependent
+pressure coefficients for each. The nonlinear plant (issue 11) plugs in as ``kernels.nonlinear`` with
+``z = [x, v, p_p, p_n, ...]`` (position first), ``c`` its per-sub-env parameter rows (the spring, and
+what else varies per episode), ``plant_step`` its RK4 substeps. The env classes take the plant model
+(``PneumaticPositionEnv._plant``, ``PneumaticPositionVectorEnv._plant``) and call only `env_kernels`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import types
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numba
+
+__all__ = ["PlantModel", "EnvKernels", "env_kernels", "PLANT_FUNCTIONS"]
+
+PLANT_FUNCTIONS = ("plant_step", "plant_observe", "plant_load_change", "plant_reset")
+"""The names the env kernels call; a `PlantModel` supplies one function for each."""
+
+
+@dataclass(frozen=True, eq=False)
+class PlantModel:
+    """A plant the env kernels can step (see the module docstring for the contract)."""
+
+    name: str
+    n_state: int
+    n_coef: int
+    functions: dict[str, Callable[..., Any]]
+    constants: Callable[[Any], Any]
+    initial_state: Callable[[Any, Any], tuple[float, ...]]
+    sources: tuple[str, ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        missing = sorted(set(PLANT_FUNCTIONS) - set(self.functions))
+        if missing:
+            raise ValueError(f"PlantModel {self.name!r} lacks the plant function(s) {missing}")
+        if not self.name.isidentifier():
+            raise ValueError(f"PlantModel.name must be an identifier, got {self.name!r}")
+
+    def digest(self) -> str:
+        """Hash of the plant's source files: part of the compiled env kernels' cache name."""
+        h = hashlib.sha256(self.name.encode())
+        for source in self.sources:
+            h.update(Path(source).read_bytes())
+        return h.hexdigest()[:12]
+
+
+@dataclass(frozen=True)
+class EnvKernels:
+    """The env kernels compiled for one plant (``kernels.env``'s templates with the plant bound)."""
+
+    plant: PlantModel
+    vector_step: Callable[..., Any]
+    single_step: Callable[..., Any]
+    reset_rows: Callable[..., Any]
+
+
+# the env templates: the public kernels are cached; step_row is inlined into both of its callers
+_TEMPLATES = ("step_row", "vector_step", "single_step", "reset_rows")
+_INLINED = ("step_row",)
+
+
+@cache
+def env_kernels(plant: PlantModel) -> EnvKernels:
+    """The env kernels for ``plant``: one source (`kernels.env`), compiled (and cached) per plant.
+
+    Each template is rebound to a globals dict of its own in which the four plant function names are the
+    plant's functions and the template names are the other rebound templates, then compiled under a name
+    of its own (``vector_step__linear_<digest>``), so two plants never share a cache entry. With
+    ``NUMBA_DISABLE_JIT=1`` the rebound templates are the plain Python functions.
+    """
+    from pneumatic_gym.kernels import env as template_module
+
+    scope = dict(vars(template_module))
+    scope.update(plant.functions)
+    scope.update({"N_STATE": plant.n_state, "N_COEF": plant.n_coef})
+    tag = f"{plant.name}_{plant.digest()}"
+    for name in _TEMPLATES:
+        template = getattr(template_module, name)
+        py = template.py_func if hasattr(template, "py_func") else template
+        fn = types.FunctionType(py.__code__, scope, f"{name}__{tag}", py.__defaults__, py.__closure__)
+        fn.__qualname__ = fn.__name__
+        fn.__module__ = py.__module__
+        fn.__doc__ = py.__doc__
+        if name in _INLINED:
+            scope[name] = numba.njit(inline="always")(fn)
+        else:
+            scope[name] = numba.njit(cache=True)(fn)
+    return EnvKernels(plant, scope["vector_step"], scope["single_step"], scope["reset_rows"])
