@@ -175,7 +175,7 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         pc = plant.constants(self.config)
         prm = ke.env_constants(self.config, None, mark_pending=False)
         self._fb, _ = ke.single_blocks(plant.n_state, plant.n_coef, pc, prm, 2)
-        self._kb = np.zeros((ke.N_INT, 1), dtype=np.int64)
+        self._kb = np.zeros((1, ke.N_INT), dtype=np.int64)
         self._noise_std = self.config.sensor_noise_std
         self._obs_dim = len(self.config.observation_fields)
         self._generic = False  # a setpoint profile evaluated every step (not piecewise constant)
@@ -193,7 +193,7 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
     @property
     def params(self) -> PlantParams:
         """Plant parameters in force now (the spring changes when the load does)."""
-        spring = float(self._tables()[3][ke.SPRING, 0])
+        spring = float(self._tables()[3][0, ke.SPRING])
         if self._params_now[0] != spring:
             self._params_now = (spring, self.config.params.replace(spring=spring))
         return self._params_now[1]
@@ -207,14 +207,14 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
     def chamber_pressures(self) -> tuple[float, float]:
         """Absolute pressures ``(p_p, p_n)`` of the two chambers in the linear model (Pa)."""
         params = self.params
-        x, _, q, sigma = self._tables()[0][:, 0].tolist()
+        x, _, q, sigma = self._tables()[0][0].tolist()
         dpp, dpn = chamber_pressure_deviations(pressure_coefficients(params), x, q, sigma)
         return params.p_p0 + dpp, params.p_n0 + dpn
 
     @property
     def state(self) -> np.ndarray:
         """The plant state in the paper's variables ``[dPp, dPn, dx, dxdot]`` (Pa, Pa, m, m/s)."""
-        x, v, q, sigma = self._tables()[0][:, 0].tolist()
+        x, v, q, sigma = self._tables()[0][0].tolist()
         return np.array(paper_state_from_motion(self.params, x, v, q, sigma))
 
     def _tables(self) -> tuple[np.ndarray, ...]:
@@ -243,7 +243,7 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
             setpoint0 = np.zeros(1)
         self._generic = ep.steps is None
         z, coef, pc, fs, prm, switch, table = self._tables()
-        if len(steps) + 1 > switch.shape[0]:  # a wider setpoint table
+        if len(steps) + 1 > switch.shape[1]:  # a wider setpoint table
             self._fb, (z, coef, pc, fs, prm, switch, table) = ke.single_blocks(
                 plant.n_state, plant.n_coef, pc.copy(), prm.copy(), len(steps) + 1
             )
@@ -303,7 +303,7 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         p = self.config.params
         z, _, _, fs, *_ = self._tables()
         frame = render_frame(
-            float(z[0, 0]), float(fs[ke.SETPOINT, 0]), p.stroke, p_p=pp, p_n=pn,
+            float(z[0, 0]), float(fs[0, ke.SETPOINT]), p.stroke, p_p=pp, p_n=pn,
             p_atm=p.p_atm, p_supply=p.p_supply, voltage=self._voltage, max_voltage=p.max_voltage,
         )  # fmt: skip
         if self.render_mode == "rgb_array":
@@ -330,8 +330,8 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _generic_setpoint(self) -> None:
         """The next step's setpoint of a profile that is not piecewise constant (evaluated here)."""
-        k = int(self._kb[ke.K, 0]) + 1
-        self._tables()[3][ke.SETPOINT, 0] = float(self._episode.profile(k * self.config.dt))
+        k = int(self._kb[0, ke.K]) + 1
+        self._tables()[3][0, ke.SETPOINT] = float(self._episode.profile(k * self.config.dt))
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()

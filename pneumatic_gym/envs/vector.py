@@ -104,15 +104,15 @@ class PneumaticPositionVectorEnv(VectorEnv):
         plant = self._plant
         self._kernels = env_kernels(plant)
         self._rngs: list[np.random.Generator | None] = [None] * n
-        # the tables of pneumatic_gym.kernels.env, one column per sub-env
-        self._z = np.zeros((plant.n_state, n))
-        self._c = np.zeros((plant.n_coef, n))
+        # the tables of pneumatic_gym.kernels.env, one row per sub-env
+        self._z = np.zeros((n, plant.n_state))
+        self._c = np.zeros((n, plant.n_coef))
         self._pc = plant.constants(c)
-        self._fs = np.zeros((ke.N_FLOAT, n))
-        self._fs[ke.CHANGE_STEP] = self._fs[ke.NEXT_SWITCH] = np.inf
-        self._ks = np.zeros((ke.N_INT, n), dtype=np.int64)
-        self._switch = np.full((2, n), np.inf)
-        self._levels = np.zeros((2, n))
+        self._fs = np.zeros((n, ke.N_FLOAT))
+        self._fs[:, ke.CHANGE_STEP] = self._fs[:, ke.NEXT_SWITCH] = np.inf
+        self._ks = np.zeros((n, ke.N_INT), dtype=np.int64)
+        self._switch = np.full((n, 2), np.inf)
+        self._levels = np.zeros((n, 2))
         self._prm = ke.env_constants(c, self.max_episode_steps, mark_pending=not self._same_step)
         # NEXT_STEP autoreset: sub-envs whose episode ended in the last step (reset in this one)
         self._pending = np.zeros(n, dtype=bool)
@@ -144,7 +144,7 @@ class PneumaticPositionVectorEnv(VectorEnv):
     @property
     def spring_constants(self) -> np.ndarray:
         """Spring constant in force in each sub-env (N/m)."""
-        return self._fs[ke.SPRING].copy()
+        return self._fs[:, ke.SPRING].copy()
 
     @property
     def observation_fields(self) -> tuple[str, ...]:
@@ -212,10 +212,13 @@ class PneumaticPositionVectorEnv(VectorEnv):
     _plant = LINEAR
 
     def _outputs(self) -> tuple[np.ndarray, ...]:
-        """Fresh output arrays of a step: obs, rewards, terminated, truncated, the info rows, validity."""
+        """Fresh output arrays of a step: obs, rewards, terminated, truncated, the info rows, validity.
+
+        The info rows are padded by one cache line, so that they do not lie a power of two apart.
+        """
         n = self.num_envs
         return (np.empty((n, self._obs_dim), dtype=np.float32), np.empty(n), np.empty(n, dtype=bool),
-                np.empty(n, dtype=bool), np.empty((ke.N_INFO, n)), np.empty(n, dtype=bool))  # fmt: skip
+                np.empty(n, dtype=bool), np.empty((ke.N_INFO, n + 8)), np.empty(n, dtype=bool))  # fmt: skip
 
     def _same_step_reset(
         self, ended: np.ndarray, out: tuple[np.ndarray, ...]
@@ -278,7 +281,7 @@ class PneumaticPositionVectorEnv(VectorEnv):
         fs, ks, pending = self._fs, self._ks, self._pending
         for i in self._generic:
             if not pending[i]:
-                fs[ke.SETPOINT, i] = float(self._profiles[i](int(ks[ke.K, i] + 1) * dt))
+                fs[i, ke.SETPOINT] = float(self._profiles[i](int(ks[i, ke.K] + 1) * dt))
 
     def _fast_reset_draws(self) -> tuple[str, Any] | None:
         """How an autoreset draws (no reset options): from `LoadContext.draw` and, for the reference,
@@ -378,20 +381,21 @@ class PneumaticPositionVectorEnv(VectorEnv):
 
     def _ensure_width(self, width: int) -> None:
         """Widen the setpoint tables to at least ``width`` entries (inf switches, the last level)."""
-        have = self._switch.shape[0]
+        have = self._switch.shape[1]
         if width > have:
             grow = width - have
-            self._switch = np.pad(self._switch, ((0, grow), (0, 0)), constant_values=np.inf)
-            self._levels = np.pad(self._levels, ((0, grow), (0, 0)), mode="edge")
+            self._switch = np.pad(self._switch, ((0, 0), (0, grow)), constant_values=np.inf)
+            self._levels = np.pad(self._levels, ((0, 0), (0, grow)), mode="edge")
 
     def _info_dict(self, info: np.ndarray, valid: np.ndarray) -> dict[str, Any]:
         # rows of a block that is fresh every step: an array handed out never changes afterwards
         mask = self._mask
+        n = self.num_envs
         return {
-            "time": info[ke.INFO_TIME], "_time": mask,
-            "position": info[ke.INFO_POSITION], "_position": mask,
-            "setpoint": info[ke.INFO_SETPOINT], "_setpoint": mask,
-            "voltage": info[ke.INFO_VOLTAGE], "_voltage": mask,
-            "spring_constant": info[ke.INFO_SPRING], "_spring_constant": mask,
+            "time": info[ke.INFO_TIME, :n], "_time": mask,
+            "position": info[ke.INFO_POSITION, :n], "_position": mask,
+            "setpoint": info[ke.INFO_SETPOINT, :n], "_setpoint": mask,
+            "voltage": info[ke.INFO_VOLTAGE, :n], "_voltage": mask,
+            "spring_constant": info[ke.INFO_SPRING, :n], "_spring_constant": mask,
             "pressure_valid": valid, "_pressure_valid": mask,
         }  # fmt: skip

@@ -22,20 +22,21 @@ own name). A plant is a `PlantModel`:
 
 * ``functions``: four ``@njit(inline="always")`` functions over the tables below, for sub-env ``i``:
 
-  - ``plant_step(z, c, pc, i, u)``: advance the state ``z[:, i]`` over one control period with the valve
+  - ``plant_step(z, c, pc, i, u)``: advance the state ``z[i]`` over one control period with the valve
     voltage ``u`` (V) held;
   - ``plant_observe(z, c, pc, i) -> (p_p, p_n, valid)``: the observed absolute chamber pressures (Pa)
     and whether the state is physical (``info["pressure_valid"]``);
   - ``plant_load_change(z, c, pc, i, spring_before, spring_after)``: the load spring steps (N/m) at
     the start of the current sample (the env's load schedule);
   - ``plant_reset(z, c, pc, i, spring_before, spring_after, init)``: a new episode: compute the
-    sub-env's coefficient column ``c[:, i]`` for the two springs of its schedule and set ``z[:, i]`` to
+    sub-env's coefficient row ``c[i]`` for the two springs of its schedule and set ``z[i]`` to
     ``init`` (a row of ``n_state`` floats).
 
-* the tables: ``z`` is the plant state, shape ``(n_state, N)``, with **row 0 the piston position** (m from
-  mid-stroke: the env measures it, clips it to the stroke and ends the episode at the end stops);
-  ``c`` the per-sub-env coefficients or parameters, ``(n_coef, N)`` (column ``i`` belongs to sub-env
-  ``i``); ``pc`` the plant's constants, a 1-D float array from ``constants(config)``.
+* the tables: ``z`` is the plant state, shape ``(N, n_state)`` (row ``i`` is sub-env ``i``), with
+  **column 0 the piston position** (m from mid-stroke: the env measures it, clips it to the stroke and
+  ends the episode at the end stops); ``c`` the per-sub-env coefficients or parameters, ``(N, n_coef)``;
+  ``pc`` the plant's constants, a 1-D float array from ``constants(config)``. (One row per sub-env:
+  a field-major layout puts the rows of a table a power of two apart, and a step went 25x slower.)
 * ``constants(config) -> np.ndarray`` (Python): ``pc`` from the env's `EnvConfig`;
   ``initial_state(config, episode) -> tuple`` (Python): the ``init`` row of a reset from the drawn
   `core.Episode` (the ``initial_state`` reset option);
@@ -88,8 +89,9 @@ class PlantModel:
             raise ValueError(f"PlantModel.name must be an identifier, got {self.name!r}")
 
     def digest(self) -> str:
-        """Hash of the plant's source files: part of the compiled env kernels' cache name."""
-        h = hashlib.sha256(self.name.encode())
+        """Hash of the plant's source files and the compile options: part of the env kernels' cache name
+        (numba's cache key holds neither)."""
+        h = hashlib.sha256((self.name + repr(_OPTIONS)).encode())
         for source in self.sources:
             h.update(Path(source).read_bytes())
         return h.hexdigest()[:12]
@@ -105,7 +107,10 @@ class EnvKernels:
     reset_rows: Callable[..., Any]
 
 
-# the env templates: the public kernels are cached; step_row is inlined into both of its callers
+# the env templates: the public kernels are cached; step_row is inlined into both of its callers.
+# No NRT: they allocate nothing, and its reference counting of the array arguments of the inlined
+# plant functions and of row views cost ~100 ns per sub-env and step (measured: 113 -> 17 us at 1024)
+_OPTIONS = {"cache": True, "_nrt": False}
 _TEMPLATES = ("step_row", "vector_step", "single_step", "reset_rows")
 _INLINED = ("step_row",)
 
@@ -135,5 +140,5 @@ def env_kernels(plant: PlantModel) -> EnvKernels:
         if name in _INLINED:
             scope[name] = numba.njit(inline="always")(fn)
         else:
-            scope[name] = numba.njit(cache=True)(fn)
+            scope[name] = numba.njit(**_OPTIONS)(fn)
     return EnvKernels(plant, scope["vector_step"], scope["single_step"], scope["reset_rows"])

@@ -3,15 +3,17 @@
 These functions are templates: they call the plant through the names ``plant_step``, ``plant_observe``,
 ``plant_load_change`` and ``plant_reset``, which `pneumatic_gym.kernels.env_kernels` binds to a plant's
 functions before it compiles them (so they are not compiled here, and cannot be called from this
-module). Tables, one column per sub-env (the single env is one column):
+module). Tables, one row per sub-env (the single env is one row; a sub-env's data is contiguous: rows
+of a field-major table would lie a power of two apart and fight over the same cache sets, which made
+a step 25 times slower in a first version):
 
-* ``z`` (plant state, row 0 the position), ``c`` (plant coefficients), ``pc`` (plant constants): the
-  plant's (`pneumatic_gym.kernels`);
-* ``fs`` float rows `SETPOINT`, `ERROR` (the last error, for the error change), `SPRING` (in force),
+* ``z`` (plant state, column 0 the position), ``c`` (plant coefficients), ``pc`` (plant constants):
+  the plant's (`pneumatic_gym.kernels`);
+* ``fs`` float columns `SETPOINT`, `ERROR` (the last error, for the error change), `SPRING` (in force),
   `SPRING_AFTER`, `CHANGE_STEP` (the first sample of the spring after; inf if none), `NEXT_SWITCH` (the
   step of the next setpoint switch);
-* ``ks`` int rows `K` (steps into the episode), `CURSOR` (the setpoint segment);
-* ``switch``, ``levels``: the setpoint table, shape ``(W, N)``: switch steps then inf, levels then the
+* ``ks`` int columns `K` (steps into the episode), `CURSOR` (the setpoint segment);
+* ``switch``, ``levels``: the setpoint table, shape ``(N, W)``: switch steps then inf, levels then the
   last level repeated (a profile that is not piecewise constant has an all-inf table; its setpoint is
   written into ``fs`` by the env before each step);
 * ``prm``: the env's constants (`HALF` ... `OBSERVE_SPRING`), from ``EnvConfig`` (`env_constants`).
@@ -28,10 +30,10 @@ from typing import Any
 
 import numpy as np
 
-# fs rows
+# fs columns
 SETPOINT, ERROR, SPRING, SPRING_AFTER, CHANGE_STEP, NEXT_SWITCH = range(6)
 N_FLOAT = 6
-# ks rows
+# ks columns
 K, CURSOR = 0, 1
 N_INT = 2
 # prm entries
@@ -76,29 +78,29 @@ def step_row(i, a, noise, z, c, pc, fs, ks, switch, levels, prm, obs):  # type: 
     if db > 0.0 and abs(u) <= db:
         u = 0.0
     plant_step(z, c, pc, i, u)
-    k = ks[K, i] + 1
-    ks[K, i] = k
+    k = ks[i, K] + 1
+    ks[i, K] = k
     kf = float(k)
-    if kf >= fs[CHANGE_STEP, i]:  # the load changes (eq. 12's k steps, as at t = 196 s)
-        plant_load_change(z, c, pc, i, fs[SPRING, i], fs[SPRING_AFTER, i])
-        fs[SPRING, i] = fs[SPRING_AFTER, i]
-        fs[CHANGE_STEP, i] = math.inf
-    if kf >= fs[NEXT_SWITCH, i]:  # past every switch reached (the table ends in inf)
-        cursor = ks[CURSOR, i] + 1
-        while kf >= switch[cursor + 1, i]:
+    if kf >= fs[i, CHANGE_STEP]:  # the load changes (eq. 12's k steps, as at t = 196 s)
+        plant_load_change(z, c, pc, i, fs[i, SPRING], fs[i, SPRING_AFTER])
+        fs[i, SPRING] = fs[i, SPRING_AFTER]
+        fs[i, CHANGE_STEP] = math.inf
+    if kf >= fs[i, NEXT_SWITCH]:  # past every switch reached (the table ends in inf)
+        cursor = ks[i, CURSOR] + 1
+        while kf >= switch[i, cursor + 1]:
             cursor += 1
-        ks[CURSOR, i] = cursor
-        fs[NEXT_SWITCH, i] = switch[cursor + 1, i]
-        fs[SETPOINT, i] = levels[cursor, i]
+        ks[i, CURSOR] = cursor
+        fs[i, NEXT_SWITCH] = switch[i, cursor + 1]
+        fs[i, SETPOINT] = levels[i, cursor]
     truncated = prm[MAX_STEPS] > 0.0 and kf >= prm[MAX_STEPS]
-    x = z[0, i]
+    x = z[i, 0]
     half = prm[HALF]
     xm = x + noise if prm[NOISE] != 0.0 else x
     measured = half if xm > half else (-half if xm < -half else xm)
-    setpoint = fs[SETPOINT, i]
+    setpoint = fs[i, SETPOINT]
     error = setpoint - measured
-    error_change = (error - fs[ERROR, i]) / prm[DT]
-    fs[ERROR, i] = error
+    error_change = (error - fs[i, ERROR]) / prm[DT]
+    fs[i, ERROR] = error
     terminated = x >= half or x <= -half
     reward = -abs(error) / prm[ERROR_SCALE] - prm[EFFORT_WEIGHT] * a * a
     pp, pn, valid = plant_observe(z, c, pc, i)
@@ -114,7 +116,7 @@ def step_row(i, a, noise, z, c, pc, fs, ks, switch, levels, prm, obs):  # type: 
         obs[5] = pn
         col = 6
     if prm[OBSERVE_SPRING] != 0.0:
-        obs[col] = fs[SPRING, i]
+        obs[col] = fs[i, SPRING]
     return reward, terminated, truncated, u, valid
 
 
@@ -149,11 +151,11 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
         terminated[i] = te
         truncated[i] = tr
         valid[i] = ok
-        info[INFO_TIME, i] = float(ks[K, i]) * dt
-        info[INFO_POSITION, i] = z[0, i]
-        info[INFO_SETPOINT, i] = fs[SETPOINT, i]
+        info[INFO_TIME, i] = float(ks[i, K]) * dt
+        info[INFO_POSITION, i] = z[i, 0]
+        info[INFO_SETPOINT, i] = fs[i, SETPOINT]
         info[INFO_VOLTAGE, i] = u
-        info[INFO_SPRING, i] = fs[SPRING, i]
+        info[INFO_SPRING, i] = fs[i, SPRING]
         if te or tr:
             ended[count] = i
             count += 1
@@ -165,7 +167,7 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
 def single_step(a, noise, fb, kb, obs):  # type: ignore[no-untyped-def]
     """The single env's step: `step_row` for its one sub-env, the tables packed in two blocks.
 
-    ``fb`` (float64, ``(R, 1)``) holds ``z``, ``c``, ``pc``, ``fs``, ``prm``, ``switch`` and ``levels``
+    ``fb`` (float64, ``(1, R)``) holds ``z``, ``c``, ``pc``, ``fs``, ``prm``, ``switch`` and ``levels``
     one after the other (`single_blocks`), ``kb`` is ``ks``. Returns ``(ok, reward, terminated, voltage,
     pressure_valid, time, position, setpoint, spring)``; ``ok`` False (nothing changed) if ``a`` is NaN or
     infinite. ``a`` outside [-1, 1] is clipped.
@@ -176,20 +178,20 @@ def single_step(a, noise, fb, kb, obs):  # type: ignore[no-untyped-def]
         a = 1.0 if a > 1.0 else -1.0
     o_c = N_STATE
     o_pc = o_c + N_COEF
-    n_pc = int(fb[o_pc, 0])
+    n_pc = int(fb[0, o_pc])
     o_fs = o_pc + 1 + n_pc
     o_prm = o_fs + N_FLOAT
     o_tab = o_prm + N_PRM
-    width = (fb.shape[0] - o_tab) // 2
-    z = fb[0:o_c]
-    c = fb[o_c:o_pc]
-    pc = fb[o_pc + 1 : o_fs, 0]
-    fs = fb[o_fs:o_prm]
-    prm = fb[o_prm:o_tab, 0]
-    switch = fb[o_tab : o_tab + width]
-    levels = fb[o_tab + width : o_tab + 2 * width]
+    width = (fb.shape[1] - o_tab) // 2
+    z = fb[:, 0:o_c]
+    c = fb[:, o_c:o_pc]
+    pc = fb[0, o_pc + 1 : o_fs]
+    fs = fb[:, o_fs:o_prm]
+    prm = fb[0, o_prm:o_tab]
+    switch = fb[:, o_tab : o_tab + width]
+    levels = fb[:, o_tab + width : o_tab + 2 * width]
     r, te, tr, u, ok = step_row(0, a, noise, z, c, pc, fs, kb, switch, levels, prm, obs)
-    return (True, r, te, u, ok, float(kb[K, 0]) * prm[DT], z[0, 0], fs[SETPOINT, 0], fs[SPRING, 0])
+    return (True, r, te, u, ok, float(kb[0, K]) * prm[DT], z[0, 0], fs[0, SETPOINT], fs[0, SPRING])
 
 
 def reset_rows(rows, before, after, change_step, init, steps, step_levels, seg_lo, seg_hi,  # type: ignore[no-untyped-def]
@@ -204,39 +206,39 @@ def reset_rows(rows, before, after, change_step, init, steps, step_levels, seg_l
     are those of a reset: the first observation (error change 0), reward 0, no flags, the ``info`` at
     t = 0 (voltage 0).
     """
-    width = switch.shape[0]
+    width = switch.shape[1]
     half = prm[HALF]
     for j in range(rows.shape[0]):
         i = rows[j]
         plant_reset(z, c, pc, i, before[j], after[j], init[j])
-        fs[SPRING, i] = before[j]
-        fs[SPRING_AFTER, i] = after[j]
-        fs[CHANGE_STEP, i] = change_step[j]
-        ks[K, i] = 0
-        ks[CURSOR, i] = 0
+        fs[i, SPRING] = before[j]
+        fs[i, SPRING_AFTER] = after[j]
+        fs[i, CHANGE_STEP] = change_step[j]
+        ks[i, K] = 0
+        ks[i, CURSOR] = 0
         lo, hi = seg_lo[j], seg_hi[j]
         if hi == lo:
             for w in range(width):
-                switch[w, i] = math.inf
-                levels[w, i] = 0.0
-            fs[SETPOINT, i] = setpoint0[j]
+                switch[i, w] = math.inf
+                levels[i, w] = 0.0
+            fs[i, SETPOINT] = setpoint0[j]
         else:
             length = hi - lo
             for w in range(length):
-                switch[w, i] = steps[lo + w]
-                levels[w, i] = step_levels[lo + w]
+                switch[i, w] = steps[lo + w]
+                levels[i, w] = step_levels[lo + w]
             last = step_levels[hi - 1]
             for w in range(length, width):
-                switch[w, i] = math.inf
-                levels[w, i] = last
-            fs[SETPOINT, i] = step_levels[lo]
-        fs[NEXT_SWITCH, i] = switch[1, i]
-        x = z[0, i]
+                switch[i, w] = math.inf
+                levels[i, w] = last
+            fs[i, SETPOINT] = step_levels[lo]
+        fs[i, NEXT_SWITCH] = switch[i, 1]
+        x = z[i, 0]
         xm = x + noise[j] if prm[NOISE] != 0.0 else x
         measured = half if xm > half else (-half if xm < -half else xm)
-        setpoint = fs[SETPOINT, i]
+        setpoint = fs[i, SETPOINT]
         error = setpoint - measured
-        fs[ERROR, i] = error
+        fs[i, ERROR] = error
         pp, pn, ok = plant_observe(z, c, pc, i)
         row = obs[i]
         row[0] = measured
@@ -249,7 +251,7 @@ def reset_rows(rows, before, after, change_step, init, steps, step_levels, seg_l
             row[5] = pn
             col = 6
         if prm[OBSERVE_SPRING] != 0.0:
-            row[col] = fs[SPRING, i]
+            row[col] = fs[i, SPRING]
         rewards[i] = 0.0
         terminated[i] = False
         truncated[i] = False
@@ -258,32 +260,32 @@ def reset_rows(rows, before, after, change_step, init, steps, step_levels, seg_l
         info[INFO_POSITION, i] = x
         info[INFO_SETPOINT, i] = setpoint
         info[INFO_VOLTAGE, i] = 0.0
-        info[INFO_SPRING, i] = fs[SPRING, i]
+        info[INFO_SPRING, i] = fs[i, SPRING]
 
 
 def single_blocks(n_state: int, n_coef: int, pc: np.ndarray, prm: np.ndarray, width: int) -> tuple:
-    """The float block ``fb`` of `single_step` and the views of its tables (z, c, pc, fs, prm, switch,
-    levels): ``fb[N_STATE + N_COEF]`` holds ``len(pc)``, so the kernel finds the rest."""
-    o_c = n_state
-    o_pc = o_c + n_coef
+    """The float block ``fb`` (one row) of `single_step` and the views of its tables (z, c, pc, fs, prm,
+    switch, levels): ``fb[0, N_STATE + N_COEF]`` holds ``len(pc)``, so the kernel finds the rest."""
+    o_pc = n_state + n_coef
     o_fs = o_pc + 1 + len(pc)
     o_prm = o_fs + N_FLOAT
     o_tab = o_prm + N_PRM
-    fb = np.zeros((o_tab + 2 * width, 1))
-    fb[o_pc, 0] = len(pc)
-    fb[o_pc + 1 : o_fs, 0] = pc
-    fb[o_prm:o_tab, 0] = prm
-    fb[o_tab : o_tab + width] = math.inf
+    fb = np.zeros((1, o_tab + 2 * width))
+    fb[0, o_pc] = len(pc)
+    fb[0, o_pc + 1 : o_fs] = pc
+    fb[0, o_prm:o_tab] = prm
+    fb[0, o_tab : o_tab + width] = math.inf
     return fb, block_views(fb, n_state, n_coef)
 
 
 def block_views(fb: np.ndarray, n_state: int, n_coef: int) -> tuple:
-    """The table views of a `single_blocks` block."""
+    """The table views of a `single_blocks` block (each a one-row table, C-contiguous as the vector
+    env's tables are, so both envs share one compiled `reset_rows`)."""
     o_c = n_state
     o_pc = o_c + n_coef
-    o_fs = o_pc + 1 + int(fb[o_pc, 0])
+    o_fs = o_pc + 1 + int(fb[0, o_pc])
     o_prm = o_fs + N_FLOAT
     o_tab = o_prm + N_PRM
-    width = (fb.shape[0] - o_tab) // 2
-    return (fb[0:o_c], fb[o_c:o_pc], fb[o_pc + 1 : o_fs, 0], fb[o_fs:o_prm], fb[o_prm:o_tab, 0],
-            fb[o_tab : o_tab + width], fb[o_tab + width : o_tab + 2 * width])  # fmt: skip
+    width = (fb.shape[1] - o_tab) // 2
+    return (fb[:, 0:o_c], fb[:, o_c:o_pc], fb[0, o_pc + 1 : o_fs], fb[:, o_fs:o_prm], fb[0, o_prm:o_tab],
+            fb[:, o_tab : o_tab + width], fb[:, o_tab + width : o_tab + 2 * width])  # fmt: skip

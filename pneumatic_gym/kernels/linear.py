@@ -1,7 +1,7 @@
 """Kernels of the linear plant (eqs. 12-22): the exact ZOH step in motion coordinates, and its coefficients.
 
-The state of sub-env ``i`` is the column ``z[:, i] = [dx, dxdot, q, sigma]`` (`plant.motion_step`'s
-reduced coordinates plus the pressure-sum mode); its coefficients are the column ``c[:, i]``: the 9 ZOH
+The state of sub-env ``i`` is the row ``z[i] = [dx, dxdot, q, sigma]`` (`plant.motion_step`'s
+reduced coordinates plus the pressure-sum mode); its coefficients are the row ``c[i]``: the 9 ZOH
 coefficients (`plant.MOTION_COEFFICIENTS`) for the spring in force, the 9 for the spring after the load
 change, and the spring-dependent pressure coefficients ``px``, ``nx`` (`plant.pressure_coefficients`)
 for each. The operations and their order are those of the NumPy code these kernels replaced, so the
@@ -18,10 +18,10 @@ from numba import njit
 
 from pneumatic_gym.kernels import PlantModel
 
-# rows of the state table z
+# columns of the state table z
 X, V, Q, SIGMA = 0, 1, 2, 3
 N_STATE = 4
-# rows of the coefficient table c
+# columns of the coefficient table c
 COEF, COEF_AFTER, PX, NX, PX_AFTER, NX_AFTER = 0, 9, 18, 19, 20, 21
 N_COEF = 22
 # entries of the constants pc (from `constants`)
@@ -110,7 +110,7 @@ def motion_update(c0, c1, c2, c3, c4, c5, c6, c7, c8, x, v, q, u):  # type: igno
 def motion_update_batch(c, x, v, q, u, out):  # type: ignore[no-untyped-def]
     """`motion_update` for a batch: ``c`` of shape ``(9, N)``, the new state into ``out[:3]``."""
     for i in range(x.shape[0]):
-        r = motion_update(c[0, i], c[1, i], c[2, i], c[3, i], c[4, i], c[5, i], c[6, i], c[7, i], c[8, i],
+        r = motion_update(c[i, 0], c[i, 1], c[i, 2], c[i, 3], c[i, 4], c[i, 5], c[i, 6], c[i, 7], c[i, 8],
                           x[i], v[i], q[i], u[i])  # fmt: skip
         out[0, i], out[1, i], out[2, i] = r
 
@@ -120,21 +120,21 @@ def motion_update_batch(c, x, v, q, u, out):  # type: ignore[no-untyped-def]
 
 @njit(inline="always")
 def plant_step(z, c, pc, i, u):  # type: ignore[no-untyped-def]
-    x, v, q = motion_update(c[0, i], c[1, i], c[2, i], c[3, i], c[4, i], c[5, i], c[6, i], c[7, i],
-                            c[8, i], z[X, i], z[V, i], z[Q, i], u)  # fmt: skip
-    z[X, i] = x
-    z[V, i] = v
-    z[Q, i] = q
+    x, v, q = motion_update(c[i, 0], c[i, 1], c[i, 2], c[i, 3], c[i, 4], c[i, 5], c[i, 6], c[i, 7],
+                            c[i, 8], z[i, X], z[i, V], z[i, Q], u)  # fmt: skip
+    z[i, X] = x
+    z[i, V] = v
+    z[i, Q] = q
     g = pc[SUM_GAIN_DT]
     if g != 0.0:  # the pressure-sum mode integrates the voltage (zero gain for a symmetric cylinder)
-        z[SIGMA, i] = z[SIGMA, i] + g * u
+        z[i, SIGMA] = z[i, SIGMA] + g * u
 
 
 @njit(inline="always")
 def plant_observe(z, c, pc, i):  # type: ignore[no-untyped-def]
-    x, q, sigma = z[X, i], z[Q, i], z[SIGMA, i]
-    dpp = pc[PQ] * q + c[PX, i] * x + pc[PS] * sigma  # plant.chamber_pressure_deviations
-    dpn = pc[NQ] * q + c[NX, i] * x + pc[NS] * sigma
+    x, q, sigma = z[i, X], z[i, Q], z[i, SIGMA]
+    dpp = pc[PQ] * q + c[i, PX] * x + pc[PS] * sigma  # plant.chamber_pressure_deviations
+    dpn = pc[NQ] * q + c[i, NX] * x + pc[NS] * sigma
     valid = pc[LO_P] <= dpp <= pc[HI_P] and pc[LO_N] <= dpn <= pc[HI_N]
     lo, hi = pc[P_ATM], pc[P_SUPPLY]
     pp = pc[P_P0] + dpp
@@ -147,20 +147,20 @@ def plant_observe(z, c, pc, i):  # type: ignore[no-untyped-def]
 @njit(inline="always")
 def plant_load_change(z, c, pc, i, spring_before, spring_after):  # type: ignore[no-untyped-def]
     for row in range(9):
-        c[COEF + row, i] = c[COEF_AFTER + row, i]
-    c[PX, i] = c[PX_AFTER, i]
-    c[NX, i] = c[NX_AFTER, i]
-    z[Q, i] = z[Q, i] + (spring_before - spring_after) / pc[MASS] * z[X, i]  # q is taken with k
+        c[i, COEF + row] = c[i, COEF_AFTER + row]
+    c[i, PX] = c[i, PX_AFTER]
+    c[i, NX] = c[i, NX_AFTER]
+    z[i, Q] = z[i, Q] + (spring_before - spring_after) / pc[MASS] * z[i, X]  # q is taken with k
 
 
 @njit(inline="always")
 def _coefficients_into(c, pc, i, first, px_row, nx_row, spring):  # type: ignore[no-untyped-def]
     r = motion_zoh((spring + pc[KP]) / pc[MASS], pc[BETA], pc[GAMMA], pc[DT])
     for row in range(9):
-        c[first + row, i] = r[row]
+        c[i, first + row] = r[row]
     dx = spring / pc[AREA]  # plant.pressure_coefficients: ap inv (k / A), -an inv (k / A)
-    c[px_row, i] = pc[AP_INV] * dx
-    c[nx_row, i] = pc[AN_INV] * dx
+    c[i, px_row] = pc[AP_INV] * dx
+    c[i, nx_row] = pc[AN_INV] * dx
 
 
 @njit(inline="always")
@@ -168,13 +168,13 @@ def plant_reset(z, c, pc, i, spring_before, spring_after, init):  # type: ignore
     _coefficients_into(c, pc, i, COEF, PX, NX, spring_before)
     if spring_after == spring_before:
         for row in range(9):
-            c[COEF_AFTER + row, i] = c[COEF + row, i]
-        c[PX_AFTER, i] = c[PX, i]
-        c[NX_AFTER, i] = c[NX, i]
+            c[i, COEF_AFTER + row] = c[i, COEF + row]
+        c[i, PX_AFTER] = c[i, PX]
+        c[i, NX_AFTER] = c[i, NX]
     else:
         _coefficients_into(c, pc, i, COEF_AFTER, PX_AFTER, NX_AFTER, spring_after)
     for row in range(N_STATE):
-        z[row, i] = init[row]
+        z[i, row] = init[row]
 
 
 def constants(config: Any) -> np.ndarray:
