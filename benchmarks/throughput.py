@@ -1,22 +1,24 @@
 """Throughput of the environments (and the controllers' ``predict``) against peers measured in the same run.
 
-    python -m benchmarks.throughput            # full: 7 interleaved rounds per case
-    python -m benchmarks.throughput --quick    # a smoke run (fewer steps and rounds)
+    python -m benchmarks.throughput            # full: 3 interleaved rounds per case
+    python -m benchmarks.throughput --quick    # a smoke run (fewer steps, smaller batches)
 
 Every case runs interleaved with its peers, round after round, and the table quotes medians over the
-rounds, so the ratios survive a noisy shared machine. Peers: Gymnasium's CartPole-v1 and
-MountainCarContinuous-v0 (single env, through ``gym.make``); Gymnasium's ``CartPoleVectorEnv`` and the bare
-numpy state update ``x @ Ad.T + u * Bd`` of our 4-state model (vector env, load randomised per sub-env);
-simpful's Sugeno evaluation of the same 49-rule system (controllers).
+rounds, so the ratios survive a noisy shared machine. The cases are those issue 10 checks:
 
-The vector cases start each round from a fresh reset (not timed), so at 1024 and 8192 envs they time
-the step itself: the first setpoint switch comes after 200 steps, the first episode end after some 600.
-The "steady" case times a second env of the same size after
-2500 warm-up steps, over whole time limits (2000 steps a round): the long-run average of a rollout,
-with its autoresets: some sub-envs end at an end stop in every step, and the rest reach the time limit
-together once per round (the episodes all started at the first reset). CartPole's short episodes are
-at steady state from the start. The
-autoreset path is also timed on its own ("reset path"): the cost of resetting m sub-envs in one step.
+* single env: each env through ``gym.make`` (its wrappers included), 30,000 steps of pre-sampled
+  ``action_space.sample()`` actions, resetting when an episode ends; peers CartPole-v1 and
+  MountainCarContinuous-v0 the same way;
+* long run: ``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")``,
+  ``reset(seed=0)``, 2,500 warm-up steps, then 2,000 timed steps (a whole time limit: its wave of
+  truncations included) of pre-sampled ``action_space.sample()`` actions, against CartPoleVectorEnv the
+  same way; the episodes ended per step are counted;
+* between resets: the same env, reset (not timed) before each round, then 60 timed steps (before any
+  setpoint switch, load change or time limit; episodes ended are counted), against the bare compiled
+  plant update (`bare_plant_update`: the linear plant's kernel over the batch with per-sub-env
+  coefficients, nothing else) and CartPoleVectorEnv;
+* the autoreset path on its own: the cost of resetting m sub-envs in one step.
+
 docs/performance.md has the figures.
 """
 
@@ -31,13 +33,17 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+from numba import njit
 
 import pneumatic_gym
-from pneumatic_gym.plant import discretize
+from pneumatic_gym.kernels.linear import plant_step
 
 SINGLE_PEERS = ("PneumaticPosition-v0", "CartPole-v1", "MountainCarContinuous-v0")
-VECTOR_SIZES = (1, 64, 1024, 8192)
-EPISODE_STEPS = 2000  # the vector envs' time limit (the registered one)
+VECTOR_PEER = "CartPole-v1"  # its vector entry point is CartPoleVectorEnv
+OURS = "PneumaticPosition-v0"
+STEP_SIZES = (1, 64, 1024, 8192)
+LONG_SIZES = (1024, 8192)
+WARMUP, TIMED, FIRST_STEPS = 2500, 2000, 60
 
 
 def _rounds(cases: dict[str, Callable[[], float]], rounds: int) -> dict[str, float]:
@@ -52,18 +58,14 @@ def _rounds(cases: dict[str, Callable[[], float]], rounds: int) -> dict[str, flo
 def _single_case(env_id: str, steps: int) -> Callable[[], float]:
     env = gym.make(env_id)
     env.reset(seed=0)
-    rng = np.random.default_rng(0)
-    if isinstance(env.action_space, gym.spaces.Discrete):
-        actions = list(rng.integers(0, env.action_space.n, 4096).tolist())
-    else:
-        low, high = env.action_space.low, env.action_space.high
-        actions = list(rng.uniform(low, high, (4096,) + env.action_space.shape).astype(np.float32))
+    env.action_space.seed(0)
+    actions = [env.action_space.sample() for _ in range(steps)]
 
     def run() -> float:
         step, reset = env.step, env.reset
         t0 = time.perf_counter()
-        for i in range(steps):
-            _, _, term, trunc, _ = step(actions[i & 4095])
+        for a in actions:
+            _, _, term, trunc, _ = step(a)
             if term or trunc:
                 reset()
         return steps / (time.perf_counter() - t0)
@@ -71,71 +73,101 @@ def _single_case(env_id: str, steps: int) -> Callable[[], float]:
     return run
 
 
-def _tracking_actions(n: int, count: int) -> np.ndarray:
-    # random actions around zero: the piston wanders and now and then hits an end stop (autoreset)
-    return np.random.default_rng(1).uniform(-0.3, 0.3, (count, n, 1)).astype(np.float32)
+@njit(cache=True)
+def bare_plant_update(z, c, pc, actions, vmax):  # type: ignore[no-untyped-def]
+    """The linear plant's kernel over the batch (`kernels.linear.plant_step`), nothing else."""
+    for i in range(actions.shape[0]):
+        plant_step(z, c, pc, i, float(actions[i]) * vmax)
 
 
-def _vector_cases(n: int, steps: int, warmup: int = 0) -> dict[str, Callable[[], float]]:
-    from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
+def _vector(env_id: str, n: int) -> gym.vector.VectorEnv:
+    return gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point")
 
-    ours = pneumatic_gym.PneumaticPositionVectorEnv(num_envs=n, max_episode_steps=EPISODE_STEPS)
-    ours.reset(seed=0)
-    acts = _tracking_actions(n, 64)
-    steady = None
-    if warmup:  # a second env stepped until its episodes have ended and desynchronised
-        steady = pneumatic_gym.PneumaticPositionVectorEnv(num_envs=n, max_episode_steps=EPISODE_STEPS)
-        steady.reset(seed=1)
+
+def _long_cases(n: int, warmup: int, timed: int, ends: dict[str, float]) -> dict[str, Callable[[], float]]:
+    """The long run of ours and CartPoleVectorEnv; ``ends`` receives our episodes ended per step."""
+    cases: dict[str, Callable[[], float]] = {}
+    for env_id in (OURS, VECTOR_PEER):
+        env = _vector(env_id, n)
+        env.reset(seed=0)
+        env.action_space.seed(0)
+        actions = [env.action_space.sample() for _ in range(timed)]
         for i in range(warmup):
-            steady.step(acts[i & 63])
-    cart = CartPoleVectorEnv(num_envs=n)
-    cart.reset(seed=0)
-    cart_acts = np.random.default_rng(2).integers(0, 2, (64, n))
-    d = discretize(pneumatic_gym.PlantParams(), ours.dt)
-    ad, bd = np.array(d.ad), np.array(d.bd)
-    x = np.zeros((n, 4))
+            env.step(actions[i % timed])
 
-    def timed(
-        fn: Callable[[int], object], before: Callable[[], object] | None = None, count: int = steps
-    ) -> Callable[[], float]:
-        def run() -> float:
-            if before is not None:  # untimed
-                before()
+        def run(env=env, actions=actions, env_id=env_id) -> float:
+            step = env.step
+            ended = 0
             t0 = time.perf_counter()
-            for i in range(count):
-                fn(i & 63)
-            return count * n / (time.perf_counter() - t0)
+            for a in actions:
+                _, _, term, trunc, _ = step(a)
+                if env_id == OURS:
+                    ended += int(term.sum() + trunc.sum())
+            rate = timed * n / (time.perf_counter() - t0)
+            if env_id == OURS:
+                ends[f"long run[{n}]"] = ended / timed
+            return rate
 
-        return run
-
-    def bare(i: int) -> None:
-        nonlocal x
-        x = x @ ad.T + acts[i] * bd
-
-    cases = {
-        # each round from a fresh reset: the first steps of an episode, before any setpoint switch
-        f"PneumaticPositionVectorEnv[{n}]": timed(lambda i: ours.step(acts[i]), lambda: ours.reset(seed=0)),
-        f"CartPoleVectorEnv[{n}]": timed(lambda i: cart.step(cart_acts[i])),
-        f"bare numpy update[{n}]": timed(bare),
-    }
-    if steady is not None:  # a whole time limit per round: exactly one wave of truncations in each
-        cases[f"PneumaticPositionVectorEnv[{n}], steady"] = timed(lambda i: steady.step(acts[i]),
-                                                                  count=EPISODE_STEPS)  # fmt: skip
+        cases[f"{env_id.split('-')[0]}, long run[{n}]"] = run
     return cases
 
 
+def _first_steps_cases(n: int, steps: int, ends: dict[str, float]) -> dict[str, Callable[[], float]]:
+    """Ours from a fresh reset (not timed), CartPoleVectorEnv, and the bare compiled plant update."""
+    ours = _vector(OURS, n)
+    ours.reset(seed=0)
+    ours.action_space.seed(0)
+    actions = [ours.action_space.sample() for _ in range(steps)]
+    cart = _vector(VECTOR_PEER, n)
+    cart.reset(seed=0)
+    cart.action_space.seed(0)
+    cart_actions = [cart.action_space.sample() for _ in range(steps)]
+    u = ours.unwrapped
+    z, c, pc = u._z.copy(), u._c.copy(), u._pc
+    flat = [a.reshape(n) for a in actions]
+    vmax = u.params.max_voltage
+    bare_plant_update(z, c, pc, flat[0], vmax)
+
+    def run_ours() -> float:
+        ours.reset(seed=0)
+        ended = 0
+        t0 = time.perf_counter()
+        for a in actions:
+            _, _, term, trunc, _ = ours.step(a)
+            ended += int(term.sum() + trunc.sum())
+        rate = steps * n / (time.perf_counter() - t0)
+        ends[f"between resets[{n}]"] = ended / steps
+        return rate
+
+    def run_cart() -> float:
+        t0 = time.perf_counter()
+        for a in cart_actions:
+            cart.step(a)
+        return steps * n / (time.perf_counter() - t0)
+
+    def run_bare() -> float:
+        t0 = time.perf_counter()
+        for a in flat:
+            bare_plant_update(z, c, pc, a, vmax)
+        return steps * n / (time.perf_counter() - t0)
+
+    return {f"PneumaticPosition, between resets[{n}]": run_ours, f"CartPole[{n}]": run_cart,
+            f"bare compiled plant update[{n}]": run_bare}  # fmt: skip
+
+
 def _reset_cases(n: int, sizes: tuple[int, ...]) -> dict[str, Callable[[], float]]:
-    """Calls/s of the NEXT_STEP autoreset of m sub-envs (the env's own `_reset_rows`, as a step runs it)."""
+    """Calls/s of the autoreset of m sub-envs (the env's own `_reset_rows`, as a step runs it)."""
     env = pneumatic_gym.PneumaticPositionVectorEnv(num_envs=n, max_episode_steps=2000)
     env.reset(seed=0)
     cases: dict[str, Callable[[], float]] = {}
     for m in sizes:
-        rows = np.arange(0, n, n // m)[:m]
+        rows = np.arange(0, n, n // m, dtype=np.int64)[:m]
 
         def run(rows=rows, calls=20) -> float:
+            out = env._outputs()
             t0 = time.perf_counter()
             for _ in range(calls):
-                env._reset_rows(rows, None)
+                env._reset_rows(rows, None, out)
             return calls / (time.perf_counter() - t0)
 
         cases[f"reset {m} sub-env(s) in one step"] = run
@@ -252,41 +284,49 @@ def _simpful_case(calls: int) -> Callable[[], float] | None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="a short smoke run")
-    parser.add_argument("--rounds", type=int, default=None, help="interleaved rounds per case (default 7)")
+    parser.add_argument("--rounds", type=int, default=None, help="interleaved rounds per case (default 3)")
     parser.add_argument("--out", type=Path, default=None, help="also write the figures as JSON here")
     parser.add_argument("--no-controllers", action="store_true", help="skip the predict timings")
     args = parser.parse_args(argv)
-    rounds = args.rounds or (3 if args.quick else 7)
-    single_steps = 2000 if args.quick else 20000
+    rounds = args.rounds or 3
+    single_steps = 3000 if args.quick else 30_000
+    step_sizes = (1, 64) if args.quick else STEP_SIZES
+    long_sizes = (64,) if args.quick else LONG_SIZES
+    warmup, timed = (250, 200) if args.quick else (WARMUP, TIMED)
     results: dict[str, dict[str, float]] = {}
 
     print(f"single env through gym.make, steps/s (median of {rounds} interleaved rounds)")
     single = _rounds({env_id: _single_case(env_id, single_steps) for env_id in SINGLE_PEERS}, rounds)
-    ours = single["PneumaticPosition-v0"]
+    ours = single[OURS]
     for env_id, rate in single.items():
-        print(f"  {env_id:28s} {rate:12,.0f}   ours / this = {ours / rate:5.2f}")
+        print(f"  {env_id:44s} {rate:14,.0f}   ours / this = {ours / rate:5.2f}")
     results["single"] = single
 
-    print("\nvector envs, env-steps/s (load randomised per sub-env)")
+    ends: dict[str, float] = {}
+    print("\nvector envs through gym.make_vec (vector_entry_point), env-steps/s; action_space.sample()")
     results["vector"] = {}
-    for n in VECTOR_SIZES:
-        # at least 60 steps a round in the full run (20 in a quick one): long enough to time
-        steps = max(20 if args.quick else 60, (200_000 if not args.quick else 20_000) // (n * 4))
-        warmup = 2500 if n >= 1024 else 0  # past the first wave of time limits (step 2000)
-        vec = _rounds(_vector_cases(n, steps, warmup), rounds)
-        mine = vec[f"PneumaticPositionVectorEnv[{n}]"]
+    for n in long_sizes:
+        vec = _rounds(_long_cases(n, warmup, timed, ends), rounds)
+        mine, cart = vec[f"PneumaticPosition, long run[{n}]"], vec[f"CartPole, long run[{n}]"]
         for name, rate in vec.items():
-            ratio = "" if name.endswith(", steady") else f"   ours / this = {mine / rate:5.2f}"
-            print(f"  {name:40s} {rate:14,.0f}{ratio}")
-        if warmup:
-            ratio = vec[f"PneumaticPositionVectorEnv[{n}], steady"] / vec[f"CartPoleVectorEnv[{n}]"]
-            print(f"  {'steady / CartPoleVectorEnv':40s} {ratio:14.2f}   (after {warmup} warm-up steps)")
+            print(f"  {name:44s} {rate:14,.0f}")
+        print(f"  {'long run: ours / CartPoleVectorEnv':44s} {mine / cart:14.2f}   "
+              f"({ends[f'long run[{n}]']:.2f} episodes ended per step)")  # fmt: skip
         results["vector"].update(vec)
+    for n in step_sizes:
+        steps = min(FIRST_STEPS, 20) if args.quick else FIRST_STEPS
+        vec = _rounds(_first_steps_cases(n, steps, ends), rounds)
+        mine = vec[f"PneumaticPosition, between resets[{n}]"]
+        for name, rate in vec.items():
+            print(f"  {name:44s} {rate:14,.0f}   ours / this = {mine / rate:5.2f}")
+        print(f"  {'':44s} ({ends[f'between resets[{n}]']:.2f} episodes ended per step)")
+        results["vector"].update(vec)
+    results["episodes_ended_per_step"] = ends
 
     print(f"\nreset path of the vector env (8192 envs), microseconds per call (median of {rounds})")
     resets = _rounds(_reset_cases(8192, (1, 8)), rounds)
     for name, rate in resets.items():
-        print(f"  {name:40s} {1e6 / rate:10.1f} us")
+        print(f"  {name:44s} {1e6 / rate:10.1f} us")
     results["reset_us"] = {k: 1e6 / v for k, v in resets.items()}
 
     if not args.no_controllers:

@@ -73,6 +73,12 @@ class SpringSchedule:
         return math.isfinite(self.change_time) and self.after != self.before
 
 
+def _draw_spring(rng: np.random.Generator, lo: float, hi: float, log: bool) -> float:
+    if log:
+        return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+    return float(rng.uniform(lo, hi))
+
+
 @dataclass(frozen=True)
 class LoadContext:
     """How an episode's spring-constant schedule is drawn (a declared, CARL-style context).
@@ -147,18 +153,23 @@ class LoadContext:
     def draw_spring(self, rng: np.random.Generator) -> float:
         """One spring constant from the split's range (N/m)."""
         lo, hi = self.spring_range
-        if self.distribution == "log-uniform":
-            return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
-        return float(rng.uniform(lo, hi))
+        return _draw_spring(rng, lo, hi, self.distribution == "log-uniform")
 
     def draw(self, rng: np.random.Generator, default_spring: float) -> tuple[float, float, float]:
-        """The draws of `sample` as ``(before, after, change_time)`` (N/m, N/m, s; inf: no change)."""
+        """The draws of `sample` as ``(before, after, change_time)`` (N/m, N/m, s; inf: no change).
+
+        The vector env's autoreset calls this for every sub-env it resets, so the attribute lookups are
+        hoisted; the generator calls are `draw_spring`'s and `sample`'s, in the same order.
+        """
         if not self.randomize:
             return default_spring, default_spring, math.inf
-        before = self.draw_spring(rng)
-        if self.change_probability > 0.0 and rng.uniform() < self.change_probability:
+        lo, hi = self.train_range if self.split == "train" else self.test_range
+        log = self.distribution == "log-uniform"
+        before = _draw_spring(rng, lo, hi, log)
+        p = self.change_probability
+        if p > 0.0 and rng.uniform() < p:
             change_time = rng.uniform(*self.change_time_range)
-            return before, self.draw_spring(rng), change_time
+            return before, _draw_spring(rng, lo, hi, log), change_time
         return before, before, math.inf
 
     def sample(self, rng: np.random.Generator, default_spring: float) -> SpringSchedule:

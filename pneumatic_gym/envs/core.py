@@ -13,6 +13,8 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from pneumatic_gym.kernels.references import change_step as _change_step
+from pneumatic_gym.kernels.references import first_step, first_steps
 from pneumatic_gym.loads import LoadContext, SpringSchedule
 from pneumatic_gym.plant import PlantParams, motion_from_paper_state, sum_mode_gain
 from pneumatic_gym.references import Constant, RandomSteps, Reference
@@ -133,12 +135,12 @@ def check_reference(name: str, reference: Any, params: PlantParams) -> Any:
 def first_step_at(times: Any, dt: float) -> Any:
     """Index of the first sample ``k`` with ``k dt >= t`` (as a float; inf stays inf).
 
-    Both envs place setpoint switches and load changes on samples through this one function.
+    Both envs place setpoint switches and load changes on samples through this one rule
+    (`kernels.references.first_step`, which the compiled resets call too).
     """
     if np.ndim(times) == 0:
-        t = float(times)
-        return float(math.ceil(t / dt - 1e-9)) if math.isfinite(t) else math.inf
-    return np.ceil(np.asarray(times, dtype=float) / dt - 1e-9)
+        return first_step(float(times), dt)
+    return first_steps(np.ascontiguousarray(times, dtype=float), dt)
 
 
 @dataclass(frozen=True)
@@ -207,25 +209,4 @@ def check_observed_spring(config: EnvConfig, spring: float) -> None:
 
 def change_step(before: float, after: float, change_time: float, dt: float) -> float:
     """The first sample that uses the spring ``after`` (inf if the spring does not change)."""
-    if math.isfinite(change_time) and after != before:
-        return first_step_at(change_time, dt)
-    return math.inf
-
-
-def reward(
-    error: Any, action: Any, error_scale: float, effort_weight: float, out: Any = None, work: Any = None
-) -> Any:
-    """``-|e| / error_scale - effort_weight * a^2`` (scalars or arrays; ``a`` normalised voltage).
-
-    With ``out`` and ``work`` (float arrays shaped like ``error``) the batch is computed in place, with
-    no temporary: ``|e| / -error_scale`` equals ``-|e| / error_scale`` and ``(a w) a`` equals ``(w a) a``
-    exactly (a sign flip and a commuted product round alike), so both forms give the same bits.
-    """
-    if out is None:
-        return -abs(error) / error_scale - effort_weight * action * action
-    np.abs(error, out=out)
-    np.divide(out, -error_scale, out=out)
-    np.multiply(action, effort_weight, out=work)
-    work *= action
-    out -= work
-    return out
+    return _change_step(float(before), float(after), float(change_time), dt)

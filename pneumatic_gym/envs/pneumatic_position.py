@@ -233,13 +233,14 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         noise = np.zeros(1)
         if self._noise_std:
             noise[0] = self._noise_std * float(self.np_random.standard_normal())
+        segs = np.zeros((1, 2), dtype=np.int64)
         if ep.steps is None:
             steps = levels = np.zeros(0)
-            seg_hi = np.zeros(1, dtype=np.int64)
             setpoint0 = np.array([float(ep.profile(0.0))])
         else:
-            steps, levels = ep.steps
-            seg_hi = np.array([len(steps)], dtype=np.int64)
+            steps = np.ascontiguousarray(ep.steps[0], dtype=float)
+            levels = np.ascontiguousarray(ep.steps[1], dtype=float)
+            segs[0, 1] = len(steps)
             setpoint0 = np.zeros(1)
         self._generic = ep.steps is None
         z, coef, pc, fs, prm, switch, table = self._tables()
@@ -252,11 +253,11 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         valid = np.empty(1, dtype=bool)
         s = ep.schedule
         self._kernels.reset_rows(
-            np.zeros(1, dtype=np.int64), np.array([s.before]), np.array([s.after]),
-            np.array([ep.change_step]), np.array([plant.initial_state(c, ep)], dtype=float),
-            np.asarray(steps, dtype=float), np.asarray(levels, dtype=float), np.zeros(1, dtype=np.int64),
-            seg_hi, setpoint0, noise, z, coef, pc, fs, self._kb, switch, table, prm,
-            obs.reshape(1, -1), np.empty(1), np.empty(1, dtype=bool), np.empty(1, dtype=bool), info, valid,
+            np.zeros(1, dtype=np.int64), np.array([[s.before, s.after, s.change_time]]),
+            np.array([plant.initial_state(c, ep)], dtype=float), np.zeros((0, 0)), np.zeros(7),
+            np.zeros(1), steps, levels, segs, setpoint0, noise, z, coef, pc, fs, self._kb, switch, table,
+            prm, obs.reshape(1, -1), np.empty(1), np.empty(1, dtype=bool), np.empty(1, dtype=bool), info,
+            valid,
         )  # fmt: skip
         self._voltage = 0.0
         if self.render_mode == "human":

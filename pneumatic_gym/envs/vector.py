@@ -25,17 +25,10 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from pneumatic_gym.envs.core import (
-    EnvConfig,
-    change_step,
-    check_observed_spring,
-    draw_episode,
-    first_step_at,
-)
+from pneumatic_gym.envs.core import EnvConfig, check_observed_spring, draw_episode, first_step_at
 from pneumatic_gym.kernels import env as ke
 from pneumatic_gym.kernels import env_kernels
 from pneumatic_gym.kernels.linear import LINEAR
-from pneumatic_gym.kernels.references import random_steps_tables
 from pneumatic_gym.plant import PlantParams
 from pneumatic_gym.references import RandomSteps, _Deterministic
 
@@ -125,7 +118,30 @@ class PneumaticPositionVectorEnv(VectorEnv):
         self._profiles: list[Any] = [None] * n
         self._generic: set[int] = set()
         self._started = False
+        # inputs of reset_rows that stay the same between autoresets (read only)
         self._fast = self._fast_reset_draws()
+        self._zeros = np.zeros(n)
+        self._zero_init = np.zeros((n, plant.n_state))
+        self._zero_segs = np.zeros((n, 2), dtype=np.int64)
+        self._no_draws = np.zeros((0, 0))
+        self._no_steps = np.zeros(0)
+        self._rs = np.zeros(7)
+        self._times = np.zeros(1)
+        self._draws_per_episode = 0
+        kind, ref = self._fast or (None, None)
+        if kind == "random":
+            self._draws_per_episode = ref.draws_per_episode(c.episode_duration)
+            n_max = self._draws_per_episode // 2
+            self._rs = np.array([n_max, c.episode_duration, ref.min_hold, ref.max_hold, ref.low, ref.high,
+                                 ref.min_step], dtype=float)  # fmt: skip
+            self._times = np.zeros(n_max + 1)
+            self._ensure_width(n_max + 1)
+        elif kind == "steps":
+            self._fixed_segs = np.zeros((n, 2), dtype=np.int64)
+            self._fixed_segs[:, 1] = len(ref[0])
+            self._ensure_width(len(ref[0]) + 1)
+        elif kind == "generic":
+            self._fixed_setpoint0 = np.full(n, float(ref(0.0)))
         mask = np.ones(n, dtype=bool)
         mask.flags.writeable = False  # every key is present for every sub-env; one shared mask
         self._mask = mask
@@ -308,65 +324,57 @@ class PneumaticPositionVectorEnv(VectorEnv):
         m = len(rows)
         index = rows.tolist()
         rngs = self._rngs
-        before, after, change = np.empty(m), np.empty(m), np.empty(m)
-        init = np.zeros((m, plant.n_state))
-        setpoint0 = np.zeros(m)
-        seg_lo, seg_hi = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
+        init, setpoint0, noise, segs = self._zero_init, self._zeros, self._zeros, self._zero_segs
+        draws, steps, levels = self._no_draws, self._no_steps, self._no_steps
         fast = self._fast if options is None else None
         generic: list[tuple[int, Any]] = []
         if fast is not None:
-            load, spring0, dt = c.load, c.params.spring, c.dt
+            draw, spring0 = c.load.draw, c.params.spring
             kind, ref = fast
-            if kind == "random":
-                count = ref.draws_per_episode(c.episode_duration)
-                draws = np.empty((m, count))
-            for j, i in enumerate(index):
-                rng = rngs[i]
-                b, a, t = load.draw(rng, spring0)
-                before[j], after[j], change[j] = b, a, change_step(b, a, t, dt)
-                if kind == "random":
+            if kind == "random":  # the calls of LoadContext.sample then RandomSteps.sample, per sub-env
+                draws = np.empty((m, self._draws_per_episode))
+                schedules = []
+                for j, i in enumerate(index):
+                    rng = rngs[i]
+                    schedules.append(draw(rng, spring0))
                     rng.random(out=draws[j])
-            if c.observe_spring:
-                check_observed_spring(c, float(max(before.max(), after.max())))
-            if kind == "random":
-                n_max = count // 2
-                self._ensure_width(n_max + 1)
-                steps, levels = np.empty(m * (n_max + 1)), np.empty(m * (n_max + 1))
-                random_steps_tables(draws, n_max, c.episode_duration, ref.min_hold, ref.max_hold, ref.low,
-                                    ref.high, ref.min_step, dt, steps, levels, seg_lo, seg_hi)  # fmt: skip
-            elif kind == "steps":
-                steps, levels = ref
-                self._ensure_width(len(steps) + 1)
-                seg_hi[:] = len(steps)
             else:
-                steps = levels = np.zeros(0)
-                setpoint0[:] = float(ref(0.0))
-                generic = [(i, ref) for i in index]
+                schedules = [draw(rngs[i], spring0) for i in index]
+                if kind == "steps":
+                    steps, levels = ref
+                    segs = self._fixed_segs
+                else:
+                    setpoint0 = self._fixed_setpoint0
+                    generic = [(i, ref) for i in index]
+            sched = np.array(schedules, dtype=float)
+            if c.observe_spring:
+                check_observed_spring(c, float(sched[:, :2].max()))
         else:
             episodes = [draw_episode(c, rngs[i], options) for i in index]
+            sched = np.array([(ep.schedule.before, ep.schedule.after, ep.schedule.change_time)
+                              for ep in episodes], dtype=float)  # fmt: skip
+            init = np.array([plant.initial_state(c, ep) for ep in episodes], dtype=float)
+            setpoint0 = np.zeros(m)
+            segs = np.zeros((m, 2), dtype=np.int64)
             tables_steps, tables_levels = [], []
             pos = 0
             for j, (i, ep) in enumerate(zip(index, episodes, strict=True)):
-                before[j], after[j], change[j] = ep.schedule.before, ep.schedule.after, ep.change_step
-                init[j] = plant.initial_state(c, ep)
                 if ep.steps is None:
                     setpoint0[j] = float(ep.profile(0.0))
                     generic.append((i, ep.profile))
                 else:
                     tables_steps.append(ep.steps[0])
                     tables_levels.append(ep.steps[1])
-                    seg_lo[j] = pos
+                    segs[j, 0] = pos
                     pos += len(ep.steps[0])
-                seg_hi[j] = pos
-            width = max((len(s) for s in tables_steps), default=0)
-            self._ensure_width(width + 1)
-            steps = np.concatenate(tables_steps) if tables_steps else np.zeros(0)
-            levels = np.concatenate(tables_levels) if tables_levels else np.zeros(0)
-        noise = np.zeros(m)
+                segs[j, 1] = pos
+            self._ensure_width(max((len(t) for t in tables_steps), default=0) + 1)
+            if tables_steps:
+                steps = np.concatenate(tables_steps).astype(float)
+                levels = np.concatenate(tables_levels).astype(float)
         if self._noise_std:
             std = self._noise_std
-            for j, i in enumerate(index):
-                noise[j] = std * float(rngs[i].standard_normal())
+            noise = np.array([std * float(rngs[i].standard_normal()) for i in index])
         if self._generic or generic:
             self._generic.difference_update(index)
             for i, profile in generic:
@@ -374,7 +382,7 @@ class PneumaticPositionVectorEnv(VectorEnv):
                 self._profiles[i] = profile
         obs, rewards, terminated, truncated, info, valid = out
         self._kernels.reset_rows(
-            rows, before, after, change, init, steps, levels, seg_lo, seg_hi, setpoint0, noise,
+            rows, sched, init, draws, self._rs, self._times, steps, levels, segs, setpoint0, noise,
             self._z, self._c, self._pc, self._fs, self._ks, self._switch, self._levels, self._prm,
             obs, rewards, terminated, truncated, info, valid,
         )  # fmt: skip

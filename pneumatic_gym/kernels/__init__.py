@@ -44,11 +44,17 @@ own name). A plant is a `PlantModel`:
   that changes gets newly compiled env kernels; numba itself only watches the file of the kernel).
 
 The linear plant is `kernels.linear.LINEAR`: ``z = [dx, dxdot, q, sigma]``, ``c`` the 9 ZOH coefficients
-for the spring in force, the 9 for the spring after the load change, and the two spring-dependent
-pressure coefficients for each. The nonlinear plant (issue 11) plugs in as ``kernels.nonlinear`` with
-``z = [x, v, p_p, p_n, ...]`` (position first), ``c`` its per-sub-env parameter rows (the spring, and
-what else varies per episode), ``plant_step`` its RK4 substeps. The env classes take the plant model
-(``PneumaticPositionEnv._plant``, ``PneumaticPositionVectorEnv._plant``) and call only `env_kernels`.
+and the two spring-dependent pressure coefficients for the spring in force (a load change computes
+the new ones: what a step reads stays 88 bytes a sub-env). The nonlinear plant (issue 11) plugs in as
+``kernels.nonlinear`` with ``z = [x, v, p_p, p_n, ...]`` (position first), ``c`` its per-sub-env
+parameter rows (the spring, and what else varies per episode), ``plant_step`` its RK4 substeps. The
+env classes take the plant model as the class attribute ``_plant`` (`PneumaticPositionEnv`,
+`PneumaticPositionVectorEnv`) and call only `env_kernels`: a nonlinear env is a subclass that sets
+``_plant`` (and its own ``params`` type and the properties that read the state).
+
+Rules for plant functions: ``@njit(inline="always")``, no allocation (the env kernels run without
+NRT: `_OPTIONS`), no ``fastmath``, the same operations in the same order in every path that must
+agree (native == sync is checked bit for bit).
 """
 
 from __future__ import annotations

@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from pneumatic_gym.kernels.references import change_step, first_step, random_steps_row
+
 # fs columns
 SETPOINT, ERROR, SPRING, SPRING_AFTER, CHANGE_STEP, NEXT_SWITCH = range(6)
 N_FLOAT = 6
@@ -135,6 +137,7 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
         if not (a >= -1.0 and a <= 1.0) and not math.isfinite(a):
             return -1 - i
     mark = prm[MARK_PENDING] != 0.0
+    use_noise = prm[NOISE] != 0.0
     count = 0
     dt = prm[DT]
     for i in range(n):
@@ -146,7 +149,8 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
             a = 1.0
         elif a < -1.0:
             a = -1.0
-        r, te, tr, u, ok = step_row(i, a, noise[i], z, c, pc, fs, ks, switch, levels, prm, obs[i])
+        nz = noise[i] if use_noise else 0.0
+        r, te, tr, u, ok = step_row(i, a, nz, z, c, pc, fs, ks, switch, levels, prm, obs[i])
         rewards[i] = r
         terminated[i] = te
         truncated[i] = tr
@@ -194,44 +198,60 @@ def single_step(a, noise, fb, kb, obs):  # type: ignore[no-untyped-def]
     return (True, r, te, u, ok, float(kb[0, K]) * prm[DT], z[0, 0], fs[0, SETPOINT], fs[0, SPRING])
 
 
-def reset_rows(rows, before, after, change_step, init, steps, step_levels, seg_lo, seg_hi,  # type: ignore[no-untyped-def]
-               setpoint0, noise, z, c, pc, fs, ks, switch, levels, prm,
+def reset_rows(rows, sched, init, draws, rs, times, steps, step_levels, segs, setpoint0, noise,  # type: ignore[no-untyped-def]
+               z, c, pc, fs, ks, switch, levels, prm,
                obs, rewards, terminated, truncated, info, valid):  # fmt: skip
     """Start new episodes in sub-envs ``rows`` from their draws, and write their first outputs.
 
-    Entry ``j`` belongs to sub-env ``rows[j]``: its spring schedule (``before``, ``after``, the sample
-    ``change_step`` of the change), the plant's initial state ``init[j]``, its setpoint table
-    ``steps[seg_lo[j]:seg_hi[j]]`` / ``step_levels[...]`` (an empty segment: a profile evaluated by the
-    env, starting at ``setpoint0[j]``) and the measurement noise ``noise[j]``. The outputs of row ``i``
-    are those of a reset: the first observation (error change 0), reward 0, no flags, the ``info`` at
+    Entry ``j`` belongs to sub-env ``rows[j]``: its spring schedule ``sched[j] = (before, after,
+    change_time)`` (`LoadContext.draw`), the plant's initial state ``init[j]``, the measurement noise
+    ``noise[j]``, and its setpoint table: with ``draws`` (shape ``(m, 2 n_max)``), `RandomSteps`' draws
+    and ``rs = (n_max, duration, min_hold, max_hold, low, high, min_step)`` (``times`` a scratch buffer
+    of ``n_max + 1``); otherwise ``steps[segs[j, 0]:segs[j, 1]]`` and ``step_levels[...]`` (an empty
+    segment: a profile evaluated by the env, starting at ``setpoint0[j]``). The outputs of row ``i`` are
+    those of a reset: the first observation (error change 0), reward 0, no flags, the ``info`` at
     t = 0 (voltage 0).
     """
     width = switch.shape[1]
     half = prm[HALF]
+    dt = prm[DT]
+    random = draws.shape[0] > 0
     for j in range(rows.shape[0]):
         i = rows[j]
-        plant_reset(z, c, pc, i, before[j], after[j], init[j])
-        fs[i, SPRING] = before[j]
-        fs[i, SPRING_AFTER] = after[j]
-        fs[i, CHANGE_STEP] = change_step[j]
+        before, after = sched[j, 0], sched[j, 1]
+        plant_reset(z, c, pc, i, before, after, init[j])
+        fs[i, SPRING] = before
+        fs[i, SPRING_AFTER] = after
+        fs[i, CHANGE_STEP] = change_step(before, after, sched[j, 2], dt)
         ks[i, K] = 0
         ks[i, CURSOR] = 0
-        lo, hi = seg_lo[j], seg_hi[j]
-        if hi == lo:
-            for w in range(width):
-                switch[i, w] = math.inf
-                levels[i, w] = 0.0
-            fs[i, SETPOINT] = setpoint0[j]
-        else:
-            length = hi - lo
+        if random:
+            length = random_steps_row(draws[j], int(rs[0]), rs[1], rs[2], rs[3], rs[4], rs[5], rs[6],
+                                      times, levels[i])  # fmt: skip
             for w in range(length):
-                switch[i, w] = steps[lo + w]
-                levels[i, w] = step_levels[lo + w]
-            last = step_levels[hi - 1]
+                switch[i, w] = first_step(times[w], dt)
+            last = levels[i, length - 1]
             for w in range(length, width):
                 switch[i, w] = math.inf
                 levels[i, w] = last
-            fs[i, SETPOINT] = step_levels[lo]
+            fs[i, SETPOINT] = levels[i, 0]
+        else:
+            lo, hi = segs[j, 0], segs[j, 1]
+            if hi == lo:
+                for w in range(width):
+                    switch[i, w] = math.inf
+                    levels[i, w] = 0.0
+                fs[i, SETPOINT] = setpoint0[j]
+            else:
+                length = hi - lo
+                for w in range(length):
+                    switch[i, w] = steps[lo + w]
+                    levels[i, w] = step_levels[lo + w]
+                last = step_levels[hi - 1]
+                for w in range(length, width):
+                    switch[i, w] = math.inf
+                    levels[i, w] = last
+                fs[i, SETPOINT] = step_levels[lo]
         fs[i, NEXT_SWITCH] = switch[i, 1]
         x = z[i, 0]
         xm = x + noise[j] if prm[NOISE] != 0.0 else x

@@ -2,10 +2,11 @@
 
 The state of sub-env ``i`` is the row ``z[i] = [dx, dxdot, q, sigma]`` (`plant.motion_step`'s
 reduced coordinates plus the pressure-sum mode); its coefficients are the row ``c[i]``: the 9 ZOH
-coefficients (`plant.MOTION_COEFFICIENTS`) for the spring in force, the 9 for the spring after the load
-change, and the spring-dependent pressure coefficients ``px``, ``nx`` (`plant.pressure_coefficients`)
-for each. The operations and their order are those of the NumPy code these kernels replaced, so the
-numbers are the same bit for bit. `LINEAR` is the `PlantModel` the envs step (see `pneumatic_gym.kernels`).
+coefficients (`plant.MOTION_COEFFICIENTS`) for the spring in force and the spring-dependent pressure
+coefficients ``px``, ``nx`` (`plant.pressure_coefficients`); a load change computes the new spring's
+(a reset does not compute them in advance: the table a step reads stays small). The operations and their order
+are those of the NumPy code these kernels replaced, so the numbers are the same bit for bit. `LINEAR`
+is the `PlantModel` the envs step (see `pneumatic_gym.kernels`).
 """
 
 from __future__ import annotations
@@ -21,9 +22,10 @@ from pneumatic_gym.kernels import PlantModel
 # columns of the state table z
 X, V, Q, SIGMA = 0, 1, 2, 3
 N_STATE = 4
-# columns of the coefficient table c
-COEF, COEF_AFTER, PX, NX, PX_AFTER, NX_AFTER = 0, 9, 18, 19, 20, 21
-N_COEF = 22
+# columns of the coefficient table c: the coefficients for the spring in force (88 bytes a sub-env;
+# the load change computes the new ones when it comes, rather than every reset storing them)
+COEF, PX, NX = 0, 9, 10
+N_COEF = 11
 # entries of the constants pc (from `constants`)
 (PS, PQ, NS, NQ, LO_P, HI_P, LO_N, HI_N, P_P0, P_N0, P_ATM, P_SUPPLY, MASS, SUM_GAIN_DT, KP, BETA, GAMMA,
  DT, AREA, AP_INV, AN_INV) = range(21)  # fmt: skip
@@ -144,35 +146,27 @@ def plant_observe(z, c, pc, i):  # type: ignore[no-untyped-def]
     return pp, pn, valid
 
 
+@njit
+def _coefficients_into(c, pc, i, spring):  # type: ignore[no-untyped-def]
+    """The coefficients of sub-env ``i`` for ``spring`` (the same numbers as `plant.motion_coefficients`
+    and `plant.pressure_coefficients` give: same closed form, same operations)."""
+    r = motion_zoh((spring + pc[KP]) / pc[MASS], pc[BETA], pc[GAMMA], pc[DT])
+    for row in range(9):
+        c[i, COEF + row] = r[row]
+    dx = spring / pc[AREA]  # plant.pressure_coefficients: ap inv (k / A), -an inv (k / A)
+    c[i, PX] = pc[AP_INV] * dx
+    c[i, NX] = pc[AN_INV] * dx
+
+
 @njit(inline="always")
 def plant_load_change(z, c, pc, i, spring_before, spring_after):  # type: ignore[no-untyped-def]
-    for row in range(9):
-        c[i, COEF + row] = c[i, COEF_AFTER + row]
-    c[i, PX] = c[i, PX_AFTER]
-    c[i, NX] = c[i, NX_AFTER]
+    _coefficients_into(c, pc, i, spring_after)
     z[i, Q] = z[i, Q] + (spring_before - spring_after) / pc[MASS] * z[i, X]  # q is taken with k
 
 
 @njit(inline="always")
-def _coefficients_into(c, pc, i, first, px_row, nx_row, spring):  # type: ignore[no-untyped-def]
-    r = motion_zoh((spring + pc[KP]) / pc[MASS], pc[BETA], pc[GAMMA], pc[DT])
-    for row in range(9):
-        c[i, first + row] = r[row]
-    dx = spring / pc[AREA]  # plant.pressure_coefficients: ap inv (k / A), -an inv (k / A)
-    c[i, px_row] = pc[AP_INV] * dx
-    c[i, nx_row] = pc[AN_INV] * dx
-
-
-@njit(inline="always")
 def plant_reset(z, c, pc, i, spring_before, spring_after, init):  # type: ignore[no-untyped-def]
-    _coefficients_into(c, pc, i, COEF, PX, NX, spring_before)
-    if spring_after == spring_before:
-        for row in range(9):
-            c[i, COEF_AFTER + row] = c[i, COEF + row]
-        c[i, PX_AFTER] = c[i, PX]
-        c[i, NX_AFTER] = c[i, NX]
-    else:
-        _coefficients_into(c, pc, i, COEF_AFTER, PX_AFTER, NX_AFTER, spring_after)
+    _coefficients_into(c, pc, i, spring_before)
     for row in range(N_STATE):
         z[i, row] = init[row]
 

@@ -1,8 +1,9 @@
 """Kernels of the setpoint generators: `RandomSteps`' hold times and levels from its one draw.
 
-`RandomSteps.sample` draws ``2 n_max`` uniforms in one call (`RandomSteps.draw`); everything after that
-draw is here, for one episode (`random_steps`, what ``sample`` uses) or for a batch of them
-(`random_steps_tables`, what the vector env's autoreset uses), from one per-episode function.
+`RandomSteps.sample` draws ``2 n_max`` uniforms in one call; everything after that draw is
+`random_steps_row` (inlined into `random_steps`, what ``sample`` uses, and into the env's
+`kernels.env.reset_rows`, what the vector env's autoreset uses). Also the time grid of both envs:
+`first_step` (`core.first_step_at`) and the load change's `change_step`.
 """
 
 from __future__ import annotations
@@ -14,8 +15,33 @@ from numba import njit
 
 
 @njit(cache=True)
-def _random_steps_row(draws, n_max, duration, min_hold, max_hold, low, high, min_step,  # type: ignore[no-untyped-def]
-                      times, levels):  # fmt: skip
+def first_step(t, dt):  # type: ignore[no-untyped-def]
+    """Index of the first sample ``k`` with ``k dt >= t`` (a float; inf stays inf): `core.first_step_at`."""
+    if not math.isfinite(t):
+        return math.inf
+    return float(np.ceil(t / dt - 1e-9))  # (math.ceil would go through a 64-bit int here)
+
+
+@njit(cache=True)
+def first_steps(times, dt):  # type: ignore[no-untyped-def]
+    """`first_step` of each time (a new array)."""
+    out = np.empty(times.shape[0])
+    for j in range(times.shape[0]):
+        out[j] = first_step(times[j], dt)
+    return out
+
+
+@njit(cache=True)
+def change_step(before, after, change_time, dt):  # type: ignore[no-untyped-def]
+    """The first sample that uses the spring ``after`` (inf if the spring does not change)."""
+    if math.isfinite(change_time) and after != before:
+        return first_step(change_time, dt)
+    return math.inf
+
+
+@njit(inline="always")
+def random_steps_row(draws, n_max, duration, min_hold, max_hold, low, high, min_step,  # type: ignore[no-untyped-def]
+                     times, levels):  # fmt: skip
     """Switch times (s) and levels (m) of one episode into ``times``, ``levels``; returns their number.
 
     Holds ``min_hold + (max_hold - min_hold) d`` from the first ``n_max`` draws, summed in order (as
@@ -28,7 +54,7 @@ def _random_steps_row(draws, n_max, duration, min_hold, max_hold, low, high, min
     times[0] = 0.0
     for j in range(n_max):
         t = t + (min_hold + width * draws[j])
-        if t < duration:
+        if t < duration and n < n_max:  # (n_max levels are drawn: never more segments)
             times[n] = t
             n += 1
         else:
@@ -55,25 +81,5 @@ def random_steps(draws, n_max, duration, min_hold, max_hold, low, high, min_step
     """``(times, levels)`` of one `RandomSteps` episode from its draws (``2 n_max`` uniforms)."""
     times = np.empty(n_max + 1)
     levels = np.empty(n_max + 1)
-    n = _random_steps_row(draws, n_max, duration, min_hold, max_hold, low, high, min_step, times, levels)
+    n = random_steps_row(draws, n_max, duration, min_hold, max_hold, low, high, min_step, times, levels)
     return times[:n].copy(), levels[:n].copy()
-
-
-@njit(cache=True)
-def random_steps_tables(draws, n_max, duration, min_hold, max_hold, low, high, min_step, dt,  # type: ignore[no-untyped-def]
-                        steps, levels, seg_lo, seg_hi):  # fmt: skip
-    """Episodes ``draws[j]`` as switch steps (`core.first_step_at`: ``ceil(t / dt - 1e-9)``) and levels.
-
-    Row ``j`` goes to ``steps[seg_lo[j]:seg_hi[j]]`` and ``levels[...]`` (flat buffers of at least
-    ``m (n_max + 1)`` entries), the form `kernels.env.reset_rows` reads.
-    """
-    times = np.empty(n_max + 1)
-    pos = 0
-    for j in range(draws.shape[0]):
-        n = _random_steps_row(draws[j], n_max, duration, min_hold, max_hold, low, high, min_step,
-                              times, levels[pos:])  # fmt: skip
-        for w in range(n):
-            steps[pos + w] = math.ceil(times[w] / dt - 1e-9)
-        seg_lo[j] = pos
-        pos += n
-        seg_hi[j] = pos
