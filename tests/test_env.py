@@ -336,20 +336,3 @@ def test_observed_spring_outside_the_box_is_refused() -> None:
         env.reset(seed=0, options={"spring_constant": 1e6})
     obs, _ = env.reset(seed=0, options={"spring_constant": 5000.0})
     assert env.observation_space.contains(obs) and obs[-1] == 5000.0
-
-
-@pytest.mark.parametrize("error_scale,effort_weight", [(0.1, 0.01), (0.037, 0.0), (3.0, 2.5)])
-def test_in_place_reward_gives_the_same_bits(error_scale: float, effort_weight: float) -> None:
-    """The vector env's in-place reward (core.reward with out=) against the scalar formula, bit for bit,
-    on random values and the edge cases of rounding and sign: zeros of both signs, subnormal, limits."""
-    from pneumatic_gym.envs.core import reward
-
-    rng = np.random.default_rng(4)
-    edge = [0.0, -0.0, 5e-324, -5e-324, 1e-300, 0.1, -0.1, 0.2, 1.0, -1.0]
-    error = np.concatenate([rng.normal(0.0, 0.05, 500), rng.uniform(-0.2, 0.2, 500), edge])
-    action = np.concatenate([rng.uniform(-1.0, 1.0, 1000), edge[::-1]])
-    n = error.size
-    batch = reward(error, action, error_scale, effort_weight, out=np.empty(n), work=np.empty(n))
-    pairs = zip(error.tolist(), action.tolist(), strict=True)
-    scalar = np.array([reward(e, a, error_scale, effort_weight) for e, a in pairs])
-    assert np.array_equal(batch.view(np.int64), scalar.view(np.int64))

@@ -2,9 +2,10 @@
 
 Layout
 ------
-* `pneumatic_gym.kernels.env` holds the env's step and reset as one source (``step_row``, the per-sub-env
-  step with all its bookkeeping; ``vector_step``, the fused loop over the batch; ``single_step``, the same
-  row as the N = 1 case; ``reset_rows``, everything of a reset after the random draws).
+* `pneumatic_gym.kernels.env` holds the env's step and reset as one source (``row_advance``,
+  ``row_events``, ``row_outputs``: the per-sub-env step with all its bookkeeping, in three parts;
+  ``vector_step``, the batch, one pass per part; ``single_step``, the same rows as the N = 1 case;
+  ``reset_rows``, everything of a reset after the random draws).
 * `pneumatic_gym.kernels.linear` is the linear plant of eqs. 12-22 (`plant.motion_step`'s reduced
   coordinates; the closed-form ZOH `motion_zoh`).
 * `pneumatic_gym.kernels.references` is the arithmetic of `RandomSteps` after its one draw.
@@ -113,12 +114,12 @@ class EnvKernels:
     reset_rows: Callable[..., Any]
 
 
-# the env templates: the public kernels are cached; step_row is inlined into both of its callers.
+# the env templates: the public kernels are cached; the row steps are inlined into both callers.
 # No NRT: they allocate nothing, and its reference counting of the array arguments of the inlined
 # plant functions and of row views cost ~100 ns per sub-env and step (measured: 113 -> 17 us at 1024)
 _OPTIONS = {"cache": True, "_nrt": False}
-_TEMPLATES = ("step_row", "vector_step", "single_step", "reset_rows")
-_INLINED = ("step_row",)
+_TEMPLATES = ("row_advance", "row_events", "row_outputs", "vector_step", "single_step", "reset_rows")
+_INLINED = ("row_advance", "row_events", "row_outputs")
 
 
 @cache
