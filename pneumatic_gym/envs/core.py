@@ -1,7 +1,8 @@
-"""What the single and the vector environment share: configuration, episode draws, spaces, reward.
+"""What the single and the vector environment share: configuration, episode draws, spaces.
 
-Physics lives in `pneumatic_gym.plant` (`motion_step` steps both envs); this module holds the rest of
-the common code so that the two envs differ only in holding one state or a batch of them.
+Physics lives in `pneumatic_gym.plant` and its compiled kernels (`pneumatic_gym.kernels`, which step
+both envs); this module holds the rest of the common code (configuration, the episode draws of a
+reset), so that the two envs differ only in holding one state or a batch of them.
 """
 
 from __future__ import annotations

@@ -42,8 +42,10 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
     ``load.change_probability``) stepped to a second draw at a random time inside the episode, as the
     paper does at t = 196 s. The task is to track a setpoint (by default random steps).
 
-    The plant is stepped exactly: zero-order hold through the matrix exponential, computed once per
-    (parameters, dt, spring constant) and cached; no ODE solver, no Euler steps.
+    The plant is stepped exactly: zero-order hold, with the matrix exponential in closed form, computed
+    at reset for the episode's spring constant (and at a load change for the new one); no ODE solver,
+    no Euler steps. A step is one call of a compiled kernel (`pneumatic_gym.kernels`), the same one
+    the native vector env runs for each of its sub-envs.
 
     The linear model stays physical only near its operating point: when an absolute chamber pressure
     leaves the range between atmosphere and supply, ``info["pressure_valid"]`` is False (and the episode
