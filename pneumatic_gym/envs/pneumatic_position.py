@@ -16,8 +16,8 @@ from pneumatic_gym.envs.core import (
     Episode,
     draw_episode,
 )
+from pneumatic_gym.kernels import HoldsKernels, env_kernels
 from pneumatic_gym.kernels import env as ke
-from pneumatic_gym.kernels import env_kernels
 from pneumatic_gym.kernels.linear import LINEAR
 from pneumatic_gym.loads import LoadContext
 from pneumatic_gym.plant import (
@@ -28,7 +28,7 @@ from pneumatic_gym.plant import (
 )
 
 
-class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
+class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
     """Position control of a pneumatic cylinder through a proportional valve, with a varying load.
 
     ## Description
@@ -335,12 +335,3 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         """The next step's setpoint of a profile that is not piecewise constant (evaluated here)."""
         k = int(self._kb[0, ke.K]) + 1
         self._tables()[3][0, ke.SETPOINT] = float(self._episode.profile(k * self.config.dt))
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = self.__dict__.copy()
-        del state["_kernels"]  # compiled code: looked up again from the plant
-        return state
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-        self._kernels = env_kernels(self._plant)

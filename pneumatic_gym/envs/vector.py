@@ -26,8 +26,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from pneumatic_gym.envs.core import EnvConfig, check_observed_spring, draw_episode, first_step_at
+from pneumatic_gym.kernels import HoldsKernels, env_kernels
 from pneumatic_gym.kernels import env as ke
-from pneumatic_gym.kernels import env_kernels
 from pneumatic_gym.kernels.linear import LINEAR
 from pneumatic_gym.plant import PlantParams
 from pneumatic_gym.references import RandomSteps, _Deterministic
@@ -36,7 +36,7 @@ INFO_KEYS = ("time", "position", "setpoint", "voltage", "spring_constant", "pres
 """The ``info`` keys of every step and reset (each with its ``_key`` mask)."""
 
 
-class PneumaticPositionVectorEnv(VectorEnv):
+class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
     """A batch of `PneumaticPositionEnv` episodes; each sub-env draws its own load and setpoints.
 
     Takes the single env's keyword arguments (``**env_kwargs``, see ``help(PneumaticPositionEnv)``)
@@ -214,14 +214,8 @@ class PneumaticPositionVectorEnv(VectorEnv):
         self._pending_rows = ended
         return obs, rewards, terminated, truncated, self._info_dict(info, valid)
 
-    def __getstate__(self) -> dict[str, Any]:
-        state = self.__dict__.copy()
-        del state["_kernels"]  # compiled code: looked up again from the plant
-        return state
-
     def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-        self._kernels = env_kernels(self._plant)
+        super().__setstate__(state)
         self._mask.flags.writeable = False  # a copied array comes back writeable
 
     # -- internals -------------------------------------------------------------------------------

@@ -70,7 +70,7 @@ from typing import Any
 
 import numba
 
-__all__ = ["PlantModel", "EnvKernels", "env_kernels", "PLANT_FUNCTIONS"]
+__all__ = ["PlantModel", "EnvKernels", "env_kernels", "HoldsKernels", "PLANT_FUNCTIONS"]
 
 PLANT_FUNCTIONS = ("plant_step", "plant_observe", "plant_load_change", "plant_reset")
 """The names the env kernels call; a `PlantModel` supplies one function for each."""
@@ -149,3 +149,19 @@ def env_kernels(plant: PlantModel) -> EnvKernels:
         else:
             scope[name] = numba.njit(**_OPTIONS)(fn)
     return EnvKernels(plant, scope["vector_step"], scope["single_step"], scope["reset_rows"])
+
+
+class HoldsKernels:
+    """Pickling and copying of an env that holds ``env_kernels(self._plant)`` as ``self._kernels``
+    (compiled code is not copied: it is looked up again from the plant)."""
+
+    _plant: PlantModel
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        del state["_kernels"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._kernels = env_kernels(self._plant)

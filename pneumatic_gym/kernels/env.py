@@ -29,6 +29,7 @@ import math
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from pneumatic_gym.kernels.references import change_step, first_step, random_steps_row
 
@@ -68,6 +69,22 @@ def env_constants(config: Any, max_episode_steps: int | None, mark_pending: bool
     prm[TERMINATE_INVALID] = float(config.terminate_on_invalid_pressure)
     prm[MARK_PENDING] = float(mark_pending)
     return prm
+
+
+@njit(inline="always")
+def write_observation(obs, measured, setpoint, error, error_change, pp, pn, spring, prm):  # type: ignore[no-untyped-def]
+    """One observation row: the four columns, then the pressures and the spring if observed (float32)."""
+    obs[0] = measured
+    obs[1] = setpoint
+    obs[2] = error
+    obs[3] = error_change
+    col = 4
+    if prm[OBSERVE_PRESSURES] != 0.0:
+        obs[4] = pp
+        obs[5] = pn
+        col = 6
+    if prm[OBSERVE_SPRING] != 0.0:
+        obs[col] = spring
 
 
 def row_advance(i, a, z, c, pc, ks, prm):  # type: ignore[no-untyped-def]
@@ -115,17 +132,7 @@ def row_outputs(i, a, noise, z, c, pc, fs, prm, obs):  # type: ignore[no-untyped
     pp, pn, valid = plant_observe(z, c, pc, i)
     if prm[TERMINATE_INVALID] != 0.0:
         terminated = terminated | (not valid)
-    obs[0] = measured
-    obs[1] = setpoint
-    obs[2] = error
-    obs[3] = error_change
-    col = 4
-    if prm[OBSERVE_PRESSURES] != 0.0:
-        obs[4] = pp
-        obs[5] = pn
-        col = 6
-    if prm[OBSERVE_SPRING] != 0.0:
-        obs[col] = fs[i, SPRING]
+    write_observation(obs, measured, setpoint, error, error_change, pp, pn, fs[i, SPRING], prm)
     return reward, terminated, valid
 
 
@@ -272,18 +279,7 @@ def reset_rows(rows, sched, init, draws, rs, times, steps, step_levels, segs, se
         error = setpoint - measured
         fs[i, ERROR] = error
         pp, pn, ok = plant_observe(z, c, pc, i)
-        row = obs[i]
-        row[0] = measured
-        row[1] = setpoint
-        row[2] = error
-        row[3] = 0.0
-        col = 4
-        if prm[OBSERVE_PRESSURES] != 0.0:
-            row[4] = pp
-            row[5] = pn
-            col = 6
-        if prm[OBSERVE_SPRING] != 0.0:
-            row[col] = fs[i, SPRING]
+        write_observation(obs[i], measured, setpoint, error, 0.0, pp, pn, fs[i, SPRING], prm)
         rewards[i] = 0.0
         terminated[i] = False
         truncated[i] = False
