@@ -8,7 +8,8 @@ Layout
   ``reset_rows``, everything of a reset after the random draws).
 * `pneumatic_gym.kernels.linear` is the linear plant of eqs. 12-22 (`plant.motion_step`'s reduced
   coordinates; the closed-form ZOH `motion_zoh`).
-* `pneumatic_gym.kernels.references` is the arithmetic of `RandomSteps` after its one draw.
+* `pneumatic_gym.kernels.references` is the arithmetic of `RandomSteps` after its one draw, and the
+  time grid of both envs (`first_step`, `change_step`).
 
 Every kernel is ``@njit(cache=True)`` without ``fastmath`` (the numbers are those of the NumPy code they
 replaced, bit for bit: tests/test_reference_trajectories.py), takes plain arrays and scalars, and runs as
@@ -29,9 +30,10 @@ own name). A plant is a `PlantModel`:
     and whether the state is physical (``info["pressure_valid"]``);
   - ``plant_load_change(z, c, pc, i, spring_before, spring_after)``: the load spring steps (N/m) at
     the start of the current sample (the env's load schedule);
-  - ``plant_reset(z, c, pc, i, spring_before, spring_after, init)``: a new episode: compute the
-    sub-env's coefficient row ``c[i]`` for the two springs of its schedule and set ``z[i]`` to
-    ``init`` (a row of ``n_state`` floats).
+  - ``plant_reset(z, c, pc, i, spring_before, spring_after, init)``: a new episode: set up the
+    sub-env's coefficient row ``c[i]`` for its spring schedule (the linear plant computes the
+    coefficients of the spring in force here and those of ``spring_after`` in ``plant_load_change``)
+    and set ``z[i]`` to ``init`` (a row of ``n_state`` floats).
 
 * the tables: ``z`` is the plant state, shape ``(N, n_state)`` (row ``i`` is sub-env ``i``), with
   **column 0 the piston position** (m from mid-stroke: the env measures it, clips it to the stroke and
@@ -51,7 +53,9 @@ the new ones: what a step reads stays 88 bytes a sub-env). The nonlinear plant (
 parameter rows (the spring, and what else varies per episode), ``plant_step`` its RK4 substeps. The
 env classes take the plant model as the class attribute ``_plant`` (`PneumaticPositionEnv`,
 `PneumaticPositionVectorEnv`) and call only `env_kernels`: a nonlinear env is a subclass that sets
-``_plant`` (and its own ``params`` type and the properties that read the state).
+``_plant`` (and its own ``params`` type and the Python properties that read the state:
+``PneumaticPositionEnv.params``, ``chamber_pressures`` and ``state`` use the linear model's
+`pneumatic_gym.plant` functions).
 
 Rules for plant functions: ``@njit(inline="always")``, no allocation (the env kernels run without
 NRT: `_OPTIONS`), no ``fastmath``, the same operations in the same order in every path that must
