@@ -26,6 +26,7 @@ from pneumatic_gym.plant import (
     paper_state_from_motion,
     pressure_coefficients,
 )
+from pneumatic_gym.validation import check_real_dtype
 
 
 class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
@@ -182,6 +183,8 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
         self._obs_dim = len(self.config.observation_fields)
         self._generic = False  # a setpoint profile evaluated every step (not piecewise constant)
         self._voltage = 0.0
+        self._terminated = False  # the last step ended the episode (the next is a step past the end)
+        self._warned_after_end = False
         self._params_now = (self.config.params.spring, self.config.params)
 
     _plant = LINEAR
@@ -262,6 +265,8 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
             valid,
         )  # fmt: skip
         self._voltage = 0.0
+        self._terminated = False
+        self._warned_after_end = False
         if self.render_mode == "human":
             self.render()
         t, x, setpoint, voltage, spring = info[:, 0].tolist()
@@ -272,7 +277,9 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
         # the whole step is one compiled call (kernels.env.single_step, the vector env's row step)
         if self._episode is None:
             raise RuntimeError("call reset() before step()")
-        if type(action) is np.ndarray and action.shape == (1,):
+        if self._terminated:
+            return self._step_after_end(action)  # past `terminated` (an end stop, or a pressure)
+        if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
             a = float(action[0])
         else:
             a = self._action_float(action)
@@ -290,6 +297,7 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
         if not ok:
             raise ValueError(f"action must be finite, got {a!r}")
         self._voltage = u
+        self._terminated = terminated
         if self.render_mode == "human":
             self.render()
         info = {"time": t, "position": x, "setpoint": setpoint, "voltage": u, "spring_constant": spring,
@@ -324,7 +332,7 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
     # -- helpers ---------------------------------------------------------------------------------
     @staticmethod
     def _action_float(action: Any) -> float:
-        arr = np.asarray(action, dtype=float)
+        arr = check_real_dtype("action (voltage / max_voltage)", np.asarray(action)).astype(float)
         if arr.shape not in ((1,), ()):
             raise ValueError(
                 f"action must have shape (1,) (voltage / max_voltage), got shape {arr.shape}"
@@ -335,3 +343,39 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
         """The next step's setpoint of a profile that is not piecewise constant (evaluated here)."""
         k = int(self._kb[0, ke.K]) + 1
         self._tables()[3][0, ke.SETPOINT] = float(self._episode.profile(k * self.config.dt))
+
+    def _step_after_end(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """A step past ``terminated``: warn once (as CartPole does) and hold the plant where it ended.
+
+        The linear model knows no end stop, so integrating on would carry the piston through it (0.45 m
+        on a 0.1 m half-stroke); instead nothing moves, the reward is 0 and ``terminated`` stays True.
+        The observation is the last one with the error change 0 and the position clipped to the stroke
+        (no new noise draw); ``info`` is the held state's. (A rare path: Python, not the kernel.)
+        """
+        a = self._action_float(action)  # still a valid action, or the same error as before the end
+        if not math.isfinite(a):
+            raise ValueError(f"action must be finite, got {a!r}")
+        if not self._warned_after_end:
+            gym.logger.warn(
+                "You are calling 'step()' even though this environment has already returned terminated = "
+                "True. You should always call 'reset()' once you receive 'terminated = True'; the plant is "
+                "held where the episode ended until then."
+            )
+            self._warned_after_end = True
+        c = self.config
+        p = self.params
+        z, _, _, fs, *_ = self._tables()
+        x, _, q, sigma = z[0].tolist()
+        setpoint, error, spring = float(fs[0, ke.SETPOINT]), float(fs[0, ke.ERROR]), float(fs[0, ke.SPRING])
+        half = 0.5 * p.stroke
+        values = [half if x > half else (-half if x < -half else x), setpoint, error, 0.0]
+        dpp, dpn = chamber_pressure_deviations(pressure_coefficients(p), x, q, sigma)
+        if c.observe_pressures:
+            values += [min(max(v, p.p_atm), p.p_supply) for v in (p.p_p0 + dpp, p.p_n0 + dpn)]
+        if c.observe_spring:
+            values.append(spring)
+        valid = (p.p_atm - p.p_p0 <= dpp <= p.p_supply - p.p_p0
+                 and p.p_atm - p.p_n0 <= dpn <= p.p_supply - p.p_n0)  # fmt: skip
+        info = {"time": int(self._kb[0, ke.K]) * c.dt, "position": x, "setpoint": setpoint,
+                "voltage": self._voltage, "spring_constant": spring, "pressure_valid": valid}  # fmt: skip
+        return np.array(values, dtype=np.float32), 0.0, True, False, info

@@ -31,6 +31,7 @@ from pneumatic_gym.kernels import env as ke
 from pneumatic_gym.kernels.linear import LINEAR
 from pneumatic_gym.plant import PlantParams
 from pneumatic_gym.references import RandomSteps, _Deterministic
+from pneumatic_gym.validation import check_real_dtype
 
 INFO_KEYS = ("time", "position", "setpoint", "voltage", "spring_constant", "pressure_valid")
 """The ``info`` keys of every step and reset (each with its ``_key`` mask)."""
@@ -259,7 +260,10 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         if type(actions) is np.ndarray and (actions.dtype == np.float32 or actions.dtype == np.float64):
             arr = actions
         else:
-            arr = np.asarray(actions, dtype=float)
+            arr = np.asarray(actions)
+            if arr.dtype.kind != "f":  # bools, strings, complex: an error, not a conversion
+                check_real_dtype("actions (voltage / max_voltage)", arr)
+            arr = np.asarray(arr, dtype=float)
         if arr.shape == (n, 1):
             arr = arr.reshape(n)
         elif arr.shape != (n,):
