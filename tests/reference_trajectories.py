@@ -76,29 +76,24 @@ def run_single(kwargs: dict[str, Any], options: dict[str, Any] | None, scale: fl
         env: gym.Env = PneumaticPositionEnv(**kwargs)
     else:
         env = gym.make("PneumaticPosition-v0", max_episode_steps=limit, **kwargs)
-    obs, info = env.reset(seed=seed, options=options)
-    out: dict[str, list] = {"obs": [obs], "reward": [0.0], "terminated": [False], "truncated": [False],
-                            "reset": [True]}  # fmt: skip
-    for key in INFO_KEYS:
-        out[key] = [info[key]]
-    for a in _actions(seed, (1,), scale):
-        obs, r, term, trunc, info = env.step(a)
-        out["obs"].append(obs)
-        out["reward"].append(r)
-        out["terminated"].append(term)
-        out["truncated"].append(trunc)
-        out["reset"].append(False)
+    out: dict[str, list] = {key: [] for key in ("obs", "reward", "terminated", "truncated", "reset")}
+    out.update({key: [] for key in INFO_KEYS})
+
+    def record(obs: Any, r: float, term: bool, trunc: bool, info: dict[str, Any], reset: bool) -> None:
+        for key, value in zip(("obs", "reward", "terminated", "truncated", "reset"),
+                              (obs, r, term, trunc, reset), strict=True):  # fmt: skip
+            out[key].append(value)
         for key in INFO_KEYS:
             out[key].append(info[key])
+
+    obs, info = env.reset(seed=seed, options=options)
+    record(obs, 0.0, False, False, info, True)
+    for a in _actions(seed, (1,), scale):
+        obs, r, term, trunc, info = env.step(a)
+        record(obs, r, term, trunc, info, False)
         if term or trunc:
             obs, info = env.reset(options=options)
-            out["obs"].append(obs)
-            out["reward"].append(0.0)
-            out["terminated"].append(False)
-            out["truncated"].append(False)
-            out["reset"].append(True)
-            for key in INFO_KEYS:
-                out[key].append(info[key])
+            record(obs, 0.0, False, False, info, True)
     return {key: np.array(value) for key, value in out.items()}
 
 
