@@ -100,10 +100,11 @@ class PlantModel:
             raise ValueError(f"PlantModel.name must be an identifier, got {self.name!r}")
 
     def digest(self) -> str:
-        """Hash of the plant's source files and the compile options: part of the env kernels' cache name
-        (numba's cache key holds neither)."""
+        """Hash of the plant's source files, of the kernels the env templates call from other files
+        (`kernels.references`) and of the compile options: part of the env kernels' cache name (numba's
+        cache is keyed on the template file alone)."""
         h = hashlib.sha256((self.name + repr(_OPTIONS)).encode())
-        for source in self.sources:
+        for source in (*self.sources, Path(__file__).with_name("references.py")):
             h.update(Path(source).read_bytes())
         return h.hexdigest()[:12]
 
