@@ -116,8 +116,12 @@ def test_stepping_after_terminated_warns_once_and_holds_the_piston():
             obs, reward, terminated, truncated, info = env.step(full)
     assert sum("terminated = True" in str(w.message) for w in caught) == 1
     assert terminated and not truncated and reward == 0.0
-    assert info["position"] == end_position and abs(info["position"]) < 0.5 * env.params.stroke + 0.005
-    np.testing.assert_array_equal(env.unwrapped.state, end_state)
+    # at rest against the end stop it reached (within the stroke), the chamber pressures where they ended
+    half = 0.5 * env.params.stroke
+    assert abs(end_position) >= half and info["position"] == np.copysign(half, end_position)
+    held = env.unwrapped.state
+    np.testing.assert_allclose(held[:2], end_state[:2], rtol=1e-12, atol=1e-6)  # Pa
+    assert held[2] == info["position"] and held[3] == 0.0
     assert abs(obs[0]) <= 0.5 * env.params.stroke
     with pytest.raises(ValueError, match="action"):
         env.step(np.array([np.nan], np.float32))  # still validated

@@ -375,7 +375,9 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         """A step past ``terminated``: warn once (as CartPole does) and hold the plant where it ended.
 
         The linear model knows no end stop, so integrating on would carry the piston through it (0.45 m
-        on a 0.1 m half-stroke); instead nothing moves, the reward is 0 and ``terminated`` stays True.
+        on a 0.1 m half-stroke); instead the piston rests against the stop it reached (the last step may
+        have carried it up to a step's travel past it; the chamber pressures are kept), nothing moves,
+        the reward is 0 and ``terminated`` stays True.
         """
         a = self._action_float(action)  # still a valid action, or the same error as before the end
         if not -1.0 <= a <= 1.0:
@@ -388,8 +390,11 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
             )
             self._warned_after_end = True
         half = self._half_stroke
-        held = half if self._x > half else (-half if self._x < -half else self._x)
-        return self._observation(held, 0.0), 0.0, True, False, self._info()
+        if self._x > half or self._x < -half:  # the last step carried it past the stop: rest against it
+            stop = half if self._x > half else -half
+            self._q += self._spring / self._params.mass * (self._x - stop)  # the pressures unchanged
+            self._x, self._v = stop, 0.0
+        return self._observation(self._x, 0.0), 0.0, True, False, self._info()
 
     def _measure(self) -> float:
         half = self._half_stroke
