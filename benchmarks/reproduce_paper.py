@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.registry import load_overrides, make_controller
+from benchmarks.score import BenchmarkError, check_out_dir
 from pneumatic_gym import PlantParams
 from pneumatic_gym.evaluation import report
 from pneumatic_gym.evaluation.io import write_atomic_path
@@ -355,13 +356,22 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``python -m benchmarks.reproduce_paper``."""
+    """Entry point of ``python -m benchmarks.reproduce_paper``: 0, or 2 (printed) for an ``--out`` that
+    cannot be written or a bad ``--params``, at start-up."""
     args = parse_args(argv)
     wall = time.perf_counter()
     out = Path(args.out)
     scenario = get_scenario("paper-load-change", quick=args.quick, horizon_scale=args.horizon_scale)
     params = PlantParams()
-    overrides = load_overrides(args.params)
+    try:
+        check_out_dir(out)
+        try:
+            overrides = load_overrides(args.params)
+        except (OSError, ValueError, KeyError) as exc:
+            raise BenchmarkError(f"--params {args.params}: {exc}") from None
+    except BenchmarkError as exc:
+        print(f"python -m benchmarks.reproduce_paper: error: {exc}", file=sys.stderr)
+        return 2
     trajs: dict[str, Trajectories] = {}
     metrics: dict[str, dict[str, Any]] = {}
     controllers = (*CONTROLLERS, *TUNED_ONLY) if overrides else CONTROLLERS

@@ -113,6 +113,26 @@ def test_out_under_a_regular_file_is_a_usage_error_before_any_scenario(tmp_path,
         assert f"--out {out}" in capsys.readouterr().err
 
 
+def test_reproduce_paper_bad_out_or_params_is_a_usage_error_before_any_run(tmp_path, capsys, monkeypatch):
+    from benchmarks import reproduce_paper
+
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+
+    def fail(*args, **kwargs):
+        raise AssertionError("a run started before the error")
+
+    monkeypatch.setattr(reproduce_paper, "rollout", fail)
+    for out in (blocker, blocker / "paper"):
+        assert reproduce_paper.main(["--no-sensitivity", "--no-plots", "--out", str(out)]) == 2
+        assert f"--out {out}" in capsys.readouterr().err
+    params = tmp_path / "params.json"
+    params.write_text(json.dumps({"fuzzypd": {"k_o": 1.0}}))
+    argv = ["--no-sensitivity", "--no-plots", "--out", str(tmp_path / "ok"), "--params", str(params)]
+    assert reproduce_paper.main(argv) == 2
+    assert "'fuzzypd'" in capsys.readouterr().err
+
+
 # -- item 7: --seeds ------------------------------------------------------------------------------
 @pytest.mark.parametrize(("text", "message"), [("-1", "non-negative"), ("2,2", "more than once"),
                                                ("0-3,3", "more than once"), ("3-1", "--seeds")])  # fmt: skip
