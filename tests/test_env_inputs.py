@@ -84,18 +84,30 @@ def test_numpy_scalars_are_accepted_like_python_numbers():
     assert PlantParams(mass=np.float32(2.0), spring=np.int32(500)).mass == 2.0
     _, info = env.reset(seed=0, options={"spring_constant": np.float32(1500.0)})
     assert info["spring_constant"] == 1500.0
+    for setpoint in (np.float32(0.05), np.int64(0), np.array(0.05)):  # a constant setpoint, as 0.05 is
+        _, info = env.reset(seed=0, options={"reference": setpoint})
+        assert info["setpoint"] == float(setpoint)
+        assert PneumaticPositionEnv(reference=setpoint).reset(seed=0)[1]["setpoint"] == float(setpoint)
+    _, info = PneumaticPositionVectorEnv(2).reset(seed=0, options={"reference": np.float32(0.05)})
+    np.testing.assert_array_equal(info["setpoint"], float(np.float32(0.05)))
 
 
 BAD_OPTIONS = [({"spring_constant": "1000"}, "spring_constant"),
                ({"spring_constant": True}, "spring_constant"),
                ({"spring_after": "2000", "change_time": 1.0}, "spring_after"),
-               ({"spring_after": 2000.0, "change_time": "1"}, "change_time")]  # fmt: skip
+               ({"spring_after": 2000.0, "change_time": "1"}, "change_time"),
+               ({"reference": "0.05"}, "reference"), ({"reference": True}, "reference"),
+               ({"initial_state": ["0", "0", "0", "0"]}, "initial_state"),
+               ({"initial_state": [True, False, False, False]}, "initial_state"),
+               ({"initial_state": [0.0, 0.0, 0.0, 0.0j]}, "initial_state")]  # fmt: skip
 
 
 @pytest.mark.parametrize(("options", "name"), BAD_OPTIONS)
 def test_non_real_reset_options_are_errors(options, name):
     with pytest.raises(ValueError, match=name):
         PneumaticPositionEnv().reset(seed=0, options=options)
+    with pytest.raises(ValueError, match=name):
+        PneumaticPositionVectorEnv(2).reset(seed=0, options=options)
     with pytest.raises(ValueError, match="real number"):
         PlantParams(mass=True)
 

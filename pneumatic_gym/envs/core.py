@@ -17,7 +17,7 @@ from gymnasium import spaces
 from pneumatic_gym.loads import LoadContext, SpringSchedule
 from pneumatic_gym.plant import PlantParams, motion_from_paper_state, sum_mode_gain
 from pneumatic_gym.references import Constant, RandomSteps, Reference
-from pneumatic_gym.validation import real_number
+from pneumatic_gym.validation import check_real_dtype, real_number
 
 DEFAULT_DT = 0.005
 """Default sampling time (s): 200 Hz, 14x the fastest natural frequency of the default plant (89 rad/s,
@@ -129,9 +129,12 @@ class EnvConfig:
 
 
 def check_reference(name: str, reference: Any, params: PlantParams) -> Any:
-    """A setpoint generator inside the stroke; a number means a constant setpoint."""
-    if isinstance(reference, (int, float)) and not isinstance(reference, bool):
-        reference = Constant(reference)
+    """A setpoint generator inside the stroke; a number (NumPy scalars too, not a bool) means a constant."""
+    if not isinstance(reference, Reference):
+        try:
+            reference = Constant(real_number(name, reference))
+        except ValueError:
+            pass  # not a number either: the error below
     if not isinstance(reference, Reference) or not hasattr(reference, "extent"):
         raise ValueError(
             f"{name} must be a setpoint profile from pneumatic_gym.references, got {reference!r}"
@@ -204,7 +207,8 @@ def draw_episode(config: EnvConfig, rng: np.random.Generator, options: dict[str,
         steps = (first_step_at(steps[0], config.dt), np.asarray(steps[1], dtype=float))
     motion = (0.0, 0.0, 0.0, 0.0)
     if "initial_state" in options:
-        state = np.asarray(options["initial_state"], dtype=float)
+        state = check_real_dtype("reset option initial_state", np.asarray(options["initial_state"]))
+        state = state.astype(float)
         if state.shape != (4,) or not np.all(np.isfinite(state)):
             raise ValueError(
                 "reset option initial_state must be 4 finite deviations [dPp, dPn, dx, dxdot] "
