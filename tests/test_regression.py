@@ -22,8 +22,6 @@ from typing import Any
 
 import pytest
 
-pytest.importorskip("matplotlib")  # benchmarks.score imports the report module, which plots
-
 REFERENCE = Path(__file__).with_name("data") / "regression_reference.json"
 
 PAPER_ARGS = ["--no-sensitivity", "--no-plots"]

@@ -10,8 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("matplotlib")
-
 from benchmarks import score  # noqa: E402
 from controllers import make_controller  # noqa: E402
 from controllers.registry import TUNED_PARAMS, load_overrides, tuned_params  # noqa: E402
@@ -188,6 +186,7 @@ INSTANCE = PD()
 
 
 def test_policy_module_callable_is_scored_beside_the_controllers(tmp_path, monkeypatch):
+    pytest.importorskip("matplotlib")  # the plots are checked; the other tests here run --no-plots
     (tmp_path / "user_pd.py").write_text(POLICY_SOURCE)
     monkeypatch.syspath_prepend(str(tmp_path))
     names = ["paper-static", "random-steps"]
