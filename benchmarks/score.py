@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python -m benchmarks.score                    # everything (about 95 s of CPU time)
+    python -m benchmarks.score                    # everything (about 135 s of CPU time)
     python -m benchmarks.score --quick            # the short suite (about 35 s of CPU time)
     python -m benchmarks.score --controllers anfc,afpdc --scenarios paper-load-change --out results/
 
