@@ -348,9 +348,10 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
         """A step past ``terminated``: warn once (as CartPole does) and hold the plant where it ended.
 
         The linear model knows no end stop, so integrating on would carry the piston through it (0.45 m
-        on a 0.1 m half-stroke); instead nothing moves, the reward is 0 and ``terminated`` stays True.
-        The observation is the last one with the error change 0 and the position clipped to the stroke
-        (no new noise draw); ``info`` is the held state's. (A rare path: Python, not the kernel.)
+        on a 0.1 m half-stroke); instead the piston rests against the stop it reached (the last step may
+        have carried it up to a step's travel past it; the chamber pressures are kept), nothing moves,
+        the reward is 0 and ``terminated`` stays True.
+        (A rare path: Python, not the kernel.)
         """
         a = self._action_float(action)  # still a valid action, or the same error as before the end
         if not math.isfinite(a):
@@ -368,7 +369,12 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
         x, _, q, sigma = z[0].tolist()
         setpoint, error, spring = float(fs[0, ke.SETPOINT]), float(fs[0, ke.ERROR]), float(fs[0, ke.SPRING])
         half = 0.5 * p.stroke
-        values = [half if x > half else (-half if x < -half else x), setpoint, error, 0.0]
+        if x > half or x < -half:  # the last step carried it past the stop: rest against it
+            stop = half if x > half else -half
+            q += spring / p.mass * (x - stop)  # the chamber pressures unchanged
+            x = stop
+            z[0, :3] = (x, 0.0, q)
+        values = [x, setpoint, error, 0.0]
         dpp, dpn = chamber_pressure_deviations(pressure_coefficients(p), x, q, sigma)
         if c.observe_pressures:
             values += [min(max(v, p.p_atm), p.p_supply) for v in (p.p_p0 + dpp, p.p_n0 + dpn)]
