@@ -1,0 +1,153 @@
+"""Fixed-step integration of the nonlinear plant (`pneumatic_gym.nonlinear`) over a batch, compiled.
+
+One control period ``dt`` is ``substeps`` classical Runge-Kutta (RK4) steps of `nonlinear.rates`, the
+plant's right-hand side, with the valve command held (zero-order hold, as the env applies an action).
+After each substep two projections do what a smooth right-hand side cannot:
+
+- the inelastic end stops: a piston at or past +-L/2 is put on the stop and its outward velocity
+  zeroed;
+- Karnopp stiction: when the velocity reaches or crosses zero within the substep, or would within the
+  next one (a decelerating piston with ``|v| <= |a| h``: the stick band), and the force on the piston
+  is at most the breakaway force, the velocity is set to exactly 0; `nonlinear.friction_force` then
+  holds the piston until the force exceeds the breakaway force.
+
+A spool lag (``spool_time_constant > 0``) is integrated exactly: over a substep the spool's command
+relaxes as ``u + (s - u) exp(-t/tau)``, and the RK4 stages read it at their times (0, h/2, h).
+
+Choose ``substeps`` with `substeps_for` (from `nonlinear.stable_substep`: stable in every reachable
+state for the parameters, and accurate: see tests/test_nonlinear.py). No ``fastmath``: the same source
+gives the same numbers compiled and as plain Python (``NUMBA_DISABLE_JIT=1``), up to the last bits that
+LLVM's floating-point contraction may move (none are contracted without fastmath).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from pneumatic_gym.nonlinear import (
+    AREA,
+    COULOMB_FRICTION,
+    DAMPING,
+    MASS,
+    MAX_VOLTAGE,
+    SPOOL_TIME_CONSTANT,
+    SPRING,
+    STATIC_FRICTION,
+    STROKE,
+    NonlinearParams,
+    friction_force,
+    rates,
+    stable_substep,
+)
+
+__all__ = ["STATE_COLUMNS", "MIN_SUBSTEPS", "integrate", "rest_states", "substeps_for"]
+
+STATE_COLUMNS = ("p_p", "p_n", "x", "v", "spool")
+"""Columns of the kernel's state array (Pa, Pa, m, m/s, V); the spool column is the valve's effective
+command, equal to the voltage when the spool is instantaneous."""
+
+MIN_SUBSTEPS = 4
+"""At least this many substeps per control period, for accuracy where stability alone would allow fewer."""
+
+
+def substeps_for(params: NonlinearParams, dt: float, spring: float | None = None) -> int:
+    """Substeps per control period ``dt`` (s): ``ceil(dt / stable_substep)``, at least `MIN_SUBSTEPS`.
+
+    ``spring`` is the stiffest load spring the env will apply (N/m; default ``params.spring``).
+    """
+    return max(MIN_SUBSTEPS, math.ceil(dt / stable_substep(params, spring) - 1e-9))
+
+
+@njit(cache=True)
+def _rk4(row, p_p, p_n, x, v, c0, c1, c2, h):  # noqa: ANN001, ANN202 - compiled, plain floats
+    """One RK4 step of `rates`, the command at the stage times 0, h/2, h being c0, c1, c2."""
+    a1, b1, x1, v1 = rates(row, p_p, p_n, x, v, c0)
+    hh = 0.5 * h
+    a2, b2, x2, v2 = rates(row, p_p + hh * a1, p_n + hh * b1, x + hh * x1, v + hh * v1, c1)
+    a3, b3, x3, v3 = rates(row, p_p + hh * a2, p_n + hh * b2, x + hh * x2, v + hh * v2, c1)
+    a4, b4, x4, v4 = rates(row, p_p + h * a3, p_n + h * b3, x + h * x3, v + h * v3, c2)
+    sixth = h / 6.0
+    return (p_p + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4),
+            p_n + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4),
+            x + sixth * (x1 + 2.0 * x2 + 2.0 * x3 + x4),
+            v + sixth * (v1 + 2.0 * v2 + 2.0 * v3 + v4))  # fmt: skip
+
+
+@njit(cache=True)
+def _project(row, p_p, p_n, x, v, v_old, h):  # noqa: ANN001, ANN202
+    """End stops, then the Karnopp stick test; returns the new ``(x, v)``."""
+    half = 0.5 * row[STROKE]
+    if x >= half:
+        x = half
+        if v > 0.0:
+            v = 0.0
+    elif x <= -half:
+        x = -half
+        if v < 0.0:
+            v = 0.0
+    f_s = row[STATIC_FRICTION]
+    if f_s > 0.0 or row[COULOMB_FRICTION] > 0.0:
+        applied = row[AREA] * (p_p - p_n) - row[SPRING] * x
+        stop = (v_old > 0.0 and v <= 0.0) or (v_old < 0.0 and v >= 0.0)
+        if not stop and v != 0.0:
+            net = applied - row[DAMPING] * v
+            accel = (net - friction_force(row, v, net)) / row[MASS]
+            stop = accel * v < 0.0 and abs(v) <= abs(accel) * h  # it would stop within a substep
+        if stop and abs(applied) <= f_s:
+            v = 0.0
+    return x, v
+
+
+@njit(cache=True)
+def integrate(rows, states, voltages, dt, substeps):  # noqa: ANN001, ANN201
+    """Advance every row of ``states`` by one control period ``dt`` (s), in place.
+
+    Parameters
+    ----------
+    rows : float64 array (N, len(ROW_FIELDS))
+        Each sub-env's parameter row (`NonlinearParams.row`, its spring the one in force).
+    states : float64 array (N, 5)
+        ``[p_p, p_n, x, v, spool]`` per sub-env (`STATE_COLUMNS`), updated in place.
+    voltages : float64 array (N,)
+        Valve commands (V), held over the period; clipped to ``+-max_voltage``.
+    dt : float
+        Control period (s).
+    substeps : int
+        RK4 substeps per period (`substeps_for`).
+    """
+    h = dt / substeps
+    for i in range(states.shape[0]):
+        row = rows[i]
+        u_max = row[MAX_VOLTAGE]
+        u = voltages[i]
+        u = u_max if u > u_max else (-u_max if u < -u_max else u)
+        p_p, p_n, x, v, s = states[i, 0], states[i, 1], states[i, 2], states[i, 3], states[i, 4]
+        tau = row[SPOOL_TIME_CONSTANT]
+        decay_half = math.exp(-0.5 * h / tau) if tau > 0.0 else 0.0
+        decay_full = decay_half * decay_half
+        if tau <= 0.0:
+            s = u
+        for _ in range(substeps):
+            c1 = u + (s - u) * decay_half
+            c2 = u + (s - u) * decay_full
+            v_old = v
+            p_p, p_n, x, v = _rk4(row, p_p, p_n, x, v, s, c1, c2, h)
+            x, v = _project(row, p_p, p_n, x, v, v_old, h)
+            s = c2
+        states[i, 0] = p_p
+        states[i, 1] = p_n
+        states[i, 2] = x
+        states[i, 3] = v
+        states[i, 4] = s
+
+
+def rest_states(params: NonlinearParams, n: int = 1) -> np.ndarray:
+    """``n`` kernel states at rest at mid-stroke at the rest pressure, spool at 0 V, shape (n, 5)."""
+    p0 = params.rest_pressure
+    out = np.zeros((n, 5))
+    out[:, 0] = p0
+    out[:, 1] = p0
+    return out
