@@ -276,3 +276,25 @@ def test_plain_python_gives_the_same_numbers() -> None:
     np.testing.assert_array_equal(plain_a, compiled_a)
     np.testing.assert_array_equal(plain_b, compiled_b)
     assert math.isfinite(plain_a.sum())
+
+
+@pytest.mark.parametrize(("spring", "tolerance"), [(1000.0, 0.0075), (3000.0, 0.02)])
+def test_small_signal_matches_the_linear_plant(spring: float, tolerance: float) -> None:
+    """The issue's square wave (0.5 s period over 2 s), scaled so the linear response peaks at 0.5 mm:
+    the nonlinear plant with ideal() parameters follows the exact ZOH of linear_equivalent() within 2 %
+    of the peak (measured 0.48 % at 1000 N/m, 1.41 % at 3000 N/m; the valve's pressure-dependent flow
+    makes the error grow with the spring)."""
+    from pneumatic_gym.plant import discretize
+
+    p = NonlinearParams.ideal(spring=spring)
+    d = discretize(p.linear_equivalent(), DT)
+    t = np.arange(400) * DT
+    wave = np.where((t % 0.5) < 0.25, 1.0, -1.0)
+    state, linear = np.zeros(4), []
+    for u in wave:
+        state = d.ad @ state + d.bd * u
+        linear.append(state[2])
+    scale = 5e-4 / np.abs(linear).max()
+    nonlinear = run_kernel(p, wave * scale)[:, 2]
+    error = np.abs(nonlinear - scale * np.array(linear)).max() / 5e-4
+    assert 0.1 * tolerance < error < tolerance
