@@ -14,6 +14,7 @@ import numpy as np
 from gymnasium import spaces
 
 from pneumatic_gym.loads import LoadContext, SpringSchedule
+from pneumatic_gym.nonlinear import NonlinearParams
 from pneumatic_gym.plant import PlantParams, motion_from_paper_state, sum_mode_gain
 from pneumatic_gym.references import Constant, RandomSteps, Reference
 
@@ -37,7 +38,7 @@ RESET_OPTIONS = ("spring_constant", "spring_after", "change_time", "reference", 
 class EnvConfig:
     """Validated constructor arguments of `PneumaticPositionEnv` (shared with the vector env)."""
 
-    params: PlantParams | None = None  # None: PlantParams()
+    params: PlantParams | NonlinearParams | None = None  # None: PlantParams()
     dt: float = DEFAULT_DT
     reference: Any = None  # None: RandomSteps()
     load: LoadContext | None = None  # None: LoadContext()
@@ -54,8 +55,11 @@ class EnvConfig:
         for name, default in (("params", PlantParams), ("reference", RandomSteps), ("load", LoadContext)):
             if getattr(self, name) is None:
                 object.__setattr__(self, name, default())
-        if not isinstance(self.params, PlantParams):
-            raise ValueError(f"params must be a PlantParams, got {type(self.params).__name__}")
+        if not isinstance(self.params, (PlantParams, NonlinearParams)):
+            raise ValueError(
+                f"params must be a PlantParams (or a NonlinearParams for the nonlinear plant), "
+                f"got {type(self.params).__name__}"
+            )
         if not isinstance(self.load, LoadContext):
             raise ValueError(f"load must be a LoadContext, got {type(self.load).__name__}")
         object.__setattr__(self, "reference", check_reference("reference", self.reference, self.params))
@@ -97,8 +101,9 @@ class EnvConfig:
         hi = [half, half, 1.01 * 2 * half, 1.01 * 4 * half / self.dt]
         lo = [-h for h in hi]
         if self.observe_pressures:
-            lo += [self.params.p_atm] * 2
-            hi += [self.params.p_supply] * 2
+            p_lo, p_hi = observed_pressure_range(self.params)
+            lo += [p_lo] * 2
+            hi += [p_hi] * 2
         if self.observe_spring:
             lo.append(0.0)
             hi.append(2.0 * self.load.spring_bounds[1])
@@ -115,7 +120,20 @@ class EnvConfig:
 
 
 
-def check_reference(name: str, reference: Any, params: PlantParams) -> Any:
+def observed_pressure_range(params: PlantParams | NonlinearParams) -> tuple[float, float]:
+    """Bounds of the observed chamber pressures (Pa abs).
+
+    The linear model is physical only inside ``[p_atm, p_supply]``, so its observation is clipped
+    there. The nonlinear plant's pressures are physical everywhere but can leave that range when the
+    piston compresses or expands a chamber faster than the valve refills or vents it
+    (docs/nonlinear.md): its observation is the true pressure, inside ``[0, 2 p_supply]``.
+    """
+    if isinstance(params, NonlinearParams):
+        return 0.0, 2.0 * params.p_supply
+    return params.p_atm, params.p_supply
+
+
+def check_reference(name: str, reference: Any, params: PlantParams | NonlinearParams) -> Any:
     """A setpoint generator inside the stroke; a number means a constant setpoint."""
     if isinstance(reference, (int, float)) and not isinstance(reference, bool):
         reference = Constant(reference)
@@ -149,7 +167,8 @@ class Episode:
     profile: Any
     steps: tuple[np.ndarray, np.ndarray] | None  # (switch step indices, levels) if piecewise constant
     change_step: float  # first sample index that uses schedule.after (inf if none)
-    motion: tuple[float, float, float, float]  # (dx, dxdot, q, sigma) at t = 0
+    motion: tuple[float, float, float, float]  # (dx, dxdot, q, sigma) at t = 0 (the linear plant)
+    deviation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # the initial_state option
 
 
 def draw_episode(config: EnvConfig, rng: np.random.Generator, options: dict[str, Any] | None) -> Episode:
@@ -177,7 +196,7 @@ def draw_episode(config: EnvConfig, rng: np.random.Generator, options: dict[str,
     steps = profile.as_steps(duration)
     if steps is not None:
         steps = (first_step_at(steps[0], config.dt), np.asarray(steps[1], dtype=float))
-    motion = (0.0, 0.0, 0.0, 0.0)
+    motion = deviation = (0.0, 0.0, 0.0, 0.0)
     if "initial_state" in options:
         state = np.asarray(options["initial_state"], dtype=float)
         if state.shape != (4,) or not np.all(np.isfinite(state)):
@@ -187,12 +206,14 @@ def draw_episode(config: EnvConfig, rng: np.random.Generator, options: dict[str,
             )
         if abs(state[2]) >= 0.5 * config.params.stroke:
             raise ValueError("reset option initial_state puts the piston at or past an end stop")
-        start = config.params.replace(spring=schedule.before)
-        motion = tuple(float(v) for v in motion_from_paper_state(start, state))
+        deviation = tuple(float(v) for v in state)
+        if isinstance(config.params, PlantParams):
+            start = config.params.replace(spring=schedule.before)
+            motion = tuple(float(v) for v in motion_from_paper_state(start, state))
     if config.observe_spring:
         check_observed_spring(config, max(schedule.before, schedule.after))
     change = change_step(schedule.before, schedule.after, schedule.change_time, config.dt)
-    return Episode(schedule, profile, steps, change, motion)
+    return Episode(schedule, profile, steps, change, motion, deviation)
 
 
 def check_observed_spring(config: EnvConfig, spring: float) -> None:

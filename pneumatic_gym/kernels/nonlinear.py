@@ -23,16 +23,20 @@ LLVM's floating-point contraction may move (none are contracted without fastmath
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
 
+from pneumatic_gym import nonlinear as _nonlinear
+from pneumatic_gym.kernels import PlantModel
 from pneumatic_gym.nonlinear import (
     AREA,
     COULOMB_FRICTION,
     DAMPING,
     MASS,
     MAX_VOLTAGE,
+    ROW_FIELDS,
     SPOOL_TIME_CONSTANT,
     SPRING,
     STATIC_FRICTION,
@@ -43,7 +47,9 @@ from pneumatic_gym.nonlinear import (
     stable_substep,
 )
 
-__all__ = ["STATE_COLUMNS", "MIN_SUBSTEPS", "integrate", "rest_states", "substeps_for"]
+__all__ = [
+    "STATE_COLUMNS", "MIN_SUBSTEPS", "NONLINEAR", "advance", "integrate", "rest_states", "substeps_for",
+]  # fmt: skip
 
 STATE_COLUMNS = ("p_p", "p_n", "x", "v", "spool")
 """Columns of the kernel's state array (Pa, Pa, m, m/s, V); the spool column is the valve's effective
@@ -102,8 +108,33 @@ def _project(row, p_p, p_n, x, v, v_old, h):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True)
+def advance(row, p_p, p_n, x, v, s, u, dt, substeps):  # noqa: ANN001, ANN201
+    """One control period ``dt`` of one sub-env: ``substeps`` RK4 steps and projections.
+
+    ``row`` is its parameter row, ``(p_p, p_n, x, v, s)`` its state (`STATE_COLUMNS`), ``u`` the valve
+    command (V), held and clipped to ``+-max_voltage``. Returns the new state.
+    """
+    h = dt / substeps
+    u_max = row[MAX_VOLTAGE]
+    u = u_max if u > u_max else (-u_max if u < -u_max else u)
+    tau = row[SPOOL_TIME_CONSTANT]
+    decay_half = math.exp(-0.5 * h / tau) if tau > 0.0 else 0.0
+    decay_full = decay_half * decay_half
+    if tau <= 0.0:
+        s = u
+    for _ in range(substeps):
+        c1 = u + (s - u) * decay_half
+        c2 = u + (s - u) * decay_full
+        v_old = v
+        p_p, p_n, x, v = _rk4(row, p_p, p_n, x, v, s, c1, c2, h)
+        x, v = _project(row, p_p, p_n, x, v, v_old, h)
+        s = c2
+    return p_p, p_n, x, v, s
+
+
+@njit(cache=True)
 def integrate(rows, states, voltages, dt, substeps):  # noqa: ANN001, ANN201
-    """Advance every row of ``states`` by one control period ``dt`` (s), in place.
+    """Advance every row of ``states`` by one control period ``dt`` (s), in place (`advance` per row).
 
     Parameters
     ----------
@@ -118,25 +149,9 @@ def integrate(rows, states, voltages, dt, substeps):  # noqa: ANN001, ANN201
     substeps : int
         RK4 substeps per period (`substeps_for`).
     """
-    h = dt / substeps
     for i in range(states.shape[0]):
-        row = rows[i]
-        u_max = row[MAX_VOLTAGE]
-        u = voltages[i]
-        u = u_max if u > u_max else (-u_max if u < -u_max else u)
-        p_p, p_n, x, v, s = states[i, 0], states[i, 1], states[i, 2], states[i, 3], states[i, 4]
-        tau = row[SPOOL_TIME_CONSTANT]
-        decay_half = math.exp(-0.5 * h / tau) if tau > 0.0 else 0.0
-        decay_full = decay_half * decay_half
-        if tau <= 0.0:
-            s = u
-        for _ in range(substeps):
-            c1 = u + (s - u) * decay_half
-            c2 = u + (s - u) * decay_full
-            v_old = v
-            p_p, p_n, x, v = _rk4(row, p_p, p_n, x, v, s, c1, c2, h)
-            x, v = _project(row, p_p, p_n, x, v, v_old, h)
-            s = c2
+        p_p, p_n, x, v, s = advance(rows[i], states[i, 0], states[i, 1], states[i, 2], states[i, 3],
+                                    states[i, 4], voltages[i], dt, substeps)  # fmt: skip
         states[i, 0] = p_p
         states[i, 1] = p_n
         states[i, 2] = x
@@ -151,3 +166,110 @@ def rest_states(params: NonlinearParams, n: int = 1) -> np.ndarray:
     out[:, 0] = p0
     out[:, 1] = p0
     return out
+
+
+# -- the plant functions of the env kernels (the plug-in point of pneumatic_gym.kernels) -------------
+# z rows: the state with the position first, as the env kernels need; c: the parameter row of each
+# sub-env (the spring the one in force); pc: the constants below, then the base parameter row.
+Z_X, Z_V, Z_PP, Z_PN, Z_SPOOL = range(5)
+N_STATE = 5
+N_COEF = len(ROW_FIELDS)
+PC_DT, PC_SUBSTEPS, PC_P0, PC_P_ATM, PC_P_SUPPLY, PC_OBS_LO, PC_OBS_HI, PC_ROW = range(8)
+
+
+@njit(inline="always")
+def plant_step(z, c, pc, i, u):  # noqa: ANN001, ANN201
+    p_p, p_n, x, v, s = advance(c[:, i], z[Z_PP, i], z[Z_PN, i], z[Z_X, i], z[Z_V, i], z[Z_SPOOL, i], u,
+                                pc[PC_DT], int(pc[PC_SUBSTEPS]))  # fmt: skip
+    z[Z_X, i] = x
+    z[Z_V, i] = v
+    z[Z_PP, i] = p_p
+    z[Z_PN, i] = p_n
+    z[Z_SPOOL, i] = s
+
+
+@njit(inline="always")
+def plant_observe(z, c, pc, i):  # noqa: ANN001, ANN201
+    """The true pressures, inside the observation box; valid: both inside ``[p_atm, p_supply]``."""
+    pp, pn = z[Z_PP, i], z[Z_PN, i]
+    lo, hi = pc[PC_P_ATM], pc[PC_P_SUPPLY]
+    valid = lo <= pp <= hi and lo <= pn <= hi
+    lo, hi = pc[PC_OBS_LO], pc[PC_OBS_HI]
+    pp = lo if pp < lo else (hi if pp > hi else pp)
+    pn = lo if pn < lo else (hi if pn > hi else pn)
+    return pp, pn, valid
+
+
+@njit(inline="always")
+def plant_load_change(z, c, pc, i, spring_before, spring_after):  # noqa: ANN001, ANN201
+    c[SPRING, i] = spring_after
+
+
+@njit(inline="always")
+def plant_reset(z, c, pc, i, spring_before, spring_after, init):  # noqa: ANN001, ANN201
+    """The base parameter row with the episode's first spring; the state ``rest + init`` (deviations
+    ``[dx, dxdot, dPp, dPn, spool]`` from rest at mid-stroke at the rest pressure)."""
+    for r in range(N_COEF):
+        c[r, i] = pc[PC_ROW + r]
+    c[SPRING, i] = spring_before
+    p0 = pc[PC_P0]
+    z[Z_X, i] = init[0]
+    z[Z_V, i] = init[1]
+    z[Z_PP, i] = p0 + init[2]
+    z[Z_PN, i] = p0 + init[3]
+    z[Z_SPOOL, i] = init[4]
+
+
+def design_spring(config: Any) -> float:
+    """The stiffest load spring the env's substeps are chosen for (N/m): twice the LoadContext's largest
+    (the bound an observed spring may reach) or the parameters' spring, whichever is larger."""
+    return max(float(config.params.spring), 2.0 * float(config.load.spring_bounds[1]))
+
+
+def constants(config: Any) -> np.ndarray:
+    """``pc`` of an `EnvConfig` with `NonlinearParams`: dt, substeps, rest pressure, pressure bounds, row."""
+    from pneumatic_gym.envs.core import observed_pressure_range
+
+    p = config.params
+    pc = np.zeros(PC_ROW + N_COEF)
+    pc[PC_DT] = config.dt
+    pc[PC_SUBSTEPS] = substeps_for(p, config.dt, design_spring(config))
+    pc[PC_P0] = p.rest_pressure
+    pc[PC_P_ATM], pc[PC_P_SUPPLY] = p.p_atm, p.p_supply
+    pc[PC_OBS_LO], pc[PC_OBS_HI] = observed_pressure_range(p)
+    pc[PC_ROW:] = p.row
+    return pc
+
+
+def initial_state(config: Any, episode: Any) -> tuple[float, ...]:
+    """``init`` of a reset: the ``initial_state`` option's deviations ``[dPp, dPn, dx, dxdot]`` from rest,
+    reordered position first (``[dx, dxdot, dPp, dPn, 0]``, the spool at 0 V)."""
+    dpp, dpn, dx, dv = episode.deviation
+    p = config.params
+    p0 = p.rest_pressure
+    if not (p0 + dpp > 0.0 and p0 + dpn > 0.0):
+        raise ValueError(
+            "reset option initial_state gives a chamber pressure at or below 0 Pa "
+            f"(rest pressure {p0:.6g} Pa)"
+        )
+    top = design_spring(config)
+    spring = max(episode.schedule.before, episode.schedule.after)
+    if spring > top:
+        raise ValueError(
+            f"reset option spring constant {spring} N/m exceeds the {top} N/m the nonlinear env's substeps "
+            "are chosen for (twice the LoadContext's largest spring): widen the LoadContext"
+        )
+    return (dx, dv, dpp, dpn, 0.0)
+
+
+NONLINEAR = PlantModel(
+    name="nonlinear",
+    n_state=N_STATE,
+    n_coef=N_COEF,
+    functions={"plant_step": plant_step, "plant_observe": plant_observe,
+               "plant_load_change": plant_load_change, "plant_reset": plant_reset},  # fmt: skip
+    constants=constants,
+    initial_state=initial_state,
+    sources=(__file__, _nonlinear.__file__),
+)
+"""The nonlinear plant (`PneumaticPositionNonlinear-v0`): z = [x, v, p_p, p_n, spool], c = parameter rows."""

@@ -1,0 +1,154 @@
+"""`PneumaticPositionNonlinearEnv` and its native vector twin: the same task on the nonlinear plant.
+
+Both are the v0 envs with another plant plugged into the compiled env kernels
+(`pneumatic_gym.kernels.nonlinear.NONLINEAR`): observation, action, reward, ``info``, reset options,
+loads, references, rig imperfections, autoreset and time limits are v0's, from the same source.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode
+
+from pneumatic_gym.envs.pneumatic_position import PneumaticPositionEnv
+from pneumatic_gym.envs.vector import PneumaticPositionVectorEnv
+from pneumatic_gym.kernels.nonlinear import NONLINEAR, Z_PN, Z_PP, Z_SPOOL, Z_V, Z_X
+from pneumatic_gym.nonlinear import NonlinearParams
+
+
+def _nonlinear_params(params: Any) -> NonlinearParams:
+    if params is None:
+        return NonlinearParams()
+    if not isinstance(params, NonlinearParams):
+        raise ValueError(
+            f"params of the nonlinear env must be a NonlinearParams, got {type(params).__name__} "
+            "(NonlinearParams.linear_equivalent() gives the linear plant's PlantParams)"
+        )
+    return params
+
+
+class PneumaticPositionNonlinearEnv(PneumaticPositionEnv):
+    """Position control of a pneumatic cylinder, the plant simulated before linearisation.
+
+    ## Description
+
+    The task of `PneumaticPositionEnv` (``PneumaticPosition-v0``) on the nonlinear plant of
+    `pneumatic_gym.nonlinear`: the paper's eqs. 9-11 with an ISO 6358 valve (choked, subsonic and
+    laminar flow), chamber volumes that change with the stroke, dead volumes, polytropic exponents,
+    Coulomb + Stribeck + viscous friction with stiction, inelastic end stops, and optionally a spool lag,
+    a valve dead band and null leakage (``docs/nonlinear.md``). Every controller, agent, wrapper and
+    harness function written for v0 runs on it unchanged.
+
+    Each step integrates the plant over ``dt`` with RK4 substeps chosen from the parameters (stable in
+    every state the plant can reach; 6 at the defaults), compiled with numba, the valve command held.
+
+    ## Action Space
+
+    ``Box(-1, 1, (1,), float32)``: the valve command over ``params.max_voltage``, as in v0.
+
+    | Num | Action                                | Min  | Max |
+    |-----|---------------------------------------|------|-----|
+    | 0   | valve voltage / max_voltage (10 V)    | -1   | 1   |
+
+    ## Observation Space
+
+    v0's columns (``env.unwrapped.observation_fields``). With ``observe_pressures=True`` the two columns
+    are the true absolute chamber pressures, inside ``[0, 2 p_supply]``: the plant is physical in every
+    state, and a chamber can leave ``[p_atm, p_supply]`` when the piston compresses it faster than the
+    valve vents it, or expands it faster than the valve refills it.
+
+    | Num | Observation                                   | Min                | Max                |
+    |-----|-----------------------------------------------|--------------------|--------------------|
+    | 0   | position x (m), clipped to the stroke         | -stroke/2          | stroke/2           |
+    | 1   | setpoint y_r (m)                              | -stroke/2          | stroke/2           |
+    | 2   | error e = y_r - x (m)                         | -1.01 stroke       | 1.01 stroke        |
+    | 3   | error change (e_k - e_{k-1}) / dt (m/s)       | -2.02 stroke / dt  | 2.02 stroke / dt   |
+    | 4,5 | chamber pressures p_p, p_n (Pa abs), optional | 0                  | 2 p_supply         |
+    | -1  | spring constant k (N/m), optional             | 0                  | 2 max(load ranges) |
+
+    ## Rewards
+
+    v0's: ``r = -|e| / error_scale - effort_weight * a^2``.
+
+    ## Starting State
+
+    At rest at mid-stroke, both chambers at the rest pressure (`NonlinearParams.rest_pressure`, by
+    default the balanced null pressure, 4.54 bar), i.e. ``[lin.p_p0, lin.p_n0, 0, 0]`` with ``lin =
+    params.linear_equivalent()``; for `NonlinearParams.ideal` parameters exactly the linearisation point.
+    The ``initial_state`` reset option keeps v0's meaning: deviations ``[dPp, dPn, dx, dxdot]`` from it.
+
+    ## Episode End
+
+    * Termination: the piston reaches an end stop (``|x| >= stroke / 2``). The plant stops there as a
+      real cylinder does (an inelastic stop), but the episode still ends, as in v0, so that the two envs
+      pose the same task and their scores compare. With ``terminate_on_invalid_pressure``, also when a
+      chamber pressure leaves ``[p_atm, p_supply]``.
+    * Truncation: the time limit, ``max_episode_steps = 2000`` (10 s) when made with ``gym.make``.
+
+    ## Arguments
+
+    ``gym.make("PneumaticPositionNonlinear-v0", **kwargs)`` with v0's keywords (see
+    ``help(PneumaticPositionEnv)``), ``params`` a `NonlinearParams` (default ``NonlinearParams()``).
+
+    ``info`` holds v0's keys; ``pressure_valid`` is True while both chamber pressures are inside
+    ``[p_atm, p_supply]``. ``env.unwrapped.chamber_pressures`` gives the pressures (Pa abs) and
+    ``env.unwrapped.state`` the plant state ``[p_p, p_n, x, v]`` (plus the spool's command with a spool
+    lag), the state `pneumatic_gym.nonlinear.derivative` takes.
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    _plant = NONLINEAR
+
+    def __init__(self, params: NonlinearParams | None = None, **kwargs: Any) -> None:
+        super().__init__(params=_nonlinear_params(params), **kwargs)
+
+    @property
+    def params(self) -> NonlinearParams:  # type: ignore[override]
+        """Plant parameters in force now (the spring changes when the load does)."""
+        return super().params  # type: ignore[return-value]
+
+    @property
+    def chamber_pressures(self) -> tuple[float, float]:
+        """Absolute pressures ``(p_p, p_n)`` of the two chambers (Pa)."""
+        z = self._tables()[0]
+        return float(z[Z_PP, 0]), float(z[Z_PN, 0])
+
+    @property
+    def state(self) -> np.ndarray:
+        """The plant state ``[p_p, p_n, x, v]`` (Pa, Pa, m, m/s), plus the spool's command (V) with a lag."""
+        z = self._tables()[0][:, 0]
+        state = [z[Z_PP], z[Z_PN], z[Z_X], z[Z_V]]
+        if self.config.params.has_spool_state:
+            state.append(z[Z_SPOOL])
+        return np.array(state, dtype=float)
+
+
+class PneumaticPositionNonlinearVectorEnv(PneumaticPositionVectorEnv):
+    """A batch of `PneumaticPositionNonlinearEnv` episodes (see ``help(PneumaticPositionVectorEnv)``).
+
+    The same compiled step as the single env over the batch (serial): equal bit for bit to
+    ``gym.make_vec("PneumaticPositionNonlinear-v0", vectorization_mode="sync")`` with the same seeds.
+    """
+
+    _plant = NONLINEAR
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        max_episode_steps: int | None = None,
+        render_mode: str | None = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        **env_kwargs: Any,
+    ) -> None:
+        env_kwargs["params"] = _nonlinear_params(env_kwargs.get("params"))
+        super().__init__(num_envs, max_episode_steps, render_mode, autoreset_mode, **env_kwargs)
+
+    @property
+    def chamber_pressures(self) -> np.ndarray:
+        """Absolute chamber pressures of every sub-env, shape ``(2, num_envs)`` (Pa)."""
+        return self._z[[Z_PP, Z_PN]].copy()
