@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from pneumatic_gym import DEFAULT_DT, PlantParams
+from pneumatic_gym import DEFAULT_DT, NonlinearParams, PlantParams
 
 __all__ = [
     "CONTROLLER_IDS",
@@ -35,6 +35,7 @@ __all__ = [
     "available_controllers",
     "load_overrides",
     "make_controller",
+    "plant_params",
 ]
 
 
@@ -242,3 +243,15 @@ def load_overrides(path: str | os.PathLike[str] | None) -> dict[str, dict[str, A
             raise ValueError(f"{path}: overrides of {cid!r} must be an object of keyword arguments")
         out[cid] = dict(value)
     return out
+
+
+def plant_params(plant: str) -> tuple[PlantParams | NonlinearParams, PlantParams]:
+    """The plant's parameters, and the linear model the model-based controllers are given.
+
+    On the nonlinear plant that model is ``NonlinearParams().linear_equivalent()``: what a designer
+    would identify at mid-stroke rest (docs/nonlinear.md).
+    """
+    if plant == "nonlinear":
+        params = NonlinearParams()
+        return params, params.linear_equivalent()
+    return PlantParams(), PlantParams()

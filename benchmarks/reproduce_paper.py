@@ -38,12 +38,18 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.registry import load_overrides, make_controller
+from benchmarks.registry import load_overrides, make_controller, plant_params
 from pneumatic_gym import PlantParams
 from pneumatic_gym.evaluation import report
 from pneumatic_gym.evaluation.io import write_atomic_path
 from pneumatic_gym.evaluation.runner import Trajectories, rollout, score
-from pneumatic_gym.evaluation.scenarios import Scenario, ScoringWindow, describe_scenario, get_scenario
+from pneumatic_gym.evaluation.scenarios import (
+    PLANTS,
+    Scenario,
+    ScoringWindow,
+    describe_scenario,
+    get_scenario,
+)
 
 __all__ = ["main", "phase_metrics", "summarize", "sensitivity"]
 
@@ -246,6 +252,7 @@ def long_run(
     overrides: Mapping[str, Any],
     horizon_scale: float = 1.0,
     spring: float | None = None,
+    plant: str = "linear",
 ) -> dict[str, list[float]]:
     """IAE (m s) of every period of the paper's square wave run for ``periods`` periods, per controller.
 
@@ -254,7 +261,7 @@ def long_run(
     drifts shows a per-period IAE that grows after its learning phase. Where ``overrides`` tune the
     ANFC, ``anfc (defaults)`` (its constructor defaults) is run too.
     """
-    scenario = long_square_wave(periods, spring, horizon_scale)
+    scenario = long_square_wave(periods, spring, horizon_scale).with_plant(plant)
     cases = {cid: make_controller(cid, params=params, dt=scenario.dt, overrides=overrides)
              for cid in LONG_RUN_CONTROLLERS}  # fmt: skip
     if overrides.get("anfc"):
@@ -332,6 +339,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--params", default="tuned",
                         help="'tuned' (default: benchmarks/tuned_params.json), 'defaults', or a JSON file "
                         "of controller keyword overrides")  # fmt: skip
+    parser.add_argument("--plant", choices=PLANTS, default="linear",
+                        help="'linear' (PneumaticPosition-v0, default) or 'nonlinear' "
+                        "(PneumaticPositionNonlinear-v0)")  # fmt: skip
     parser.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity runs")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument("--long-run", type=int, default=0, metavar="PERIODS",
@@ -359,7 +369,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     wall = time.perf_counter()
     out = Path(args.out)
     scenario = get_scenario("paper-load-change", quick=args.quick, horizon_scale=args.horizon_scale)
-    params = PlantParams()
+    scenario = scenario.with_plant(args.plant)
+    plant, params = plant_params(args.plant)  # the plant, and the linear model controllers are given
     overrides = load_overrides(args.params)
     trajs: dict[str, Trajectories] = {}
     metrics: dict[str, dict[str, Any]] = {}
@@ -370,9 +381,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         metrics[cid] = phase_metrics(trajs[cid], scenario)
         metrics[cid]["config"] = policy.config() if hasattr(policy, "config") else {}
         metrics[cid]["wall_time_s"] = round(trajs[cid].wall_time, 3)
+        metrics[cid]["plant"] = args.plant
     claims = summarize(metrics)
     parameters = f"overrides from --params {args.params}" if overrides else "constructor defaults (not tuned)"
     summary: dict[str, Any] = {
+        "plant": args.plant,
         "scenario": describe_scenario(scenario),
         "parameters": parameters,
         "controller_overrides": overrides,
@@ -383,10 +396,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         summary["sensitivity"] = sensitivity(scenario, params, overrides)
     if args.long_run:
         summary["long_run"] = {"periods": args.long_run, "iae_per_period": {
-            f"{k:g}": long_run(args.long_run, params, overrides, args.horizon_scale, spring=k)
+            f"{k:g}": long_run(args.long_run, params, overrides, args.horizon_scale, spring=k,
+                               plant=args.plant)
             for k in args.long_run_springs}}  # fmt: skip
     summary["provenance"] = report.provenance(
-        params=params, dt=scenario.dt,
+        params=plant, dt=scenario.dt, extra={"plant": args.plant},
         command_line=["python", "-m", "benchmarks.reproduce_paper", *sys.argv[1:]] if argv is None
         else ["python", "-m", "benchmarks.reproduce_paper", *argv],
     )  # fmt: skip

@@ -4,6 +4,7 @@ Run from the repository root::
 
     python -m benchmarks.score                    # everything (about two minutes on 2 cores)
     python -m benchmarks.score --quick            # the short suite (under a minute)
+    python -m benchmarks.score --quick --plant nonlinear   # the same on the nonlinear plant
     python -m benchmarks.score --controllers anfc,afpdc --scenarios paper-load-change --out results/
 
 Prints a leaderboard per scenario (mean ± std over seeds) and writes into ``--out`` (default
@@ -32,12 +33,18 @@ from benchmarks.registry import (
     available_controllers,
     load_overrides,
     make_controller,
+    plant_params,
 )
-from pneumatic_gym import PlantParams
 from pneumatic_gym.evaluation import report
 from pneumatic_gym.evaluation.protocol import reset_policy
 from pneumatic_gym.evaluation.runner import Trajectories, rollout, score
-from pneumatic_gym.evaluation.scenarios import SCENARIO_NAMES, Scenario, describe_scenario, get_scenario
+from pneumatic_gym.evaluation.scenarios import (
+    PLANTS,
+    SCENARIO_NAMES,
+    Scenario,
+    describe_scenario,
+    get_scenario,
+)
 
 __all__ = ["main", "parse_args", "run"]
 
@@ -88,6 +95,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seeds", default=None,
                         help="N (first N seeds of each scenario) or a list 0,1,2 / range 0-9")  # fmt: skip
     parser.add_argument("--quick", action="store_true", help="the short suite (smoke runs, CI)")
+    parser.add_argument("--plant", choices=PLANTS, default="linear",
+                        help="the plant: 'linear' (PneumaticPosition-v0, default) or 'nonlinear' "
+                        "(PneumaticPositionNonlinear-v0); every record carries it")  # fmt: skip
     parser.add_argument("--horizon-scale", type=float, default=1.0,
                         help="multiply every scenario time by this factor (tests)")  # fmt: skip
     parser.add_argument("--out", default="results", help="output folder (default results/)")
@@ -171,11 +181,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         s = get_scenario(name, quick=args.quick, horizon_scale=args.horizon_scale)
         if args.seeds is not None:
             s = s.with_seeds(args.seeds)
-        scenarios.append(s)
-    params = PlantParams()
+        scenarios.append(s.with_plant(args.plant))
+    plant, params = plant_params(args.plant)
     prov = report.provenance(
-        params=params, dt=scenarios[0].dt, command_line=["python", "-m", "benchmarks.score", *sys.argv[1:]],
+        params=plant, dt=scenarios[0].dt, command_line=["python", "-m", "benchmarks.score", *sys.argv[1:]],
         extra={
+            "plant": args.plant,
             "quick": bool(args.quick),
             "horizon_scale": args.horizon_scale,
             "controllers": controllers,

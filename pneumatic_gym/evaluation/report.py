@@ -77,7 +77,7 @@ def _git_commit(root: Path) -> dict[str, Any]:
 def provenance(
     *,
     command_line: Sequence[str] | None = None,
-    params: PlantParams | None = None,
+    params: Any = None,
     dt: float | None = None,
     extra: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
@@ -87,8 +87,8 @@ def provenance(
     ----------
     command_line : sequence of str, optional
         The command (default ``sys.argv``).
-    params : PlantParams, optional
-        The plant (default plant if omitted).
+    params : PlantParams or NonlinearParams, optional
+        The plant's parameters (``PlantParams()`` if omitted).
     dt : float, optional
         Sampling time (s).
     extra : mapping, optional

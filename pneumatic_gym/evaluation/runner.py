@@ -4,7 +4,8 @@ Two functions carry the harness:
 
 * `rollout(policy, scenario, seeds=None, mode="auto") -> Trajectories`: one episode per seed, batched
   through the native `PneumaticPositionVectorEnv` (one row per seed) when the policy takes ``(N, d)``
-  observations, else one `PneumaticPositionEnv` at a time. Both paths give the same numbers.
+  observations, else one `PneumaticPositionEnv` at a time (their nonlinear twins for a scenario whose
+  ``plant`` is ``"nonlinear"``). Both paths give the same numbers.
 * `score(trajectories, scenario) -> list[dict]`: `compute_metrics` per episode, over the whole run and
   over each of the scenario's windows.
 
@@ -35,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from pneumatic_gym.envs.nonlinear import PneumaticPositionNonlinearEnv, PneumaticPositionNonlinearVectorEnv
 from pneumatic_gym.envs.pneumatic_position import PneumaticPositionEnv
 from pneumatic_gym.envs.vector import PneumaticPositionVectorEnv
 from pneumatic_gym.evaluation.metrics import compute_metrics
@@ -229,7 +231,9 @@ def _rollout_batched(
     policy: Any, scenario: Scenario, seeds: tuple[int, ...], progress: Callable[[int], None] | None
 ) -> tuple[np.ndarray, ...]:
     n, steps = len(seeds), scenario.num_steps
-    env = PneumaticPositionVectorEnv(num_envs=n, max_episode_steps=None, **make_env_kwargs(scenario, policy))
+    nonlinear = scenario.plant == "nonlinear"
+    vector_env = PneumaticPositionNonlinearVectorEnv if nonlinear else PneumaticPositionVectorEnv
+    env = vector_env(num_envs=n, max_episode_steps=None, **make_env_kwargs(scenario, policy))
     position = np.empty((steps + 1, n))
     setpoint = np.empty((steps + 1, n))
     voltage = np.empty((steps + 1, n))
@@ -267,7 +271,8 @@ def _rollout_single(
     policy: Any, scenario: Scenario, seeds: tuple[int, ...], progress: Callable[[int], None] | None
 ) -> tuple[np.ndarray, ...]:
     steps = scenario.num_steps
-    env = PneumaticPositionEnv(**make_env_kwargs(scenario, policy))
+    single_env = PneumaticPositionNonlinearEnv if scenario.plant == "nonlinear" else PneumaticPositionEnv
+    env = single_env(**make_env_kwargs(scenario, policy))
     rows: list[tuple[np.ndarray, ...]] = []
     done = np.zeros(len(seeds), dtype=bool)
     # without forgetting, every episode must start from the same learned state, as the batch rows do
@@ -332,10 +337,11 @@ def score(trajectories: Trajectories, scenario: Scenario, *, segments: bool = Fa
     Returns
     -------
     list of dict
-        One dict per episode: ``seed``, ``terminated``, every key of `METRIC_KEYS` over the whole run
-        (``recovery_time`` where the scenario scripts a load change, else None), ``num_steps`` (the
-        number of step segments scored), ``windows``: ``{window name: {metric: value}}``, and with
-        ``segments=True`` a ``segments`` list in the record and in each window.
+        One dict per episode: ``plant`` (the scenario's), ``seed``, ``terminated``, every key of
+        `METRIC_KEYS` over the whole run (``recovery_time`` where the scenario scripts a load change,
+        else None), ``num_steps`` (the number of step segments scored), ``windows``: ``{window name:
+        {metric: value}}``, and with ``segments=True`` a ``segments`` list in the record and in each
+        window.
         Values are floats or None, never NaN.
     """
     t = trajectories.time
@@ -346,7 +352,8 @@ def score(trajectories: Trajectories, scenario: Scenario, *, segments: bool = Fa
             t, trajectories.position[i], trajectories.setpoint[i], trajectories.voltage[i],
             load_change_time=scenario.load_change_time,
         )  # fmt: skip
-        record: dict[str, Any] = {"seed": int(seed), "terminated": bool(trajectories.terminated[i])}
+        record: dict[str, Any] = {"plant": scenario.plant, "seed": int(seed),
+                                  "terminated": bool(trajectories.terminated[i])}  # fmt: skip
         record.update(_scalar_metrics(full))
         record["num_steps"] = len(full["segments"])
         if segments:

@@ -96,6 +96,10 @@ class ScoringWindow:
         return ScoringWindow(self.name, self.start * factor, self.stop * factor, change)
 
 
+PLANTS = ("linear", "nonlinear")
+"""The plants a scenario can run on (`Scenario.plant`)."""
+
+
 @dataclass(frozen=True, eq=False)
 class Scenario:
     """One named, seeded evaluation setting (see the module docstring for the list).
@@ -125,6 +129,9 @@ class Scenario:
         Time (s) of a scripted load change, for ``recovery_time`` over the whole run.
     windows : tuple of ScoringWindow
         Extra windows scored besides the whole run.
+    plant : {"linear", "nonlinear"}
+        The plant the episodes run on: ``PneumaticPosition-v0`` (the paper's linear model) or
+        ``PneumaticPositionNonlinear-v0`` (`pneumatic_gym.nonlinear`); `with_plant` switches it.
     """
 
     name: str
@@ -137,8 +144,11 @@ class Scenario:
     learning: bool | None = True
     load_change_time: float | None = None
     windows: tuple[ScoringWindow, ...] = ()
+    plant: str = "linear"
 
     def __post_init__(self) -> None:
+        if self.plant not in PLANTS:
+            raise ValueError(f"scenario {self.name!r}: plant must be one of {PLANTS}, got {self.plant!r}")
         if not (math.isfinite(self.duration) and self.duration > 0):
             raise ValueError(f"scenario {self.name!r}: duration must be positive, got {self.duration!r}")
         if not self.seeds:
@@ -159,6 +169,10 @@ class Scenario:
     def num_steps(self) -> int:
         """Number of env steps (the trajectory has one sample more)."""
         return int(round(self.duration / self.dt))
+
+    def with_plant(self, plant: str) -> Scenario:
+        """The same scenario on another plant (``"linear"`` or ``"nonlinear"``)."""
+        return replace(self, plant=plant)
 
     def with_seeds(self, seeds: Any) -> Scenario:
         """The same scenario on other seeds (an int ``n`` means the first ``n`` seeds)."""
@@ -214,6 +228,7 @@ def describe_scenario(scenario: Scenario) -> dict[str, Any]:
 
     return {
         "name": scenario.name,
+        "plant": scenario.plant,
         "description": scenario.description,
         "duration": scenario.duration,
         "dt": scenario.dt,
