@@ -142,6 +142,99 @@ def _reset_cases(n: int, sizes: tuple[int, ...]) -> dict[str, Callable[[], float
     return cases
 
 
+NONLINEAR_VALVES = {"project valve": 2.17e-9, "MPYE-5-1/8 LF (350 l/min)": 1.38e-8}
+"""Valves of the nonlinear single-env cases: sonic conductance (m^3/(s Pa)); docs/nonlinear.md."""
+
+
+def _nonlinear_single_cases(steps: int) -> dict[str, Callable[[], float]]:
+    """The nonlinear env through ``gym.make`` at the project's valve and a larger one, beside CartPole-v1:
+    pre-sampled ``action_space.sample()`` actions, resets included (issue 11's method)."""
+
+    def case(env_id: str, **kwargs: object) -> Callable[[], float]:
+        env = gym.make(env_id, **kwargs)
+        env.reset(seed=0)
+        env.action_space.seed(0)
+        actions = [env.action_space.sample() for _ in range(4096)]
+
+        def run() -> float:
+            step, reset = env.step, env.reset
+            t0 = time.perf_counter()
+            for i in range(steps):
+                _, _, term, trunc, _ = step(actions[i & 4095])
+                if term or trunc:
+                    reset()
+            return steps / (time.perf_counter() - t0)
+
+        return run
+
+    cases = {"CartPole-v1": case("CartPole-v1")}
+    for name, conductance in NONLINEAR_VALVES.items():
+        params = pneumatic_gym.NonlinearParams(sonic_conductance=conductance)
+        cases[f"PneumaticPositionNonlinear-v0, {name}"] = case("PneumaticPositionNonlinear-v0", params=params)
+    return cases
+
+
+def _nonlinear_vector_cases(n: int, steps: int, warmup: int) -> dict[str, Callable[[], float]]:
+    """The native nonlinear vector env over a long run (after ``warmup`` steps: autoresets and time limits
+    included, ``action_space.sample()`` actions) and the bare compiled integration kernel of the same
+    substeps over the same batch (no env bookkeeping)."""
+    from pneumatic_gym.kernels.nonlinear import PC_SUBSTEPS, integrate, rest_states
+    from pneumatic_gym.nonlinear import SPRING
+
+    env = gym.make_vec("PneumaticPositionNonlinear-v0", num_envs=n, vectorization_mode="vector_entry_point")
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    actions = np.stack([env.action_space.sample() for _ in range(64)])
+    for i in range(warmup):
+        env.step(actions[i & 63])
+    inner = env.unwrapped
+    substeps = int(inner._pc[PC_SUBSTEPS])
+    params = inner.config.params
+    rows = np.tile(params.row, (n, 1))
+    rows[:, SPRING] = inner.spring_constants  # each sub-env's spring
+    states = rest_states(params, n)
+    volts = actions[..., 0].astype(float) * params.max_voltage
+    integrate(rows, states, volts[0], inner.dt, substeps)  # compiled before timing
+
+    def run_env() -> float:
+        step = env.step
+        t0 = time.perf_counter()
+        for i in range(steps):
+            step(actions[i & 63])
+        return steps * n / (time.perf_counter() - t0)
+
+    def run_bare() -> float:
+        dt = inner.dt
+        t0 = time.perf_counter()
+        for i in range(steps):
+            integrate(rows, states, volts[i & 63], dt, substeps)
+        return steps * n / (time.perf_counter() - t0)
+
+    return {f"PneumaticPositionNonlinearVectorEnv[{n}], long run": run_env,
+            f"bare compiled integration kernel[{n}] ({substeps} substeps)": run_bare}  # fmt: skip
+
+
+def _nonlinear_report(single_steps: int, n: int, vector_steps: int, warmup: int, rounds: int) -> dict:
+    """Issue 11's speed figures, measured in one run: single env / CartPole-v1, vector env / bare kernel,
+    vector env / single env."""
+    print(f"\nnonlinear plant: single env through gym.make, steps/s (median of {rounds} interleaved rounds)")
+    single = _rounds(_nonlinear_single_cases(single_steps), rounds)
+    cart = single["CartPole-v1"]
+    for name, rate in single.items():
+        print(f"  {name:58s} {rate:12,.0f}   this / CartPole-v1 = {rate / cart:5.2f}")
+    print(f"nonlinear plant: vector env at {n}, env-steps/s (median of {rounds} rounds, after {warmup} "
+          "warm-up steps)")
+    vec = _rounds(_nonlinear_vector_cases(n, vector_steps, warmup), rounds)
+    env_rate, bare_rate = vec.values()
+    for name, rate in vec.items():
+        print(f"  {name:58s} {rate:12,.0f}")
+    ours = single["PneumaticPositionNonlinear-v0, project valve"]
+    print(f"  {'vector env / bare kernel':58s} {env_rate / bare_rate:12.2f}")
+    print(f"  {'vector env / single env':58s} {env_rate / ours:12.2f}")
+    return {"single": single, "vector": vec, "vector_over_bare": env_rate / bare_rate,
+            "vector_over_single": env_rate / ours, "single_over_cartpole": ours / cart}  # fmt: skip
+
+
 def _controller_cases(calls: int) -> dict[str, Callable[[], float]]:
     """Seconds per predict call (returned as calls/s) for the fuzzy controllers and simpful."""
     import controllers
@@ -255,6 +348,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=None, help="interleaved rounds per case (default 7)")
     parser.add_argument("--out", type=Path, default=None, help="also write the figures as JSON here")
     parser.add_argument("--no-controllers", action="store_true", help="skip the predict timings")
+    parser.add_argument("--no-nonlinear", action="store_true", help="skip the nonlinear plant's cases")
     args = parser.parse_args(argv)
     rounds = args.rounds or (3 if args.quick else 7)
     single_steps = 2000 if args.quick else 20000
@@ -288,6 +382,12 @@ def main(argv: list[str] | None = None) -> int:
     for name, rate in resets.items():
         print(f"  {name:40s} {1e6 / rate:10.1f} us")
     results["reset_us"] = {k: 1e6 / v for k, v in resets.items()}
+
+    if not args.no_nonlinear:
+        results["nonlinear"] = _nonlinear_report(
+            3000 if args.quick else 30000, 1024 if args.quick else 8192, 200 if args.quick else 2000,
+            500 if args.quick else 2500, rounds,
+        )
 
     if not args.no_controllers:
         print("\ncontroller predict, microseconds per call (per env when batched)")
