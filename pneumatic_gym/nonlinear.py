@@ -569,7 +569,7 @@ RK4_IMAG_LIMIT = 2.828
 """RK4 is stable for an imaginary eigenvalue ``i w`` with ``|w| h < 2 sqrt(2)``."""
 
 
-def stable_substep(params: NonlinearParams, spring: float | None = None, safety: float = 0.5) -> float:
+def stable_substep(params: NonlinearParams, spring: float | None = None, safety: float = 0.7) -> float:
     """The longest RK4 substep (s) that is stable, with margin, in every state the plant can reach.
 
     Bounds the stiffest modes over all states with pressures in ``[p_atm, p_supply]`` and the piston

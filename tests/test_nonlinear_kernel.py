@@ -226,7 +226,7 @@ CORNERS = [
 ]  # fmt: skip
 
 
-@pytest.mark.parametrize("case", range(len(CORNERS) + 6))
+@pytest.mark.parametrize("case", range(len(CORNERS) + 12))
 def test_stable_for_allowed_parameter_sets(case: int) -> None:
     """Random bang-bang commands on corner and random parameter sets, substeps from the parameters: the
     state stays finite and physical (pressures positive, piston inside the stroke, bounded energy),
@@ -247,8 +247,8 @@ def test_stable_for_allowed_parameter_sets(case: int) -> None:
 
 def test_substeps_follow_the_parameters() -> None:
     p = NonlinearParams()
-    assert substeps_for(p, DT) == 6
-    assert substeps_for(p.replace(sonic_conductance=1.38e-8), DT) > 30  # an MPYE-5-1/8 LF
+    assert substeps_for(p, DT) == 4
+    assert substeps_for(p.replace(sonic_conductance=1.38e-8), DT) > 20  # an MPYE-5-1/8 LF
     assert substeps_for(p, DT, spring=6000.0) >= substeps_for(p, DT)
     assert substeps_for(p, 0.001) == MIN_SUBSTEPS
 

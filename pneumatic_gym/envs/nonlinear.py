@@ -42,7 +42,7 @@ class PneumaticPositionNonlinearEnv(PneumaticPositionEnv):
     harness function written for v0 runs on it unchanged.
 
     Each step integrates the plant over ``dt`` with RK4 substeps chosen from the parameters (stable in
-    every state the plant can reach; 6 at the defaults), compiled with numba, the valve command held.
+    every state the plant can reach; 4 at the defaults), compiled with numba, the valve command held.
 
     ## Action Space
 
