@@ -49,8 +49,8 @@ def _rounds(cases: dict[str, Callable[[], float]], rounds: int) -> dict[str, flo
     return {name: statistics.median(r) for name, r in rates.items()}
 
 
-def _single_case(env_id: str, steps: int) -> Callable[[], float]:
-    env = gym.make(env_id)
+def _single_case(env_id: str, steps: int, **kwargs: object) -> Callable[[], float]:
+    env = gym.make(env_id, **kwargs)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     if isinstance(env.action_space, gym.spaces.Discrete):
@@ -147,30 +147,13 @@ NONLINEAR_VALVES = {"project valve": 2.17e-9, "MPYE-5-1/8 LF (350 l/min)": 1.38e
 
 
 def _nonlinear_single_cases(steps: int) -> dict[str, Callable[[], float]]:
-    """The nonlinear env through ``gym.make`` at the project's valve and a larger one, beside CartPole-v1:
-    pre-sampled ``action_space.sample()`` actions, resets included (issue 11's method)."""
-
-    def case(env_id: str, **kwargs: object) -> Callable[[], float]:
-        env = gym.make(env_id, **kwargs)
-        env.reset(seed=0)
-        env.action_space.seed(0)
-        actions = [env.action_space.sample() for _ in range(4096)]
-
-        def run() -> float:
-            step, reset = env.step, env.reset
-            t0 = time.perf_counter()
-            for i in range(steps):
-                _, _, term, trunc, _ = step(actions[i & 4095])
-                if term or trunc:
-                    reset()
-            return steps / (time.perf_counter() - t0)
-
-        return run
-
-    cases = {"CartPole-v1": case("CartPole-v1")}
+    """The nonlinear env through ``gym.make`` at the project's valve and a larger one, beside CartPole-v1
+    (`_single_case`: pre-sampled uniform actions, resets included)."""
+    cases = {"CartPole-v1": _single_case("CartPole-v1", steps)}
     for name, conductance in NONLINEAR_VALVES.items():
         params = pneumatic_gym.NonlinearParams(sonic_conductance=conductance)
-        cases[f"PneumaticPositionNonlinear-v0, {name}"] = case("PneumaticPositionNonlinear-v0", params=params)
+        cases[f"PneumaticPositionNonlinear-v0, {name}"] = _single_case("PneumaticPositionNonlinear-v0", steps,
+                                                                       params=params)  # fmt: skip
     return cases
 
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from gymnasium.vector import AutoresetMode
 
 from pneumatic_gym.envs.pneumatic_position import PneumaticPositionEnv
 from pneumatic_gym.envs.vector import PneumaticPositionVectorEnv
@@ -137,16 +136,9 @@ class PneumaticPositionNonlinearVectorEnv(PneumaticPositionVectorEnv):
 
     _plant = NONLINEAR
 
-    def __init__(
-        self,
-        num_envs: int = 1,
-        max_episode_steps: int | None = None,
-        render_mode: str | None = None,
-        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-        **env_kwargs: Any,
-    ) -> None:
+    def __init__(self, num_envs: int = 1, *args: Any, **env_kwargs: Any) -> None:
         env_kwargs["params"] = _nonlinear_params(env_kwargs.get("params"))
-        super().__init__(num_envs, max_episode_steps, render_mode, autoreset_mode, **env_kwargs)
+        super().__init__(num_envs, *args, **env_kwargs)
 
     @property
     def chamber_pressures(self) -> np.ndarray:
