@@ -131,7 +131,7 @@ def test_env_steps_the_kernel_physics() -> None:
 
 
 def test_end_stop_terminates_on_the_stop() -> None:
-    env = PneumaticPositionNonlinearEnv(reference=Constant(0.0))
+    env = PneumaticPositionNonlinearEnv(reference=Constant(0.0), observe_pressures=True)
     env.reset(seed=0)
     for _ in range(200):
         obs, _, te, _, info = env.step(np.array([1.0], dtype=np.float32))
@@ -139,6 +139,15 @@ def test_end_stop_terminates_on_the_stop() -> None:
             break
     assert te and info["position"] == 0.5 * env.params.stroke and env.state[3] == 0.0
     assert obs[0] == np.float32(0.1)
+    np.testing.assert_array_equal(obs[4:6], np.float32(env.chamber_pressures))
+    held = env.state.copy()
+    with warnings.catch_warnings(record=True):
+        warnings.simplefilter("always")
+        obs2, r2, te2, _, info2 = env.step(np.array([-1.0], dtype=np.float32))  # past the end: held
+    np.testing.assert_array_equal(env.state, held)
+    assert te2 and r2 == 0.0 and obs2[0] == obs[0] and info2["position"] == info["position"]
+    np.testing.assert_array_equal(obs2[4:6], obs[4:6])
+    assert info2["pressure_valid"] == info["pressure_valid"]
 
 
 def test_observed_pressures_are_the_true_pressures() -> None:

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from pneumatic_gym.envs.core import observed_pressure_range
 from pneumatic_gym.envs.pneumatic_position import PneumaticPositionEnv
 from pneumatic_gym.envs.vector import PneumaticPositionVectorEnv
 from pneumatic_gym.kernels.nonlinear import NONLINEAR, Z_PN, Z_PP, Z_SPOOL, Z_V, Z_X
@@ -115,16 +116,25 @@ class PneumaticPositionNonlinearEnv(PneumaticPositionEnv):
     def chamber_pressures(self) -> tuple[float, float]:
         """Absolute pressures ``(p_p, p_n)`` of the two chambers (Pa)."""
         z = self._tables()[0]
-        return float(z[Z_PP, 0]), float(z[Z_PN, 0])
+        return float(z[0, Z_PP]), float(z[0, Z_PN])
 
     @property
     def state(self) -> np.ndarray:
         """The plant state ``[p_p, p_n, x, v]`` (Pa, Pa, m, m/s), plus the spool's command (V) with a lag."""
-        z = self._tables()[0][:, 0]
+        z = self._tables()[0][0]
         state = [z[Z_PP], z[Z_PN], z[Z_X], z[Z_V]]
         if self.config.params.has_spool_state:
             state.append(z[Z_SPOOL])
         return np.array(state, dtype=float)
+
+
+    def _held_pressures(self) -> tuple[list[float], bool]:
+        """The true pressures in the observation box, and whether both are inside ``[p_atm, p_supply]``."""
+        p = self.config.params
+        lo, hi = observed_pressure_range(p)
+        pressures = self.chamber_pressures
+        valid = all(p.p_atm <= v <= p.p_supply for v in pressures)
+        return [min(max(v, lo), hi) for v in pressures], valid
 
 
 class PneumaticPositionNonlinearVectorEnv(PneumaticPositionVectorEnv):
@@ -143,4 +153,4 @@ class PneumaticPositionNonlinearVectorEnv(PneumaticPositionVectorEnv):
     @property
     def chamber_pressures(self) -> np.ndarray:
         """Absolute chamber pressures of every sub-env, shape ``(2, num_envs)`` (Pa)."""
-        return self._z[[Z_PP, Z_PN]].copy()
+        return self._z[:, [Z_PP, Z_PN]].T.copy()

@@ -16,8 +16,8 @@ from pneumatic_gym.envs.core import (
     Episode,
     draw_episode,
 )
+from pneumatic_gym.kernels import HoldsKernels, env_kernels
 from pneumatic_gym.kernels import env as ke
-from pneumatic_gym.kernels import env_kernels
 from pneumatic_gym.kernels.linear import LINEAR
 from pneumatic_gym.loads import LoadContext
 from pneumatic_gym.plant import (
@@ -26,9 +26,10 @@ from pneumatic_gym.plant import (
     paper_state_from_motion,
     pressure_coefficients,
 )
+from pneumatic_gym.validation import check_real_dtype
 
 
-class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
+class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
     """Position control of a pneumatic cylinder through a proportional valve, with a varying load.
 
     ## Description
@@ -42,8 +43,10 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
     ``load.change_probability``) stepped to a second draw at a random time inside the episode, as the
     paper does at t = 196 s. The task is to track a setpoint (by default random steps).
 
-    The plant is stepped exactly: zero-order hold through the matrix exponential, computed once per
-    (parameters, dt, spring constant) and cached; no ODE solver, no Euler steps.
+    The plant is stepped exactly: zero-order hold, with the matrix exponential in closed form, computed
+    at reset for the episode's spring constant (and at a load change for the new one); no ODE solver,
+    no Euler steps. A step is one call of a compiled kernel (`pneumatic_gym.kernels`), the same one
+    the native vector env runs for each of its sub-envs.
 
     The linear model stays physical only near its operating point: when an absolute chamber pressure
     leaves the range between atmosphere and supply, ``info["pressure_valid"]`` is False (and the episode
@@ -175,11 +178,13 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         pc = plant.constants(self.config)
         prm = ke.env_constants(self.config, None, mark_pending=False)
         self._fb, _ = ke.single_blocks(plant.n_state, plant.n_coef, pc, prm, 2)
-        self._kb = np.zeros((ke.N_INT, 1), dtype=np.int64)
+        self._kb = np.zeros((1, ke.N_INT), dtype=np.int64)
         self._noise_std = self.config.sensor_noise_std
         self._obs_dim = len(self.config.observation_fields)
         self._generic = False  # a setpoint profile evaluated every step (not piecewise constant)
         self._voltage = 0.0
+        self._terminated = False  # the last step ended the episode (the next is a step past the end)
+        self._warned_after_end = False
         self._params_now = (self.config.params.spring, self.config.params)
 
     _plant = LINEAR
@@ -193,7 +198,7 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
     @property
     def params(self) -> PlantParams:
         """Plant parameters in force now (the spring changes when the load does)."""
-        spring = float(self._tables()[3][ke.SPRING, 0])
+        spring = float(self._tables()[3][0, ke.SPRING])
         if self._params_now[0] != spring:
             self._params_now = (spring, self.config.params.replace(spring=spring))
         return self._params_now[1]
@@ -207,14 +212,14 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
     def chamber_pressures(self) -> tuple[float, float]:
         """Absolute pressures ``(p_p, p_n)`` of the two chambers in the linear model (Pa)."""
         params = self.params
-        x, _, q, sigma = self._tables()[0][:, 0].tolist()
+        x, _, q, sigma = self._tables()[0][0].tolist()
         dpp, dpn = chamber_pressure_deviations(pressure_coefficients(params), x, q, sigma)
         return params.p_p0 + dpp, params.p_n0 + dpn
 
     @property
     def state(self) -> np.ndarray:
         """The plant state in the paper's variables ``[dPp, dPn, dx, dxdot]`` (Pa, Pa, m, m/s)."""
-        x, v, q, sigma = self._tables()[0][:, 0].tolist()
+        x, v, q, sigma = self._tables()[0][0].tolist()
         return np.array(paper_state_from_motion(self.params, x, v, q, sigma))
 
     def _tables(self) -> tuple[np.ndarray, ...]:
@@ -233,17 +238,18 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         noise = np.zeros(1)
         if self._noise_std:
             noise[0] = self._noise_std * float(self.np_random.standard_normal())
+        segs = np.zeros((1, 2), dtype=np.int64)
         if ep.steps is None:
             steps = levels = np.zeros(0)
-            seg_hi = np.zeros(1, dtype=np.int64)
             setpoint0 = np.array([float(ep.profile(0.0))])
         else:
-            steps, levels = ep.steps
-            seg_hi = np.array([len(steps)], dtype=np.int64)
+            steps = np.ascontiguousarray(ep.steps[0], dtype=float)
+            levels = np.ascontiguousarray(ep.steps[1], dtype=float)
+            segs[0, 1] = len(steps)
             setpoint0 = np.zeros(1)
         self._generic = ep.steps is None
         z, coef, pc, fs, prm, switch, table = self._tables()
-        if len(steps) + 1 > switch.shape[0]:  # a wider setpoint table
+        if len(steps) + 1 > switch.shape[1]:  # a wider setpoint table
             self._fb, (z, coef, pc, fs, prm, switch, table) = ke.single_blocks(
                 plant.n_state, plant.n_coef, pc.copy(), prm.copy(), len(steps) + 1
             )
@@ -252,13 +258,15 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         valid = np.empty(1, dtype=bool)
         s = ep.schedule
         self._kernels.reset_rows(
-            np.zeros(1, dtype=np.int64), np.array([s.before]), np.array([s.after]),
-            np.array([ep.change_step]), np.array([plant.initial_state(c, ep)], dtype=float),
-            np.asarray(steps, dtype=float), np.asarray(levels, dtype=float), np.zeros(1, dtype=np.int64),
-            seg_hi, setpoint0, noise, z, coef, pc, fs, self._kb, switch, table, prm,
-            obs.reshape(1, -1), np.empty(1), np.empty(1, dtype=bool), np.empty(1, dtype=bool), info, valid,
+            np.zeros(1, dtype=np.int64), np.array([[s.before, s.after, s.change_time]]),
+            np.array([plant.initial_state(c, ep)], dtype=float), np.zeros((0, 0)), np.zeros(7),
+            np.zeros(1), steps, levels, segs, setpoint0, noise, z, coef, pc, fs, self._kb, switch, table,
+            prm, obs.reshape(1, -1), np.empty(1), np.empty(1, dtype=bool), np.empty(1, dtype=bool), info,
+            valid,
         )  # fmt: skip
         self._voltage = 0.0
+        self._terminated = False
+        self._warned_after_end = False
         if self.render_mode == "human":
             self.render()
         t, x, setpoint, voltage, spring = info[:, 0].tolist()
@@ -269,7 +277,9 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         # the whole step is one compiled call (kernels.env.single_step, the vector env's row step)
         if self._episode is None:
             raise RuntimeError("call reset() before step()")
-        if type(action) is np.ndarray and action.shape == (1,):
+        if self._terminated:
+            return self._step_after_end(action)  # past `terminated` (an end stop, or a pressure)
+        if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
             a = float(action[0])
         else:
             a = self._action_float(action)
@@ -287,6 +297,7 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         if not ok:
             raise ValueError(f"action must be finite, got {a!r}")
         self._voltage = u
+        self._terminated = terminated
         if self.render_mode == "human":
             self.render()
         info = {"time": t, "position": x, "setpoint": setpoint, "voltage": u, "spring_constant": spring,
@@ -303,7 +314,7 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         p = self.config.params
         z, _, _, fs, *_ = self._tables()
         frame = render_frame(
-            float(z[0, 0]), float(fs[ke.SETPOINT, 0]), p.stroke, p_p=pp, p_n=pn,
+            float(z[0, 0]), float(fs[0, ke.SETPOINT]), p.stroke, p_p=pp, p_n=pn,
             p_atm=p.p_atm, p_supply=p.p_supply, voltage=self._voltage, max_voltage=p.max_voltage,
         )  # fmt: skip
         if self.render_mode == "rgb_array":
@@ -321,7 +332,7 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
     # -- helpers ---------------------------------------------------------------------------------
     @staticmethod
     def _action_float(action: Any) -> float:
-        arr = np.asarray(action, dtype=float)
+        arr = check_real_dtype("action (voltage / max_voltage)", np.asarray(action)).astype(float)
         if arr.shape not in ((1,), ()):
             raise ValueError(
                 f"action must have shape (1,) (voltage / max_voltage), got shape {arr.shape}"
@@ -330,14 +341,51 @@ class PneumaticPositionEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _generic_setpoint(self) -> None:
         """The next step's setpoint of a profile that is not piecewise constant (evaluated here)."""
-        k = int(self._kb[ke.K, 0]) + 1
-        self._tables()[3][ke.SETPOINT, 0] = float(self._episode.profile(k * self.config.dt))
+        k = int(self._kb[0, ke.K]) + 1
+        self._tables()[3][0, ke.SETPOINT] = float(self._episode.profile(k * self.config.dt))
 
-    def __getstate__(self) -> dict[str, Any]:
-        state = self.__dict__.copy()
-        del state["_kernels"]  # compiled code: looked up again from the plant
-        return state
+    def _held_pressures(self) -> tuple[list[float], bool]:
+        """The observed chamber pressures (clipped to the observation box) and ``pressure_valid`` of the
+        state held after the end (`_step_after_end`; the plant's, so a subclass with another plant
+        overrides it)."""
+        p = self.params
+        x, _, q, sigma = self._tables()[0][0].tolist()
+        dpp, dpn = chamber_pressure_deviations(pressure_coefficients(p), x, q, sigma)
+        observed = [min(max(v, p.p_atm), p.p_supply) for v in (p.p_p0 + dpp, p.p_n0 + dpn)]
+        valid = (p.p_atm - p.p_p0 <= dpp <= p.p_supply - p.p_p0
+                 and p.p_atm - p.p_n0 <= dpn <= p.p_supply - p.p_n0)  # fmt: skip
+        return observed, valid
 
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-        self._kernels = env_kernels(self._plant)
+    def _step_after_end(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """A step past ``terminated``: warn once (as CartPole does) and hold the plant where it ended.
+
+        The linear model knows no end stop, so integrating on would carry the piston through it (0.45 m
+        on a 0.1 m half-stroke); instead nothing moves, the reward is 0 and ``terminated`` stays True.
+        The observation is the last one with the error change 0 and the position clipped to the stroke
+        (no new noise draw); ``info`` is the held state's. (A rare path: Python, not the kernel.)
+        """
+        a = self._action_float(action)  # still a valid action, or the same error as before the end
+        if not math.isfinite(a):
+            raise ValueError(f"action must be finite, got {a!r}")
+        if not self._warned_after_end:
+            gym.logger.warn(
+                "You are calling 'step()' even though this environment has already returned terminated = "
+                "True. You should always call 'reset()' once you receive 'terminated = True'; the plant is "
+                "held where the episode ended until then."
+            )
+            self._warned_after_end = True
+        c = self.config
+        p = self.params
+        z, _, _, fs, *_ = self._tables()
+        x = float(z[0, 0])
+        setpoint, error, spring = float(fs[0, ke.SETPOINT]), float(fs[0, ke.ERROR]), float(fs[0, ke.SPRING])
+        half = 0.5 * p.stroke
+        values = [half if x > half else (-half if x < -half else x), setpoint, error, 0.0]
+        observed, valid = self._held_pressures()
+        if c.observe_pressures:
+            values += observed
+        if c.observe_spring:
+            values.append(spring)
+        info = {"time": int(self._kb[0, ke.K]) * c.dt, "position": x, "setpoint": setpoint,
+                "voltage": self._voltage, "spring_constant": spring, "pressure_valid": valid}  # fmt: skip
+        return np.array(values, dtype=np.float32), 0.0, True, False, info

@@ -2,12 +2,14 @@
 
 Layout
 ------
-* `pneumatic_gym.kernels.env` holds the env's step and reset as one source (``step_row``, the per-sub-env
-  step with all its bookkeeping; ``vector_step``, the fused loop over the batch; ``single_step``, the same
-  row as the N = 1 case; ``reset_rows``, everything of a reset after the random draws).
+* `pneumatic_gym.kernels.env` holds the env's step and reset as one source (``row_advance``,
+  ``row_events``, ``row_outputs``: the per-sub-env step with all its bookkeeping, in three parts;
+  ``vector_step``, the batch, one pass per part; ``single_step``, the same rows as the N = 1 case;
+  ``reset_rows``, everything of a reset after the random draws).
 * `pneumatic_gym.kernels.linear` is the linear plant of eqs. 12-22 (`plant.motion_step`'s reduced
   coordinates; the closed-form ZOH `motion_zoh`).
-* `pneumatic_gym.kernels.references` is the arithmetic of `RandomSteps` after its one draw.
+* `pneumatic_gym.kernels.references` is the arithmetic of `RandomSteps` after its one draw, and the
+  time grid of both envs (`first_step`, `change_step`).
 
 Every kernel is ``@njit(cache=True)`` without ``fastmath`` (the numbers are those of the NumPy code they
 replaced, bit for bit: tests/test_reference_trajectories.py), takes plain arrays and scalars, and runs as
@@ -22,20 +24,22 @@ own name). A plant is a `PlantModel`:
 
 * ``functions``: four ``@njit(inline="always")`` functions over the tables below, for sub-env ``i``:
 
-  - ``plant_step(z, c, pc, i, u)``: advance the state ``z[:, i]`` over one control period with the valve
+  - ``plant_step(z, c, pc, i, u)``: advance the state ``z[i]`` over one control period with the valve
     voltage ``u`` (V) held;
   - ``plant_observe(z, c, pc, i) -> (p_p, p_n, valid)``: the observed absolute chamber pressures (Pa)
     and whether the state is physical (``info["pressure_valid"]``);
   - ``plant_load_change(z, c, pc, i, spring_before, spring_after)``: the load spring steps (N/m) at
     the start of the current sample (the env's load schedule);
-  - ``plant_reset(z, c, pc, i, spring_before, spring_after, init)``: a new episode: compute the
-    sub-env's coefficient column ``c[:, i]`` for the two springs of its schedule and set ``z[:, i]`` to
-    ``init`` (a row of ``n_state`` floats).
+  - ``plant_reset(z, c, pc, i, spring_before, spring_after, init)``: a new episode: set up the
+    sub-env's coefficient row ``c[i]`` for its spring schedule (the linear plant computes the
+    coefficients of the spring in force here and those of ``spring_after`` in ``plant_load_change``)
+    and set ``z[i]`` to ``init`` (a row of ``n_state`` floats).
 
-* the tables: ``z`` is the plant state, shape ``(n_state, N)``, with **row 0 the piston position** (m from
-  mid-stroke: the env measures it, clips it to the stroke and ends the episode at the end stops);
-  ``c`` the per-sub-env coefficients or parameters, ``(n_coef, N)`` (column ``i`` belongs to sub-env
-  ``i``); ``pc`` the plant's constants, a 1-D float array from ``constants(config)``.
+* the tables: ``z`` is the plant state, shape ``(N, n_state)`` (row ``i`` is sub-env ``i``), with
+  **column 0 the piston position** (m from mid-stroke: the env measures it, clips it to the stroke and
+  ends the episode at the end stops); ``c`` the per-sub-env coefficients or parameters, ``(N, n_coef)``;
+  ``pc`` the plant's constants, a 1-D float array from ``constants(config)``. (One row per sub-env:
+  a field-major layout puts the rows of a table a power of two apart, and a step went 25x slower.)
 * ``constants(config) -> np.ndarray`` (Python): ``pc`` from the env's `EnvConfig`;
   ``initial_state(config, episode) -> tuple`` (Python): the ``init`` row of a reset from the drawn
   `core.Episode` (the ``initial_state`` reset option);
@@ -43,11 +47,19 @@ own name). A plant is a `PlantModel`:
   that changes gets newly compiled env kernels; numba itself only watches the file of the kernel).
 
 The linear plant is `kernels.linear.LINEAR`: ``z = [dx, dxdot, q, sigma]``, ``c`` the 9 ZOH coefficients
-for the spring in force, the 9 for the spring after the load change, and the two spring-dependent
-pressure coefficients for each. The nonlinear plant (issue 11) plugs in as ``kernels.nonlinear`` with
-``z = [x, v, p_p, p_n, ...]`` (position first), ``c`` its per-sub-env parameter rows (the spring, and
-what else varies per episode), ``plant_step`` its RK4 substeps. The env classes take the plant model
-(``PneumaticPositionEnv._plant``, ``PneumaticPositionVectorEnv._plant``) and call only `env_kernels`.
+and the two spring-dependent pressure coefficients for the spring in force (a load change computes
+the new ones: what a step reads stays 88 bytes a sub-env). The nonlinear plant (issue 11) plugs in as
+``kernels.nonlinear`` with ``z = [x, v, p_p, p_n, ...]`` (position first), ``c`` its per-sub-env
+parameter rows (the spring, and what else varies per episode), ``plant_step`` its RK4 substeps. The
+env classes take the plant model as the class attribute ``_plant`` (`PneumaticPositionEnv`,
+`PneumaticPositionVectorEnv`) and call only `env_kernels`: a nonlinear env is a subclass that sets
+``_plant`` (and its own ``params`` type and the Python properties that read the state:
+``PneumaticPositionEnv.params``, ``chamber_pressures`` and ``state`` use the linear model's
+`pneumatic_gym.plant` functions).
+
+Rules for plant functions: ``@njit(inline="always")``, no allocation (the env kernels run without
+NRT: `_OPTIONS`), no ``fastmath``, the same operations in the same order in every path that must
+agree (native == sync is checked bit for bit).
 """
 
 from __future__ import annotations
@@ -62,7 +74,7 @@ from typing import Any
 
 import numba
 
-__all__ = ["PlantModel", "EnvKernels", "env_kernels", "PLANT_FUNCTIONS"]
+__all__ = ["PlantModel", "EnvKernels", "env_kernels", "HoldsKernels", "PLANT_FUNCTIONS"]
 
 PLANT_FUNCTIONS = ("plant_step", "plant_observe", "plant_load_change", "plant_reset")
 """The names the env kernels call; a `PlantModel` supplies one function for each."""
@@ -88,9 +100,11 @@ class PlantModel:
             raise ValueError(f"PlantModel.name must be an identifier, got {self.name!r}")
 
     def digest(self) -> str:
-        """Hash of the plant's source files: part of the compiled env kernels' cache name."""
-        h = hashlib.sha256(self.name.encode())
-        for source in self.sources:
+        """Hash of the plant's source files, of the kernels the env templates call from other files
+        (`kernels.references`) and of the compile options: part of the env kernels' cache name (numba's
+        cache is keyed on the template file alone)."""
+        h = hashlib.sha256((self.name + repr(_OPTIONS)).encode())
+        for source in (*self.sources, Path(__file__).with_name("references.py")):
             h.update(Path(source).read_bytes())
         return h.hexdigest()[:12]
 
@@ -105,9 +119,12 @@ class EnvKernels:
     reset_rows: Callable[..., Any]
 
 
-# the env templates: the public kernels are cached; step_row is inlined into both of its callers
-_TEMPLATES = ("step_row", "vector_step", "single_step", "reset_rows")
-_INLINED = ("step_row",)
+# the env templates: the public kernels are cached; the row steps are inlined into both callers.
+# No NRT: they allocate nothing, and its reference counting of the array arguments of the inlined
+# plant functions and of row views cost ~100 ns per sub-env and step (measured: 113 -> 17 us at 1024)
+_OPTIONS = {"cache": True, "_nrt": False}
+_TEMPLATES = ("row_advance", "row_events", "row_outputs", "vector_step", "single_step", "reset_rows")
+_INLINED = ("row_advance", "row_events", "row_outputs")
 
 
 @cache
@@ -135,5 +152,21 @@ def env_kernels(plant: PlantModel) -> EnvKernels:
         if name in _INLINED:
             scope[name] = numba.njit(inline="always")(fn)
         else:
-            scope[name] = numba.njit(cache=True)(fn)
+            scope[name] = numba.njit(**_OPTIONS)(fn)
     return EnvKernels(plant, scope["vector_step"], scope["single_step"], scope["reset_rows"])
+
+
+class HoldsKernels:
+    """Pickling and copying of an env that holds ``env_kernels(self._plant)`` as ``self._kernels``
+    (compiled code is not copied: it is looked up again from the plant)."""
+
+    _plant: PlantModel
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        del state["_kernels"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._kernels = env_kernels(self._plant)
