@@ -249,3 +249,14 @@ def test_env_kernels_as_plain_python_give_the_same_numbers() -> None:
                              capture_output=True, text=True, check=True, timeout=300)  # fmt: skip
         runs.append(json.loads(res.stdout))
     assert runs[0] == runs[1]
+
+
+def test_render_rgb_array_shows_the_true_pressures() -> None:
+    env = PneumaticPositionNonlinearEnv(render_mode="rgb_array")
+    env.reset(seed=0)
+    first = env.render()
+    for _ in range(40):
+        env.step(np.array([0.6], dtype=np.float32))
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape == first.shape
+    assert np.any(frame != first)
