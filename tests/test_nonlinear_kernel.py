@@ -298,3 +298,15 @@ def test_small_signal_matches_the_linear_plant(spring: float, tolerance: float) 
     nonlinear = run_kernel(p, wave * scale)[:, 2]
     error = np.abs(nonlinear - scale * np.array(linear)).max() / 5e-4
     assert 0.1 * tolerance < error < tolerance
+
+
+def test_integrator_is_not_cached_apart_from_its_parts() -> None:
+    """numba's cache watches only the file of the function it caches: a cached integrator kept running the
+    parts of nonlinear.py as they were when it was compiled, after nonlinear.py changed (measured). The
+    integrator therefore compiles per process; the env kernels' cache name hashes both files."""
+    from pneumatic_gym import nonlinear
+    from pneumatic_gym.kernels import nonlinear as kernel
+
+    for fn in (kernel.integrate, kernel.advance, kernel._rk4, kernel._project):
+        assert not fn.targetoptions.get("cache", False), fn.__name__
+    assert nonlinear.__file__ in kernel.NONLINEAR.sources and kernel.__file__ in kernel.NONLINEAR.sources

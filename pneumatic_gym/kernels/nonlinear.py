@@ -15,9 +15,9 @@ A spool lag (``spool_time_constant > 0``) is integrated exactly: over a substep 
 relaxes as ``u + (s - u) exp(-t/tau)``, and the RK4 stages read it at their times (0, h/2, h).
 
 Choose ``substeps`` with `substeps_for` (from `nonlinear.stable_substep`: stable in every reachable
-state for the parameters, and accurate: see tests/test_nonlinear.py). No ``fastmath``: the same source
-gives the same numbers compiled and as plain Python (``NUMBA_DISABLE_JIT=1``), up to the last bits that
-LLVM's floating-point contraction may move (none are contracted without fastmath).
+state for the parameters, and accurate: see tests/test_nonlinear_kernel.py). No ``fastmath``: the same
+source gives the same numbers compiled and as plain Python (``NUMBA_DISABLE_JIT=1``;
+tests/test_nonlinear_kernel.py checks them bit for bit).
 """
 
 from __future__ import annotations
@@ -55,6 +55,12 @@ STATE_COLUMNS = ("p_p", "p_n", "x", "v", "spool")
 """Columns of the kernel's state array (Pa, Pa, m, m/s, V); the spool column is the valve's effective
 command, equal to the voltage when the spool is instantaneous."""
 
+_CACHE = False
+"""These functions call `pneumatic_gym.nonlinear`'s parts, and numba's cache watches only the file of the
+function it caches: a cached integrator would keep running the parts as they were when it was compiled
+after nonlinear.py changes (measured). So they compile once per process (about a second); the env
+kernels that inline them are cached under a hash of both files (`NONLINEAR.sources`)."""
+
 MIN_SUBSTEPS = 4
 """At least this many substeps per control period, for accuracy where stability alone would allow fewer."""
 
@@ -67,7 +73,7 @@ def substeps_for(params: NonlinearParams, dt: float, spring: float | None = None
     return max(MIN_SUBSTEPS, math.ceil(dt / stable_substep(params, spring) - 1e-9))
 
 
-@njit(cache=True)
+@njit(cache=_CACHE)
 def _rk4(row, p_p, p_n, x, v, c0, c1, c2, h):  # noqa: ANN001, ANN202 - compiled, plain floats
     """One RK4 step of `rates`, the command at the stage times 0, h/2, h being c0, c1, c2."""
     a1, b1, x1, v1 = rates(row, p_p, p_n, x, v, c0)
@@ -82,7 +88,7 @@ def _rk4(row, p_p, p_n, x, v, c0, c1, c2, h):  # noqa: ANN001, ANN202 - compiled
             v + sixth * (v1 + 2.0 * v2 + 2.0 * v3 + v4))  # fmt: skip
 
 
-@njit(cache=True)
+@njit(cache=_CACHE)
 def _project(row, p_p, p_n, x, v, v_old, h):  # noqa: ANN001, ANN202
     """End stops, then the Karnopp stick test; returns the new ``(x, v)``."""
     half = 0.5 * row[STROKE]
@@ -107,7 +113,7 @@ def _project(row, p_p, p_n, x, v, v_old, h):  # noqa: ANN001, ANN202
     return x, v
 
 
-@njit(cache=True)
+@njit(cache=_CACHE)
 def advance(row, p_p, p_n, x, v, s, u, dt, substeps):  # noqa: ANN001, ANN201
     """One control period ``dt`` of one sub-env: ``substeps`` RK4 steps and projections.
 
@@ -132,7 +138,7 @@ def advance(row, p_p, p_n, x, v, s, u, dt, substeps):  # noqa: ANN001, ANN201
     return p_p, p_n, x, v, s
 
 
-@njit(cache=True)
+@njit(cache=_CACHE)
 def integrate(rows, states, voltages, dt, substeps):  # noqa: ANN001, ANN201
     """Advance every row of ``states`` by one control period ``dt`` (s), in place (`advance` per row).
 
