@@ -304,9 +304,14 @@ def test_integrator_is_not_cached_apart_from_its_parts() -> None:
     """numba's cache watches only the file of the function it caches: a cached integrator kept running the
     parts of nonlinear.py as they were when it was compiled, after nonlinear.py changed (measured). The
     integrator therefore compiles per process; the env kernels' cache name hashes both files."""
+    import numba
+
     from pneumatic_gym import nonlinear
     from pneumatic_gym.kernels import nonlinear as kernel
 
+    if numba.config.DISABLE_JIT:
+        pytest.skip("plain Python: nothing is cached")
+    assert type(nonlinear.rates._cache).__name__ == "FunctionCache"  # the parts are (their own file)
     for fn in (kernel.integrate, kernel.advance, kernel._rk4, kernel._project):
-        assert not fn.targetoptions.get("cache", False), fn.__name__
+        assert type(fn._cache).__name__ == "NullCache", fn.__name__
     assert nonlinear.__file__ in kernel.NONLINEAR.sources and kernel.__file__ in kernel.NONLINEAR.sources
