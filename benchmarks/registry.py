@@ -2,10 +2,26 @@
 
 ``make_controller(id, params=..., dt=..., overrides=..., tuned=True, plant="linear")`` builds any
 leaderboard controller by its id; `ZeroPolicy`, `load_overrides`, `policy_from_spec`, the id lists and
-`TUNED_PARAMS` are here too. See `controllers.registry`.
+`TUNED_PARAMS` are here too. See `controllers.registry`. `plant_params` gives the parameters of a
+benchmark plant and the linear model its model-based controllers are given.
 """
+
+from __future__ import annotations
 
 from controllers import registry as _registry
 from controllers.registry import *  # noqa: F403 - the whole public surface, by its own __all__
+from pneumatic_gym import NonlinearParams, PlantParams
 
-__all__ = list(_registry.__all__)
+__all__ = [*_registry.__all__, "plant_params"]
+
+
+def plant_params(plant: str) -> tuple[PlantParams | NonlinearParams, PlantParams]:
+    """The plant's parameters, and the linear model the model-based controllers are given.
+
+    On the nonlinear plant that model is ``NonlinearParams().linear_equivalent()``: what a designer
+    would identify at mid-stroke rest (docs/nonlinear.md).
+    """
+    if plant == "nonlinear":
+        params = NonlinearParams()
+        return params, params.linear_equivalent()
+    return PlantParams(), PlantParams()

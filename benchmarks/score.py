@@ -4,6 +4,7 @@ Run from the repository root::
 
     python -m benchmarks.score                    # everything (about 135 s of CPU time)
     python -m benchmarks.score --quick            # the short suite (about 35 s of CPU time)
+    python -m benchmarks.score --quick --plant nonlinear   # the short suite on the nonlinear plant
     python -m benchmarks.score --controllers anfc,afpdc --scenarios paper-load-change --out results/
 
 Prints a leaderboard per scenario (mean ± std over seeds) and writes into ``--out`` (default
@@ -49,13 +50,20 @@ from benchmarks.registry import (
     available_controllers,
     load_overrides,
     make_controller,
+    plant_params,
     policy_from_spec,
 )
 from pneumatic_gym import PlantParams
 from pneumatic_gym.evaluation import report
 from pneumatic_gym.evaluation.protocol import reset_policy
 from pneumatic_gym.evaluation.runner import Trajectories, rollout, score
-from pneumatic_gym.evaluation.scenarios import SCENARIO_NAMES, Scenario, describe_scenario, get_scenario
+from pneumatic_gym.evaluation.scenarios import (
+    PLANTS,
+    SCENARIO_NAMES,
+    Scenario,
+    describe_scenario,
+    get_scenario,
+)
 
 __all__ = ["BenchmarkError", "main", "parse_args", "run"]
 
@@ -121,6 +129,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seeds", default=None,
                         help="N (first N seeds of each scenario) or a list 0,1,2 / range 0-9")  # fmt: skip
     parser.add_argument("--quick", action="store_true", help="the short suite (smoke runs, CI)")
+    parser.add_argument("--plant", choices=PLANTS, default="linear",
+                        help="the plant: 'linear' (PneumaticPosition-v0, default) or 'nonlinear' "
+                        "(PneumaticPositionNonlinear-v0); every record carries it")  # fmt: skip
     parser.add_argument("--horizon-scale", type=float, default=1.0,
                         help="multiply every scenario time by this factor (tests)")  # fmt: skip
     parser.add_argument("--out", default="results", help="output folder (default results/)")
@@ -231,7 +242,8 @@ def _set_threads(n: int, needed: bool) -> None:
 
 
 def _build_controllers(
-    args: argparse.Namespace, overrides: dict[str, Any], skipped: dict[str, str], dt: float
+    args: argparse.Namespace, overrides: dict[str, Any], skipped: dict[str, str], dt: float,
+    params: PlantParams,
 ) -> tuple[list[str], dict[str, Any]]:
     """Check every controller builds (before any scenario runs); returns the ids and one policy of each.
 
@@ -250,7 +262,7 @@ def _build_controllers(
     built: dict[str, Any] = {}
     for cid in controllers:
         try:
-            built[cid] = make_controller(cid, params=PlantParams(), dt=dt, overrides=overrides, tuned=False)
+            built[cid] = make_controller(cid, params=params, dt=dt, overrides=overrides, tuned=False)
         except Exception as exc:  # the reason goes to the user; the run stops before it starts
             reason = f"{exc.__class__.__name__}: {exc}"
             raise BenchmarkError(f"controller {cid!r} cannot be built: {reason}") from exc
@@ -278,10 +290,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         s = get_scenario(name, quick=args.quick, horizon_scale=args.horizon_scale)
         if args.seeds is not None:
             s = s.with_seeds(args.seeds)
-        scenarios.append(s)
+        scenarios.append(s.with_plant(args.plant))
     skipped: dict[str, str] = {}
     _set_threads(args.threads, needed=any(c in LEARNED for c in args.controllers) or args.policy is not None)
-    controllers, built = _build_controllers(args, overrides, skipped, scenarios[0].dt)
+    plant, params = plant_params(args.plant)  # the plant, and the model controllers are given
+    controllers, built = _build_controllers(args, overrides, skipped, scenarios[0].dt, params)
     own: Any = None
     if args.policy is not None:
         try:
@@ -295,10 +308,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         _set_threads(args.threads, needed=False)  # a user's policy may have imported torch just now
     for cid, reason in skipped.items():
         print(f"note: skipping {cid}: {reason}", flush=True)
-    params = PlantParams()
     prov = report.provenance(
-        params=params, dt=scenarios[0].dt, command_line=["python", "-m", "benchmarks.score", *sys.argv[1:]],
+        params=plant, dt=scenarios[0].dt, command_line=["python", "-m", "benchmarks.score", *sys.argv[1:]],
         extra={
+            "plant": args.plant,
+            # no tuned set for the nonlinear plant yet: its controllers take the linear plant's parameters
+            "controller_params_plant": "linear",
             "quick": bool(args.quick),
             "horizon_scale": args.horizon_scale,
             "controllers": controllers,

@@ -344,6 +344,30 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
         k = int(self._kb[0, ke.K]) + 1
         self._tables()[3][0, ke.SETPOINT] = float(self._episode.profile(k * self.config.dt))
 
+    def _rest_against_stop(self, spring: float) -> None:
+        """After an end-stop termination, the piston rests against the stop the last step carried it
+        past (up to a step's travel; the linear model knows no stop), velocity zero, the chamber pressures
+        kept (`_step_after_end`; a plant with end stops of its own overrides it)."""
+        z = self._tables()[0]
+        p = self.params
+        x, half = float(z[0, 0]), 0.5 * p.stroke
+        if x > half or x < -half:
+            stop = half if x > half else -half
+            q = float(z[0, 2]) + spring / p.mass * (x - stop)  # q is taken with k: the pressures unchanged
+            z[0, :3] = (stop, 0.0, q)
+
+    def _held_pressures(self) -> tuple[list[float], bool]:
+        """The observed chamber pressures (clipped to the observation box) and ``pressure_valid`` of the
+        state held after the end (`_step_after_end`; the plant's, so a subclass with another plant
+        overrides it)."""
+        p = self.params
+        x, _, q, sigma = self._tables()[0][0].tolist()
+        dpp, dpn = chamber_pressure_deviations(pressure_coefficients(p), x, q, sigma)
+        observed = [min(max(v, p.p_atm), p.p_supply) for v in (p.p_p0 + dpp, p.p_n0 + dpn)]
+        valid = (p.p_atm - p.p_p0 <= dpp <= p.p_supply - p.p_p0
+                 and p.p_atm - p.p_n0 <= dpn <= p.p_supply - p.p_n0)  # fmt: skip
+        return observed, valid
+
     def _step_after_end(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """A step past ``terminated``: warn once (as CartPole does) and hold the plant where it ended.
 
@@ -364,24 +388,16 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
             )
             self._warned_after_end = True
         c = self.config
-        p = self.params
         z, _, _, fs, *_ = self._tables()
-        x, _, q, sigma = z[0].tolist()
         setpoint, error, spring = float(fs[0, ke.SETPOINT]), float(fs[0, ke.ERROR]), float(fs[0, ke.SPRING])
-        half = 0.5 * p.stroke
-        if x > half or x < -half:  # the last step carried it past the stop: rest against it
-            stop = half if x > half else -half
-            q += spring / p.mass * (x - stop)  # the chamber pressures unchanged
-            x = stop
-            z[0, :3] = (x, 0.0, q)
+        self._rest_against_stop(spring)
+        x = float(z[0, 0])
         values = [x, setpoint, error, 0.0]
-        dpp, dpn = chamber_pressure_deviations(pressure_coefficients(p), x, q, sigma)
+        observed, valid = self._held_pressures()
         if c.observe_pressures:
-            values += [min(max(v, p.p_atm), p.p_supply) for v in (p.p_p0 + dpp, p.p_n0 + dpn)]
+            values += observed
         if c.observe_spring:
             values.append(spring)
-        valid = (p.p_atm - p.p_p0 <= dpp <= p.p_supply - p.p_p0
-                 and p.p_atm - p.p_n0 <= dpn <= p.p_supply - p.p_n0)  # fmt: skip
         info = {"time": int(self._kb[0, ke.K]) * c.dt, "position": x, "setpoint": setpoint,
                 "voltage": self._voltage, "spring_constant": spring, "pressure_valid": valid}  # fmt: skip
         return np.array(values, dtype=np.float32), 0.0, True, False, info
