@@ -143,6 +143,15 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
             self._ensure_width(len(ref[0]) + 1)
         elif kind == "generic":
             self._fixed_setpoint0 = np.full(n, float(ref(0.0)))
+        # the compiled load draws of an autoreset (None: LoadContext.draw, where an observed spring
+        # could leave the observation box and must be checked before the reset)
+        self._ld = None
+        if self._fast is not None:
+            load = c.load
+            hi = load.spring_range[1]
+            largest = hi if load.randomize else c.params.spring
+            if not c.observe_spring or largest * (1.0 + 1e-6) < float(c.observation_bounds()[1][-1]):
+                self._ld = ke.load_constants(load, c.params.spring)
         mask = np.ones(n, dtype=bool)
         mask.flags.writeable = False  # every key is present for every sub-env; one shared mask
         self._mask = mask
@@ -190,9 +199,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         self._started = True
         return out[0], self._info_dict(out[4], out[5])
 
-    def step(
-        self, actions: Any
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         if not self._started:
             raise RuntimeError("call reset() before step()")
         arr = self._action_array(actions)
@@ -326,27 +333,45 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         draws, steps, levels = self._no_draws, self._no_steps, self._no_steps
         fast = self._fast if options is None else None
         generic: list[tuple[int, Any]] = []
+        ld = self._no_steps
         if fast is not None:
-            draw, spring0 = c.load.draw, c.params.spring
             kind, ref = fast
-            if kind == "random":  # the calls of LoadContext.sample then RandomSteps.sample, per sub-env
-                draws = np.empty((m, self._draws_per_episode))
-                schedules = []
-                for j, i in enumerate(index):
-                    rng = rngs[i]
-                    schedules.append(draw(rng, spring0))
-                    rng.random(out=draws[j])
-            else:
-                schedules = [draw(rngs[i], spring0) for i in index]
-                if kind == "steps":
-                    steps, levels = ref
-                    segs = self._fixed_segs
+            if kind == "steps":
+                steps, levels = ref
+                segs = self._fixed_segs
+            elif kind == "generic":
+                setpoint0 = self._fixed_setpoint0
+                generic = [(i, ref) for i in index]
+            if self._ld is not None:
+                # LoadContext.draw's then RandomSteps.sample's uniforms, per sub-env, in one call of
+                # rng.random (two more if the load changes: they come before the setpoint draws);
+                # reset_rows turns them into the schedule and the setpoints (kernels.env.load_draw)
+                ld = self._ld
+                k0, p = int(ld[ke.LD_DOUBLES]), ld[ke.LD_P]
+                head = k0 + self._draws_per_episode
+                draws = np.empty((m, head + (2 if k0 == 2 else 0)))
+                sched = np.empty((m, 3))
+                if head:
+                    for j, i in enumerate(index):
+                        rng = rngs[i]
+                        row = draws[j]
+                        rng.random(out=row[:head])
+                        if k0 == 2 and row[1] < p:
+                            rng.random(out=row[head:])
+            else:  # the spring may leave the observation box: LoadContext.draw and the check
+                draw, spring0 = c.load.draw, c.params.spring
+                if kind == "random":
+                    draws = np.empty((m, self._draws_per_episode))
+                    schedules = []
+                    for j, i in enumerate(index):
+                        rng = rngs[i]
+                        schedules.append(draw(rng, spring0))
+                        rng.random(out=draws[j])
                 else:
-                    setpoint0 = self._fixed_setpoint0
-                    generic = [(i, ref) for i in index]
-            sched = np.array(schedules, dtype=float)
-            if c.observe_spring:
-                check_observed_spring(c, float(sched[:, :2].max()))
+                    schedules = [draw(rngs[i], spring0) for i in index]
+                sched = np.array(schedules, dtype=float)
+                if c.observe_spring:
+                    check_observed_spring(c, float(sched[:, :2].max()))
         else:
             episodes = [draw_episode(c, rngs[i], options) for i in index]
             sched = np.array([(ep.schedule.before, ep.schedule.after, ep.schedule.change_time)
@@ -380,7 +405,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
                 self._profiles[i] = profile
         obs, rewards, terminated, truncated, info, valid = out
         self._kernels.reset_rows(
-            rows, sched, init, draws, self._rs, self._times, steps, levels, segs, setpoint0, noise,
+            rows, ld, sched, init, draws, self._rs, self._times, steps, levels, segs, setpoint0, noise,
             self._z, self._c, self._pc, self._fs, self._ks, self._switch, self._levels, self._prm,
             obs, rewards, terminated, truncated, info, valid,
         )  # fmt: skip

@@ -43,6 +43,9 @@ N_INT = 2
 (HALF, DT, VMAX, DEADBAND, ERROR_SCALE, EFFORT_WEIGHT, MAX_STEPS, NOISE, OBSERVE_PRESSURES,
  OBSERVE_SPRING, TERMINATE_INVALID, MARK_PENDING) = range(12)  # fmt: skip
 N_PRM = 12
+# entries of the load-draw constants ``ld`` of `reset_rows` (`load_constants`)
+LD_DOUBLES, LD_LO, LD_HI, LD_LOG, LD_P, LD_CT_LO, LD_CT_HI, LD_DEFAULT = range(8)
+N_LD = 8
 # rows of the float info table
 INFO_TIME, INFO_POSITION, INFO_SETPOINT, INFO_VOLTAGE, INFO_SPRING = range(5)
 N_INFO = 5
@@ -217,13 +220,59 @@ def single_step(a, noise, fb, kb, obs):  # type: ignore[no-untyped-def]
     return (True, r, te, u, ok, float(kb[0, K]) * prm[DT], z[0, 0], fs[0, SETPOINT], fs[0, SPRING])
 
 
-def reset_rows(rows, sched, init, draws, rs, times, steps, step_levels, segs, setpoint0, noise,  # type: ignore[no-untyped-def]
+def load_constants(load: Any, default_spring: float) -> np.ndarray:
+    """``ld`` of `reset_rows`: what `LoadContext.draw` needs besides its uniforms, and how many of them
+    come before a possible change (``LD_DOUBLES``: 0 not randomised, 1 no change possible, else 2)."""
+    ld = np.zeros(N_LD)
+    lo, hi = load.train_range if load.split == "train" else load.test_range
+    log = load.distribution == "log-uniform"
+    p = float(load.change_probability)
+    ld[LD_DOUBLES] = 0.0 if not load.randomize else (2.0 if p > 0.0 else 1.0)
+    ld[LD_LO], ld[LD_HI] = (math.log(lo), math.log(hi)) if log else (lo, hi)
+    ld[LD_LOG] = float(log)
+    ld[LD_P] = p
+    ld[LD_CT_LO], ld[LD_CT_HI] = load.change_time_range
+    ld[LD_DEFAULT] = default_spring
+    return ld
+
+
+@njit(inline="always")
+def load_draw(row, ld, sched_row):  # type: ignore[no-untyped-def]
+    """`LoadContext.draw` from its uniforms ``row`` (``rng.uniform(lo, hi)`` is ``lo + (hi - lo) d``
+    of one ``rng.random()``, bit for bit: tests/test_kernels.py): the schedule into ``sched_row``;
+    returns how many uniforms it used (the setpoint draws follow)."""
+    k0 = int(ld[LD_DOUBLES])
+    if k0 == 0:
+        sched_row[0] = ld[LD_DEFAULT]
+        sched_row[1] = ld[LD_DEFAULT]
+        sched_row[2] = math.inf
+        return 0
+    lo, hi = ld[LD_LO], ld[LD_HI]
+    before = lo + (hi - lo) * row[0]
+    if ld[LD_LOG] != 0.0:
+        before = math.exp(before)
+    sched_row[0] = before
+    sched_row[1] = before
+    sched_row[2] = math.inf
+    if k0 == 2 and row[1] < ld[LD_P]:
+        sched_row[2] = ld[LD_CT_LO] + (ld[LD_CT_HI] - ld[LD_CT_LO]) * row[2]
+        after = lo + (hi - lo) * row[3]
+        if ld[LD_LOG] != 0.0:
+            after = math.exp(after)
+        sched_row[1] = after
+        return 4
+    return k0
+
+
+def reset_rows(rows, ld, sched, init, draws, rs, times, steps, step_levels, segs, setpoint0, noise,  # type: ignore[no-untyped-def]
                z, c, pc, fs, ks, switch, levels, prm,
                obs, rewards, terminated, truncated, info, valid):  # fmt: skip
     """Start new episodes in sub-envs ``rows`` from their draws, and write their first outputs.
 
     Entry ``j`` belongs to sub-env ``rows[j]``: its spring schedule ``sched[j] = (before, after,
-    change_time)`` (`LoadContext.draw`), the plant's initial state ``init[j]``, the measurement noise
+    change_time)`` (`LoadContext.draw`; with ``ld`` non-empty, `load_constants`, the kernel computes it
+    from the uniforms at the start of ``draws[j]`` (`load_draw`) and writes it there), the plant's
+    initial state ``init[j]``, the measurement noise
     ``noise[j]``, and its setpoint table: with ``draws`` (shape ``(m, 2 n_max)``), `RandomSteps`' draws
     and ``rs = (n_max, duration, min_hold, max_hold, low, high, min_step)`` (``times`` a scratch buffer
     of ``n_max + 1``); otherwise ``steps[segs[j, 0]:segs[j, 1]]`` and ``step_levels[...]`` (an empty
@@ -234,9 +283,11 @@ def reset_rows(rows, sched, init, draws, rs, times, steps, step_levels, segs, se
     width = switch.shape[1]
     half = prm[HALF]
     dt = prm[DT]
-    random = draws.shape[0] > 0
+    random = draws.shape[0] > 0 and rs[0] > 0.0
+    load = ld.shape[0] > 0
     for j in range(rows.shape[0]):
         i = rows[j]
+        used = load_draw(draws[j], ld, sched[j]) if load else 0
         before, after = sched[j, 0], sched[j, 1]
         plant_reset(z, c, pc, i, before, after, init[j])
         fs[i, SPRING] = before
@@ -245,7 +296,7 @@ def reset_rows(rows, sched, init, draws, rs, times, steps, step_levels, segs, se
         ks[i, K] = 0
         ks[i, CURSOR] = 0
         if random:
-            length = random_steps_row(draws[j], int(rs[0]), rs[1], rs[2], rs[3], rs[4], rs[5], rs[6],
+            length = random_steps_row(draws[j, used:], int(rs[0]), rs[1], rs[2], rs[3], rs[4], rs[5], rs[6],
                                       times, levels[i])  # fmt: skip
             for w in range(length):
                 switch[i, w] = first_step(times[w], dt)
