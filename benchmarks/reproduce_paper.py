@@ -40,12 +40,19 @@ from typing import Any
 import numpy as np
 
 from benchmarks.jobs import Job, add_backend_arguments, backend_options, run_jobs
-from benchmarks.registry import load_overrides, make_controller
+from benchmarks.registry import load_overrides, make_controller, plant_params
+from benchmarks.score import BenchmarkError, check_out_dir
 from pneumatic_gym import PlantParams
 from pneumatic_gym.evaluation import report
 from pneumatic_gym.evaluation.io import write_atomic_path
 from pneumatic_gym.evaluation.runner import Trajectories, rollout, score
-from pneumatic_gym.evaluation.scenarios import Scenario, ScoringWindow, describe_scenario, get_scenario
+from pneumatic_gym.evaluation.scenarios import (
+    PLANTS,
+    Scenario,
+    ScoringWindow,
+    describe_scenario,
+    get_scenario,
+)
 
 __all__ = ["main", "phase_metrics", "summarize", "sensitivity"]
 
@@ -268,9 +275,10 @@ def long_run_case(
     overrides: Mapping[str, Any],
     horizon_scale: float = 1.0,
     spring: float | None = None,
+    plant: str = "linear",
 ) -> list[float]:
     """The IAE (m s) of every period of one of `long_run`'s runs (``case``, from `long_run_cases`)."""
-    scenario = long_square_wave(periods, spring, horizon_scale)
+    scenario = long_square_wave(periods, spring, horizon_scale).with_plant(plant)
     if case == "anfc (defaults)":
         policy = make_controller("anfc", params=params, dt=scenario.dt, tuned=False)
     else:
@@ -284,6 +292,7 @@ def long_run(
     overrides: Mapping[str, Any],
     horizon_scale: float = 1.0,
     spring: float | None = None,
+    plant: str = "linear",
 ) -> dict[str, list[float]]:
     """IAE (m s) of every period of the paper's square wave run for ``periods`` periods, per controller.
 
@@ -292,24 +301,24 @@ def long_run(
     drifts shows a per-period IAE that grows after its learning phase. Where ``overrides`` tune the
     ANFC, ``anfc (defaults)`` (its constructor defaults) is run too.
     """
-    return {case: long_run_case(case, periods, params, overrides, horizon_scale, spring)
+    return {case: long_run_case(case, periods, params, overrides, horizon_scale, spring, plant)
             for case in long_run_cases(overrides)}  # fmt: skip
 
 
 # -- the job lists (benchmarks.jobs): one job per sensitivity variant and per long run ------------
 
 
-def sensitivity_job(variant: str, quick: bool, horizon_scale: float, overrides: dict[str, Any]
-                    ) -> dict[str, Any]:  # fmt: skip
-    """`sensitivity_variant` on the run's ``paper-load-change`` scenario, the default plant."""
-    scenario = get_scenario("paper-load-change", quick=quick, horizon_scale=horizon_scale)
-    return sensitivity_variant(variant, scenario, PlantParams(), overrides)
+def sensitivity_job(variant: str, quick: bool, horizon_scale: float, overrides: dict[str, Any],
+                    plant: str = "linear") -> dict[str, Any]:  # fmt: skip
+    """`sensitivity_variant` on the run's ``paper-load-change`` scenario, on ``plant``."""
+    scenario = get_scenario("paper-load-change", quick=quick, horizon_scale=horizon_scale).with_plant(plant)
+    return sensitivity_variant(variant, scenario, plant_params(plant)[1], overrides)
 
 
-def long_run_job(case: str, periods: int, spring: float, horizon_scale: float, overrides: dict[str, Any]
-                 ) -> list[float]:  # fmt: skip
-    """`long_run_case` on the default plant."""
-    return long_run_case(case, periods, PlantParams(), overrides, horizon_scale, spring)
+def long_run_job(case: str, periods: int, spring: float, horizon_scale: float, overrides: dict[str, Any],
+                 plant: str = "linear") -> list[float]:  # fmt: skip
+    """`long_run_case` on ``plant``."""
+    return long_run_case(case, periods, plant_params(plant)[1], overrides, horizon_scale, spring, plant)
 
 
 def _slug(text: str) -> str:
@@ -318,7 +327,7 @@ def _slug(text: str) -> str:
 
 def study_jobs(args: argparse.Namespace, overrides: Mapping[str, Any]) -> tuple[list[Job], list[Job]]:
     """The sensitivity and long-run jobs of a command line (either list may be empty)."""
-    common = {"horizon_scale": args.horizon_scale, "overrides": dict(overrides)}
+    common = {"horizon_scale": args.horizon_scale, "overrides": dict(overrides), "plant": args.plant}
     sens = [] if args.no_sensitivity else [
         Job(f"sensitivity-{k:02d}-{_slug(name)}", sensitivity_job,
             {"variant": name, "quick": args.quick, **common})
@@ -400,6 +409,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--params", default="tuned",
                         help="'tuned' (default: controllers/tuned_params.json), 'defaults', or a JSON file "
                         "of controller keyword overrides")  # fmt: skip
+    parser.add_argument("--plant", choices=PLANTS, default="linear",
+                        help="'linear' (PneumaticPosition-v0, default) or 'nonlinear' "
+                        "(PneumaticPositionNonlinear-v0)")  # fmt: skip
     parser.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity runs")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument("--long-run", type=int, default=0, metavar="PERIODS",
@@ -424,13 +436,23 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``python -m benchmarks.reproduce_paper``."""
+    """Entry point of ``python -m benchmarks.reproduce_paper``: 0, or 2 (printed) for an ``--out`` that
+    cannot be written or a bad ``--params``, at start-up."""
     args = parse_args(argv)
     wall = time.perf_counter()
     out = Path(args.out)
     scenario = get_scenario("paper-load-change", quick=args.quick, horizon_scale=args.horizon_scale)
-    params = PlantParams()
-    overrides = load_overrides(args.params)
+    scenario = scenario.with_plant(args.plant)
+    plant, params = plant_params(args.plant)  # the plant, and the linear model controllers are given
+    try:
+        check_out_dir(out)
+        try:
+            overrides = load_overrides(args.params)
+        except (OSError, ValueError, KeyError) as exc:
+            raise BenchmarkError(f"--params {args.params}: {exc}") from None
+    except BenchmarkError as exc:
+        print(f"python -m benchmarks.reproduce_paper: error: {exc}", file=sys.stderr)
+        return 2
     trajs: dict[str, Trajectories] = {}
     metrics: dict[str, dict[str, Any]] = {}
     timings: dict[str, Any] = {"rollout_s": {}}  # machine-dependent, apart from the numbers
@@ -441,9 +463,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         metrics[cid] = phase_metrics(trajs[cid], scenario)
         metrics[cid]["config"] = policy.config() if hasattr(policy, "config") else {}
         timings["rollout_s"][cid] = round(trajs[cid].wall_time, 3)
+        metrics[cid]["plant"] = args.plant
     claims = summarize(metrics)
     parameters = f"overrides from --params {args.params}" if overrides else "constructor defaults (not tuned)"
     summary: dict[str, Any] = {
+        "plant": args.plant,
         "scenario": describe_scenario(scenario),
         "parameters": parameters,
         "controller_overrides": overrides,
@@ -466,7 +490,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             summary["long_run"] = {"periods": args.long_run, "iae_per_period": per_spring}
     summary["timings"] = timings
     summary["provenance"] = report.provenance(
-        params=params, dt=scenario.dt,
+        params=plant, dt=scenario.dt, extra={"plant": args.plant},
         command_line=["python", "-m", "benchmarks.reproduce_paper", *sys.argv[1:]] if argv is None
         else ["python", "-m", "benchmarks.reproduce_paper", *argv],
     )  # fmt: skip

@@ -11,7 +11,6 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 from pneumatic_gym import LoadContext, PlantParams, PneumaticPositionVectorEnv
-from pneumatic_gym.plant import pressure_coefficients
 from pneumatic_gym.references import Constant, Sine, SquareWave
 
 KEYS = ("time", "position", "setpoint", "voltage", "spring_constant", "pressure_valid")
@@ -28,19 +27,21 @@ def make_pair(num_envs: int, max_steps: int, **kwargs):
 def compare(sync, native, steps: int, seed: int, action_scale: float = 1.0) -> int:
     o1, i1 = sync.reset(seed=seed)
     o2, i2 = native.reset(seed=seed)
-    np.testing.assert_array_equal(o1, o2)  # the same operations in the same order: bit for bit
+    np.testing.assert_array_equal(o1, o2, strict=True)
+    for key in KEYS:
+        np.testing.assert_array_equal(i1[key], i2[key], err_msg=key)
     rng = np.random.default_rng(seed)
     ends = 0
     n = sync.num_envs
     for t in range(steps):
         a = (action_scale * rng.uniform(-1, 1, (n, 1))).astype(np.float32)
         s, v = sync.step(a), native.step(a)
-        np.testing.assert_array_equal(s[0], v[0], err_msg=f"obs at step {t}")
+        np.testing.assert_array_equal(s[0], v[0], err_msg=f"obs at step {t}", strict=True)
         np.testing.assert_array_equal(s[1], v[1], err_msg=f"reward at step {t}")
         np.testing.assert_array_equal(s[2], v[2], err_msg=f"terminated at step {t}")
         np.testing.assert_array_equal(s[3], v[3], err_msg=f"truncated at step {t}")
         for key in KEYS:
-            np.testing.assert_array_equal(s[4][key], v[4][key], err_msg=key)
+            np.testing.assert_array_equal(s[4][key], v[4][key], err_msg=f"{key} at step {t}")
             np.testing.assert_array_equal(s[4][f"_{key}"], v[4][f"_{key}"])
         ends += int(np.sum(s[2] | s[3]))
     return ends
@@ -65,17 +66,7 @@ def test_native_equals_sync_for_an_asymmetric_cylinder() -> None:
     kwargs = {"params": PlantParams(p_n0=3.0e5, v_p0=4.5e-5), "observe_pressures": True,
               "terminate_on_invalid_pressure": True}  # fmt: skip
     sync, native = make_pair(3, max_steps=300, **kwargs)
-    assert not native.unwrapped._mirrored
     assert compare(sync, native, steps=1200, seed=8, action_scale=0.6) > 3
-
-
-def test_symmetric_cylinder_pressure_coefficients_mirror_exactly() -> None:
-    """The vector env's shortcut (dPn = -dPp bit for bit when the chambers are equal) rests on this."""
-    springs = np.random.default_rng(2).uniform(0.0, 2.0e4, 2000)
-    for params in (PlantParams(), PlantParams(area=7.1e-4, p_p0=3.3e5, p_n0=3.3e5, v_p0=6e-5, v_n0=6e-5)):
-        _, pq, px, _, nq, nx = pressure_coefficients(params, springs)
-        assert np.array_equal(np.negative(nq), pq) and np.array_equal(np.negative(nx), px)
-        assert PneumaticPositionVectorEnv(num_envs=2, params=params)._mirrored
 
 
 @pytest.mark.parametrize("reference", [Sine(), SquareWave(period=0.4), Constant(0.01)])

@@ -1,7 +1,8 @@
-"""What the single and the vector environment share: configuration, episode draws, spaces, reward.
+"""What the single and the vector environment share: configuration, episode draws, spaces.
 
-Physics lives in `pneumatic_gym.plant` (`motion_step` steps both envs); this module holds the rest of
-the common code so that the two envs differ only in holding one state or a batch of them.
+Physics lives in `pneumatic_gym.plant` and its compiled kernels (`pneumatic_gym.kernels`, which step
+both envs); this module holds the rest of the common code (configuration, the episode draws of a
+reset), so that the two envs differ only in holding one state or a batch of them.
 """
 
 from __future__ import annotations
@@ -14,10 +15,13 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from pneumatic_gym.kernels.references import change_step as _change_step
+from pneumatic_gym.kernels.references import first_step, first_steps
 from pneumatic_gym.loads import LoadContext, SpringSchedule
+from pneumatic_gym.nonlinear import NonlinearParams
 from pneumatic_gym.plant import PlantParams, motion_from_paper_state, sum_mode_gain
 from pneumatic_gym.references import Constant, RandomSteps, Reference
-from pneumatic_gym.validation import real_number
+from pneumatic_gym.validation import check_real_dtype, real_number
 
 DEFAULT_DT = 0.005
 """Default sampling time (s): 200 Hz, 14x the fastest natural frequency of the default plant (89 rad/s,
@@ -45,7 +49,7 @@ to it (about 4 ms at this cap on the default RandomSteps). Longer runs: let the 
 class EnvConfig:
     """Validated constructor arguments of `PneumaticPositionEnv` (shared with the vector env)."""
 
-    params: PlantParams | None = None  # None: PlantParams()
+    params: PlantParams | NonlinearParams | None = None  # None: PlantParams()
     dt: float = DEFAULT_DT
     reference: Any = None  # None: RandomSteps()
     load: LoadContext | None = None  # None: LoadContext()
@@ -62,8 +66,11 @@ class EnvConfig:
         for name, default in (("params", PlantParams), ("reference", RandomSteps), ("load", LoadContext)):
             if getattr(self, name) is None:
                 object.__setattr__(self, name, default())
-        if not isinstance(self.params, PlantParams):
-            raise ValueError(f"params must be a PlantParams, got {type(self.params).__name__}")
+        if not isinstance(self.params, (PlantParams, NonlinearParams)):
+            raise ValueError(
+                f"params must be a PlantParams (or a NonlinearParams for the nonlinear plant), "
+                f"got {type(self.params).__name__}"
+            )
         if not isinstance(self.load, LoadContext):
             raise ValueError(f"load must be a LoadContext, got {type(self.load).__name__}")
         object.__setattr__(self, "reference", check_reference("reference", self.reference, self.params))
@@ -110,8 +117,9 @@ class EnvConfig:
         hi = [half, half, 1.01 * 2 * half, 1.01 * 4 * half / self.dt]
         lo = [-h for h in hi]
         if self.observe_pressures:
-            lo += [self.params.p_atm] * 2
-            hi += [self.params.p_supply] * 2
+            p_lo, p_hi = observed_pressure_range(self.params)
+            lo += [p_lo] * 2
+            hi += [p_hi] * 2
         if self.observe_spring:
             lo.append(0.0)
             hi.append(2.0 * self.load.spring_bounds[1])
@@ -128,10 +136,26 @@ class EnvConfig:
 
 
 
-def check_reference(name: str, reference: Any, params: PlantParams) -> Any:
-    """A setpoint generator inside the stroke; a number means a constant setpoint."""
-    if isinstance(reference, (int, float)) and not isinstance(reference, bool):
-        reference = Constant(reference)
+def observed_pressure_range(params: PlantParams | NonlinearParams) -> tuple[float, float]:
+    """Bounds of the observed chamber pressures (Pa abs).
+
+    The linear model is physical only inside ``[p_atm, p_supply]``, so its observation is clipped
+    there. The nonlinear plant's pressures are physical everywhere but can leave that range when the
+    piston compresses or expands a chamber faster than the valve refills or vents it
+    (docs/nonlinear.md): its observation is the true pressure, inside ``[0, 2 p_supply]``.
+    """
+    if isinstance(params, NonlinearParams):
+        return 0.0, 2.0 * params.p_supply
+    return params.p_atm, params.p_supply
+
+
+def check_reference(name: str, reference: Any, params: PlantParams | NonlinearParams) -> Any:
+    """A setpoint generator inside the stroke; a number (NumPy scalars too, not a bool) means a constant."""
+    if not isinstance(reference, Reference):
+        try:
+            reference = Constant(real_number(name, reference))
+        except ValueError:
+            pass  # not a number either: the error below
     if not isinstance(reference, Reference) or not hasattr(reference, "extent"):
         raise ValueError(
             f"{name} must be a setpoint profile from pneumatic_gym.references, got {reference!r}"
@@ -146,12 +170,12 @@ def check_reference(name: str, reference: Any, params: PlantParams) -> Any:
 def first_step_at(times: Any, dt: float) -> Any:
     """Index of the first sample ``k`` with ``k dt >= t`` (as a float; inf stays inf).
 
-    Both envs place setpoint switches and load changes on samples through this one function.
+    Both envs place setpoint switches and load changes on samples through this one rule
+    (`kernels.references.first_step`, which the compiled resets call too).
     """
     if np.ndim(times) == 0:
-        t = float(times)
-        return float(math.ceil(t / dt - 1e-9)) if math.isfinite(t) else math.inf
-    return np.ceil(np.asarray(times, dtype=float) / dt - 1e-9)
+        return first_step(float(times), dt)
+    return first_steps(np.ascontiguousarray(times, dtype=float), dt)
 
 
 @dataclass(frozen=True)
@@ -162,7 +186,8 @@ class Episode:
     profile: Any
     steps: tuple[np.ndarray, np.ndarray] | None  # (switch step indices, levels) if piecewise constant
     change_step: float  # first sample index that uses schedule.after (inf if none)
-    motion: tuple[float, float, float, float]  # (dx, dxdot, q, sigma) at t = 0
+    motion: tuple[float, float, float, float]  # (dx, dxdot, q, sigma) at t = 0 (the linear plant)
+    deviation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # the initial_state option
 
 
 def check_options(options: Any) -> dict[str, Any]:
@@ -202,9 +227,10 @@ def draw_episode(config: EnvConfig, rng: np.random.Generator, options: dict[str,
     steps = profile.as_steps(duration)
     if steps is not None:
         steps = (first_step_at(steps[0], config.dt), np.asarray(steps[1], dtype=float))
-    motion = (0.0, 0.0, 0.0, 0.0)
+    motion = deviation = (0.0, 0.0, 0.0, 0.0)
     if "initial_state" in options:
-        state = np.asarray(options["initial_state"], dtype=float)
+        state = check_real_dtype("reset option initial_state", np.asarray(options["initial_state"]))
+        state = state.astype(float)
         if state.shape != (4,) or not np.all(np.isfinite(state)):
             raise ValueError(
                 "reset option initial_state must be 4 finite deviations [dPp, dPn, dx, dxdot] "
@@ -212,33 +238,26 @@ def draw_episode(config: EnvConfig, rng: np.random.Generator, options: dict[str,
             )
         if abs(state[2]) >= 0.5 * config.params.stroke:
             raise ValueError("reset option initial_state puts the piston at or past an end stop")
-        start = config.params.replace(spring=schedule.before)
-        motion = tuple(float(v) for v in motion_from_paper_state(start, state))
+        deviation = tuple(float(v) for v in state)
+        if isinstance(config.params, PlantParams):
+            start = config.params.replace(spring=schedule.before)
+            motion = tuple(float(v) for v in motion_from_paper_state(start, state))
     if config.observe_spring:
-        top = float(config.observation_bounds()[1][-1])
-        if max(schedule.before, schedule.after) > top:
-            raise ValueError(
-                f"reset option spring constant {max(schedule.before, schedule.after)} N/m exceeds the "
-                f"observation bound {top} N/m (twice the LoadContext's largest spring)"
-            )
-    change_step = first_step_at(schedule.change_time, config.dt) if schedule.changes else math.inf
-    return Episode(schedule, profile, steps, change_step, motion)
+        check_observed_spring(config, max(schedule.before, schedule.after))
+    change = change_step(schedule.before, schedule.after, schedule.change_time, config.dt)
+    return Episode(schedule, profile, steps, change, motion, deviation)
 
 
-def reward(
-    error: Any, action: Any, error_scale: float, effort_weight: float, out: Any = None, work: Any = None
-) -> Any:
-    """``-|e| / error_scale - effort_weight * a^2`` (scalars or arrays; ``a`` normalised voltage).
+def check_observed_spring(config: EnvConfig, spring: float) -> None:
+    """An observed spring constant must lie inside the observation box."""
+    top = float(config.observation_bounds()[1][-1])
+    if spring > top:
+        raise ValueError(
+            f"reset option spring constant {spring} N/m exceeds the "
+            f"observation bound {top} N/m (twice the LoadContext's largest spring)"
+        )
 
-    With ``out`` and ``work`` (float arrays shaped like ``error``) the batch is computed in place, with
-    no temporary: ``|e| / -error_scale`` equals ``-|e| / error_scale`` and ``(a w) a`` equals ``(w a) a``
-    exactly (a sign flip and a commuted product round alike), so both forms give the same bits.
-    """
-    if out is None:
-        return -abs(error) / error_scale - effort_weight * action * action
-    np.abs(error, out=out)
-    np.divide(out, -error_scale, out=out)
-    np.multiply(action, effort_weight, out=work)
-    work *= action
-    out -= work
-    return out
+
+def change_step(before: float, after: float, change_time: float, dt: float) -> float:
+    """The first sample that uses the spring ``after`` (inf if the spring does not change)."""
+    return _change_step(float(before), float(after), float(change_time), dt)
