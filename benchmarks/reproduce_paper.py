@@ -268,15 +268,9 @@ def long_run_cases(overrides: Mapping[str, Any]) -> list[str]:
     return cases
 
 
-def long_run_case(
-    case: str,
-    periods: int,
-    params: PlantParams,
-    overrides: Mapping[str, Any],
-    horizon_scale: float = 1.0,
-    spring: float | None = None,
-    plant: str = "linear",
-) -> list[float]:
+def long_run_case(case: str, periods: int, params: PlantParams, overrides: Mapping[str, Any],
+                  horizon_scale: float = 1.0, spring: float | None = None, plant: str = "linear"
+                  ) -> list[float]:  # fmt: skip
     """The IAE (m s) of every period of one of `long_run`'s runs (``case``, from `long_run_cases`)."""
     scenario = long_square_wave(periods, spring, horizon_scale).with_plant(plant)
     if case == "anfc (defaults)":
