@@ -37,6 +37,7 @@ import shutil
 import signal
 import socket
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -634,6 +635,17 @@ def _ray_task(job: Job, tracker: Any) -> dict[str, Any]:
     return outcome
 
 
+def _defer_sigint(stack: contextlib.ExitStack) -> list[int]:
+    """While ``stack`` is open, Ctrl-C (SIGINT) only appends to the returned list (the caller raises
+    KeyboardInterrupt where it is safe); a no-op outside the main thread, where no handler can be set."""
+    interrupted: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        return interrupted
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: interrupted.append(signum))
+    stack.callback(signal.signal, signal.SIGINT, previous)
+    return interrupted
+
+
 def _run_ray(todo: list[Job], folder: Path, finish: Callable[..., None], bar: _Progress,
              workers: int | None, address: str | None, retries: int) -> dict[str, Any]:  # fmt: skip
     address = address or os.environ.get("RAY_ADDRESS") or None
@@ -661,6 +673,7 @@ def _run_ray(todo: list[Job], folder: Path, finish: Callable[..., None], bar: _P
                      log_to_driver=False, logging_level="warning")  # fmt: skip
         started = True
     local_instance = started and not address
+    stack = contextlib.ExitStack()
     try:
         resources = ray.cluster_resources()
         info["cluster_cpus"] = resources.get("CPU", 0)
@@ -674,9 +687,14 @@ def _run_ray(todo: list[Job], folder: Path, finish: Callable[..., None], bar: _P
         alive_nodes = {n["NodeID"] for n in ray.nodes() if n.get("Alive")}
         last_poll = 0.0
         # on Ctrl-C no ray.cancel: the shutdown below ends a local instance's workers, and a cluster ends
-        # the tasks of a driver that has gone (a forced cancel here crashed Ray 2.61's driver)
+        # the tasks of a driver that has gone (a forced cancel here crashed Ray 2.61's driver). Ctrl-C is
+        # taken as a flag and raised here, between Ray's calls: a KeyboardInterrupt raised inside
+        # ray.get/ray.wait can come back as a Ray error, which would count as a failed job, not a stop.
+        interrupted = _defer_sigint(stack)
         while refs:
             ready, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)
+            if interrupted:
+                raise KeyboardInterrupt
             if time.monotonic() - last_poll > 1.0 or ready:
                 last_poll = time.monotonic()
                 for key, node, pid in ray.get(tracker.drain.remote()):
@@ -699,6 +717,7 @@ def _run_ray(todo: list[Job], folder: Path, finish: Callable[..., None], bar: _P
                 finish(job, outcome, {"attempts": starts.get(job.key, 1)})
         info["retried_jobs"] = sorted(k for k, n in starts.items() if n > 1)
     finally:
+        stack.close()  # the SIGINT handler as it was
         # the local instance's processes (and its workers, children of its raylet), taken before the shutdown
         ours = [p for p in _descendants(os.getpid()) if p not in before] if local_instance else []
         if started:
