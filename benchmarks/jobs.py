@@ -65,7 +65,7 @@ __all__ = [
 ]
 
 BACKENDS: tuple[str, ...] = ("local", "ray")
-RAY_INSTALL_HINT = 'the ray backend needs Ray: pip install -e ".[ray]"  (or: pip install "ray>=2.9")'
+RAY_INSTALL_HINT = 'the ray backend needs Ray: pip install -e ".[ray]"  (or: pip install "ray[default]>=2.9")'
 FORMAT = "pneumatic-gym job result"
 _KEY = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._=+-]*$")
 
