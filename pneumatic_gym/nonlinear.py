@@ -39,6 +39,7 @@ import numpy as np
 from numba import njit
 
 from pneumatic_gym.plant import PlantParams
+from pneumatic_gym.validation import real_number
 
 __all__ = [
     "NonlinearParams",
@@ -205,9 +206,7 @@ class NonlinearParams:
             value = getattr(self, f.name)
             if f.name == "null_pressure" and value is None:
                 continue
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-                raise ValueError(f"NonlinearParams.{f.name} must be a real number, got {value!r}")
-            value = float(value)
+            value = real_number(f"NonlinearParams.{f.name}", value)
             if not math.isfinite(value):
                 raise ValueError(f"NonlinearParams.{f.name} must be finite, got {value!r}")
             lo, hi = _BOUNDS[f.name]
