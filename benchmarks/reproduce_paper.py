@@ -21,8 +21,9 @@ One run of the ``paper-load-change`` scenario per controller (the square-wave se
 * ``long_run.png`` (with ``--long-run``): that per-period IAE, where an adaptation that drifts shows.
 
 PID and the model-based oracle are drawn thinly for scale. ``--params FILE`` takes tuned constructor
-arguments ``{id: {keyword: value}}`` (as ``benchmarks.score``); without it every controller runs with its
-defaults. ``--horizon-scale`` shrinks every time (for tests); ``--quick`` runs the 6-period variant.
+arguments ``{id: {keyword: value}}`` (as ``benchmarks.score``; ``tuned``, the default, is the tuned set of
+the ``--plant`` run on, from ``controllers/tuned_params.json``); ``--params defaults`` runs every controller
+with its constructor defaults. ``--horizon-scale`` shrinks every time (for tests); ``--quick`` runs the 6-period variant.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.jobs import Job, add_backend_arguments, backend_options, run_jobs
-from benchmarks.registry import load_overrides, make_controller, plant_params
+from benchmarks.registry import load_overrides, make_controller, overrides_plant, plant_params
 from benchmarks.score import BenchmarkError, check_out_dir
 from pneumatic_gym import PlantParams
 from pneumatic_gym.evaluation import report
@@ -161,7 +162,7 @@ def summarize(metrics: Mapping[str, Mapping[str, Any]]) -> list[dict[str, Any]]:
                "(context, not a paper claim) in the first period, still learning, ANFC is worse than AFPDC",
                ratio("iae_during_learning")),
     ]  # fmt: skip
-    if "anfc-leaky" in metrics:  # the tuned ANFC with sigma-modification (tune_leakage), where scored
+    if "anfc-leaky" in metrics:  # the ANFC with sigma-modification (tuned by benchmarks.tune), where scored
         c = metrics["anfc-leaky"]
         learned, changed = c["iae_after_learning"], c["iae_after_change"]
         evidence = (f"after learning {learned * 1e3:.1f} vs AFPDC {b['iae_after_learning'] * 1e3:.1f} mm s, "
@@ -441,7 +442,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         check_out_dir(out)
         try:
-            overrides = load_overrides(args.params)
+            overrides = load_overrides(args.params, plant=args.plant)  # the plant's own tuned set
         except (OSError, ValueError, KeyError) as exc:
             raise BenchmarkError(f"--params {args.params}: {exc}") from None
     except BenchmarkError as exc:
@@ -465,6 +466,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "scenario": describe_scenario(scenario),
         "parameters": parameters,
         "controller_overrides": overrides,
+        "controller_params_plant": overrides_plant(args.params, args.plant),
         "controllers": metrics,
         "claims": claims,
     }

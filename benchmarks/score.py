@@ -5,6 +5,7 @@ Run from the repository root::
     python -m benchmarks.score                    # everything (about 135 s of CPU time)
     python -m benchmarks.score --quick            # the short suite (about 35 s of CPU time)
     python -m benchmarks.score --quick --plant nonlinear   # the short suite on the nonlinear plant
+    python -m benchmarks.score --plant nonlinear --tuned-on linear   # the transfer of the linear tuning
     python -m benchmarks.score --controllers anfc,afpdc --scenarios paper-load-change --out results/
 
 Prints a leaderboard per scenario (mean ± std over seeds) and writes into ``--out`` (default
@@ -20,6 +21,12 @@ value, a corrupt checkpoint) stops the run with the reason and exit status 2, as
 ``--params`` file and an ``--out`` that cannot be written. Only a learned agent (``ppo``, ``sac``,
 ``td3``) that was not asked for by name and whose checkpoint is missing is skipped, with a line on
 stdout saying so, recorded in ``results.json`` (``provenance.skipped_controllers``).
+
+The hand-written controllers take the tuned set of the plant they run on (``--params tuned``,
+``controllers/tuned_params.json``); ``--tuned-on PLANT`` takes another plant's set instead (the transfer
+of a tuning: the linear-tuned parameters on the nonlinear plant). Every record carries ``tuned_on``: the
+plant whose set gave that controller its parameters, or null where none did (no entry for it in the
+set, ``--params defaults``, a flat ``--params`` file, the learned agents).
 
 Your own controller, beside the others in the same tables, plots and files (its records' ``controller``
 is ``--policy-name``, default the file's stem or the callable's name)::
@@ -51,6 +58,7 @@ from benchmarks.registry import (
     available_controllers,
     load_overrides,
     make_controller,
+    overrides_plant,
     plant_params,
     policy_from_spec,
 )
@@ -133,6 +141,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--plant", choices=PLANTS, default="linear",
                         help="the plant: 'linear' (PneumaticPosition-v0, default) or 'nonlinear' "
                         "(PneumaticPositionNonlinear-v0); every record carries it")  # fmt: skip
+    parser.add_argument("--tuned-on", choices=PLANTS, default=None,
+                        help="whose tuned set the controllers take (default: the --plant's own); "
+                        "--plant nonlinear --tuned-on linear scores the transfer of the linear tuning")
     parser.add_argument("--horizon-scale", type=float, default=1.0,
                         help="multiply every scenario time by this factor (tests)")  # fmt: skip
     parser.add_argument("--out", default="results", help="output folder (default results/)")
@@ -168,6 +179,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         parser.error("--policy-name, --policy-algo and --policy-vecnormalize need --policy")
     if args.policy_name is not None and args.policy_name in CONTROLLER_IDS:
         parser.error(f"--policy-name {args.policy_name!r} is a controller id already; choose another")
+    if args.tuned_on is None:
+        args.tuned_on = args.plant
+    elif str(args.params) == "defaults":
+        parser.error("--tuned-on chooses a tuned set; it has no meaning with --params defaults")
     args.scenarios = _names(args.scenarios, SCENARIO_NAMES, "scenarios", parser)
     args.seeds = None if args.seeds is None else _seeds(args.seeds, parser)
     if not (args.horizon_scale > 0):
@@ -274,10 +289,12 @@ def _build_controllers(
 
 
 def score_cell(controller_id: str, scenario: str, quick: bool, horizon_scale: float, seeds: Any,
-               params: str, threads: int, policy: dict[str, Any] | None = None, plant: str = "linear"
-               ) -> dict[str, Any]:  # fmt: skip
+               params: str, threads: int, policy: dict[str, Any] | None = None, plant: str = "linear",
+               tuned_on: str | None = None) -> dict[str, Any]:  # fmt: skip
     """One controller on one scenario (a job of ``--backend ray`` / ``--jobs N``): its records, and its
-    first episode (for the trajectory plots)."""
+    first episode (for the trajectory plots). ``tuned_on``: whose tuned set (default ``plant``'s)."""
+    tuned_on = plant if tuned_on is None else tuned_on
+    set_plant = None
     s = get_scenario(scenario, quick=quick, horizon_scale=horizon_scale)
     if seeds is not None:
         s = s.with_seeds(seeds)
@@ -287,13 +304,15 @@ def score_cell(controller_id: str, scenario: str, quick: bool, horizon_scale: fl
         built = policy_from_spec(policy["spec"], name=policy["name"], algo=policy["algo"],
                                  vecnormalize=policy["vecnormalize"]).policy()  # fmt: skip
     else:
-        overrides = load_overrides(params)
+        overrides = load_overrides(params, plant=tuned_on)
+        set_plant = overrides_plant(params, tuned_on) if controller_id in overrides else None
         built = make_controller(controller_id, params=plant_params(plant)[1], dt=s.dt, overrides=overrides,
                                 tuned=False)  # fmt: skip
     traj = rollout(built, s)
     fields = ("position", "setpoint", "voltage", "spring", "terminated")
     first = {f: getattr(traj, f)[:1].tolist() for f in fields}
-    return {"records": [{"controller": controller_id, "scenario": s.name, **rec} for rec in score(traj, s)],
+    return {"records": [{"controller": controller_id, "scenario": s.name, "tuned_on": set_plant, **rec}
+                        for rec in score(traj, s)],
             "first_episode": {"time": traj.time.tolist(), "seed": traj.seeds[0], **first}}  # fmt: skip
 
 
@@ -309,7 +328,8 @@ def _run_cells(args: argparse.Namespace, controllers: list[str], own: Any) -> Ce
     spec = None if own is None else {"spec": own.spec, "name": own.name, "algo": args.policy_algo,
                                      "vecnormalize": args.policy_vecnormalize}  # fmt: skip
     common = {"quick": bool(args.quick), "horizon_scale": args.horizon_scale, "seeds": args.seeds,
-              "params": str(args.params), "threads": args.threads, "plant": args.plant}  # fmt: skip
+              "params": str(args.params), "threads": args.threads, "plant": args.plant,
+              "tuned_on": args.tuned_on}  # fmt: skip
     jobs = [Job(f"{name}--{cid}", score_cell,
                 {"controller_id": cid, "scenario": name, **common,
                  "policy": spec if own is not None and cid == own.name else None})
@@ -344,9 +364,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     out = Path(args.out)
     check_out_dir(out)
     try:
-        overrides = load_overrides(args.params)
+        overrides = load_overrides(args.params, plant=args.tuned_on)
     except (OSError, ValueError, KeyError) as exc:
         raise BenchmarkError(f"--params {args.params}: {exc}") from None
+    set_plant = overrides_plant(args.params, args.tuned_on)  # the plant whose tuned set `overrides` is
     scenarios: list[Scenario] = []
     for name in args.scenarios:
         s = get_scenario(name, quick=args.quick, horizon_scale=args.horizon_scale)
@@ -374,8 +395,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         params=plant, dt=scenarios[0].dt, command_line=["python", "-m", "benchmarks.score", *sys.argv[1:]],
         extra={
             "plant": args.plant,
-            # no tuned set for the nonlinear plant yet: its controllers take the linear plant's parameters
-            "controller_params_plant": "linear",
+            # whose tuned set the controllers took (--tuned-on; default the plant's own), None if none
+            "controller_params_plant": set_plant,
             "quick": bool(args.quick),
             "horizon_scale": args.horizon_scale,
             "controllers": controllers,
@@ -420,8 +441,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     if key is not None:
                         agents[key] = policy
                 traj = rollout(policy, s, progress=progress.update)
+                tuned_on = set_plant if cid in overrides else None
                 for rec in score(traj, s):
-                    records.append({"controller": cid, "scenario": s.name, **rec})
+                    records.append({"controller": cid, "scenario": s.name, "tuned_on": tuned_on, **rec})
                 trajectories[s.name][cid] = traj
                 timings[s.name][cid] = round(traj.wall_time, 4)
                 progress.finished(f"{cid} on {s.name}: {traj.wall_time:.2f} s")

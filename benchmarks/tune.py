@@ -1,36 +1,42 @@
 """Tune the hand-written controllers by one written protocol (docs/tuning.md) and save the result.
 
-    python -m benchmarks.tune --jobs 2                        # all four, budget 49, a few minutes
-    python -m benchmarks.tune --controllers anfc,pid --budget 25
-    python -m benchmarks.tune --quick --out /tmp/tuned.json   # a smoke run (short episodes)
-    python -m benchmarks.tune --sensitivity --docs docs/tuning.md
+    python -m benchmarks.tune --jobs 2 --sensitivity --docs docs/tuning.md   # the linear set (committed)
+    python -m benchmarks.tune --plant nonlinear --jobs 2 --docs docs/tuning.md   # the nonlinear set
+    python -m benchmarks.tune --controllers anfc,pid --budget 25 --out /tmp/t.json
+    python -m benchmarks.tune --quick --out /tmp/tuned.json   # a smoke run (short episodes, short guard)
 
-The protocol is the same for every controller (ANFC, AFPDC, FuzzyPD, PID, MPC):
+The protocol is the same for every controller (ANFC, ANFC with sigma-modification, AFPDC, FuzzyPD, PID,
+MPC) and for each plant (``--plant linear``, the default, or ``nonlinear``):
 
 * **Search space.** Three free parameters each (`SEARCH_PARAMETERS`), a log-uniform box around the
   constructor default, a factor ``box_factor`` (4) each way. PID's default ``td = 0`` has no log box:
   its box is centred on ``td = dt / 2``, and the default point (``td = 0``) is evaluated as for every
-  controller.
+  controller. ``anfc-leaky`` searches ``k_de``, ``eta`` and the leakage (default 0.2).
 * **Budget.** ``budget`` evaluations (49): the default point, then ``budget - 1`` search points: two
   thirds from a scrambled Sobol sequence over the box (the same unit points, same seed, for every
   controller), the rest from a second Sobol sequence in a box a quarter as wide (in log space) around
-  the best point so far, clipped to the global box. The best of all evaluated points wins; a tie goes
-  to the earlier point (the default first).
+  the best point so far, clipped to the global box.
 * **Objective.** Mean IAE (m s) over the tuning episodes (`tuning_scenarios`): the paper's square wave
   with a load change drawn from the training range, and random steps, on `TUNING_SEEDS` (never
   scored). Every episode starts every controller from its initial state, adaptive ones from their
   initial parameters (ANFC from zero weights), learning on: ANFC's learning phase is inside the
-  objective, the same way for every controller.
-* **Guard.** A candidate whose piston reaches an end stop in any tuning episode fails: its objective is
-  `FAILURE_PENALTY`.
+  objective, the same way for every controller. A candidate whose piston reaches an end stop in any
+  tuning episode fails: its objective is `FAILURE_PENALTY`.
+* **Long-horizon guard.** The candidates that did not fail, best objective first (ties: the earlier
+  point, the default first), each run `GUARD_PERIODS` (60) periods of the paper's square wave at the
+  light spring `GUARD_SPRING` (600 N/m) on the tuning seed `GUARD_SEED`, learning on from the initial
+  state (`guard_scenario`); a candidate fails when any period after period 12 (the one ending at the
+  paper's 192 s) is more than `GUARD_TOLERANCE` (10 %) worse than period 12, or it hits an end stop
+  (`guard_verdict`). The first that passes wins. ``--quick``: 16 periods of 4 s (`QUICK_GUARD`).
 
 All candidates of a stage run as one batch through the native vector env (`CandidateStack`, one block of
-rows per candidate) with the harness's `rollout`, so the search costs about one rollout per stage.
+rows per candidate) with the harness's `rollout`, so the search costs about one rollout per stage; the
+guard runs its long episode one candidate at a time on the single env (faster for one long episode).
 The output goes into ``controllers/tuned_params.json`` (package data, `controllers.registry.TUNED_PARAMS`):
-the chosen keywords under ``"linear"`` (``{id: {keyword: value}}``, what ``make_controller(id)`` and the
-benchmarks' ``--params tuned`` apply), the whole record (protocol, every candidate, sensitivity) under
-``"provenance"`` / ``"linear"`` / ``"benchmarks.tune"``; other entries of the file (``anfc-leaky``) are
-kept. `write_tuned` does the update.
+the chosen keywords under the plant's key (``{id: {keyword: value}}``, what ``make_controller(id,
+plant=...)`` and the benchmarks' ``--params tuned`` apply), the whole record (protocol with the guard's
+settings, every candidate with its guard verdict, sensitivity) under ``"provenance"`` / plant /
+``"benchmarks.tune"``; the other plant's set is kept. `write_tuned` does the update.
 """
 
 from __future__ import annotations
@@ -51,7 +57,8 @@ import numpy as np
 from scipy.stats import qmc
 
 from benchmarks.jobs import Job, add_backend_arguments, backend_options, run_jobs
-from benchmarks.registry import TUNED_FORMAT, TUNED_PARAMS, make_controller
+from benchmarks.registry import PLANTS, TUNED_FORMAT, TUNED_PARAMS, make_controller, plant_params
+from benchmarks.reproduce_paper import long_square_wave, period_iaes
 from pneumatic_gym import DEFAULT_DT
 from pneumatic_gym.evaluation.io import write_json_atomic
 from pneumatic_gym.evaluation.metrics import iae
@@ -71,6 +78,9 @@ __all__ = [
     "unit_points",
     "tuning_scenarios",
     "evaluate_candidates",
+    "guard_scenario",
+    "guard_verdict",
+    "run_guard",
     "tune_controller",
     "run_sensitivity",
     "sensitivity_variants",
@@ -79,7 +89,7 @@ __all__ = [
     "main",
 ]
 
-TUNED_IDS: tuple[str, ...] = ("anfc", "afpdc", "pid", "fuzzy-pd", "mpc")
+TUNED_IDS: tuple[str, ...] = ("anfc", "anfc-leaky", "afpdc", "pid", "fuzzy-pd", "mpc")
 """Controllers the protocol tunes (benchmark ids)."""
 
 SEARCH_PARAMETERS: dict[str, tuple[str, str, str]] = {
@@ -87,12 +97,30 @@ SEARCH_PARAMETERS: dict[str, tuple[str, str, str]] = {
     "fuzzy-pd": ("k_e", "k_de", "k_o"),
     "afpdc": ("k_e", "k_de", "ma_max"),
     "anfc": ("k_e", "k_de", "eta"),
+    "anfc-leaky": ("k_de", "eta", "leakage"),  # k_e at its default (the plain ANFC's stayed near it)
     "mpc": ("position_weight", "velocity_weight", "acceleration_weight"),  # horizon and blocks fixed
 }
 """The three free constructor parameters of each controller."""
 
 FAILURE_PENALTY = 1000.0
 """Objective (m s) of a candidate that hit an end stop in any tuning episode (typical values: 0.1)."""
+
+GUARD_SPRING = 600.0
+"""Spring (N/m) of the long-horizon guard episode: a light load, where the ANFC drifts fastest."""
+GUARD_PERIODS = 60
+"""Periods of the paper's square wave in the guard episode (60 x 16 s = 960 s)."""
+GUARD_REFERENCE_PERIOD = 12
+"""The guard's reference: period 12 (1-based), the one that ends at the paper's 192 s."""
+GUARD_TOLERANCE = 0.10
+"""A later period more than this fraction worse than the reference period fails the guard."""
+GUARD_SEED = TUNING_SEEDS[-1]
+"""The guard episode's seed (a tuning seed; the episode draws nothing: fixed spring, square wave)."""
+QUICK_GUARD = {"periods": 16, "horizon_scale": 0.25}
+"""``--quick``: 16 periods of the quarter-scale square wave (4 s each, 64 s); the reference stays period 12."""
+
+RETIRED_WRITERS: tuple[str, ...] = ("benchmarks.tune_leakage",)
+"""Writers of the tuned file that this protocol replaced (their records are dropped when it writes):
+``benchmarks.tune_leakage``'s one-parameter step for ``anfc-leaky`` is now the ``anfc-leaky`` entry here."""
 
 DEFAULT_BUDGET = 49
 BOX_FACTOR = 4.0
@@ -261,7 +289,7 @@ class CandidateStack:
         return out, state
 
 
-def tuning_scenarios(quick: bool = False, dt: float = DEFAULT_DT) -> list[Scenario]:
+def tuning_scenarios(quick: bool = False, dt: float = DEFAULT_DT, plant: str = "linear") -> list[Scenario]:
     """The tuning set: episodes on `TUNING_SEEDS`, loads from the training range.
 
     * ``tune-square-load-change``: the paper's square wave (+-50 mm, 16 s period) for 64 s, the spring
@@ -270,7 +298,8 @@ def tuning_scenarios(quick: bool = False, dt: float = DEFAULT_DT) -> list[Scenar
     * ``random-steps`` (the harness scenario: 20 s, +-80 mm, 1-3 s holds, spring changing with
       probability 0.5) on 12 further tuning seeds.
 
-    ``quick``: a 16 s square wave (4 s period) and 5 s of random steps, two seeds each.
+    ``quick``: a 16 s square wave (4 s period) and 5 s of random steps, two seeds each. ``plant``: the
+    plant they run on (``"linear"`` or ``"nonlinear"``).
     """
     square = Scenario(
         name="tune-square-load-change",
@@ -289,7 +318,96 @@ def tuning_scenarios(quick: bool = False, dt: float = DEFAULT_DT) -> list[Scenar
     out = [square, steps]
     if dt != DEFAULT_DT:
         out = [replace(s, env_kwargs={**s.env_kwargs, "dt": float(dt)}) for s in out]
-    return out
+    return [s.with_plant(_check_plant(plant)) for s in out]
+
+
+def _check_plant(plant: str) -> str:
+    if plant not in PLANTS:
+        raise ValueError(f"plant must be one of {', '.join(PLANTS)}, got {plant!r}")
+    return plant
+
+
+# -- the long-horizon guard ------------------------------------------------------------------------
+
+
+def guard_scenario(quick: bool = False, dt: float = DEFAULT_DT, plant: str = "linear",
+                   periods: int | None = None) -> Scenario:  # fmt: skip
+    """The guard episode: the paper's square wave (the ``paper-static`` task, learning on from the initial
+    state) for `GUARD_PERIODS` periods at the light spring `GUARD_SPRING`, on the tuning seed
+    `GUARD_SEED`, one scoring window per period (`benchmarks.reproduce_paper.long_square_wave`).
+
+    ``quick``: `QUICK_GUARD` (16 periods of 4 s). ``periods`` replaces the number of periods (tests; it
+    must exceed `GUARD_REFERENCE_PERIOD`).
+    """
+    n, scale = (QUICK_GUARD["periods"], QUICK_GUARD["horizon_scale"]) if quick else (GUARD_PERIODS, 1.0)
+    periods = n if periods is None else periods
+    if int(periods) != periods or periods <= GUARD_REFERENCE_PERIOD:
+        raise ValueError(f"the guard needs more than {GUARD_REFERENCE_PERIOD} periods, got {periods!r}")
+    s = long_square_wave(int(periods), GUARD_SPRING, float(scale), seed=GUARD_SEED)
+    if dt != DEFAULT_DT:
+        s = replace(s, env_kwargs={**s.env_kwargs, "dt": float(dt)})
+    return s.with_plant(_check_plant(plant))
+
+
+def guard_verdict(iaes: Sequence[float], terminated: bool) -> dict[str, Any]:
+    """The guard's judgement of one run's IAE per period (m s, period 1 first).
+
+    Fails (``passed`` False) when any period after period `GUARD_REFERENCE_PERIOD` (the one ending at the
+    paper's 192 s) is more than `GUARD_TOLERANCE` worse than it, when the run hit an end stop, or when an
+    IAE is not finite.
+    """
+    k = GUARD_REFERENCE_PERIOD
+    if len(iaes) <= k:
+        raise ValueError(f"the guard needs more than {k} periods, got {len(iaes)}")
+    values = [float(v) for v in iaes]
+    reference, later = values[k - 1], values[k:]
+    worst = int(np.argmax(later))
+    finite = all(math.isfinite(v) for v in values)
+    ratio = later[worst] / reference if finite and reference > 0.0 else math.inf
+    return {
+        "iae_reference_period": reference,
+        "worst_later_period": later[worst],
+        "worst_later_period_number": k + 1 + worst,
+        "ratio": ratio,
+        "terminated": bool(terminated),
+        "passed": bool(finite and not terminated and ratio <= 1.0 + GUARD_TOLERANCE),
+    }
+
+
+def run_guard(factory: Callable[[], Any], scenario: Scenario) -> dict[str, Any]:
+    """`guard_verdict` of the policy ``factory`` builds on the guard ``scenario``
+    (`benchmarks.reproduce_paper.period_iaes`: the single env, which on this one long episode is several
+    times faster than a batch of candidates through the vector env); the verdict also holds
+    ``iae_per_period``."""
+    iaes, done = period_iaes(factory(), scenario)
+    return {**guard_verdict(iaes, done), "iae_per_period": iaes}
+
+
+def _guarded_choice(candidates: list[dict[str, Any]], factory: Callable[[int], Callable[[], Any]],
+                    scenario: Scenario, say: Callable[[str], None]) -> tuple[int, dict[str, Any]]:  # fmt: skip
+    """The protocol's choice: the candidates that did not fail, best objective first (ties: the earlier),
+    guarded one after another until one passes; that one wins. Writes each guarded candidate's verdict
+    into its entry (``guard``); returns the chosen index and a summary (``tested``, ``rejected``,
+    ``passed``). If none passes, the one whose worst later period drifted least (smallest ``ratio``) wins,
+    and the summary says ``passed: False``."""
+    ranked = sorted((i for i, c in enumerate(candidates) if c["objective"] < FAILURE_PENALTY),
+                    key=lambda i: (candidates[i]["objective"], i))  # fmt: skip
+    chosen = None
+    for i in ranked:
+        candidates[i]["guard"] = run_guard(factory(i), scenario)
+        if candidates[i]["guard"]["passed"]:
+            chosen = i
+            break
+    tested = [i for i in ranked if "guard" in candidates[i]]
+    say(f"guard: {len(tested)} candidate(s) run, {len(tested) - (chosen is not None)} rejected")
+    if not ranked:  # every candidate hit an end stop: the default stands, unguarded
+        return 0, {"tested": 0, "rejected": 0, "passed": False}
+    passed = chosen is not None
+    if chosen is None:
+        chosen = min(tested, key=lambda i: (candidates[i]["guard"]["ratio"], ranked.index(i)))
+        say("guard: no candidate passed; the least drifting one is chosen (guard_passed: false)")
+    rejected = sum(1 for i in ranked[: ranked.index(chosen)] if not candidates[i]["guard"]["passed"])
+    return chosen, {"tested": len(tested), "rejected": rejected, "passed": passed}
 
 
 def evaluate_candidates(
@@ -341,9 +459,12 @@ def evaluate_candidates(
 # -- the search ------------------------------------------------------------------------------------
 
 
-def _factory(controller_id: str, params: Mapping[str, Any], dt: float) -> Callable[[], Any]:
+def _factory(controller_id: str, params: Mapping[str, Any], dt: float, plant: str = "linear"
+             ) -> Callable[[], Any]:  # fmt: skip
     kwargs = dict(params)
-    return lambda: make_controller(controller_id, dt=dt, overrides={controller_id: kwargs}, tuned=False)
+    model = plant_params(plant)[1]  # the model-based controllers' model of the plant
+    return lambda: make_controller(controller_id, params=model, dt=dt, overrides={controller_id: kwargs},
+                                   tuned=False)  # fmt: skip
 
 
 def split_budget(budget: int) -> tuple[int, int]:
@@ -362,11 +483,12 @@ def tune_controller(
     box_factor: float = BOX_FACTOR,
     dt: float = DEFAULT_DT,
     verbose: bool = True,
+    plant: str = "linear",
 ) -> dict[str, Any]:
-    """Run the protocol for one controller; returns its entry of ``tuned_params.json``."""
+    """Run the protocol for one controller on ``plant``; returns its entry of ``tuned_params.json``."""
     wall, cpu = time.perf_counter(), time.process_time()
     space = search_space(controller_id, box_factor, dt)
-    scenarios = tuning_scenarios(quick, dt)
+    scenarios = tuning_scenarios(quick, dt, plant)
     n_global, n_local = split_budget(budget)
     lo, hi = space.log_bounds()
 
@@ -380,7 +502,7 @@ def tune_controller(
         if not points:
             return
         say(f"stage {stage}: {len(points)} candidates")
-        results = evaluate_candidates([_factory(controller_id, p, dt) for p in points], scenarios, say)
+        results = evaluate_candidates([_factory(controller_id, p, dt, plant) for p in points], scenarios, say)
         for p, r in zip(points, results, strict=True):
             candidates.append({"stage": stage, "params": p, **r})
 
@@ -394,7 +516,11 @@ def tune_controller(
     llo, lhi = np.maximum(lo, centre - half), np.minimum(hi, centre + half)
     run("local", [space.to_params(x) for x in _in_box(unit_points(n_local, space.dim, LOCAL_SEED), llo, lhi)])
 
-    best = min(range(len(candidates)), key=lambda i: candidates[i]["objective"])
+    # the long-horizon guard, best candidates first, until one passes
+    best, guard = _guarded_choice(
+        candidates, lambda i: _factory(controller_id, candidates[i]["params"], dt, plant),
+        guard_scenario(quick, dt, plant), say,
+    )  # fmt: skip
     default_objective = candidates[0]["objective"]
     chosen = candidates[best]
     improvement = 1.0 - chosen["objective"] / default_objective if default_objective > 0 else 0.0
@@ -415,15 +541,40 @@ def tune_controller(
         "budget": budget,
         "evaluations": len(candidates),
         "failed_candidates": sum(1 for c in candidates if c["terminated"] > 0),
+        "guard_tested": guard["tested"],
+        "guard_rejected": guard["rejected"],
+        "guard_passed": guard["passed"],
+        "plant": plant,
         "candidates": candidates,
         # machine-dependent: `main` moves these under the document's top-level "timings"
         "timings": {"wall_s": seconds, "cpu_s": time.process_time() - cpu},
     }
 
 
-def _protocol(budget: int, quick: bool, box_factor: float, dt: float) -> dict[str, Any]:
+def guard_settings(quick: bool = False, dt: float = DEFAULT_DT, plant: str = "linear") -> dict[str, Any]:
+    """The guard's settings, as the tuned file's provenance records them."""
+    s = guard_scenario(quick, dt, plant)
+    return {
+        "rule": f"fails if any period after period {GUARD_REFERENCE_PERIOD} is more than "
+        f"{100 * GUARD_TOLERANCE:g} % worse than period {GUARD_REFERENCE_PERIOD}, or the run hits an end stop",
+        "applied": "to the candidates that did not fail, best objective first, one after another until "
+        "one passes; the first passing wins (none passing: the least drifting, guard_passed false)",
+        "spring": GUARD_SPRING,
+        "periods": int(round(s.duration / s.env_kwargs["reference"].period)),
+        "period_s": s.env_kwargs["reference"].period,
+        "duration_s": s.duration,
+        "reference_period": GUARD_REFERENCE_PERIOD,
+        "tolerance": GUARD_TOLERANCE,
+        "seed": GUARD_SEED,
+        "plant": plant,
+        "scenario": describe_scenario(s),
+    }
+
+
+def _protocol(budget: int, quick: bool, box_factor: float, dt: float, plant: str = "linear"
+              ) -> dict[str, Any]:  # fmt: skip
     n_global, n_local = split_budget(budget)
-    scenarios = tuning_scenarios(quick, dt)
+    scenarios = tuning_scenarios(quick, dt, plant)
     return {
         "document": "docs/tuning.md",
         "search": "log-uniform box around the default; default point + scrambled Sobol (global) "
@@ -438,6 +589,8 @@ def _protocol(budget: int, quick: bool, box_factor: float, dt: float) -> dict[st
         "initial state (ANFC from zero weights)",
         "failure": f"any end-stop termination -> objective {FAILURE_PENALTY}",
         "failure_penalty": FAILURE_PENALTY,
+        "guard": guard_settings(quick, dt, plant),
+        "plant": plant,
         "quick": quick,
         "dt": dt,
         "tuning_seeds": sorted({s for sc in scenarios for s in sc.seeds}),
@@ -469,7 +622,7 @@ def _sensitivity_variants() -> list[tuple[str, str, str, dict[str, Any]]]:
 
 
 def sensitivity_variants(tuned: Mapping[str, Mapping[str, Any]] | None = None, quick: bool = False,
-                         verbose: bool = True) -> list[dict[str, Any]]:  # fmt: skip
+                         verbose: bool = True, plant: str = "linear") -> list[dict[str, Any]]:  # fmt: skip
     """The tuning objective of each of the reproduction notes' variants (Ma sets, learning signal,
     Table I) at dt = 5 ms, at default and (where ``tuned`` has the controller) at tuned parameters.
 
@@ -481,17 +634,18 @@ def sensitivity_variants(tuned: Mapping[str, Mapping[str, Any]] | None = None, q
     for group, cid, variant, overrides in _sensitivity_variants():
         row = {"group": group, "controller": cid, "variant": variant}
         rows.append(row)
-        jobs.append((row, "default", _factory(cid, overrides, DEFAULT_DT)))
+        jobs.append((row, "default", _factory(cid, overrides, DEFAULT_DT, plant)))
         if cid in tuned:
-            jobs.append((row, "tuned", _factory(cid, {**tuned[cid], **overrides}, DEFAULT_DT)))
-    results = evaluate_candidates([f for _, _, f in jobs], tuning_scenarios(quick), _sayer(verbose))
+            jobs.append((row, "tuned", _factory(cid, {**tuned[cid], **overrides}, DEFAULT_DT, plant)))
+    results = evaluate_candidates([f for _, _, f in jobs], tuning_scenarios(quick, plant=plant),
+                                  _sayer(verbose))  # fmt: skip
     for (row, which, _), r in zip(jobs, results, strict=True):
         row[which] = r["objective"]
     return rows
 
 
 def sensitivity_dt(dt: float, tuned: Mapping[str, Mapping[str, Any]] | None = None, quick: bool = False,
-                   verbose: bool = True) -> list[dict[str, Any]]:  # fmt: skip
+                   verbose: bool = True, plant: str = "linear") -> list[dict[str, Any]]:  # fmt: skip
     """The tuning objective of every tuned controller at sampling time ``dt`` (s), default and tuned.
 
     One batch per ``dt`` (one job of ``benchmarks.tune --sensitivity``).
@@ -502,11 +656,11 @@ def sensitivity_dt(dt: float, tuned: Mapping[str, Mapping[str, Any]] | None = No
     for cid in TUNED_IDS:
         row = {"controller": cid, "dt": float(dt)}
         rows.append(row)
-        jobs.append((row, "default", _factory(cid, {}, dt)))
+        jobs.append((row, "default", _factory(cid, {}, dt, plant)))
         if cid in tuned:
-            jobs.append((row, "tuned", _factory(cid, tuned[cid], dt)))
+            jobs.append((row, "tuned", _factory(cid, tuned[cid], dt, plant)))
     _sayer(verbose)(f"dt = {dt * 1e3:g} ms")
-    results = evaluate_candidates([f for _, _, f in jobs], tuning_scenarios(quick, dt), _sayer(verbose))
+    results = evaluate_candidates([f for _, _, f in jobs], tuning_scenarios(quick, dt, plant), _sayer(verbose))
     for (row, which, _), r in zip(jobs, results, strict=True):
         row[which] = r["objective"]
     return rows
@@ -558,6 +712,13 @@ def _cpu(entry: Mapping[str, Any], seconds: float | None) -> str:
     return "-" if value is None else f"{value:.0f} s"
 
 
+def _guard_cell(entry: Mapping[str, Any]) -> str:
+    if "guard_rejected" not in entry:  # files written before the guard
+        return "-"
+    cell = f"{entry['guard_rejected']} (of {entry['guard_tested']} run)"
+    return cell if entry["guard_passed"] else cell + ", none passed"
+
+
 def results_table(controllers: Mapping[str, Mapping[str, Any]], cpu_s: Mapping[str, float] | None = None
                   ) -> str:  # fmt: skip
     """Markdown table: default vs tuned objective and the chosen parameters per controller.
@@ -567,8 +728,8 @@ def results_table(controllers: Mapping[str, Mapping[str, Any]], cpu_s: Mapping[s
     cpu_s = cpu_s or {}
     lines = [
         "| controller | default objective | tuned objective | better by | chosen parameters (default) | "
-        "stage | failed candidates | CPU time |",
-        "|---|---|---|---|---|---|---|---|",
+        "stage | failed candidates | guard rejected | CPU time |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for cid, r in controllers.items():
         chosen = ", ".join(
@@ -577,7 +738,7 @@ def results_table(controllers: Mapping[str, Mapping[str, Any]], cpu_s: Mapping[s
         lines.append(
             f"| {cid} | {_fmt(r['default_objective'])} | {_fmt(r['objective'])} | "
             f"{100 * r['improvement']:.1f} % | {chosen} | {r['chosen_stage']} | "
-            f"{r['failed_candidates']} / {r['evaluations']} | {_cpu(r, cpu_s.get(cid))} |"
+            f"{r['failed_candidates']} / {r['evaluations']} | {_guard_cell(r)} | {_cpu(r, cpu_s.get(cid))} |"
         )
     return "\n".join(lines)
 
@@ -619,13 +780,14 @@ def update_doc(path: str | os.PathLike[str], section: str, text: str) -> bool:
 
 def write_tuned(
     path: str | os.PathLike[str], params: Mapping[str, Mapping[str, Any]], writer: str,
-    record: Mapping[str, Any], plant: str = "linear",
+    record: Mapping[str, Any], plant: str = "linear", retires: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Update a tuned-parameters file (the layout of `TUNED_PARAMS`) atomically; returns the document.
 
     ``params`` (``{id: {keyword: value}}``) replaces those ids' entries under ``plant``; ``record`` becomes
-    ``provenance[plant][writer]``. Other ids, plants and writers' records in the file are kept; a missing
-    file, or one in another layout, starts afresh.
+    ``provenance[plant][writer]``; the records of the writers in ``retires`` (whose entries this writer
+    now owns) are removed from ``provenance[plant]``. Other ids, plants and writers' records in the file are
+    kept; a missing file, or one in another layout, starts afresh.
     """
     p = Path(path)
     doc: dict[str, Any] = {}
@@ -638,7 +800,10 @@ def write_tuned(
             doc = {}
     doc["format"] = TUNED_FORMAT
     doc.setdefault(plant, {}).update({cid: dict(kw) for cid, kw in params.items()})
-    doc.setdefault("provenance", {}).setdefault(plant, {})[writer] = dict(record)
+    records = doc.setdefault("provenance", {}).setdefault(plant, {})
+    for old in retires:
+        records.pop(old, None)
+    records[writer] = dict(record)
     write_json_atomic(p, doc)
     return doc
 
@@ -656,7 +821,11 @@ def _parse(argv: Iterable[str] | None) -> argparse.Namespace:
         default=DEFAULT_BUDGET,
         help=f"evaluations per controller, the default point included (default {DEFAULT_BUDGET})",
     )
-    parser.add_argument("--quick", action="store_true", help="short tuning episodes (smoke runs, tests)")
+    parser.add_argument("--quick", action="store_true",
+                        help="short tuning episodes and a short guard episode (smoke runs, tests)")
+    parser.add_argument("--plant", choices=PLANTS, default="linear",
+                        help="the plant tuned on: 'linear' (PneumaticPosition-v0, default) or 'nonlinear' "
+                        "(PneumaticPositionNonlinear-v0); the result goes under that key of --out")
     parser.add_argument("--out", default=str(TUNED_PARAMS),
                         help="tuned-parameters file to update (default: controllers/tuned_params.json)")
     parser.add_argument(
@@ -665,7 +834,8 @@ def _parse(argv: Iterable[str] | None) -> argparse.Namespace:
         help="also run the sensitivity variants (Ma sets, learning signal, Table I, dt)",
     )
     parser.add_argument(
-        "--docs", default=None, help="markdown file whose tuning-results / sensitivity sections to rewrite"
+        "--docs", default=None, help="markdown file whose tuning-results / sensitivity sections to rewrite "
+        "(with --plant nonlinear: tuning-results-nonlinear / sensitivity-nonlinear)"
     )
     parser.add_argument("--quiet", action="store_true", help="no progress output")
     add_backend_arguments(parser, jobs_help="local: controllers tuned in N processes (default 1); ray "
@@ -682,27 +852,29 @@ def _parse(argv: Iterable[str] | None) -> argparse.Namespace:
     return args
 
 
-def tune_job(controller_id: str, budget: int, quick: bool) -> dict[str, Any]:
+def tune_job(controller_id: str, budget: int, quick: bool, plant: str = "linear") -> dict[str, Any]:
     """One job of ``benchmarks.tune``: `tune_controller`'s entry, its timings left to the job layer."""
-    entry = tune_controller(controller_id, budget=budget, quick=quick, verbose=True)
+    entry = tune_controller(controller_id, budget=budget, quick=quick, verbose=True, plant=plant)
     entry.pop("timings")
     return entry
 
 
-def sensitivity_variants_job(tuned: dict[str, dict[str, float]], quick: bool) -> list[dict[str, Any]]:
+def sensitivity_variants_job(tuned: dict[str, dict[str, float]], quick: bool, plant: str = "linear"
+                             ) -> list[dict[str, Any]]:  # fmt: skip
     """The job of `sensitivity_variants`."""
-    return sensitivity_variants(tuned, quick)
+    return sensitivity_variants(tuned, quick, plant=plant)
 
 
-def sensitivity_dt_job(dt: float, tuned: dict[str, dict[str, float]], quick: bool) -> list[dict[str, Any]]:
+def sensitivity_dt_job(dt: float, tuned: dict[str, dict[str, float]], quick: bool, plant: str = "linear"
+                       ) -> list[dict[str, Any]]:  # fmt: skip
     """The job of `sensitivity_dt`."""
-    return sensitivity_dt(dt, tuned, quick)
+    return sensitivity_dt(dt, tuned, quick, plant=plant)
 
 
-def jobs_dir(out: str | os.PathLike[str]) -> Path:
-    """Where a run writing ``out`` keeps its per-job results: ``<out>.jobs/`` beside it."""
+def jobs_dir(out: str | os.PathLike[str], plant: str = "linear") -> Path:
+    """Where a run writing ``out`` for ``plant`` keeps its per-job results: ``<out>.jobs/<plant>/``."""
     out = Path(out)
-    return out.with_name(out.name + ".jobs")
+    return out.with_name(out.name + ".jobs") / _check_plant(plant)
 
 
 def main(argv: Iterable[str] | None = None) -> dict[str, Any]:
@@ -710,24 +882,25 @@ def main(argv: Iterable[str] | None = None) -> dict[str, Any]:
 
     The controllers are tuned as one job each, then (``--sensitivity``) the variants and each sampling
     time as one job each (`benchmarks.jobs`): a run stopped part-way and started again with the same
-    command reruns only the jobs without a result in ``<out>.jobs/``.
+    command reruns only the jobs without a result in ``<out>.jobs/<plant>/``.
     """
     args = _parse(argv)
     wall = time.perf_counter()
-    folder = jobs_dir(args.out)
+    folder = jobs_dir(args.out, args.plant)
     options = {**args.backend_options, "progress": not args.quiet}
-    jobs = [Job(cid, tune_job, {"controller_id": cid, "budget": args.budget, "quick": args.quick})
+    jobs = [Job(cid, tune_job, {"controller_id": cid, "budget": args.budget, "quick": args.quick,
+                                "plant": args.plant})
             for cid in args.controllers]  # fmt: skip
     study = run_jobs(jobs, folder, name="tune", **options).exit_on_failure()
     controllers = dict(zip(args.controllers, study.results, strict=True))
     timings: dict[str, Any] = {"tuning": study.timings}
     doc: dict[str, Any] = {
-        "protocol": _protocol(args.budget, args.quick, BOX_FACTOR, DEFAULT_DT),
+        "protocol": _protocol(args.budget, args.quick, BOX_FACTOR, DEFAULT_DT, args.plant),
         "controllers": controllers,
     }
     if args.sensitivity:
         tuned = {c: r["params"] for c, r in controllers.items()}
-        same = {"tuned": tuned, "quick": args.quick}
+        same = {"tuned": tuned, "quick": args.quick, "plant": args.plant}
         sens_jobs = [Job("sensitivity-variants", sensitivity_variants_job, same)]
         sens_jobs += [Job(f"sensitivity-dt-{dt * 1e3:g}ms", sensitivity_dt_job, {"dt": dt, **same})
                       for dt in SENSITIVITY_DTS]  # fmt: skip
@@ -737,7 +910,8 @@ def main(argv: Iterable[str] | None = None) -> dict[str, Any]:
         timings["sensitivity"] = sens.timings
     timings["wall_s"] = time.perf_counter() - wall
     doc["timings"] = timings
-    write_tuned(args.out, {c: r["params"] for c, r in controllers.items()}, "benchmarks.tune", doc)
+    write_tuned(args.out, {c: r["params"] for c, r in controllers.items()}, "benchmarks.tune", doc, args.plant,
+                retires=RETIRED_WRITERS)
     cpu = {c: study.timings["per_job"].get(c, {}).get("cpu_s") for c in args.controllers}
     table = results_table(controllers, {c: v for c, v in cpu.items() if v is not None})
     if not args.quiet:
@@ -747,9 +921,10 @@ def main(argv: Iterable[str] | None = None) -> dict[str, Any]:
             print(sensitivity_tables(doc["sensitivity"]))
         print(f"\nwrote {args.out} ({timings['wall_s']:.0f} s; per-job results in {folder})", file=sys.stderr)
     if args.docs:
-        update_doc(args.docs, "tuning-results", table)
+        suffix = "" if args.plant == "linear" else f"-{args.plant}"
+        update_doc(args.docs, f"tuning-results{suffix}", table)
         if args.sensitivity:
-            update_doc(args.docs, "sensitivity", sensitivity_tables(doc["sensitivity"]))
+            update_doc(args.docs, f"sensitivity{suffix}", sensitivity_tables(doc["sensitivity"]))
     return doc
 
 

@@ -2,20 +2,23 @@
 
 ``make_controller(id)`` returns a fresh policy (the policy protocol of
 `pneumatic_gym.evaluation.protocol`) with the tuned parameters of the shipped ``tuned_params.json``
-(package data, chosen by ``benchmarks.tune`` and ``benchmarks.tune_leakage``; docs/tuning.md);
-``make_controller(id, tuned=False)`` with the constructor defaults (docs/reproduction-controllers.md).
+(package data, chosen by ``benchmarks.tune``; docs/tuning.md) for the plant asked for (``plant="linear"`` or
+``"nonlinear"``); ``make_controller(id, tuned=False)`` with the constructor defaults
+(docs/reproduction-controllers.md).
 ``overrides`` replaces keyword arguments on top of either. The learned agents (``ppo``, ``sac``, ``td3``)
 come from `controllers.rl.load_agent`; where that module, its dependencies or a checkpoint are missing,
 `available_controllers` leaves the id out and says why. ``anfc-pretrained`` is the tuned ANFC with the
 rule weights it learned in `benchmarks.pretrain_anfc` (192 s of random steps on a tuning seed) as its
-initial weights; ``anfc-leaky`` is the tuned ANFC with sigma-modification (``leakage``) chosen by
-`benchmarks.tune_leakage`. Both are tuned by construction: ``tuned=False`` does not change them.
+initial weights, tuned by construction (``tuned=False`` does not change it). ``anfc-leaky`` is the ANFC
+with sigma-modification: its defaults are the ANFC's with ``leakage = LEAKY_DEFAULT`` (0.2), and its tuned
+entry (``k_de``, ``eta``, ``leakage`` searched) comes from `benchmarks.tune` like every other.
 ``mpc`` (constrained MPC, `controllers.mpc`) needs ``osqp`` (`OPTIONAL_DEPENDENCY`); without it
 `available_controllers` skips the id with the install command.
 
 ``tuned_params.json`` is ``{"format": ..., "<plant>": {id: {keyword: value}}, "provenance": {"<plant>":
-{...}}}``: the parameters per plant (``"linear"``, the plant of ``PneumaticPosition-v0``), and how each
-set was chosen (protocol, candidates, sensitivity runs).
+{...}}}``: the parameters per plant (``"linear"``, the plant of ``PneumaticPosition-v0``; ``"nonlinear"``,
+that of ``PneumaticPositionNonlinear-v0``), and how each set was chosen (protocol, candidates, guard,
+sensitivity runs).
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ __all__ = [
     "CONTROLLER_IDS",
     "FILE_BACKED",
     "HAND_WRITTEN",
+    "LEAKY_DEFAULT",
     "LEARNED",
     "OPTIONAL_DEPENDENCY",
     "PLANTS",
@@ -47,6 +51,7 @@ __all__ = [
     "available_controllers",
     "load_overrides",
     "make_controller",
+    "overrides_plant",
     "policy_from_spec",
     "tuned_params",
 ]
@@ -63,7 +68,12 @@ TUNED_PARAMS = _HERE / "tuned_params.json"
 """The tuned parameters the leaderboard uses, per plant (package data; written by `benchmarks.tune`)."""
 
 PLANTS: tuple[str, ...] = ("linear", "nonlinear")
-"""Plant keys of `TUNED_PARAMS` (``"nonlinear"`` reserved for ``PneumaticPositionNonlinear-v0``)."""
+"""Plant keys of `TUNED_PARAMS`: ``PneumaticPosition-v0`` and ``PneumaticPositionNonlinear-v0``."""
+
+LEAKY_DEFAULT = 0.2
+"""``anfc-leaky``'s default sigma-modification gain (``ANFC(leakage=...)``): the centre of its search box.
+0.2 is what the earlier one-parameter step (``benchmarks.tune_leakage``, now folded into
+``benchmarks.tune``) chose for the linear plant."""
 
 PRETRAINED_ANFC = _HERE / "checkpoints" / "anfc_pretrained.npz"
 """The ``anfc-pretrained`` controller (``ANFC.save``; written by `benchmarks.pretrain_anfc`)."""
@@ -131,7 +141,7 @@ def _hand_written(params: PlantParams, dt: float) -> dict[str, Callable[..., Any
         "zero": lambda **kw: ZeroPolicy(**kw),
         "anfc": lambda **kw: controllers.ANFC(**kw),
         "anfc-pretrained": _pretrained_anfc,
-        "anfc-leaky": lambda **kw: controllers.ANFC(**kw),  # its tuned entry holds the leakage
+        "anfc-leaky": lambda **kw: controllers.ANFC(**{"leakage": LEAKY_DEFAULT, **kw}),
         "afpdc": lambda **kw: controllers.AFPDC(**kw),
         "pid": lambda **kw: controllers.PID(**{"dt": dt, **kw}),
         "fuzzy-pd": lambda **kw: controllers.FuzzyPD(**kw),
@@ -146,10 +156,10 @@ HAND_WRITTEN: tuple[str, ...] = (
 """Ids of the hand-written controllers (and the floor), available unless their file (`FILE_BACKED`) is
 missing."""
 
-FILE_BACKED: dict[str, Path] = {"anfc-pretrained": PRETRAINED_ANFC, "anfc-leaky": TUNED_PARAMS}
-"""Tuned variants whose parameters live in a file (``anfc-leaky``: its entry of `TUNED_PARAMS`); they
-are tuned by construction (``tuned=False`` leaves them as they are), and a benchmark at the constructor
-defaults (``--params defaults``) leaves them out."""
+FILE_BACKED: dict[str, Path] = {"anfc-pretrained": PRETRAINED_ANFC}
+"""Tuned variants whose parameters live in a file of their own; they are tuned by construction
+(``tuned=False`` leaves them as they are), and a benchmark at the constructor defaults (``--params
+defaults``) leaves them out."""
 
 OPTIONAL_DEPENDENCY: dict[str, tuple[str, str]] = {"mpc": ("osqp", 'pip install "pneumatic-gym[mpc]"')}
 """Hand-written controllers that need an optional package: ``{id: (module, install command)}``."""
@@ -175,16 +185,10 @@ def _learned_status(controller_id: str) -> str | None:
 
 
 def _file_backed_status(controller_id: str) -> str | None:
-    """None if a tuned variant's file (and, for ``anfc-leaky``, its entry) exists, else the reason."""
+    """None if a tuned variant's file exists, else the reason."""
     path = FILE_BACKED[controller_id]
     if not path.is_file():
         return f"{path} is missing"
-    if path == TUNED_PARAMS:
-        try:
-            if controller_id not in tuned_params():
-                return f"{path} has no {controller_id!r} entry (run python -m benchmarks.tune_leakage)"
-        except (KeyError, ValueError) as exc:
-            return str(exc)
     return None
 
 
@@ -254,10 +258,12 @@ def make_controller(
         constructor defaults with ``tuned=False``); ignored for the learned agents.
     tuned : bool
         True (default): the tuned parameters of `TUNED_PARAMS` for ``plant``, those the leaderboard uses;
-        False: the constructor defaults. The tuned variants (``anfc-pretrained``, ``anfc-leaky``) and the
-        learned agents are the same either way.
+        False: the constructor defaults. The tuned variant ``anfc-pretrained`` and the learned agents
+        are the same either way.
     plant : str
-        Whose tuned parameters: ``"linear"`` (``PneumaticPosition-v0``); ``"nonlinear"`` is reserved.
+        Whose tuned parameters: ``"linear"`` (``PneumaticPosition-v0``) or ``"nonlinear"``
+        (``PneumaticPositionNonlinear-v0``). It picks the parameter set only; the model-based
+        controllers' model is ``params``.
 
     Returns
     -------
@@ -281,13 +287,8 @@ def make_controller(
     _check_plant(plant)
     params = PlantParams() if params is None else params
     kwargs: dict[str, Any] = {}
-    if controller_id in HAND_WRITTEN and (tuned or controller_id == "anfc-leaky"):
-        table = tuned_params(plant)
-        if controller_id == "anfc-leaky" and controller_id not in table:
-            raise FileNotFoundError(
-                f"{TUNED_PARAMS} has no 'anfc-leaky' entry: run python -m benchmarks.tune_leakage"
-            )
-        kwargs.update(table.get(controller_id, {}))
+    if controller_id in HAND_WRITTEN and tuned:
+        kwargs.update(tuned_params(plant).get(controller_id, {}))
     kwargs.update((overrides or {}).get(controller_id, {}))
     if controller_id in HAND_WRITTEN:
         return _hand_written(params, dt)[controller_id](**kwargs)
@@ -343,6 +344,20 @@ def load_overrides(path: str | os.PathLike[str] | None, plant: str = "linear") -
             raise ValueError(f"{path}: overrides of {cid!r} must be an object of keyword arguments")
         out[cid] = dict(value)
     return out
+
+
+def overrides_plant(path: str | os.PathLike[str] | None, plant: str = "linear") -> str | None:
+    """The plant whose tuned set `load_overrides` (same arguments) reads: ``plant`` for ``"tuned"`` and for
+    a file keyed by plant that has a ``plant`` set; None for the defaults and for a flat file."""
+    if path is None or str(path) == "defaults":
+        return None
+    if str(path) == "tuned":
+        return _check_plant(plant)
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None  # load_overrides raises the error that says what is wrong
+    return plant if isinstance(data, dict) and isinstance(data.get(plant), dict) else None
 
 
 @dataclass(frozen=True)

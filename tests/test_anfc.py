@@ -255,18 +255,25 @@ def test_leakage_batched_equals_single_and_zero_leakage_is_eq8():
         ANFC(leakage=float("nan"))
 
 
-def test_leaky_anfc_is_tuned_anfc_with_the_chosen_leakage_and_passes_its_guard():
+def test_leaky_anfc_is_the_anfc_with_its_tuned_leakage_and_passes_the_guard():
     import json
 
-    from benchmarks.registry import TUNED_PARAMS, load_overrides, make_controller
-    from benchmarks.tune_leakage import guard
+    from benchmarks.registry import LEAKY_DEFAULT, TUNED_PARAMS, make_controller
+    from benchmarks.tune import guard_scenario, run_guard
 
     doc = json.loads(TUNED_PARAMS.read_text())
-    c = make_controller("anfc-leaky")
-    assert c.leakage == doc["linear"]["anfc-leaky"]["leakage"] > 0.0
-    assert make_controller("anfc-leaky", tuned=False).leakage == c.leakage  # tuned by construction
-    tuned = load_overrides("tuned")["anfc"]
-    assert all(getattr(c, key) == value for key, value in tuned.items())
-    # the guard sees what it is for: the tuned ANFC without leakage drifts at the light load
-    assert guard(make_controller("anfc", overrides={"anfc": tuned}, tuned=False), periods=20)["drifts"]
-    assert not guard(c, periods=20)["drifts"]
+    for plant in ("linear", "nonlinear"):
+        entry = doc[plant]["anfc-leaky"]
+        c = make_controller("anfc-leaky", plant=plant)
+        assert c.leakage == entry["leakage"] > 0.0
+        assert all(getattr(c, key) == value for key, value in entry.items())
+    assert make_controller("anfc-leaky", tuned=False).leakage == LEAKY_DEFAULT  # its default: 0.2
+    # the guard sees what it is for: the ANFC at a high learning rate drifts at the light load, and the
+    # same ANFC with the tuned leakage does not
+    fast = {"k_e": 11.97, "k_de": 0.16, "eta": 0.344}
+    scenario = guard_scenario(periods=20)
+    assert not run_guard(lambda: make_controller("anfc", overrides={"anfc": fast}, tuned=False),
+                         scenario)["passed"]  # fmt: skip
+    assert run_guard(lambda: make_controller("anfc", overrides={"anfc": {**fast, "leakage": LEAKY_DEFAULT}},
+                                             tuned=False), scenario)["passed"]  # fmt: skip
+    assert run_guard(lambda: make_controller("anfc-leaky"), scenario)["passed"]  # the shipped entry

@@ -267,5 +267,39 @@ def test_defaults_run_leaves_out_the_tuned_variants(tmp_path, capsys):
     argv = ["--controllers", "zero,anfc-leaky,anfc-pretrained", "--params", "defaults", "--scenarios",
             "paper-static", "--horizon-scale", "0.01", "--no-plots", "--out", str(tmp_path)]  # fmt: skip
     records = score.run(score.parse_args(argv))["records"]
-    assert {r["controller"] for r in records} == {"zero"}
-    assert "anfc-leaky: a tuned variant" in capsys.readouterr().out  # skip notes go to stdout
+    # anfc-leaky is a regular tuned controller now (its defaults: the ANFC's, leakage 0.2)
+    assert {r["controller"] for r in records} == {"zero", "anfc-leaky"}
+    assert {r["tuned_on"] for r in records} == {None}  # no tuned set in a run at the defaults
+    assert "anfc-pretrained: a tuned variant" in capsys.readouterr().out  # skip notes go to stdout
+
+
+def test_registry_gives_each_plant_its_own_tuned_set():
+    doc = json.loads(Path(__file__).resolve().parents[1].joinpath("controllers", "tuned_params.json").read_text())
+    assert {"linear", "nonlinear"} <= set(doc) and set(doc["provenance"]) >= {"linear", "nonlinear"}
+    for plant in ("linear", "nonlinear"):
+        for cid, kwargs in doc[plant].items():
+            config = make_controller(cid, plant=plant).config()
+            assert all(config[k] == pytest.approx(v) for k, v in kwargs.items()), (plant, cid)
+    assert doc["linear"]["fuzzy-pd"] != doc["nonlinear"]["fuzzy-pd"]  # two tunings, not one copied
+    assert make_controller("fuzzy-pd").config()["k_o"] == doc["linear"]["fuzzy-pd"]["k_o"]  # default plant
+
+
+def test_score_records_say_whose_tuned_set(tmp_path):
+    """--plant nonlinear takes the nonlinear set; --tuned-on linear the transfer of the linear one."""
+    doc = json.loads(Path(__file__).resolve().parents[1].joinpath("controllers", "tuned_params.json").read_text())
+    common = ["--controllers", "zero,fuzzy-pd", "--scenarios", "paper-static", "--horizon-scale", "0.01",
+              "--plant", "nonlinear", "--no-plots"]  # fmt: skip
+    own = score.run(score.parse_args([*common, "--out", str(tmp_path / "own")]))
+    cross = score.run(score.parse_args([*common, "--tuned-on", "linear", "--out", str(tmp_path / "cross")]))
+    for run, tuned_on in ((own, "nonlinear"), (cross, "linear")):
+        by = {r["controller"]: r for r in run["records"]}
+        assert by["fuzzy-pd"]["tuned_on"] == tuned_on and by["zero"]["tuned_on"] is None
+        assert by["fuzzy-pd"]["plant"] == "nonlinear"  # the plant scored on, whatever the set
+        assert run["provenance"]["controller_params_plant"] == tuned_on
+        assert run["provenance"]["controller_overrides"]["fuzzy-pd"] == doc[tuned_on]["fuzzy-pd"]
+    saved = json.loads((tmp_path / "cross" / "results.json").read_text())
+    assert {r["tuned_on"] for r in saved["records"] if r["controller"] == "fuzzy-pd"} == {"linear"}
+    iae = {n: {r["controller"]: r["iae"] for r in run["records"]} for n, run in (("own", own), ("x", cross))}
+    assert iae["own"]["fuzzy-pd"] != iae["x"]["fuzzy-pd"] and iae["own"]["zero"] == iae["x"]["zero"]
+    with pytest.raises(SystemExit):
+        score.parse_args(["--params", "defaults", "--tuned-on", "linear"])

@@ -31,7 +31,7 @@ def test_tune_gives_one_file_in_process_on_a_pool_and_resumed(tmp_path: Path) ->
     direct = tune.tune_controller("pid", budget=3, quick=True, verbose=False)
     assert doc["controllers"]["pid"]["candidates"] == direct["candidates"]
     # a run stopped after one controller: the same command tunes only the other
-    (two.parent / "tuned.json.jobs" / "fuzzy-pd.json").unlink()
+    (tune.jobs_dir(two) / "fuzzy-pd.json").unlink()
     two.unlink()
     again = tune.main([*studies.TUNE_ARGS, "--out", str(two)])
     assert again["timings"]["tuning"]["jobs_run"] == 1 and again["timings"]["tuning"]["jobs_reused"] == 1

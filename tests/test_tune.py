@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from benchmarks import tune
-from benchmarks.registry import TUNED_FORMAT, load_overrides, make_controller
+from benchmarks.registry import LEAKY_DEFAULT, TUNED_FORMAT, load_overrides, make_controller
 from pneumatic_gym.evaluation.metrics import iae
 from pneumatic_gym.evaluation.runner import rollout
 from pneumatic_gym.evaluation.scenarios import SCENARIOS, TUNING_SEEDS, get_scenario
@@ -20,13 +21,17 @@ from pneumatic_gym.evaluation.scenarios import SCENARIOS, TUNING_SEEDS, get_scen
 def quick_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
     """One end-to-end `--quick` run with a tiny budget (default + 2 global + 1 local per controller)."""
     out = tmp_path_factory.mktemp("tune") / "tuned.json"
-    out.write_text(json.dumps({"format": TUNED_FORMAT, "linear": {"anfc-leaky": {"leakage": 0.3}}}))
+    retired = {"benchmarks.tune_leakage": {"command": "python -m benchmarks.tune_leakage"}, "other": {}}
+    out.write_text(json.dumps({"format": TUNED_FORMAT, "linear": {"oracle": {"r_weight": 2.0}},
+                               "provenance": {"linear": retired}}))  # fmt: skip
     record = tune.main(["--quick", "--budget", "4", "--out", str(out), "--quiet"])
     doc = json.loads(out.read_text())
     # the file's layout: chosen keywords per plant (other entries kept), the record as provenance
-    assert doc["linear"] == {"anfc-leaky": {"leakage": 0.3},
+    assert doc["linear"] == {"oracle": {"r_weight": 2.0},
                              **{cid: e["params"] for cid, e in record["controllers"].items()}}  # fmt: skip
     assert doc["provenance"]["linear"]["benchmarks.tune"] == json.loads(json.dumps(record))
+    # the one-parameter leakage step is folded into the protocol: its record goes, others stay
+    assert set(doc["provenance"]["linear"]) == {"benchmarks.tune", "other"}
     assert load_overrides(out) == doc["linear"]  # what --params FILE reads
     return doc["provenance"]["linear"]["benchmarks.tune"]
 
@@ -105,6 +110,8 @@ def test_search_space_is_a_factor_box_around_the_default() -> None:
         tune.split_budget(0)
     with pytest.raises(KeyError):
         tune.search_space("oracle")
+    leaky = tune.search_space("anfc-leaky")  # the leakage is a searched parameter, centred on 0.2
+    assert "leakage" in leaky.names and leaky.default["leakage"] == LEAKY_DEFAULT > 0.0
 
 
 def test_candidate_stack_equals_separate_rollouts() -> None:
@@ -141,3 +148,106 @@ def test_bad_command_line() -> None:
         tune.main(["--controllers", "oracle", "--quiet"])
     with pytest.raises(SystemExit):
         tune.main(["--budget", "0", "--quiet"])
+
+
+# -- the long-horizon guard ------------------------------------------------------------------------
+
+
+def _iae_per_period_by_hand(controller, scenario) -> list[float]:
+    """IAE of each 16 s period from the raw trajectory: sum of |e| dt over the period's samples."""
+    traj = rollout(controller, scenario)
+    error = np.abs(traj.setpoint[0] - traj.position[0])
+    n = int(round(scenario.env_kwargs["reference"].period / scenario.dt))  # samples per period
+    return [float(error[k * n : (k + 1) * n - 1].sum() * scenario.dt) for k in range(len(scenario.windows))]
+
+
+def test_guard_rejects_the_drifting_anfc_and_accepts_fuzzy_pd() -> None:
+    """At 600 N/m, the ANFC at a high learning rate (the previous tuned point, eta 0.34) drifts into a
+    limit cycle (docs/results.md, "Long runs"); FuzzyPD does not adapt and holds."""
+    scenario = tune.guard_scenario(periods=20)  # 320 s at the guard's spring
+    assert scenario.reset_options["spring_constant"] == tune.GUARD_SPRING == 600.0
+    assert scenario.seeds == (tune.GUARD_SEED,) and tune.GUARD_SEED in TUNING_SEEDS
+    fast = {"k_e": 11.97, "k_de": 0.16, "eta": 0.344}
+    for cid, params, drifts in (("anfc", fast, True), ("fuzzy-pd", {}, False)):
+        verdict = tune.run_guard(lambda: make_controller(cid, overrides={cid: params}, tuned=False), scenario)
+        by_hand = _iae_per_period_by_hand(make_controller(cid, overrides={cid: params}, tuned=False), scenario)
+        np.testing.assert_allclose(verdict["iae_per_period"], by_hand, rtol=1e-9)
+        ratio = max(by_hand[12:]) / by_hand[11]  # later periods against period 12 (ends at 192 s)
+        assert (ratio > 1.1) is drifts and verdict["passed"] is (not drifts)
+        assert verdict["ratio"] == pytest.approx(ratio)
+    assert ratio == pytest.approx(1.0, abs=1e-3)  # FuzzyPD: the same IAE every period
+
+
+def test_guard_verdict_rule() -> None:
+    flat = [0.05] * 11 + [0.03] * 5
+    assert tune.guard_verdict(flat, False)["passed"]
+    assert tune.guard_verdict(flat[:12] + [0.0331, 0.03, 0.03], False)["passed"] is False  # > 10 % worse
+    assert tune.guard_verdict(flat[:12] + [0.0329, 0.03, 0.03], False)["passed"]
+    assert tune.guard_verdict(flat, True)["passed"] is False  # an end stop fails
+    assert tune.guard_verdict(flat[:13] + [float("nan")] * 3, False)["passed"] is False
+    with pytest.raises(ValueError, match="more than 12 periods"):
+        tune.guard_verdict(flat[:12], False)
+    with pytest.raises(ValueError, match="more than 12 periods"):
+        tune.guard_scenario(periods=12)
+
+
+def test_guard_goes_down_the_ranking_until_one_passes(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The best objective first; failed candidates (end stops) are never guarded; the first that passes
+    wins; the ones ranked above it that drifted are counted as rejected."""
+    objectives = [0.20, 0.10, tune.FAILURE_PENALTY, 0.15, 0.12]
+    drifting = {1, 4}
+    candidates = [{"objective": o} for o in objectives]
+    order: list[int] = []
+
+    def fake_guard(factory, scenario):
+        i = factory()
+        order.append(i)
+        return {"passed": i not in drifting, "ratio": 2.0 if i in drifting else 1.0}
+
+    monkeypatch.setattr(tune, "run_guard", fake_guard)
+    chosen, summary = tune._guarded_choice(candidates, lambda i: (lambda: i), None, lambda text: None)
+    assert order == [1, 4, 3] and chosen == 3
+    assert summary == {"tested": 3, "rejected": 2, "passed": True}
+    assert "guard" not in candidates[0] and "guard" not in candidates[2]
+    drifting = {0, 1, 3, 4}  # none passes: the least drifting wins, flagged
+    for c in candidates:
+        c.pop("guard", None)
+    order.clear()
+    chosen, summary = tune._guarded_choice(candidates, lambda i: (lambda: i), None, lambda text: None)
+    assert summary["passed"] is False and summary["tested"] == 4 and chosen == 1
+
+
+def test_quick_run_records_the_guard_per_plant(quick_run: dict, tmp_path: Path) -> None:
+    guard = quick_run["protocol"]["guard"]
+    assert guard["spring"] == 600.0 and guard["reference_period"] == 12 and guard["tolerance"] == 0.1
+    assert guard["periods"] == 16 and guard["duration_s"] == pytest.approx(64.0)  # the --quick guard
+    for entry in quick_run["controllers"].values():
+        assert 0 <= entry["guard_rejected"] < entry["guard_tested"] and entry["guard_passed"]
+        chosen = entry["candidates"][entry["chosen_index"]]
+        assert chosen["guard"]["passed"] and chosen["params"] == entry["params"]
+        rejected = [c for c in entry["candidates"] if "guard" in c and not c["guard"]["passed"]]
+        assert len(rejected) == entry["guard_rejected"]
+        assert all(c["objective"] <= entry["objective"] for c in rejected)  # ranked above the chosen
+
+
+def test_quick_nonlinear_run_adds_its_plant_to_the_file(quick_run: dict, tmp_path: Path) -> None:
+    """``tune --quick --plant nonlinear`` on a file with a linear set: both plants' sets and records."""
+    out = tmp_path / "tuned.json"
+    linear = {"fuzzy-pd": {"k_e": 21.0, "k_de": 0.27, "k_o": 2.7}}
+    out.write_text(json.dumps({"format": TUNED_FORMAT, "linear": linear,
+                               "provenance": {"linear": {"benchmarks.tune": {"x": 1}}}}))  # fmt: skip
+    ids = ["fuzzy-pd", "anfc-leaky"]
+    record = tune.main(["--quick", "--budget", "2", "--controllers", ",".join(ids), "--plant", "nonlinear",
+                        "--out", str(out), "--quiet"])  # fmt: skip
+    doc = json.loads(out.read_text())
+    assert doc["format"] == TUNED_FORMAT and doc["linear"] == linear  # the other plant's set is kept
+    assert doc["nonlinear"] == {cid: record["controllers"][cid]["params"] for cid in ids}
+    assert doc["provenance"]["linear"] == {"benchmarks.tune": {"x": 1}}
+    nl = doc["provenance"]["nonlinear"]["benchmarks.tune"]
+    assert nl["protocol"]["plant"] == "nonlinear" and nl["protocol"]["guard"]["plant"] == "nonlinear"
+    assert {s["plant"] for s in nl["protocol"]["scenarios"]} == {"nonlinear"}
+    # it ran on the nonlinear plant: the same default point scores otherwise than on the linear one
+    lin = quick_run["controllers"]["fuzzy-pd"]
+    assert nl["controllers"]["fuzzy-pd"]["default_params"] == lin["default_params"]
+    assert nl["controllers"]["fuzzy-pd"]["default_objective"] != pytest.approx(lin["default_objective"], rel=1e-3)
+    assert tune.jobs_dir(out, "nonlinear").is_dir() and not tune.jobs_dir(out, "linear").exists()
