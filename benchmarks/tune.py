@@ -26,8 +26,8 @@ MPC) and for each plant (``--plant linear``, the default, or ``nonlinear``):
   point, the default first), each run `GUARD_PERIODS` (60) periods of the paper's square wave at the
   light spring `GUARD_SPRING` (600 N/m) on the tuning seed `GUARD_SEED`, learning on from the initial
   state (`guard_scenario`); a candidate fails when any period after period 12 (the one ending at the
-  paper's 192 s) is more than `GUARD_TOLERANCE` (10 %) worse than period 12, or it hits an end stop
-  (`guard_verdict`). The first that passes wins. ``--quick``: 16 periods of 4 s (`QUICK_GUARD`).
+  paper's 192 s) is more than `GUARD_TOLERANCE` (10 %) worse than the best of periods 2-12 (hence
+  also than period 12), or it hits an end stop (`guard_verdict`). The first that passes wins. ``--quick``: 16 periods of 4 s (`QUICK_GUARD`).
 
 All candidates of a stage run as one batch through the native vector env (`CandidateStack`, one block of
 rows per candidate) with the harness's `rollout`, so the search costs about one rollout per stage; the
@@ -353,24 +353,31 @@ def guard_verdict(iaes: Sequence[float], terminated: bool) -> dict[str, Any]:
     """The guard's judgement of one run's IAE per period (m s, period 1 first).
 
     Fails (``passed`` False) when any period after period `GUARD_REFERENCE_PERIOD` (the one ending at the
-    paper's 192 s) is more than `GUARD_TOLERANCE` worse than it, when the run hit an end stop, or when an
-    IAE is not finite.
+    paper's 192 s) is more than `GUARD_TOLERANCE` worse than the best of periods 2 to 12, when the run hit
+    an end stop, or when an IAE is not finite. (Period 1 starts at rest at the centre, so its first move
+    is half the others': it is not a level to hold.) The best of periods 2-12 is at most period 12, so
+    every candidate whose later period is more than 10 % worse than period 12 fails (the issue's rule,
+    ``ratio``); comparing with the best also fails a candidate whose drift began before 192 s (period 12
+    already far above what it had reached, the later ones no worse than period 12: ``ratio_to_best``).
     """
     k = GUARD_REFERENCE_PERIOD
     if len(iaes) <= k:
         raise ValueError(f"the guard needs more than {k} periods, got {len(iaes)}")
     values = [float(v) for v in iaes]
-    reference, later = values[k - 1], values[k:]
+    reference, best, later = values[k - 1], min(values[1:k]), values[k:]
     worst = int(np.argmax(later))
     finite = all(math.isfinite(v) for v in values)
     ratio = later[worst] / reference if finite and reference > 0.0 else math.inf
+    ratio_to_best = later[worst] / best if finite and best > 0.0 else math.inf
     return {
         "iae_reference_period": reference,
+        "best_until_reference": best,
         "worst_later_period": later[worst],
         "worst_later_period_number": k + 1 + worst,
         "ratio": ratio,
+        "ratio_to_best": ratio_to_best,
         "terminated": bool(terminated),
-        "passed": bool(finite and not terminated and ratio <= 1.0 + GUARD_TOLERANCE),
+        "passed": bool(finite and not terminated and ratio_to_best <= 1.0 + GUARD_TOLERANCE),
     }
 
 
@@ -388,7 +395,7 @@ def _guarded_choice(candidates: list[dict[str, Any]], factory: Callable[[int], C
     """The protocol's choice: the candidates that did not fail, best objective first (ties: the earlier),
     guarded one after another until one passes; that one wins. Writes each guarded candidate's verdict
     into its entry (``guard``); returns the chosen index and a summary (``tested``, ``rejected``,
-    ``passed``). If none passes, the one whose worst later period drifted least (smallest ``ratio``) wins,
+    ``passed``). If none passes, the one whose worst later period drifted least (smallest ``ratio_to_best``) wins,
     and the summary says ``passed: False``."""
     ranked = sorted((i for i, c in enumerate(candidates) if c["objective"] < FAILURE_PENALTY),
                     key=lambda i: (candidates[i]["objective"], i))  # fmt: skip
@@ -404,7 +411,7 @@ def _guarded_choice(candidates: list[dict[str, Any]], factory: Callable[[int], C
         return 0, {"tested": 0, "rejected": 0, "passed": False}
     passed = chosen is not None
     if chosen is None:
-        chosen = min(tested, key=lambda i: (candidates[i]["guard"]["ratio"], ranked.index(i)))
+        chosen = min(tested, key=lambda i: (candidates[i]["guard"]["ratio_to_best"], ranked.index(i)))
         say("guard: no candidate passed; the least drifting one is chosen (guard_passed: false)")
     rejected = sum(1 for i in ranked[: ranked.index(chosen)] if not candidates[i]["guard"]["passed"])
     return chosen, {"tested": len(tested), "rejected": rejected, "passed": passed}
@@ -556,7 +563,8 @@ def guard_settings(quick: bool = False, dt: float = DEFAULT_DT, plant: str = "li
     s = guard_scenario(quick, dt, plant)
     return {
         "rule": f"fails if any period after period {GUARD_REFERENCE_PERIOD} is more than "
-        f"{100 * GUARD_TOLERANCE:g} % worse than period {GUARD_REFERENCE_PERIOD}, or the run hits an end stop",
+        f"{100 * GUARD_TOLERANCE:g} % worse than the best of periods 2-{GUARD_REFERENCE_PERIOD} (so also "
+        f"than period {GUARD_REFERENCE_PERIOD}, the one ending at 192 s), or the run hits an end stop",
         "applied": "to the candidates that did not fail, best objective first, one after another until "
         "one passes; the first passing wins (none passing: the least drifting, guard_passed false)",
         "spring": GUARD_SPRING,

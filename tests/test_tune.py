@@ -172,9 +172,10 @@ def test_guard_rejects_the_drifting_anfc_and_accepts_fuzzy_pd() -> None:
         verdict = tune.run_guard(lambda: make_controller(cid, overrides={cid: params}, tuned=False), scenario)
         by_hand = _iae_per_period_by_hand(make_controller(cid, overrides={cid: params}, tuned=False), scenario)
         np.testing.assert_allclose(verdict["iae_per_period"], by_hand, rtol=1e-9)
-        ratio = max(by_hand[12:]) / by_hand[11]  # later periods against period 12 (ends at 192 s)
+        ratio = max(by_hand[12:]) / min(by_hand[1:12])  # later periods against the best of 2-12
         assert (ratio > 1.1) is drifts and verdict["passed"] is (not drifts)
-        assert verdict["ratio"] == pytest.approx(ratio)
+        assert verdict["ratio_to_best"] == pytest.approx(ratio)
+        assert verdict["ratio"] == pytest.approx(max(by_hand[12:]) / by_hand[11])  # against period 12
     assert ratio == pytest.approx(1.0, abs=1e-3)  # FuzzyPD: the same IAE every period
 
 
@@ -185,6 +186,12 @@ def test_guard_verdict_rule() -> None:
     assert tune.guard_verdict(flat[:12] + [0.0329, 0.03, 0.03], False)["passed"]
     assert tune.guard_verdict(flat, True)["passed"] is False  # an end stop fails
     assert tune.guard_verdict(flat[:13] + [float("nan")] * 3, False)["passed"] is False
+    # drift that began before 192 s: period 12 already far above periods 1-11, the later ones no worse
+    # than period 12 (the rule alone passes it), fails against the best of periods 2-12
+    early = [0.01] + [0.03] * 7 + [0.06, 0.1, 0.14, 0.148] + [0.15] * 4  # period 1: a half move
+    verdict = tune.guard_verdict(early, False)
+    assert verdict["ratio"] == pytest.approx(0.15 / 0.148) and verdict["ratio_to_best"] == pytest.approx(5.0)
+    assert verdict["passed"] is False and verdict["worst_later_period_number"] == 13
     with pytest.raises(ValueError, match="more than 12 periods"):
         tune.guard_verdict(flat[:12], False)
     with pytest.raises(ValueError, match="more than 12 periods"):
@@ -202,7 +209,7 @@ def test_guard_goes_down_the_ranking_until_one_passes(monkeypatch: pytest.Monkey
     def fake_guard(factory, scenario):
         i = factory()
         order.append(i)
-        return {"passed": i not in drifting, "ratio": 2.0 if i in drifting else 1.0}
+        return {"passed": i not in drifting, "ratio_to_best": 2.0 if i in drifting else 1.0}
 
     monkeypatch.setattr(tune, "run_guard", fake_guard)
     chosen, summary = tune._guarded_choice(candidates, lambda i: (lambda: i), None, lambda text: None)
