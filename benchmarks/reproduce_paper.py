@@ -23,7 +23,8 @@ One run of the ``paper-load-change`` scenario per controller (the square-wave se
 PID and the model-based oracle are drawn thinly for scale. ``--params FILE`` takes tuned constructor
 arguments ``{id: {keyword: value}}`` (as ``benchmarks.score``; ``tuned``, the default, is the tuned set of
 the ``--plant`` run on, from ``controllers/tuned_params.json``); ``--params defaults`` runs every controller
-with its constructor defaults. ``--horizon-scale`` shrinks every time (for tests); ``--quick`` runs the 6-period variant.
+with its constructor defaults. ``--horizon-scale`` shrinks every time (for tests); ``--quick`` runs the
+6-period variant.
 """
 
 from __future__ import annotations

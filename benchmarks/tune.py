@@ -27,7 +27,8 @@ MPC) and for each plant (``--plant linear``, the default, or ``nonlinear``):
   light spring `GUARD_SPRING` (600 N/m) on the tuning seed `GUARD_SEED`, learning on from the initial
   state (`guard_scenario`); a candidate fails when any period after period 12 (the one ending at the
   paper's 192 s) is more than `GUARD_TOLERANCE` (10 %) worse than the best of periods 2-12 (hence
-  also than period 12), or it hits an end stop (`guard_verdict`). The first that passes wins. ``--quick``: 16 periods of 4 s (`QUICK_GUARD`).
+  also than period 12), or it hits an end stop (`guard_verdict`). The first that passes wins.
+  ``--quick``: 16 periods of 4 s (`QUICK_GUARD`).
 
 All candidates of a stage run as one batch through the native vector env (`CandidateStack`, one block of
 rows per candidate) with the harness's `rollout`, so the search costs about one rollout per stage; the
@@ -116,7 +117,7 @@ GUARD_TOLERANCE = 0.10
 GUARD_SEED = TUNING_SEEDS[-1]
 """The guard episode's seed (a tuning seed; the episode draws nothing: fixed spring, square wave)."""
 QUICK_GUARD = {"periods": 16, "horizon_scale": 0.25}
-"""``--quick``: 16 periods of the quarter-scale square wave (4 s each, 64 s); the reference stays period 12."""
+"""``--quick``: 16 periods of the quarter-scale square wave (4 s each, 64 s); the reference: period 12."""
 
 RETIRED_WRITERS: tuple[str, ...] = ("benchmarks.tune_leakage",)
 """Writers of the tuned file that this protocol replaced (their records are dropped when it writes):
@@ -391,12 +392,14 @@ def run_guard(factory: Callable[[], Any], scenario: Scenario) -> dict[str, Any]:
 
 
 def _guarded_choice(candidates: list[dict[str, Any]], factory: Callable[[int], Callable[[], Any]],
-                    scenario: Scenario, say: Callable[[str], None]) -> tuple[int, dict[str, Any]]:  # fmt: skip
+                    scenario: Scenario, say: Callable[[str], None]
+                    ) -> tuple[int, dict[str, Any]]:  # fmt: skip
     """The protocol's choice: the candidates that did not fail, best objective first (ties: the earlier),
     guarded one after another until one passes; that one wins. Writes each guarded candidate's verdict
     into its entry (``guard``); returns the chosen index and a summary (``tested``, ``rejected``,
-    ``passed``). If none passes, the one whose worst later period drifted least (smallest ``ratio_to_best``) wins,
-    and the summary says ``passed: False``."""
+    ``passed``). If none passes, the one whose worst later period drifted least (smallest
+    ``ratio_to_best``) wins, and the summary says ``passed: False``; if every candidate failed the
+    objective (end stops), the default point stands, unguarded."""
     ranked = sorted((i for i, c in enumerate(candidates) if c["objective"] < FAILURE_PENALTY),
                     key=lambda i: (candidates[i]["objective"], i))  # fmt: skip
     chosen = None
@@ -668,7 +671,8 @@ def sensitivity_dt(dt: float, tuned: Mapping[str, Mapping[str, Any]] | None = No
         if cid in tuned:
             jobs.append((row, "tuned", _factory(cid, tuned[cid], dt, plant)))
     _sayer(verbose)(f"dt = {dt * 1e3:g} ms")
-    results = evaluate_candidates([f for _, _, f in jobs], tuning_scenarios(quick, dt, plant), _sayer(verbose))
+    results = evaluate_candidates([f for _, _, f in jobs], tuning_scenarios(quick, dt, plant),
+                                  _sayer(verbose))  # fmt: skip
     for (row, which, _), r in zip(jobs, results, strict=True):
         row[which] = r["objective"]
     return rows
@@ -918,8 +922,8 @@ def main(argv: Iterable[str] | None = None) -> dict[str, Any]:
         timings["sensitivity"] = sens.timings
     timings["wall_s"] = time.perf_counter() - wall
     doc["timings"] = timings
-    write_tuned(args.out, {c: r["params"] for c, r in controllers.items()}, "benchmarks.tune", doc, args.plant,
-                retires=RETIRED_WRITERS)
+    write_tuned(args.out, {c: r["params"] for c, r in controllers.items()}, "benchmarks.tune", doc,
+                args.plant, retires=RETIRED_WRITERS)
     cpu = {c: study.timings["per_job"].get(c, {}).get("cpu_s") for c in args.controllers}
     table = results_table(controllers, {c: v for c, v in cpu.items() if v is not None})
     if not args.quiet:

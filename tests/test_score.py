@@ -24,7 +24,7 @@ pytest.importorskip("controllers")
 pytest.importorskip("matplotlib")
 
 from benchmarks import reproduce_paper, score  # noqa: E402
-from benchmarks.registry import HAND_WRITTEN, available_controllers, make_controller  # noqa: E402
+from benchmarks.registry import HAND_WRITTEN, TUNED_PARAMS, available_controllers, make_controller  # noqa: E402
 
 
 def test_score_quick_end_to_end(tmp_path, capsys):
@@ -54,7 +54,9 @@ def test_score_quick_end_to_end(tmp_path, capsys):
     for r in records:
         assert set(METRIC_KEYS) <= set(r)
         assert all(r[k] is None or isinstance(r[k], float) for k in METRIC_KEYS)
-    load_change = [r for r in records if r["scenario"] == "paper-load-change" and r["controller"] == "anfc"]
+    # the recovery time after the load change is measured (the oracle: not tuned, so not moved by a re-tune;
+    # at this horizon scale the re-tuned ANFC has barely learned and does not return to the band in time)
+    load_change = [r for r in records if r["scenario"] == "paper-load-change" and r["controller"] == "oracle"]
     around = load_change[0]["windows"]["around_change"]
     assert isinstance(around["recovery_time"], float) and around["recovery_time"] > 0.0
 
@@ -94,7 +96,9 @@ def test_score_loads_each_checkpoint_once(tmp_path, monkeypatch):
         s = get_scenario(name, horizon_scale=0.05).with_seeds(2)
         expected = score_rollout(rollout(real_load("sac", action_repeat=3), s), s)
         got = [r for r in records if r["controller"] == "sac" and r["scenario"] == name]
-        assert [{k: v for k, v in r.items() if k not in ("controller", "scenario")} for r in got] == expected
+        assert {r["tuned_on"] for r in got} == {None}  # a learned agent takes no tuned set
+        assert [{k: v for k, v in r.items() if k not in ("controller", "scenario", "tuned_on")}
+                for r in got] == expected  # fmt: skip
 
 
 def test_zero_policy_is_the_floor():
@@ -274,7 +278,7 @@ def test_defaults_run_leaves_out_the_tuned_variants(tmp_path, capsys):
 
 
 def test_registry_gives_each_plant_its_own_tuned_set():
-    doc = json.loads(Path(__file__).resolve().parents[1].joinpath("controllers", "tuned_params.json").read_text())
+    doc = json.loads(TUNED_PARAMS.read_text())
     assert {"linear", "nonlinear"} <= set(doc) and set(doc["provenance"]) >= {"linear", "nonlinear"}
     for plant in ("linear", "nonlinear"):
         for cid, kwargs in doc[plant].items():
@@ -286,9 +290,9 @@ def test_registry_gives_each_plant_its_own_tuned_set():
 
 def test_score_records_say_whose_tuned_set(tmp_path):
     """--plant nonlinear takes the nonlinear set; --tuned-on linear the transfer of the linear one."""
-    doc = json.loads(Path(__file__).resolve().parents[1].joinpath("controllers", "tuned_params.json").read_text())
-    common = ["--controllers", "zero,fuzzy-pd", "--scenarios", "paper-static", "--horizon-scale", "0.01",
-              "--plant", "nonlinear", "--no-plots"]  # fmt: skip
+    doc = json.loads(TUNED_PARAMS.read_text())
+    common = ["--controllers", "zero,fuzzy-pd", "--scenarios", "random-steps", "--seeds", "1",
+              "--horizon-scale", "0.1", "--plant", "nonlinear", "--no-plots"]  # fmt: skip
     own = score.run(score.parse_args([*common, "--out", str(tmp_path / "own")]))
     cross = score.run(score.parse_args([*common, "--tuned-on", "linear", "--out", str(tmp_path / "cross")]))
     for run, tuned_on in ((own, "nonlinear"), (cross, "linear")):

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import math
-from pathlib import Path
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -169,8 +170,9 @@ def test_guard_rejects_the_drifting_anfc_and_accepts_fuzzy_pd() -> None:
     assert scenario.seeds == (tune.GUARD_SEED,) and tune.GUARD_SEED in TUNING_SEEDS
     fast = {"k_e": 11.97, "k_de": 0.16, "eta": 0.344}
     for cid, params, drifts in (("anfc", fast, True), ("fuzzy-pd", {}, False)):
-        verdict = tune.run_guard(lambda: make_controller(cid, overrides={cid: params}, tuned=False), scenario)
-        by_hand = _iae_per_period_by_hand(make_controller(cid, overrides={cid: params}, tuned=False), scenario)
+        build = functools.partial(make_controller, cid, overrides={cid: params}, tuned=False)
+        verdict = tune.run_guard(build, scenario)
+        by_hand = _iae_per_period_by_hand(build(), scenario)
         np.testing.assert_allclose(verdict["iae_per_period"], by_hand, rtol=1e-9)
         ratio = max(by_hand[12:]) / min(by_hand[1:12])  # later periods against the best of 2-12
         assert (ratio > 1.1) is drifts and verdict["passed"] is (not drifts)
@@ -256,5 +258,6 @@ def test_quick_nonlinear_run_adds_its_plant_to_the_file(quick_run: dict, tmp_pat
     # it ran on the nonlinear plant: the same default point scores otherwise than on the linear one
     lin = quick_run["controllers"]["fuzzy-pd"]
     assert nl["controllers"]["fuzzy-pd"]["default_params"] == lin["default_params"]
-    assert nl["controllers"]["fuzzy-pd"]["default_objective"] != pytest.approx(lin["default_objective"], rel=1e-3)
+    other = nl["controllers"]["fuzzy-pd"]["default_objective"]
+    assert other != pytest.approx(lin["default_objective"], rel=1e-3)
     assert tune.jobs_dir(out, "nonlinear").is_dir() and not tune.jobs_dir(out, "linear").exists()
