@@ -209,6 +209,19 @@ def test_reproduce_paper_end_to_end(tmp_path, capsys):
         assert f"- {c['claim']}: {verdicts[c['holds']]} (" in printed
 
 
+def test_reproduce_paper_takes_the_plants_own_tuned_set(tmp_path):
+    out = tmp_path / "paper"
+    argv = ["--quick", "--horizon-scale", "0.05", "--plant", "nonlinear", "--no-sensitivity", "--no-plots",
+            "--out", str(out)]  # fmt: skip
+    assert reproduce_paper.main(argv) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    nonlinear = json.loads(TUNED_PARAMS.read_text())["nonlinear"]
+    assert summary["plant"] == "nonlinear" and summary["controller_params_plant"] == "nonlinear"
+    for cid in ("fuzzy-pd", "anfc", "anfc-leaky"):
+        config = summary["controllers"][cid]["config"]
+        assert all(config[k] == pytest.approx(v) for k, v in nonlinear[cid].items()), cid
+
+
 def test_reproduce_paper_phase_metrics_are_the_harness_window_scores():
     from pneumatic_gym.evaluation import compute_metrics, rollout
     from pneumatic_gym.evaluation import score as score_windows
