@@ -122,9 +122,9 @@ class EnvKernels:
 # the env templates: the public kernels are cached; the row steps are inlined into both callers.
 # No NRT: they allocate nothing, and its reference counting of the array arguments of the inlined
 # plant functions and of row views cost ~100 ns per sub-env and step (measured: 113 -> 17 us at 1024)
-_OPTIONS = {"cache": True, "_nrt": False}
-_TEMPLATES = ("row_advance", "row_events", "row_outputs", "vector_step", "single_step", "reset_rows")
-_INLINED = ("row_advance", "row_events", "row_outputs")
+_OPTIONS = {"cache": True, "_nrt": False, "error_model": "numpy"}
+_TEMPLATES = ("row_advance", "row_due", "row_events", "row_outputs", "vector_step", "single_step", "reset_rows")
+_INLINED = ("row_advance", "row_due", "row_events", "row_outputs")
 
 
 @cache

@@ -75,36 +75,42 @@ def env_constants(config: Any, max_episode_steps: int | None, mark_pending: bool
 
 
 @njit(inline="always")
-def write_observation(obs, measured, setpoint, error, error_change, pp, pn, spring, prm):  # type: ignore[no-untyped-def]
-    """One observation row: the four columns, then the pressures and the spring if observed (float32)."""
-    obs[0] = measured
-    obs[1] = setpoint
-    obs[2] = error
-    obs[3] = error_change
-    col = 4
-    if prm[OBSERVE_PRESSURES] != 0.0:
-        obs[4] = pp
-        obs[5] = pn
-        col = 6
-    if prm[OBSERVE_SPRING] != 0.0:
-        obs[col] = spring
+def write_observation(obs, i, measured, setpoint, error, error_change, pp, pn, spring, pressures, observe_spring):  # type: ignore[no-untyped-def]
+    """Observation row ``obs[i]``: the four columns, then the pressures and the spring if observed
+    (float32)."""
+    obs[i, 0] = measured
+    obs[i, 1] = setpoint
+    obs[i, 2] = error
+    obs[i, 3] = error_change
+    if pressures:
+        obs[i, 4] = pp
+        obs[i, 5] = pn
+        if observe_spring:
+            obs[i, 6] = spring
+    elif observe_spring:
+        obs[i, 4] = spring
 
 
-def row_advance(i, a, z, c, pc, ks, prm):  # type: ignore[no-untyped-def]
+def row_advance(i, a, z, c, pc, ks, vmax, deadband):  # type: ignore[no-untyped-def]
     """Step 1 of sub-env ``i`` with the checked, clipped action ``a``: the plant over one control period
-    (dead band, voltage held) and the step count. Returns the voltage."""
-    u = a * prm[VMAX]
-    db = prm[DEADBAND]
-    if db > 0.0 and abs(u) <= db:
+    (dead band, voltage held) and the step count. Returns the voltage and the new step count (float)."""
+    u = a * vmax
+    if deadband > 0.0 and abs(u) <= deadband:
         u = 0.0
     plant_step(z, c, pc, i, u)
-    ks[i, K] = ks[i, K] + 1
-    return u
+    k = ks[i, K] + 1
+    ks[i, K] = k
+    return u, float(k)
 
 
-def row_events(i, z, c, pc, fs, ks, switch, levels, prm):  # type: ignore[no-untyped-def]
-    """Step 2: the load change and the setpoint switches due at the new step; returns the truncation."""
-    kf = float(ks[i, K])
+def row_due(i, kf, fs):  # type: ignore[no-untyped-def]
+    """Whether a load change or a setpoint switch is due at step ``kf`` (then `row_events`)."""
+    return (kf >= fs[i, CHANGE_STEP]) | (kf >= fs[i, NEXT_SWITCH])
+
+
+def row_events(i, kf, z, c, pc, fs, ks, switch, levels):  # type: ignore[no-untyped-def]
+    """Step 2 (the rare branch, where `row_due`): the load change and the setpoint switches due at
+    step ``kf``."""
     if kf >= fs[i, CHANGE_STEP]:  # the load changes (eq. 12's k steps, as at t = 196 s)
         plant_load_change(z, c, pc, i, fs[i, SPRING], fs[i, SPRING_AFTER])
         fs[i, SPRING] = fs[i, SPRING_AFTER]
@@ -116,27 +122,29 @@ def row_events(i, z, c, pc, fs, ks, switch, levels, prm):  # type: ignore[no-unt
         ks[i, CURSOR] = cursor
         fs[i, NEXT_SWITCH] = switch[i, cursor + 1]
         fs[i, SETPOINT] = levels[i, cursor]
-    return prm[MAX_STEPS] > 0.0 and kf >= prm[MAX_STEPS]
 
 
-def row_outputs(i, a, noise, z, c, pc, fs, prm, obs):  # type: ignore[no-untyped-def]
-    """Step 3: measurement, error, error change, reward, pressures, end stops; the observation into
-    ``obs``. Returns ``(reward, terminated, pressure_valid)``."""
+def row_outputs(i, a, noise, z, c, pc, fs, obs, half, dt, error_scale, effort_weight, use_noise,  # type: ignore[no-untyped-def]
+                terminate_invalid, pressures, observe_spring):  # fmt: skip
+    """Step 3: measurement, error, error change, reward, pressures, end stops; the observation row
+    ``obs[i]``. The env's constants come as arguments (read once per call of the kernel: the tables
+    might alias as far as the compiler knows, so a constant read from ``prm`` in the loop is read again
+    in every row). Returns ``(reward, terminated, pressure_valid, position, setpoint)``."""
     x = z[i, 0]
-    half = prm[HALF]
-    xm = x + noise if prm[NOISE] != 0.0 else x
+    xm = x + noise if use_noise else x
     measured = min(max(xm, -half), half)
     setpoint = fs[i, SETPOINT]
     error = setpoint - measured
-    error_change = (error - fs[i, ERROR]) / prm[DT]
+    error_change = (error - fs[i, ERROR]) / dt
     fs[i, ERROR] = error
     terminated = (x >= half) | (x <= -half)
-    reward = -abs(error) / prm[ERROR_SCALE] - prm[EFFORT_WEIGHT] * a * a
+    reward = -abs(error) / error_scale - effort_weight * a * a
     pp, pn, valid = plant_observe(z, c, pc, i)
-    if prm[TERMINATE_INVALID] != 0.0:
+    if terminate_invalid:
         terminated = terminated | (not valid)
-    write_observation(obs, measured, setpoint, error, error_change, pp, pn, fs[i, SPRING], prm)
-    return reward, terminated, valid
+    write_observation(obs, i, measured, setpoint, error, error_change, pp, pn, fs[i, SPRING], pressures,
+                      observe_spring)  # fmt: skip
+    return reward, terminated, valid, x, setpoint
 
 
 def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm,  # type: ignore[no-untyped-def]
@@ -144,39 +152,53 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
     """The vector env's step over the batch; returns the number of episodes ended (their rows in ``ended``).
 
     ``actions`` (float32 or float64, shape ``(N,)``) are checked first: if one is NaN or infinite,
-    nothing changes and the return value is ``-1 - i`` for the first such sub-env ``i``. Then the three
-    row steps, each as a pass over the batch (branch-free passes run about twice as fast as one fused
-    loop with the rare event branches inside). Sub-envs with ``pending`` set (NEXT_STEP: their episode
-    ended in the last step) are stepped too, harmlessly: the env resets them next (`reset_rows`
-    overwrites their whole state and outputs); they are unmarked, and with ``prm[MARK_PENDING]`` the
-    sub-envs ending now are marked.
+    nothing changes and the return value is ``-1 - i`` for the first such sub-env ``i``. Then the row
+    steps as passes over the batch: the plant and the step count (`row_advance`), listing the sub-envs
+    with an event due (`row_due`, into ``ended``, used as scratch); the events of the listed sub-envs
+    (`row_events`: the rare branches out of the arithmetic passes); the outputs (`row_outputs`); the
+    episodes ended. Sub-envs with ``pending`` set (NEXT_STEP: their episode ended in the last step) are
+    stepped too, harmlessly: the env resets them next (`reset_rows` overwrites their whole state and
+    outputs); they are unmarked, and with ``prm[MARK_PENDING]`` the sub-envs ending now are marked.
     """
     n = actions.shape[0]
     for i in range(n):
         a = actions[i]
         if not (a >= -1.0 and a <= 1.0) and not math.isfinite(a):
             return -1 - i
+    vmax, deadband, dt = prm[VMAX], prm[DEADBAND], prm[DT]
+    max_steps = prm[MAX_STEPS]
+    limit = max_steps > 0.0
+    due = 0
     for i in range(n):
         a = min(max(float(actions[i]), -1.0), 1.0)
-        info[INFO_VOLTAGE, i] = row_advance(i, a, z, c, pc, ks, prm)
-    for i in range(n):
-        truncated[i] = row_events(i, z, c, pc, fs, ks, switch, levels, prm)
+        u, kf = row_advance(i, a, z, c, pc, ks, vmax, deadband)
+        info[INFO_VOLTAGE, i] = u
+        truncated[i] = limit & (kf >= max_steps)
+        if row_due(i, kf, fs):
+            ended[due] = i
+            due += 1
+    for j in range(due):
+        i = ended[j]
+        row_events(i, float(ks[i, K]), z, c, pc, fs, ks, switch, levels)
+    half, error_scale, effort_weight = prm[HALF], prm[ERROR_SCALE], prm[EFFORT_WEIGHT]
     use_noise = prm[NOISE] != 0.0
-    dt = prm[DT]
+    terminate_invalid = prm[TERMINATE_INVALID] != 0.0
+    pressures, observe_spring = prm[OBSERVE_PRESSURES] != 0.0, prm[OBSERVE_SPRING] != 0.0
     for i in range(n):
         a = min(max(float(actions[i]), -1.0), 1.0)
         nz = noise[i] if use_noise else 0.0
-        r, te, ok = row_outputs(i, a, nz, z, c, pc, fs, prm, obs[i])
+        r, te, ok, x, setpoint = row_outputs(i, a, nz, z, c, pc, fs, obs, half, dt, error_scale, effort_weight,
+                                             use_noise, terminate_invalid, pressures, observe_spring)  # fmt: skip
         rewards[i] = r
         terminated[i] = te
         valid[i] = ok
         info[INFO_TIME, i] = float(ks[i, K]) * dt
-        info[INFO_POSITION, i] = z[i, 0]
-        info[INFO_SETPOINT, i] = fs[i, SETPOINT]
+        info[INFO_POSITION, i] = x
+        info[INFO_SETPOINT, i] = setpoint
         info[INFO_SPRING, i] = fs[i, SPRING]
     mark = prm[MARK_PENDING] != 0.0
     count = 0
-    for i in range(n):
+    for i in range(n):  # (branches: rarely taken, so cheaper than a branch-free count here)
         if pending[i]:
             pending[i] = False
         elif terminated[i] or truncated[i]:
@@ -188,13 +210,13 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
 
 
 def single_step(a, noise, fb, kb, obs):  # type: ignore[no-untyped-def]
-    """The single env's step: the vector env's three row steps for its one sub-env, the tables packed in
+    """The single env's step: the vector env's row steps for its one sub-env, the tables packed in
     two blocks.
 
     ``fb`` (float64, ``(1, R)``) holds ``z``, ``c``, ``pc``, ``fs``, ``prm``, ``switch`` and ``levels``
-    one after the other (`single_blocks`), ``kb`` is ``ks``. Returns ``(ok, reward, terminated, voltage,
-    pressure_valid, time, position, setpoint, spring)``; ``ok`` False (nothing changed) if ``a`` is NaN or
-    infinite. ``a`` outside [-1, 1] is clipped.
+    one after the other (`single_blocks`), ``kb`` is ``ks``; ``obs`` the observation (1-D). Returns
+    ``(ok, reward, terminated, voltage, pressure_valid, time, position, setpoint, spring)``; ``ok``
+    False (nothing changed) if ``a`` is NaN or infinite. ``a`` outside [-1, 1] is clipped.
     """
     if not (a >= -1.0 and a <= 1.0):
         if not math.isfinite(a):
@@ -214,10 +236,16 @@ def single_step(a, noise, fb, kb, obs):  # type: ignore[no-untyped-def]
     prm = fb[0, o_prm:o_tab]
     switch = fb[:, o_tab : o_tab + width]
     levels = fb[:, o_tab + width : o_tab + 2 * width]
-    u = row_advance(0, a, z, c, pc, kb, prm)
-    row_events(0, z, c, pc, fs, kb, switch, levels, prm)  # (no time limit: gym.make's TimeLimit)
-    r, te, ok = row_outputs(0, a, noise, z, c, pc, fs, prm, obs)
-    return (True, r, te, u, ok, float(kb[0, K]) * prm[DT], z[0, 0], fs[0, SETPOINT], fs[0, SPRING])
+    dt = prm[DT]
+    u, kf = row_advance(0, a, z, c, pc, kb, prm[VMAX], prm[DEADBAND])
+    if row_due(0, kf, fs):  # (no time limit here: gym.make's TimeLimit)
+        row_events(0, kf, z, c, pc, fs, kb, switch, levels)
+    r, te, ok, x, setpoint = row_outputs(
+        0, a, noise, z, c, pc, fs, obs.reshape((1, obs.shape[0])), prm[HALF], dt, prm[ERROR_SCALE],
+        prm[EFFORT_WEIGHT], prm[NOISE] != 0.0, prm[TERMINATE_INVALID] != 0.0, prm[OBSERVE_PRESSURES] != 0.0,
+        prm[OBSERVE_SPRING] != 0.0,
+    )  # fmt: skip
+    return (True, r, te, u, ok, kf * dt, x, setpoint, fs[0, SPRING])
 
 
 def load_constants(load: Any, default_spring: float) -> np.ndarray:
@@ -330,7 +358,8 @@ def reset_rows(rows, ld, sched, init, draws, rs, times, steps, step_levels, segs
         error = setpoint - measured
         fs[i, ERROR] = error
         pp, pn, ok = plant_observe(z, c, pc, i)
-        write_observation(obs[i], measured, setpoint, error, 0.0, pp, pn, fs[i, SPRING], prm)
+        write_observation(obs, i, measured, setpoint, error, 0.0, pp, pn, fs[i, SPRING],
+                          prm[OBSERVE_PRESSURES] != 0.0, prm[OBSERVE_SPRING] != 0.0)  # fmt: skip
         rewards[i] = 0.0
         terminated[i] = False
         truncated[i] = False
