@@ -125,3 +125,38 @@ def test_a_second_plant_plugs_into_the_same_env_kernels() -> None:
     lin = PneumaticPositionVectorEnv(3, max_episode_steps=50)
     lin.reset(seed=4)
     assert lin.step(np.full((3, 1), 0.5, dtype=np.float32))[4]["position"][0] != 1e-7 * springs[0] * 5.0
+
+
+_STARTUP_SCRIPT = """
+import json, sys
+import gymnasium as gym
+import numpy as np
+env = gym.make("pneumatic_gym:PneumaticPosition-v0")
+env.reset(seed=0)
+env.step(env.action_space.sample())
+vec = gym.make_vec("pneumatic_gym:PneumaticPosition-v0", num_envs=4, vectorization_mode="vector_entry_point")
+vec.reset(seed=0)
+vec.step(vec.action_space.sample())
+deferred = "scipy.linalg" not in sys.modules
+import numba.np.arraymath
+from numba import njit
+have_blas = numba.np.arraymath._HAVE_BLAS
+@njit
+def dot(a, b, x):
+    return a @ b, np.dot(x, x)
+a = np.arange(6.0).reshape(2, 3)
+m, v = dot(a, a.T.copy(), a[0].copy())
+print(json.dumps({"deferred": deferred, "have_blas": have_blas, "matmul": bool(np.array_equal(m, a @ a.T)),
+                  "dot": float(v) == float(a[0] @ a[0]), "scipy_after": "scipy.linalg" in sys.modules}))
+"""
+
+
+def test_numba_starts_without_scipy_linalg_and_blas_kernels_still_work() -> None:
+    """`kernels._defer_scipy_linalg`: making and stepping both envs imports no ``scipy.linalg``; numba's
+    BLAS flag is what its own check gives (scipy is installed here), and a BLAS kernel compiled after
+    that works, importing scipy when it compiles."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    out = subprocess.run([sys.executable, "-c", _STARTUP_SCRIPT], env=env, check=True, cwd=ROOT, timeout=600,
+                         capture_output=True, text=True)  # fmt: skip
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got == {"deferred": True, "have_blas": True, "matmul": True, "dot": True, "scipy_after": True}

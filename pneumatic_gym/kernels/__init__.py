@@ -65,6 +65,8 @@ agree (native == sync is checked bit for bit).
 from __future__ import annotations
 
 import hashlib
+import importlib.util
+import sys
 import types
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -138,6 +140,8 @@ def env_kernels(plant: PlantModel) -> EnvKernels:
     """
     from pneumatic_gym.kernels import env as template_module
 
+    _defer_scipy_linalg()
+
     scope = dict(vars(template_module))
     scope.update(plant.functions)
     scope.update({"N_STATE": plant.n_state, "N_COEF": plant.n_coef})
@@ -154,6 +158,35 @@ def env_kernels(plant: PlantModel) -> EnvKernels:
         else:
             scope[name] = numba.njit(**_OPTIONS)(fn)
     return EnvKernels(plant, scope["vector_step"], scope["single_step"], scope["reset_rows"])
+
+
+def _defer_scipy_linalg() -> None:
+    """Let numba's CPU target start without importing ``scipy.linalg`` (0.15-0.2 s of a fresh process).
+
+    When numba's target starts (the first kernel call or cache load), it imports
+    ``numba.np.arraymath``, which asks ``numba.np.linalg.ensure_blas()`` whether BLAS is there, and
+    that imports ``scipy.linalg.cython_blas`` (and with it most of scipy), whatever the kernels use:
+    ours call no ``np.dot``, ``@`` or ``np.linalg``. Here, before our first kernel, ``arraymath`` is
+    imported with that check answered "yes" when scipy is installed (``find_spec``: the answer numba's
+    check gives, without the import); numba's own ``ensure_blas`` is back in place right after, and
+    every BLAS or LAPACK kernel calls it when it compiles, so scipy is imported, and its integer width
+    checked, when a kernel first needs it. Without scipy nothing is changed (numba's check then
+    imports nothing either). Nothing is done if numba's target has started already.
+    """
+    if "numba.np.arraymath" in sys.modules or importlib.util.find_spec("scipy") is None:
+        return
+    from numba.np import linalg
+
+    real = linalg.ensure_blas
+    linalg.ensure_blas = _blas_later
+    try:
+        import numba.np.arraymath  # noqa: F401
+    finally:
+        linalg.ensure_blas = real
+
+
+def _blas_later() -> None:
+    """Stands in for ``numba.np.linalg.ensure_blas`` while `_defer_scipy_linalg` imports ``arraymath``."""
 
 
 class HoldsKernels:

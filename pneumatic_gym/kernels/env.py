@@ -161,10 +161,13 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
     outputs); they are unmarked, and with ``prm[MARK_PENDING]`` the sub-envs ending now are marked.
     """
     n = actions.shape[0]
-    for i in range(n):
-        a = actions[i]
-        if not (a >= -1.0 and a <= 1.0) and not math.isfinite(a):
-            return -1 - i
+    finite = True
+    for i in range(n):  # a reduction without branches; the first culprit is looked for only if needed
+        finite = finite & (abs(actions[i]) < math.inf)
+    if not finite:
+        for i in range(n):
+            if not math.isfinite(actions[i]):
+                return -1 - i
     vmax, deadband, dt = prm[VMAX], prm[DEADBAND], prm[DT]
     max_steps = prm[MAX_STEPS]
     limit = max_steps > 0.0
