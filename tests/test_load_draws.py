@@ -72,3 +72,29 @@ def test_autoreset_draws_compiled_match_python(distribution: str) -> None:
         np.testing.assert_array_equal(envs[0].spring_constants, envs[1].spring_constants)
     for r0, r1 in zip(envs[0]._rngs, envs[1]._rngs, strict=True):
         assert r0.random() == r1.random()
+
+
+def test_compiled_draws_are_generator_random_bit_for_bit() -> None:
+    """`kernels.env.next_double` (what `reset_rows` draws an autoreset's uniforms with) gives
+    ``Generator.random()``'s doubles and leaves each generator where NumPy's calls would, for every
+    bit generator NumPy ships."""
+    from numba import njit
+
+    from pneumatic_gym.kernels.env import bitgen_table, next_double
+
+    @njit
+    def draw(bitgens, count):  # type: ignore[no-untyped-def]
+        out = np.empty((bitgens.shape[0], count))
+        for i in range(bitgens.shape[0]):
+            for w in range(count):
+                out[i, w] = next_double(bitgens[i])
+        return out
+
+    kinds = (np.random.PCG64, np.random.PCG64DXSM, np.random.MT19937, np.random.Philox, np.random.SFC64)
+    ours = [np.random.Generator(kind(seed)) for seed, kind in enumerate(kinds)]
+    numpy = [np.random.Generator(kind(seed)) for seed, kind in enumerate(kinds)]
+    got = draw(bitgen_table(ours), 1000)
+    want = np.array([rng.random(1000) for rng in numpy])
+    np.testing.assert_array_equal(got, want, strict=True)
+    for a, b in zip(ours, numpy, strict=True):
+        assert a.random() == b.random() and a.standard_normal() == b.standard_normal()

@@ -259,7 +259,7 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
         s = ep.schedule
         self._kernels.reset_rows(
             np.zeros(1, dtype=np.int64), np.zeros(0), np.array([[s.before, s.after, s.change_time]]),
-            np.array([plant.initial_state(c, ep)], dtype=float), np.zeros((0, 0)), np.zeros(7),
+            np.array([plant.initial_state(c, ep)], dtype=float), ke.NO_BITGENS, np.zeros((0, 0)), np.zeros(7),
             np.zeros(1), steps, levels, segs, setpoint0, noise, z, coef, pc, fs, self._kb, switch, table,
             prm, obs.reshape(1, -1), np.empty(1), np.empty(1, dtype=bool), np.empty(1, dtype=bool), info,
             valid,

@@ -192,6 +192,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         for i, s in enumerate(seeds):
             if s is not None or self._rngs[i] is None:
                 self._rngs[i], _ = seeding.np_random(s)
+        self._bitgens = ke.bitgen_table(self._rngs)
         out = self._outputs()
         self._reset_rows(np.arange(n, dtype=np.int64), options, out)
         self._pending[:] = False
@@ -222,8 +223,15 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         self._pending_rows = ended
         return obs, rewards, terminated, truncated, self._info_dict(info, valid)
 
+    def __getstate__(self) -> dict[str, Any]:
+        state = super().__getstate__()
+        state.pop("_bitgens", None)  # addresses: made again from the copied generators
+        return state
+
     def __setstate__(self, state: dict[str, Any]) -> None:
         super().__setstate__(state)
+        if self._started:
+            self._bitgens = ke.bitgen_table(self._rngs)
         self._mask.flags.writeable = False  # a copied array comes back writeable
 
     # -- internals -------------------------------------------------------------------------------
@@ -330,6 +338,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         index = rows.tolist()
         rngs = self._rngs
         init, setpoint0, noise, segs = self._zero_init, self._zeros, self._zeros, self._zero_segs
+        bitgens = ke.NO_BITGENS
         draws, steps, levels = self._no_draws, self._no_steps, self._no_steps
         fast = self._fast if options is None else None
         generic: list[tuple[int, Any]] = []
@@ -351,7 +360,9 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
                 head = k0 + self._draws_per_episode
                 draws = np.empty((m, head + (2 if k0 == 2 else 0)))
                 sched = np.empty((m, 3))
-                if head:
+                if head and not self._noise_std:
+                    bitgens = self._bitgens  # reset_rows draws them itself, the same calls
+                elif head:  # (the noise draws below come after these from the same generators)
                     for j, i in enumerate(index):
                         rng = rngs[i]
                         row = draws[j]
@@ -405,7 +416,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
                 self._profiles[i] = profile
         obs, rewards, terminated, truncated, info, valid = out
         self._kernels.reset_rows(
-            rows, ld, sched, init, draws, self._rs, self._times, steps, levels, segs, setpoint0, noise,
+            rows, ld, sched, init, bitgens, draws, self._rs, self._times, steps, levels, segs, setpoint0, noise,
             self._z, self._c, self._pc, self._fs, self._ks, self._switch, self._levels, self._prm,
             obs, rewards, terminated, truncated, info, valid,
         )  # fmt: skip

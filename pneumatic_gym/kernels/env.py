@@ -28,8 +28,11 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import ctypes
+
 import numpy as np
-from numba import njit
+from numba import config, njit, types
+from numba.extending import intrinsic
 
 from pneumatic_gym.kernels.references import change_step, first_step, random_steps_row
 
@@ -49,6 +52,8 @@ N_LD = 8
 # rows of the float info table
 INFO_TIME, INFO_POSITION, INFO_SETPOINT, INFO_VOLTAGE, INFO_SPRING = range(5)
 N_INFO = 5
+
+NO_BITGENS = np.zeros(0, dtype=np.uint64)  # `reset_rows` draws nothing itself (`bitgen_table`)
 
 # bound per plant by env_kernels (placeholders here)
 N_STATE = N_COEF = 0
@@ -72,6 +77,55 @@ def env_constants(config: Any, max_episode_steps: int | None, mark_pending: bool
     prm[TERMINATE_INVALID] = float(config.terminate_on_invalid_pressure)
     prm[MARK_PENDING] = float(mark_pending)
     return prm
+
+
+class _Bitgen(ctypes.Structure):
+    """NumPy's ``bitgen_t`` (numpy/random/bitgen.h, its public C API for bit generators)."""
+
+    _fields_ = [("state", ctypes.c_void_p), ("next_uint64", ctypes.c_void_p), ("next_uint32", ctypes.c_void_p),
+                ("next_double", ctypes.c_void_p), ("next_raw", ctypes.c_void_p)]  # fmt: skip
+
+
+_capsule_pointer = ctypes.pythonapi.PyCapsule_GetPointer
+_capsule_pointer.restype = ctypes.c_void_p
+_capsule_pointer.argtypes = [ctypes.py_object, ctypes.c_char_p]
+_NEXT_DOUBLE = ctypes.CFUNCTYPE(ctypes.c_double, ctypes.c_void_p)
+
+
+def bitgen_table(rngs: list) -> np.ndarray:
+    """The address of each generator's ``bitgen_t`` (from its bit generator's ``capsule``), for
+    `reset_rows` to draw from with `next_double`: the generators must outlive the table (the env holds
+    both)."""
+    return np.array([_capsule_pointer(rng.bit_generator.capsule, b"BitGenerator") for rng in rngs],
+                    dtype=np.uint64)  # fmt: skip
+
+
+if config.DISABLE_JIT:
+
+    def next_double(bitgen):  # type: ignore[no-untyped-def]
+        """One ``Generator.random()`` double from the ``bitgen_t`` at ``bitgen`` (plain Python: ctypes)."""
+        bg = _Bitgen.from_address(int(bitgen))
+        return _NEXT_DOUBLE(bg.next_double)(bg.state)
+
+else:
+
+    @intrinsic
+    def next_double(typingctx, bitgen):  # type: ignore[no-untyped-def]
+        """One ``Generator.random()`` double: ``bitgen->next_double(bitgen->state)`` of the ``bitgen_t`` at
+        address ``bitgen``, the call NumPy's ``Generator.random`` makes for each element
+        (``random_standard_uniform_fill``): the same stream, the same bits (tests/test_load_draws.py)."""
+        from llvmlite import ir
+
+        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+            ptr = ir.IntType(8).as_pointer()
+            fnty = ir.FunctionType(ir.DoubleType(), [ptr])
+            fields = builder.inttoptr(args[0], ptr.as_pointer())  # bitgen_t: five pointers
+            state = builder.load(fields)
+            callee = builder.bitcast(builder.load(builder.gep(fields, [ir.Constant(ir.IntType(32), 3)])),
+                                     fnty.as_pointer())  # fmt: skip
+            return builder.call(callee, [state])
+
+        return types.float64(types.uint64), codegen
 
 
 @njit(inline="always")
@@ -295,7 +349,7 @@ def load_draw(row, ld, sched_row):  # type: ignore[no-untyped-def]
     return k0
 
 
-def reset_rows(rows, ld, sched, init, draws, rs, times, steps, step_levels, segs, setpoint0, noise,  # type: ignore[no-untyped-def]
+def reset_rows(rows, ld, sched, init, bitgens, draws, rs, times, steps, step_levels, segs, setpoint0, noise,  # type: ignore[no-untyped-def]
                z, c, pc, fs, ks, switch, levels, prm,
                obs, rewards, terminated, truncated, info, valid):  # fmt: skip
     """Start new episodes in sub-envs ``rows`` from their draws, and write their first outputs.
@@ -309,15 +363,27 @@ def reset_rows(rows, ld, sched, init, draws, rs, times, steps, step_levels, segs
     of ``n_max + 1``); otherwise ``steps[segs[j, 0]:segs[j, 1]]`` and ``step_levels[...]`` (an empty
     segment: a profile evaluated by the env, starting at ``setpoint0[j]``). The outputs of row ``i`` are
     those of a reset: the first observation (error change 0), reward 0, no flags, the ``info`` at
-    t = 0 (voltage 0).
+    t = 0 (voltage 0). With ``bitgens`` non-empty (`bitgen_table`, an entry per sub-env) and ``ld``, the
+    kernel draws ``draws[j]`` itself from sub-env ``i``'s bit generator, the calls the env would make
+    (``rng.random(out=draws[j, :head])``, then two more if the load changes): the same stream.
     """
     width = switch.shape[1]
     half = prm[HALF]
     dt = prm[DT]
     random = draws.shape[0] > 0 and rs[0] > 0.0
     load = ld.shape[0] > 0
+    draw_here = load and bitgens.shape[0] > 0
+    k0 = int(ld[LD_DOUBLES]) if load else 0
+    head = draws.shape[1] - (2 if k0 == 2 else 0)
     for j in range(rows.shape[0]):
         i = rows[j]
+        if draw_here:
+            bitgen = bitgens[i]
+            for w in range(head):
+                draws[j, w] = next_double(bitgen)
+            if k0 == 2 and draws[j, 1] < ld[LD_P]:
+                draws[j, head] = next_double(bitgen)
+                draws[j, head + 1] = next_double(bitgen)
         used = load_draw(draws[j], ld, sched[j]) if load else 0
         before, after = sched[j, 0], sched[j, 1]
         plant_reset(z, c, pc, i, before, after, init[j])
