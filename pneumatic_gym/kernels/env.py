@@ -209,8 +209,8 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
     nothing changes and the return value is ``-1 - i`` for the first such sub-env ``i``. Then the row
     steps as passes over the batch: the plant and the step count (`row_advance`), listing the sub-envs
     with an event due (`row_due`, into ``ended``, used as scratch); the events of the listed sub-envs
-    (`row_events`: the rare branches out of the arithmetic passes); the outputs (`row_outputs`); the
-    episodes ended. Sub-envs with ``pending`` set (NEXT_STEP: their episode ended in the last step) are
+    (`row_events`: the rare branches out of the arithmetic passes); the outputs (`row_outputs`) and
+    the episodes ended (rarely taken branches, cheaper than a branch-free count). Sub-envs with ``pending`` set (NEXT_STEP: their episode ended in the last step) are
     stepped too, harmlessly: the env resets them next (`reset_rows` overwrites their whole state and
     outputs); they are unmarked, and with ``prm[MARK_PENDING]`` the sub-envs ending now are marked.
     """
@@ -241,6 +241,8 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
     use_noise = prm[NOISE] != 0.0
     terminate_invalid = prm[TERMINATE_INVALID] != 0.0
     pressures, observe_spring = prm[OBSERVE_PRESSURES] != 0.0, prm[OBSERVE_SPRING] != 0.0
+    mark = prm[MARK_PENDING] != 0.0
+    count = 0
     for i in range(n):
         a = min(max(float(actions[i]), -1.0), 1.0)
         nz = noise[i] if use_noise else 0.0
@@ -253,12 +255,9 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
         info[INFO_POSITION, i] = x
         info[INFO_SETPOINT, i] = setpoint
         info[INFO_SPRING, i] = fs[i, SPRING]
-    mark = prm[MARK_PENDING] != 0.0
-    count = 0
-    for i in range(n):  # (branches: rarely taken, so cheaper than a branch-free count here)
         if pending[i]:
             pending[i] = False
-        elif terminated[i] or truncated[i]:
+        elif te or truncated[i]:
             ended[count] = i
             count += 1
             if mark:
@@ -298,7 +297,7 @@ def single_step(a, noise, fb, kb, obs):  # type: ignore[no-untyped-def]
     if row_due(0, kf, fs):  # (no time limit here: gym.make's TimeLimit)
         row_events(0, kf, z, c, pc, fs, kb, switch, levels)
     r, te, ok, x, setpoint = row_outputs(
-        0, a, noise, z, c, pc, fs, obs.reshape((1, obs.shape[0])), prm[HALF], dt, prm[ERROR_SCALE],
+        0, a, noise, z, c, pc, fs, obs[np.newaxis, :], prm[HALF], dt, prm[ERROR_SCALE],
         prm[EFFORT_WEIGHT], prm[NOISE] != 0.0, prm[TERMINATE_INVALID] != 0.0, prm[OBSERVE_PRESSURES] != 0.0,
         prm[OBSERVE_SPRING] != 0.0,
     )  # fmt: skip
