@@ -179,3 +179,33 @@ def test_same_step_autoreset_equals_sync() -> None:
     assert ends > 50
     with pytest.raises(ValueError, match="autoreset_mode"):
         PneumaticPositionVectorEnv(2, autoreset_mode=AutoresetMode.DISABLED)
+
+
+def test_outputs_handed_out_never_change_and_dropped_ones_are_reused() -> None:
+    """`_outputs`: an array a caller still holds (or a view of it, or the info dict) is never written by a
+    later step; the ones dropped are written again (the same buffers, still in the cache)."""
+    env = PneumaticPositionVectorEnv(num_envs=16, max_episode_steps=7)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    held = []
+    for k in range(40):
+        obs, rewards, terminated, truncated, info = env.step(env.action_space.sample())
+        if k % 3 == 0:  # keep some arrays (by themselves, as views, or through the dict), drop the rest
+            kept = (obs, rewards[2:], terminated, truncated, info, info["position"][:4])
+            held.append((kept, copy.deepcopy(kept)))
+        if k % 5 == 0:
+            view = np.asarray(obs)[1]
+            held.append(((view,), copy.deepcopy((view,))))
+    for kept, snapshot in held:
+        for a, b in zip(kept, snapshot, strict=True):
+            if isinstance(a, dict):
+                assert a.keys() == b.keys()
+                for key in a:
+                    np.testing.assert_array_equal(a[key], b[key], strict=True)
+            else:
+                np.testing.assert_array_equal(a, b, strict=True)
+    del obs, rewards, info, held, kept, view, a, b
+    last = [id(a) for a in env._last_outputs]
+    env.step(env.action_space.sample())
+    reused = [id(a) == i for a, i in zip(env._last_outputs, last, strict=True)]
+    assert reused == [True, True, False, False, True, True]  # terminated, truncated: still held here

@@ -17,6 +17,7 @@ has the figures.
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 import numpy as np
@@ -32,6 +33,14 @@ from pneumatic_gym.kernels.linear import LINEAR
 from pneumatic_gym.plant import PlantParams
 from pneumatic_gym.references import RandomSteps, _Deterministic
 from pneumatic_gym.validation import check_real_dtype
+
+def _reference_counts(arrays: tuple[np.ndarray, ...]) -> list[int]:
+    return [sys.getrefcount(a) for a in arrays]
+
+
+_UNHELD = _reference_counts((np.empty(0),))[0]
+"""What `_reference_counts` gives for an array that nothing but its tuple holds (measured, not assumed:
+the count of the same code differs between Python versions)."""
 
 INFO_KEYS = ("time", "position", "setpoint", "voltage", "spring_constant", "pressure_valid")
 """The ``info`` keys of every step and reset (each with its ``_key`` mask)."""
@@ -119,6 +128,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         self._profiles: list[Any] = [None] * n
         self._generic: set[int] = set()
         self._started = False
+        self._last_outputs: tuple[np.ndarray, ...] | None = None  # reused by _outputs once unheld
         # inputs of reset_rows that stay the same between autoresets (read only)
         self._fast = self._fast_reset_draws()
         self._zeros = np.zeros(n)
@@ -226,6 +236,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
     def __getstate__(self) -> dict[str, Any]:
         state = super().__getstate__()
         state.pop("_bitgens", None)  # addresses: made again from the copied generators
+        state["_last_outputs"] = None  # (a copy's outputs are its own)
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -238,13 +249,33 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
     _plant = LINEAR
 
     def _outputs(self) -> tuple[np.ndarray, ...]:
-        """Fresh output arrays of a step: obs, rewards, terminated, truncated, the info rows, validity.
+        """The output arrays of a step: obs, rewards, terminated, truncated, the info rows, validity.
 
-        The info rows are padded by one cache line, so that they do not lie a power of two apart.
+        An array handed out is never written again: each of the last step's arrays is written anew only
+        if nothing but this env refers to it any more (its reference count: a caller's variable, a
+        view of it (the ``info`` rows are views of one block), a wrapper keeping it, a buffer exported
+        from it all count), else it is left to its holder and a fresh one is made. Dropped arrays are
+        thus reused, still in the cache (at 8192 sub-envs a step writes 0.5 MB of outputs). The info
+        rows are padded by one cache line, so that they do not lie a power of two apart.
         """
         n = self.num_envs
-        return (np.empty((n, self._obs_dim), dtype=np.float32), np.empty(n), np.empty(n, dtype=bool),
-                np.empty(n, dtype=bool), np.empty((ke.N_INFO, n + 8)), np.empty(n, dtype=bool))  # fmt: skip
+        last = self._last_outputs
+        if last is None:
+            out: list[np.ndarray | None] = [None] * 6
+        else:
+            out = [a if count == _UNHELD else None for a, count in zip(last, _reference_counts(last), strict=True)]
+        if out[0] is None:
+            out[0] = np.empty((n, self._obs_dim), dtype=np.float32)
+        if out[1] is None:
+            out[1] = np.empty(n)
+        for j in (2, 3, 5):
+            if out[j] is None:
+                out[j] = np.empty(n, dtype=bool)
+        if out[4] is None:
+            out[4] = np.empty((ke.N_INFO, n + 8))
+        result = tuple(out)
+        self._last_outputs = result
+        return result
 
     def _same_step_reset(
         self, ended: np.ndarray, out: tuple[np.ndarray, ...]
