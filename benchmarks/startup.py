@@ -20,7 +20,7 @@ import sys
 import tempfile
 import time
 
-_SCRIPT = """
+MAKE_AND_STEP = """
 import json
 import gymnasium as gym
 import numpy as np
@@ -30,6 +30,10 @@ env.step(env.action_space.sample())
 vec = gym.make_vec("pneumatic_gym:PneumaticPosition-v0", num_envs=16, vectorization_mode="vector_entry_point")
 vec.reset(seed=0)
 vec.step(vec.action_space.sample())
+"""
+"""What the timed process does (tests/test_kernels.py checks what it imports)."""
+
+_SCRIPT = MAKE_AND_STEP + """
 from pneumatic_gym.kernels import env_kernels
 from pneumatic_gym.kernels.linear import LINEAR
 k = env_kernels(LINEAR)

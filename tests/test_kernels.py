@@ -12,6 +12,8 @@ import numpy as np
 from numba import njit
 from reference_trajectories import FIXTURE
 
+from benchmarks.startup import MAKE_AND_STEP
+
 from pneumatic_gym import LoadContext, PneumaticPositionEnv, PneumaticPositionVectorEnv
 from pneumatic_gym.kernels import PlantModel, env_kernels
 from pneumatic_gym.kernels.linear import LINEAR
@@ -127,16 +129,8 @@ def test_a_second_plant_plugs_into_the_same_env_kernels() -> None:
     assert lin.step(np.full((3, 1), 0.5, dtype=np.float32))[4]["position"][0] != 1e-7 * springs[0] * 5.0
 
 
-_STARTUP_SCRIPT = """
-import json, sys
-import gymnasium as gym
-import numpy as np
-env = gym.make("pneumatic_gym:PneumaticPosition-v0")
-env.reset(seed=0)
-env.step(env.action_space.sample())
-vec = gym.make_vec("pneumatic_gym:PneumaticPosition-v0", num_envs=4, vectorization_mode="vector_entry_point")
-vec.reset(seed=0)
-vec.step(vec.action_space.sample())
+_STARTUP_SCRIPT = MAKE_AND_STEP + """
+import sys
 deferred = "scipy.linalg" not in sys.modules
 import numba.np.arraymath
 from numba import njit
