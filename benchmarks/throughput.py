@@ -12,7 +12,9 @@ rounds, so the ratios survive a noisy shared machine. The cases are those issue 
 * long run: ``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")``,
   ``reset(seed=0)``, 2,500 warm-up steps, then 2,000 timed steps (a whole time limit: its wave of
   truncations included) of pre-sampled ``action_space.sample()`` actions, against CartPoleVectorEnv the
-  same way; the episodes ended per step are counted;
+  same way (the same timed loop: only ``step(a)``); the episodes ended per step are counted over the
+  next 2,000 steps, untimed (until issue 10's third round they were counted inside our timed loop, a
+  cost the peer's loop did not have);
 * between resets: the same env, reset (not timed) before each round, then 60 timed steps (before any
   setpoint switch, load change or time limit; episodes ended are counted), against the bare compiled
   plant update (`bare_plant_update`: the linear plant's kernel over the batch with per-sub-env
@@ -97,14 +99,15 @@ def _long_cases(n: int, warmup: int, timed: int, ends: dict[str, float]) -> dict
 
         def run(env=env, actions=actions, env_id=env_id) -> float:
             step = env.step
-            ended = 0
             t0 = time.perf_counter()
-            for a in actions:
-                _, _, term, trunc, _ = step(a)
-                if env_id == OURS:
-                    ended += int(term.sum() + trunc.sum())
+            for a in actions:  # the same loop for both envs: nothing but the steps is timed
+                step(a)
             rate = timed * n / (time.perf_counter() - t0)
-            if env_id == OURS:
+            if env_id == OURS:  # the ends, counted over the next time limit (the same phase), untimed
+                ended = 0
+                for a in actions:
+                    _, _, term, trunc, _ = step(a)
+                    ended += int(term.sum() + trunc.sum())
                 ends[f"long run[{n}]"] = ended / timed
             return rate
 
