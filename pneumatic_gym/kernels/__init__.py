@@ -3,15 +3,17 @@
 Layout
 ------
 * `pneumatic_gym.kernels.env` holds the env's step and reset as one source (``row_advance``,
-  ``row_events``, ``row_outputs``: the per-sub-env step with all its bookkeeping, in three parts;
-  ``vector_step``, the batch, one pass per part; ``single_step``, the same rows as the N = 1 case;
-  ``reset_rows``, everything of a reset after the random draws).
+  ``row_due``, ``row_events``, ``row_outputs``: the per-sub-env step with all its bookkeeping;
+  ``vector_step``, the batch, in passes, the rare events only for the sub-envs that have one due;
+  ``single_step``, the same rows as the N = 1 case; ``reset_rows``, everything of a reset, the
+  autoreset's uniform draws included (`kernels.env.next_double`, from each sub-env's bit generator)).
 * `pneumatic_gym.kernels.linear` is the linear plant of eqs. 12-22 (`plant.motion_step`'s reduced
   coordinates; the closed-form ZOH `motion_zoh`).
 * `pneumatic_gym.kernels.references` is the arithmetic of `RandomSteps` after its one draw, and the
   time grid of both envs (`first_step`, `change_step`).
 
-Every kernel is ``@njit(cache=True)`` without ``fastmath`` (the numbers are those of the NumPy code they
+Every kernel is ``@njit(cache=True)`` without ``fastmath`` (the env kernels with numpy's error model:
+no zero-division branch before each division; their divisors are validated positive) (the numbers are those of the NumPy code they
 replaced, bit for bit: tests/test_reference_trajectories.py), takes plain arrays and scalars, and runs as
 plain Python under ``NUMBA_DISABLE_JIT=1`` (tests/test_kernels.py runs both ways in subprocesses).
 
