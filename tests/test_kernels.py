@@ -13,7 +13,6 @@ from numba import njit
 from reference_trajectories import FIXTURE
 
 from benchmarks.startup import MAKE_AND_STEP
-
 from pneumatic_gym import LoadContext, PneumaticPositionEnv, PneumaticPositionVectorEnv
 from pneumatic_gym.kernels import PlantModel, env_kernels
 from pneumatic_gym.kernels.linear import LINEAR

@@ -34,6 +34,7 @@ from pneumatic_gym.plant import PlantParams
 from pneumatic_gym.references import RandomSteps, _Deterministic
 from pneumatic_gym.validation import check_real_dtype
 
+
 def _reference_counts(arrays: tuple[np.ndarray, ...]) -> list[int]:
     return [sys.getrefcount(a) for a in arrays]
 
@@ -263,7 +264,8 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         if last is None:
             out: list[np.ndarray | None] = [None] * 6
         else:
-            out = [a if count == _UNHELD else None for a, count in zip(last, _reference_counts(last), strict=True)]
+            counts = _reference_counts(last)
+            out = [a if count == _UNHELD else None for a, count in zip(last, counts, strict=True)]
         if out[0] is None:
             out[0] = np.empty((n, self._obs_dim), dtype=np.float32)
         if out[1] is None:
@@ -447,8 +449,8 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
                 self._profiles[i] = profile
         obs, rewards, terminated, truncated, info, valid = out
         self._kernels.reset_rows(
-            rows, ld, sched, init, bitgens, draws, self._rs, self._times, steps, levels, segs, setpoint0, noise,
-            self._z, self._c, self._pc, self._fs, self._ks, self._switch, self._levels, self._prm,
+            rows, ld, sched, init, bitgens, draws, self._rs, self._times, steps, levels, segs, setpoint0,
+            noise, self._z, self._c, self._pc, self._fs, self._ks, self._switch, self._levels, self._prm,
             obs, rewards, terminated, truncated, info, valid,
         )  # fmt: skip
 

@@ -13,8 +13,9 @@ Layout
   time grid of both envs (`first_step`, `change_step`).
 
 Every kernel is ``@njit(cache=True)`` without ``fastmath`` (the env kernels with numpy's error model:
-no zero-division branch before each division; their divisors are validated positive) (the numbers are those of the NumPy code they
-replaced, bit for bit: tests/test_reference_trajectories.py), takes plain arrays and scalars, and runs as
+no zero-division branch before each division; their divisors are validated positive; the numbers are
+those of the NumPy code they replaced, bit for bit: tests/test_reference_trajectories.py), takes plain
+arrays and scalars, and runs as
 plain Python under ``NUMBA_DISABLE_JIT=1`` (tests/test_kernels.py runs both ways in subprocesses).
 
 The plant plug-in point
@@ -127,7 +128,8 @@ class EnvKernels:
 # No NRT: they allocate nothing, and its reference counting of the array arguments of the inlined
 # plant functions and of row views cost ~100 ns per sub-env and step (measured: 113 -> 17 us at 1024)
 _OPTIONS = {"cache": True, "_nrt": False, "error_model": "numpy"}
-_TEMPLATES = ("row_advance", "row_due", "row_events", "row_outputs", "vector_step", "single_step", "reset_rows")
+_TEMPLATES = ("row_advance", "row_due", "row_events", "row_outputs", "vector_step", "single_step",
+              "reset_rows")  # fmt: skip
 _INLINED = ("row_advance", "row_due", "row_events", "row_outputs")
 
 

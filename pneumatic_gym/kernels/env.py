@@ -25,10 +25,9 @@ those of the NumPy envs these kernels replaced (tests/test_reference_trajectorie
 
 from __future__ import annotations
 
+import ctypes
 import math
 from typing import Any
-
-import ctypes
 
 import numpy as np
 from numba import config, njit, types
@@ -82,8 +81,8 @@ def env_constants(config: Any, max_episode_steps: int | None, mark_pending: bool
 class _Bitgen(ctypes.Structure):
     """NumPy's ``bitgen_t`` (numpy/random/bitgen.h, its public C API for bit generators)."""
 
-    _fields_ = [("state", ctypes.c_void_p), ("next_uint64", ctypes.c_void_p), ("next_uint32", ctypes.c_void_p),
-                ("next_double", ctypes.c_void_p), ("next_raw", ctypes.c_void_p)]  # fmt: skip
+    _fields_ = [(name, ctypes.c_void_p) for name in ("state", "next_uint64", "next_uint32", "next_double",
+                                                    "next_raw")]  # fmt: skip
 
 
 _capsule_pointer = ctypes.pythonapi.PyCapsule_GetPointer
@@ -129,7 +128,8 @@ else:
 
 
 @njit(inline="always")
-def write_observation(obs, i, measured, setpoint, error, error_change, pp, pn, spring, pressures, observe_spring):  # type: ignore[no-untyped-def]
+def write_observation(obs, i, measured, setpoint, error, error_change, pp, pn, spring, pressures,  # type: ignore[no-untyped-def]
+                      observe_spring):  # fmt: skip
     """Observation row ``obs[i]``: the four columns, then the pressures and the spring if observed
     (float32)."""
     obs[i, 0] = measured
@@ -210,9 +210,10 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
     steps as passes over the batch: the plant and the step count (`row_advance`), listing the sub-envs
     with an event due (`row_due`, into ``ended``, used as scratch); the events of the listed sub-envs
     (`row_events`: the rare branches out of the arithmetic passes); the outputs (`row_outputs`) and
-    the episodes ended (rarely taken branches, cheaper than a branch-free count). Sub-envs with ``pending`` set (NEXT_STEP: their episode ended in the last step) are
-    stepped too, harmlessly: the env resets them next (`reset_rows` overwrites their whole state and
-    outputs); they are unmarked, and with ``prm[MARK_PENDING]`` the sub-envs ending now are marked.
+    the episodes ended (rarely taken branches, cheaper than a branch-free count). Sub-envs with
+    ``pending`` set (NEXT_STEP: their episode ended in the last step) are stepped too, harmlessly: the
+    env resets them next (`reset_rows` overwrites their whole state and outputs); they are unmarked,
+    and with ``prm[MARK_PENDING]`` the sub-envs ending now are marked.
     """
     n = actions.shape[0]
     finite = True
@@ -246,8 +247,9 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
     for i in range(n):
         a = min(max(float(actions[i]), -1.0), 1.0)
         nz = noise[i] if use_noise else 0.0
-        r, te, ok, x, setpoint = row_outputs(i, a, nz, z, c, pc, fs, obs, half, dt, error_scale, effort_weight,
-                                             use_noise, terminate_invalid, pressures, observe_spring)  # fmt: skip
+        r, te, ok, x, setpoint = row_outputs(i, a, nz, z, c, pc, fs, obs, half, dt, error_scale,
+                                             effort_weight, use_noise, terminate_invalid, pressures,
+                                             observe_spring)  # fmt: skip
         rewards[i] = r
         terminated[i] = te
         valid[i] = ok
