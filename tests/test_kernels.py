@@ -12,6 +12,7 @@ import numpy as np
 from numba import njit
 from reference_trajectories import FIXTURE
 
+from benchmarks.startup import MAKE_AND_STEP
 from pneumatic_gym import LoadContext, PneumaticPositionEnv, PneumaticPositionVectorEnv
 from pneumatic_gym.kernels import PlantModel, env_kernels
 from pneumatic_gym.kernels.linear import LINEAR
@@ -125,3 +126,30 @@ def test_a_second_plant_plugs_into_the_same_env_kernels() -> None:
     lin = PneumaticPositionVectorEnv(3, max_episode_steps=50)
     lin.reset(seed=4)
     assert lin.step(np.full((3, 1), 0.5, dtype=np.float32))[4]["position"][0] != 1e-7 * springs[0] * 5.0
+
+
+_STARTUP_SCRIPT = MAKE_AND_STEP + """
+import sys
+deferred = "scipy.linalg" not in sys.modules
+import numba.np.arraymath
+from numba import njit
+have_blas = numba.np.arraymath._HAVE_BLAS
+@njit
+def dot(a, b, x):
+    return a @ b, np.dot(x, x)
+a = np.arange(6.0).reshape(2, 3)
+m, v = dot(a, a.T.copy(), a[0].copy())
+print(json.dumps({"deferred": deferred, "have_blas": have_blas, "matmul": bool(np.array_equal(m, a @ a.T)),
+                  "dot": float(v) == float(a[0] @ a[0]), "scipy_after": "scipy.linalg" in sys.modules}))
+"""
+
+
+def test_numba_starts_without_scipy_linalg_and_blas_kernels_still_work() -> None:
+    """`kernels._defer_scipy_linalg`: making and stepping both envs imports no ``scipy.linalg``; numba's
+    BLAS flag is what its own check gives (scipy is installed here), and a BLAS kernel compiled after
+    that works, importing scipy when it compiles."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    out = subprocess.run([sys.executable, "-c", _STARTUP_SCRIPT], env=env, check=True, cwd=ROOT, timeout=600,
+                         capture_output=True, text=True)  # fmt: skip
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got == {"deferred": True, "have_blas": True, "matmul": True, "dot": True, "scipy_after": True}

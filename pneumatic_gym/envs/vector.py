@@ -17,6 +17,7 @@ has the figures.
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 import numpy as np
@@ -32,6 +33,15 @@ from pneumatic_gym.kernels.linear import LINEAR
 from pneumatic_gym.plant import PlantParams
 from pneumatic_gym.references import RandomSteps, _Deterministic
 from pneumatic_gym.validation import check_real_dtype
+
+
+def _reference_counts(arrays: tuple[np.ndarray, ...]) -> list[int]:
+    return [sys.getrefcount(a) for a in arrays]
+
+
+_UNHELD = _reference_counts((np.empty(0),))[0]
+"""What `_reference_counts` gives for an array that nothing but its tuple holds (measured, not assumed:
+the count of the same code differs between Python versions)."""
 
 INFO_KEYS = ("time", "position", "setpoint", "voltage", "spring_constant", "pressure_valid")
 """The ``info`` keys of every step and reset (each with its ``_key`` mask)."""
@@ -119,6 +129,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         self._profiles: list[Any] = [None] * n
         self._generic: set[int] = set()
         self._started = False
+        self._last_outputs: tuple[np.ndarray, ...] | None = None  # reused by _outputs once unheld
         # inputs of reset_rows that stay the same between autoresets (read only)
         self._fast = self._fast_reset_draws()
         self._zeros = np.zeros(n)
@@ -192,6 +203,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         for i, s in enumerate(seeds):
             if s is not None or self._rngs[i] is None:
                 self._rngs[i], _ = seeding.np_random(s)
+        self._bitgens = ke.bitgen_table(self._rngs)
         out = self._outputs()
         self._reset_rows(np.arange(n, dtype=np.int64), options, out)
         self._pending[:] = False
@@ -222,21 +234,50 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         self._pending_rows = ended
         return obs, rewards, terminated, truncated, self._info_dict(info, valid)
 
+    def __getstate__(self) -> dict[str, Any]:
+        state = super().__getstate__()
+        state.pop("_bitgens", None)  # addresses: made again from the copied generators
+        state["_last_outputs"] = None  # (a copy's outputs are its own)
+        return state
+
     def __setstate__(self, state: dict[str, Any]) -> None:
         super().__setstate__(state)
+        if self._started:
+            self._bitgens = ke.bitgen_table(self._rngs)
         self._mask.flags.writeable = False  # a copied array comes back writeable
 
     # -- internals -------------------------------------------------------------------------------
     _plant = LINEAR
 
     def _outputs(self) -> tuple[np.ndarray, ...]:
-        """Fresh output arrays of a step: obs, rewards, terminated, truncated, the info rows, validity.
+        """The output arrays of a step: obs, rewards, terminated, truncated, the info rows, validity.
 
-        The info rows are padded by one cache line, so that they do not lie a power of two apart.
+        An array handed out is never written again: each of the last step's arrays is written anew only
+        if nothing but this env refers to it any more (its reference count: a caller's variable, a
+        view of it (the ``info`` rows are views of one block), a wrapper keeping it, a buffer exported
+        from it all count), else it is left to its holder and a fresh one is made. Dropped arrays are
+        thus reused, still in the cache (at 8192 sub-envs a step writes 0.5 MB of outputs). The info
+        rows are padded by one cache line, so that they do not lie a power of two apart.
         """
         n = self.num_envs
-        return (np.empty((n, self._obs_dim), dtype=np.float32), np.empty(n), np.empty(n, dtype=bool),
-                np.empty(n, dtype=bool), np.empty((ke.N_INFO, n + 8)), np.empty(n, dtype=bool))  # fmt: skip
+        last = self._last_outputs
+        if last is None:
+            out: list[np.ndarray | None] = [None] * 6
+        else:
+            counts = _reference_counts(last)
+            out = [a if count == _UNHELD else None for a, count in zip(last, counts, strict=True)]
+        if out[0] is None:
+            out[0] = np.empty((n, self._obs_dim), dtype=np.float32)
+        if out[1] is None:
+            out[1] = np.empty(n)
+        for j in (2, 3, 5):
+            if out[j] is None:
+                out[j] = np.empty(n, dtype=bool)
+        if out[4] is None:
+            out[4] = np.empty((ke.N_INFO, n + 8))
+        result = tuple(out)
+        self._last_outputs = result
+        return result
 
     def _same_step_reset(
         self, ended: np.ndarray, out: tuple[np.ndarray, ...]
@@ -330,6 +371,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         index = rows.tolist()
         rngs = self._rngs
         init, setpoint0, noise, segs = self._zero_init, self._zeros, self._zeros, self._zero_segs
+        bitgens = ke.NO_BITGENS
         draws, steps, levels = self._no_draws, self._no_steps, self._no_steps
         fast = self._fast if options is None else None
         generic: list[tuple[int, Any]] = []
@@ -351,7 +393,9 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
                 head = k0 + self._draws_per_episode
                 draws = np.empty((m, head + (2 if k0 == 2 else 0)))
                 sched = np.empty((m, 3))
-                if head:
+                if head and not self._noise_std:
+                    bitgens = self._bitgens  # reset_rows draws them itself, the same calls
+                elif head:  # (the noise draws below come after these from the same generators)
                     for j, i in enumerate(index):
                         rng = rngs[i]
                         row = draws[j]
@@ -405,8 +449,8 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
                 self._profiles[i] = profile
         obs, rewards, terminated, truncated, info, valid = out
         self._kernels.reset_rows(
-            rows, ld, sched, init, draws, self._rs, self._times, steps, levels, segs, setpoint0, noise,
-            self._z, self._c, self._pc, self._fs, self._ks, self._switch, self._levels, self._prm,
+            rows, ld, sched, init, bitgens, draws, self._rs, self._times, steps, levels, segs, setpoint0,
+            noise, self._z, self._c, self._pc, self._fs, self._ks, self._switch, self._levels, self._prm,
             obs, rewards, terminated, truncated, info, valid,
         )  # fmt: skip
 

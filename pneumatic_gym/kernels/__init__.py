@@ -3,16 +3,19 @@
 Layout
 ------
 * `pneumatic_gym.kernels.env` holds the env's step and reset as one source (``row_advance``,
-  ``row_events``, ``row_outputs``: the per-sub-env step with all its bookkeeping, in three parts;
-  ``vector_step``, the batch, one pass per part; ``single_step``, the same rows as the N = 1 case;
-  ``reset_rows``, everything of a reset after the random draws).
+  ``row_due``, ``row_events``, ``row_outputs``: the per-sub-env step with all its bookkeeping;
+  ``vector_step``, the batch, in passes, the rare events only for the sub-envs that have one due;
+  ``single_step``, the same rows as the N = 1 case; ``reset_rows``, everything of a reset, the
+  autoreset's uniform draws included (`kernels.env.next_double`, from each sub-env's bit generator)).
 * `pneumatic_gym.kernels.linear` is the linear plant of eqs. 12-22 (`plant.motion_step`'s reduced
   coordinates; the closed-form ZOH `motion_zoh`).
 * `pneumatic_gym.kernels.references` is the arithmetic of `RandomSteps` after its one draw, and the
   time grid of both envs (`first_step`, `change_step`).
 
-Every kernel is ``@njit(cache=True)`` without ``fastmath`` (the numbers are those of the NumPy code they
-replaced, bit for bit: tests/test_reference_trajectories.py), takes plain arrays and scalars, and runs as
+Every kernel is ``@njit(cache=True)`` without ``fastmath`` (the env kernels with numpy's error model:
+no zero-division branch before each division; their divisors are validated positive; the numbers are
+those of the NumPy code they replaced, bit for bit: tests/test_reference_trajectories.py), takes plain
+arrays and scalars, and runs as
 plain Python under ``NUMBA_DISABLE_JIT=1`` (tests/test_kernels.py runs both ways in subprocesses).
 
 The plant plug-in point
@@ -65,6 +68,8 @@ agree (native == sync is checked bit for bit).
 from __future__ import annotations
 
 import hashlib
+import importlib.util
+import sys
 import types
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -122,9 +127,10 @@ class EnvKernels:
 # the env templates: the public kernels are cached; the row steps are inlined into both callers.
 # No NRT: they allocate nothing, and its reference counting of the array arguments of the inlined
 # plant functions and of row views cost ~100 ns per sub-env and step (measured: 113 -> 17 us at 1024)
-_OPTIONS = {"cache": True, "_nrt": False}
-_TEMPLATES = ("row_advance", "row_events", "row_outputs", "vector_step", "single_step", "reset_rows")
-_INLINED = ("row_advance", "row_events", "row_outputs")
+_OPTIONS = {"cache": True, "_nrt": False, "error_model": "numpy"}
+_TEMPLATES = ("row_advance", "row_due", "row_events", "row_outputs", "vector_step", "single_step",
+              "reset_rows")  # fmt: skip
+_INLINED = ("row_advance", "row_due", "row_events", "row_outputs")
 
 
 @cache
@@ -137,6 +143,8 @@ def env_kernels(plant: PlantModel) -> EnvKernels:
     ``NUMBA_DISABLE_JIT=1`` the rebound templates are the plain Python functions.
     """
     from pneumatic_gym.kernels import env as template_module
+
+    _defer_scipy_linalg()
 
     scope = dict(vars(template_module))
     scope.update(plant.functions)
@@ -154,6 +162,35 @@ def env_kernels(plant: PlantModel) -> EnvKernels:
         else:
             scope[name] = numba.njit(**_OPTIONS)(fn)
     return EnvKernels(plant, scope["vector_step"], scope["single_step"], scope["reset_rows"])
+
+
+def _defer_scipy_linalg() -> None:
+    """Let numba's CPU target start without importing ``scipy.linalg`` (0.15-0.2 s of a fresh process).
+
+    When numba's target starts (the first kernel call or cache load), it imports
+    ``numba.np.arraymath``, which asks ``numba.np.linalg.ensure_blas()`` whether BLAS is there, and
+    that imports ``scipy.linalg.cython_blas`` (and with it most of scipy), whatever the kernels use:
+    ours call no ``np.dot``, ``@`` or ``np.linalg``. Here, before our first kernel, ``arraymath`` is
+    imported with that check answered "yes" when scipy is installed (``find_spec``: the answer numba's
+    check gives, without the import); numba's own ``ensure_blas`` is back in place right after, and
+    every BLAS or LAPACK kernel calls it when it compiles, so scipy is imported, and its integer width
+    checked, when a kernel first needs it. Without scipy nothing is changed (numba's check then
+    imports nothing either). Nothing is done if numba's target has started already.
+    """
+    if "numba.np.arraymath" in sys.modules or importlib.util.find_spec("scipy") is None:
+        return
+    from numba.np import linalg
+
+    real = linalg.ensure_blas
+    linalg.ensure_blas = _blas_later
+    try:
+        import numba.np.arraymath  # noqa: F401
+    finally:
+        linalg.ensure_blas = real
+
+
+def _blas_later() -> None:
+    """Stands in for ``numba.np.linalg.ensure_blas`` while `_defer_scipy_linalg` imports ``arraymath``."""
 
 
 class HoldsKernels:

@@ -25,11 +25,13 @@ those of the NumPy envs these kernels replaced (tests/test_reference_trajectorie
 
 from __future__ import annotations
 
+import ctypes
 import math
 from typing import Any
 
 import numpy as np
-from numba import njit
+from numba import config, njit, types
+from numba.extending import intrinsic
 
 from pneumatic_gym.kernels.references import change_step, first_step, random_steps_row
 
@@ -49,6 +51,8 @@ N_LD = 8
 # rows of the float info table
 INFO_TIME, INFO_POSITION, INFO_SETPOINT, INFO_VOLTAGE, INFO_SPRING = range(5)
 N_INFO = 5
+
+NO_BITGENS = np.zeros(0, dtype=np.uint64)  # `reset_rows` draws nothing itself (`bitgen_table`)
 
 # bound per plant by env_kernels (placeholders here)
 N_STATE = N_COEF = 0
@@ -74,37 +78,93 @@ def env_constants(config: Any, max_episode_steps: int | None, mark_pending: bool
     return prm
 
 
+class _Bitgen(ctypes.Structure):
+    """NumPy's ``bitgen_t`` (numpy/random/bitgen.h, its public C API for bit generators)."""
+
+    _fields_ = [(name, ctypes.c_void_p) for name in ("state", "next_uint64", "next_uint32", "next_double",
+                                                    "next_raw")]  # fmt: skip
+
+
+_capsule_pointer = ctypes.pythonapi.PyCapsule_GetPointer
+_capsule_pointer.restype = ctypes.c_void_p
+_capsule_pointer.argtypes = [ctypes.py_object, ctypes.c_char_p]
+_NEXT_DOUBLE = ctypes.CFUNCTYPE(ctypes.c_double, ctypes.c_void_p)
+
+
+def bitgen_table(rngs: list) -> np.ndarray:
+    """The address of each generator's ``bitgen_t`` (from its bit generator's ``capsule``), for
+    `reset_rows` to draw from with `next_double`: the generators must outlive the table (the env holds
+    both)."""
+    return np.array([_capsule_pointer(rng.bit_generator.capsule, b"BitGenerator") for rng in rngs],
+                    dtype=np.uint64)  # fmt: skip
+
+
+if config.DISABLE_JIT:
+
+    def next_double(bitgen):  # type: ignore[no-untyped-def]
+        """One ``Generator.random()`` double from the ``bitgen_t`` at ``bitgen`` (plain Python: ctypes)."""
+        bg = _Bitgen.from_address(int(bitgen))
+        return _NEXT_DOUBLE(bg.next_double)(bg.state)
+
+else:
+
+    @intrinsic
+    def next_double(typingctx, bitgen):  # type: ignore[no-untyped-def]
+        """One ``Generator.random()`` double: ``bitgen->next_double(bitgen->state)`` of the ``bitgen_t`` at
+        address ``bitgen``, the call NumPy's ``Generator.random`` makes for each element
+        (``random_standard_uniform_fill``): the same stream, the same bits (tests/test_load_draws.py)."""
+        from llvmlite import ir
+
+        def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+            ptr = ir.IntType(8).as_pointer()
+            fnty = ir.FunctionType(ir.DoubleType(), [ptr])
+            fields = builder.inttoptr(args[0], ptr.as_pointer())  # bitgen_t: five pointers
+            state = builder.load(fields)
+            callee = builder.bitcast(builder.load(builder.gep(fields, [ir.Constant(ir.IntType(32), 3)])),
+                                     fnty.as_pointer())  # fmt: skip
+            return builder.call(callee, [state])
+
+        return types.float64(types.uint64), codegen
+
+
 @njit(inline="always")
-def write_observation(obs, measured, setpoint, error, error_change, pp, pn, spring, prm):  # type: ignore[no-untyped-def]
-    """One observation row: the four columns, then the pressures and the spring if observed (float32)."""
-    obs[0] = measured
-    obs[1] = setpoint
-    obs[2] = error
-    obs[3] = error_change
-    col = 4
-    if prm[OBSERVE_PRESSURES] != 0.0:
-        obs[4] = pp
-        obs[5] = pn
-        col = 6
-    if prm[OBSERVE_SPRING] != 0.0:
-        obs[col] = spring
+def write_observation(obs, i, measured, setpoint, error, error_change, pp, pn, spring, pressures,  # type: ignore[no-untyped-def]
+                      observe_spring):  # fmt: skip
+    """Observation row ``obs[i]``: the four columns, then the pressures and the spring if observed
+    (float32)."""
+    obs[i, 0] = measured
+    obs[i, 1] = setpoint
+    obs[i, 2] = error
+    obs[i, 3] = error_change
+    if pressures:
+        obs[i, 4] = pp
+        obs[i, 5] = pn
+        if observe_spring:
+            obs[i, 6] = spring
+    elif observe_spring:
+        obs[i, 4] = spring
 
 
-def row_advance(i, a, z, c, pc, ks, prm):  # type: ignore[no-untyped-def]
+def row_advance(i, a, z, c, pc, ks, vmax, deadband):  # type: ignore[no-untyped-def]
     """Step 1 of sub-env ``i`` with the checked, clipped action ``a``: the plant over one control period
-    (dead band, voltage held) and the step count. Returns the voltage."""
-    u = a * prm[VMAX]
-    db = prm[DEADBAND]
-    if db > 0.0 and abs(u) <= db:
+    (dead band, voltage held) and the step count. Returns the voltage and the new step count (float)."""
+    u = a * vmax
+    if deadband > 0.0 and abs(u) <= deadband:
         u = 0.0
     plant_step(z, c, pc, i, u)
-    ks[i, K] = ks[i, K] + 1
-    return u
+    k = ks[i, K] + 1
+    ks[i, K] = k
+    return u, float(k)
 
 
-def row_events(i, z, c, pc, fs, ks, switch, levels, prm):  # type: ignore[no-untyped-def]
-    """Step 2: the load change and the setpoint switches due at the new step; returns the truncation."""
-    kf = float(ks[i, K])
+def row_due(i, kf, fs):  # type: ignore[no-untyped-def]
+    """Whether a load change or a setpoint switch is due at step ``kf`` (then `row_events`)."""
+    return (kf >= fs[i, CHANGE_STEP]) | (kf >= fs[i, NEXT_SWITCH])
+
+
+def row_events(i, kf, z, c, pc, fs, ks, switch, levels):  # type: ignore[no-untyped-def]
+    """Step 2 (the rare branch, where `row_due`): the load change and the setpoint switches due at
+    step ``kf``."""
     if kf >= fs[i, CHANGE_STEP]:  # the load changes (eq. 12's k steps, as at t = 196 s)
         plant_load_change(z, c, pc, i, fs[i, SPRING], fs[i, SPRING_AFTER])
         fs[i, SPRING] = fs[i, SPRING_AFTER]
@@ -116,27 +176,29 @@ def row_events(i, z, c, pc, fs, ks, switch, levels, prm):  # type: ignore[no-unt
         ks[i, CURSOR] = cursor
         fs[i, NEXT_SWITCH] = switch[i, cursor + 1]
         fs[i, SETPOINT] = levels[i, cursor]
-    return prm[MAX_STEPS] > 0.0 and kf >= prm[MAX_STEPS]
 
 
-def row_outputs(i, a, noise, z, c, pc, fs, prm, obs):  # type: ignore[no-untyped-def]
-    """Step 3: measurement, error, error change, reward, pressures, end stops; the observation into
-    ``obs``. Returns ``(reward, terminated, pressure_valid)``."""
+def row_outputs(i, a, noise, z, c, pc, fs, obs, half, dt, error_scale, effort_weight, use_noise,  # type: ignore[no-untyped-def]
+                terminate_invalid, pressures, observe_spring):  # fmt: skip
+    """Step 3: measurement, error, error change, reward, pressures, end stops; the observation row
+    ``obs[i]``. The env's constants come as arguments (read once per call of the kernel: the tables
+    might alias as far as the compiler knows, so a constant read from ``prm`` in the loop is read again
+    in every row). Returns ``(reward, terminated, pressure_valid, position, setpoint)``."""
     x = z[i, 0]
-    half = prm[HALF]
-    xm = x + noise if prm[NOISE] != 0.0 else x
+    xm = x + noise if use_noise else x
     measured = min(max(xm, -half), half)
     setpoint = fs[i, SETPOINT]
     error = setpoint - measured
-    error_change = (error - fs[i, ERROR]) / prm[DT]
+    error_change = (error - fs[i, ERROR]) / dt
     fs[i, ERROR] = error
     terminated = (x >= half) | (x <= -half)
-    reward = -abs(error) / prm[ERROR_SCALE] - prm[EFFORT_WEIGHT] * a * a
+    reward = -abs(error) / error_scale - effort_weight * a * a
     pp, pn, valid = plant_observe(z, c, pc, i)
-    if prm[TERMINATE_INVALID] != 0.0:
+    if terminate_invalid:
         terminated = terminated | (not valid)
-    write_observation(obs, measured, setpoint, error, error_change, pp, pn, fs[i, SPRING], prm)
-    return reward, terminated, valid
+    write_observation(obs, i, measured, setpoint, error, error_change, pp, pn, fs[i, SPRING], pressures,
+                      observe_spring)  # fmt: skip
+    return reward, terminated, valid, x, setpoint
 
 
 def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm,  # type: ignore[no-untyped-def]
@@ -144,42 +206,60 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
     """The vector env's step over the batch; returns the number of episodes ended (their rows in ``ended``).
 
     ``actions`` (float32 or float64, shape ``(N,)``) are checked first: if one is NaN or infinite,
-    nothing changes and the return value is ``-1 - i`` for the first such sub-env ``i``. Then the three
-    row steps, each as a pass over the batch (branch-free passes run about twice as fast as one fused
-    loop with the rare event branches inside). Sub-envs with ``pending`` set (NEXT_STEP: their episode
-    ended in the last step) are stepped too, harmlessly: the env resets them next (`reset_rows`
-    overwrites their whole state and outputs); they are unmarked, and with ``prm[MARK_PENDING]`` the
-    sub-envs ending now are marked.
+    nothing changes and the return value is ``-1 - i`` for the first such sub-env ``i``. Then the row
+    steps as passes over the batch: the plant and the step count (`row_advance`), listing the sub-envs
+    with an event due (`row_due`, into ``ended``, used as scratch); the events of the listed sub-envs
+    (`row_events`: the rare branches out of the arithmetic passes); the outputs (`row_outputs`) and
+    the episodes ended (rarely taken branches, cheaper than a branch-free count). Sub-envs with
+    ``pending`` set (NEXT_STEP: their episode ended in the last step) are stepped too, harmlessly: the
+    env resets them next (`reset_rows` overwrites their whole state and outputs); they are unmarked,
+    and with ``prm[MARK_PENDING]`` the sub-envs ending now are marked.
     """
     n = actions.shape[0]
-    for i in range(n):
-        a = actions[i]
-        if not (a >= -1.0 and a <= 1.0) and not math.isfinite(a):
-            return -1 - i
+    finite = True
+    for i in range(n):  # a reduction without branches; the first culprit is looked for only if needed
+        finite = finite & (abs(actions[i]) < math.inf)
+    if not finite:
+        for i in range(n):
+            if not math.isfinite(actions[i]):
+                return -1 - i
+    vmax, deadband, dt = prm[VMAX], prm[DEADBAND], prm[DT]
+    max_steps = prm[MAX_STEPS]
+    limit = max_steps > 0.0
+    due = 0
     for i in range(n):
         a = min(max(float(actions[i]), -1.0), 1.0)
-        info[INFO_VOLTAGE, i] = row_advance(i, a, z, c, pc, ks, prm)
-    for i in range(n):
-        truncated[i] = row_events(i, z, c, pc, fs, ks, switch, levels, prm)
+        u, kf = row_advance(i, a, z, c, pc, ks, vmax, deadband)
+        info[INFO_VOLTAGE, i] = u
+        truncated[i] = limit & (kf >= max_steps)
+        if row_due(i, kf, fs):
+            ended[due] = i
+            due += 1
+    for j in range(due):
+        i = ended[j]
+        row_events(i, float(ks[i, K]), z, c, pc, fs, ks, switch, levels)
+    half, error_scale, effort_weight = prm[HALF], prm[ERROR_SCALE], prm[EFFORT_WEIGHT]
     use_noise = prm[NOISE] != 0.0
-    dt = prm[DT]
+    terminate_invalid = prm[TERMINATE_INVALID] != 0.0
+    pressures, observe_spring = prm[OBSERVE_PRESSURES] != 0.0, prm[OBSERVE_SPRING] != 0.0
+    mark = prm[MARK_PENDING] != 0.0
+    count = 0
     for i in range(n):
         a = min(max(float(actions[i]), -1.0), 1.0)
         nz = noise[i] if use_noise else 0.0
-        r, te, ok = row_outputs(i, a, nz, z, c, pc, fs, prm, obs[i])
+        r, te, ok, x, setpoint = row_outputs(i, a, nz, z, c, pc, fs, obs, half, dt, error_scale,
+                                             effort_weight, use_noise, terminate_invalid, pressures,
+                                             observe_spring)  # fmt: skip
         rewards[i] = r
         terminated[i] = te
         valid[i] = ok
         info[INFO_TIME, i] = float(ks[i, K]) * dt
-        info[INFO_POSITION, i] = z[i, 0]
-        info[INFO_SETPOINT, i] = fs[i, SETPOINT]
+        info[INFO_POSITION, i] = x
+        info[INFO_SETPOINT, i] = setpoint
         info[INFO_SPRING, i] = fs[i, SPRING]
-    mark = prm[MARK_PENDING] != 0.0
-    count = 0
-    for i in range(n):
         if pending[i]:
             pending[i] = False
-        elif terminated[i] or truncated[i]:
+        elif te or truncated[i]:
             ended[count] = i
             count += 1
             if mark:
@@ -188,13 +268,13 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
 
 
 def single_step(a, noise, fb, kb, obs):  # type: ignore[no-untyped-def]
-    """The single env's step: the vector env's three row steps for its one sub-env, the tables packed in
+    """The single env's step: the vector env's row steps for its one sub-env, the tables packed in
     two blocks.
 
     ``fb`` (float64, ``(1, R)``) holds ``z``, ``c``, ``pc``, ``fs``, ``prm``, ``switch`` and ``levels``
-    one after the other (`single_blocks`), ``kb`` is ``ks``. Returns ``(ok, reward, terminated, voltage,
-    pressure_valid, time, position, setpoint, spring)``; ``ok`` False (nothing changed) if ``a`` is NaN or
-    infinite. ``a`` outside [-1, 1] is clipped.
+    one after the other (`single_blocks`), ``kb`` is ``ks``; ``obs`` the observation (1-D). Returns
+    ``(ok, reward, terminated, voltage, pressure_valid, time, position, setpoint, spring)``; ``ok``
+    False (nothing changed) if ``a`` is NaN or infinite. ``a`` outside [-1, 1] is clipped.
     """
     if not (a >= -1.0 and a <= 1.0):
         if not math.isfinite(a):
@@ -214,10 +294,16 @@ def single_step(a, noise, fb, kb, obs):  # type: ignore[no-untyped-def]
     prm = fb[0, o_prm:o_tab]
     switch = fb[:, o_tab : o_tab + width]
     levels = fb[:, o_tab + width : o_tab + 2 * width]
-    u = row_advance(0, a, z, c, pc, kb, prm)
-    row_events(0, z, c, pc, fs, kb, switch, levels, prm)  # (no time limit: gym.make's TimeLimit)
-    r, te, ok = row_outputs(0, a, noise, z, c, pc, fs, prm, obs)
-    return (True, r, te, u, ok, float(kb[0, K]) * prm[DT], z[0, 0], fs[0, SETPOINT], fs[0, SPRING])
+    dt = prm[DT]
+    u, kf = row_advance(0, a, z, c, pc, kb, prm[VMAX], prm[DEADBAND])
+    if row_due(0, kf, fs):  # (no time limit here: gym.make's TimeLimit)
+        row_events(0, kf, z, c, pc, fs, kb, switch, levels)
+    r, te, ok, x, setpoint = row_outputs(
+        0, a, noise, z, c, pc, fs, obs[np.newaxis, :], prm[HALF], dt, prm[ERROR_SCALE],
+        prm[EFFORT_WEIGHT], prm[NOISE] != 0.0, prm[TERMINATE_INVALID] != 0.0, prm[OBSERVE_PRESSURES] != 0.0,
+        prm[OBSERVE_SPRING] != 0.0,
+    )  # fmt: skip
+    return (True, r, te, u, ok, kf * dt, x, setpoint, fs[0, SPRING])
 
 
 def load_constants(load: Any, default_spring: float) -> np.ndarray:
@@ -264,7 +350,7 @@ def load_draw(row, ld, sched_row):  # type: ignore[no-untyped-def]
     return k0
 
 
-def reset_rows(rows, ld, sched, init, draws, rs, times, steps, step_levels, segs, setpoint0, noise,  # type: ignore[no-untyped-def]
+def reset_rows(rows, ld, sched, init, bitgens, draws, rs, times, steps, step_levels, segs, setpoint0, noise,  # type: ignore[no-untyped-def]
                z, c, pc, fs, ks, switch, levels, prm,
                obs, rewards, terminated, truncated, info, valid):  # fmt: skip
     """Start new episodes in sub-envs ``rows`` from their draws, and write their first outputs.
@@ -278,15 +364,27 @@ def reset_rows(rows, ld, sched, init, draws, rs, times, steps, step_levels, segs
     of ``n_max + 1``); otherwise ``steps[segs[j, 0]:segs[j, 1]]`` and ``step_levels[...]`` (an empty
     segment: a profile evaluated by the env, starting at ``setpoint0[j]``). The outputs of row ``i`` are
     those of a reset: the first observation (error change 0), reward 0, no flags, the ``info`` at
-    t = 0 (voltage 0).
+    t = 0 (voltage 0). With ``bitgens`` non-empty (`bitgen_table`, an entry per sub-env) and ``ld``, the
+    kernel draws ``draws[j]`` itself from sub-env ``i``'s bit generator, the calls the env would make
+    (``rng.random(out=draws[j, :head])``, then two more if the load changes): the same stream.
     """
     width = switch.shape[1]
     half = prm[HALF]
     dt = prm[DT]
     random = draws.shape[0] > 0 and rs[0] > 0.0
     load = ld.shape[0] > 0
+    draw_here = load and bitgens.shape[0] > 0
+    k0 = int(ld[LD_DOUBLES]) if load else 0
+    head = draws.shape[1] - (2 if k0 == 2 else 0)
     for j in range(rows.shape[0]):
         i = rows[j]
+        if draw_here:
+            bitgen = bitgens[i]
+            for w in range(head):
+                draws[j, w] = next_double(bitgen)
+            if k0 == 2 and draws[j, 1] < ld[LD_P]:
+                draws[j, head] = next_double(bitgen)
+                draws[j, head + 1] = next_double(bitgen)
         used = load_draw(draws[j], ld, sched[j]) if load else 0
         before, after = sched[j, 0], sched[j, 1]
         plant_reset(z, c, pc, i, before, after, init[j])
@@ -330,7 +428,8 @@ def reset_rows(rows, ld, sched, init, draws, rs, times, steps, step_levels, segs
         error = setpoint - measured
         fs[i, ERROR] = error
         pp, pn, ok = plant_observe(z, c, pc, i)
-        write_observation(obs[i], measured, setpoint, error, 0.0, pp, pn, fs[i, SPRING], prm)
+        write_observation(obs, i, measured, setpoint, error, 0.0, pp, pn, fs[i, SPRING],
+                          prm[OBSERVE_PRESSURES] != 0.0, prm[OBSERVE_SPRING] != 0.0)  # fmt: skip
         rewards[i] = 0.0
         terminated[i] = False
         truncated[i] = False
