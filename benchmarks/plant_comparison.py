@@ -22,9 +22,9 @@ import numpy as np
 
 from benchmarks.registry import plant_params
 from controllers.registry import CONTROLLER_IDS, make_controller
-from pneumatic_gym.evaluation.runner import make_env_kwargs
 from pneumatic_gym.evaluation.metrics import compute_metrics
 from pneumatic_gym.evaluation.protocol import reset_policy
+from pneumatic_gym.evaluation.runner import make_env_kwargs
 from pneumatic_gym.evaluation.scenarios import get_scenario
 
 WINDOW_S = 16.0

@@ -175,7 +175,8 @@ def _defer_scipy_linalg() -> None:
     check gives, without the import); numba's own ``ensure_blas`` is back in place right after, and
     every BLAS or LAPACK kernel calls it when it compiles, so scipy is imported, and its integer width
     checked, when a kernel first needs it. Without scipy nothing is changed (numba's check then
-    imports nothing either). Nothing is done if numba's target has started already, or if this numba has no such check.
+    imports nothing either). Nothing is done if numba's target has started already, or if this numba
+    has no such check.
     """
     if "numba.np.arraymath" in sys.modules or importlib.util.find_spec("scipy") is None:
         return
