@@ -39,10 +39,11 @@ from typing import Any
 import numpy as np
 
 from benchmarks.jobs import Job, WithFiles, add_backend_arguments, backend_options, parse_seeds, run_jobs
-from controllers.rl import ALGOS, LoadedAgent, import_sb3, make_sb3_vec_env, rollout_iae
+from controllers.rl import ALGOS, PLANT_ENV_IDS, LoadedAgent, import_sb3, make_sb3_vec_env, rollout_iae
 from pneumatic_gym.evaluation.io import write_atomic_path, write_json_atomic
 
-ENV_ID = "PneumaticPosition-v0"
+ENV_ID = PLANT_ENV_IDS["linear"]
+"""The env of the default plant; ``--plant nonlinear`` trains on ``PLANT_ENV_IDS["nonlinear"]``."""
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 EVAL_SEED_BASE = 1_000_000
 """Evaluation episodes use seeds ``EVAL_SEED_BASE + i``: disjoint from training seeds."""
@@ -51,16 +52,16 @@ EVAL_SEED_BASE = 1_000_000
 # ------------------------------------------------------------------------------------------------
 # hyperparameters
 # ------------------------------------------------------------------------------------------------
-def load_hyperparams(algo: str, path: Path | None = None) -> dict[str, Any]:
-    """The ``PneumaticPosition-v0`` entry of ``hyperparams/<algo>.yml`` (rl-zoo3 format), as a dict."""
+def load_hyperparams(algo: str, path: Path | None = None, env_id: str = ENV_ID) -> dict[str, Any]:
+    """The ``env_id`` entry of ``hyperparams/<algo>.yml`` (rl-zoo3 format), as a dict."""
     import yaml
 
     path = HYPERPARAMS_DIR / f"{algo}.yml" if path is None else Path(path)
     with open(path) as fh:
         doc = yaml.safe_load(fh)
-    if not isinstance(doc, dict) or ENV_ID not in doc:
-        raise ValueError(f"{path} has no top-level {ENV_ID!r} entry")
-    return dict(doc[ENV_ID])
+    if not isinstance(doc, dict) or env_id not in doc:
+        raise ValueError(f"{path} has no top-level {env_id!r} entry")
+    return dict(doc[env_id])
 
 
 def _eval_policy_kwargs(text: Any) -> dict[str, Any]:
@@ -197,7 +198,7 @@ def _callbacks(
                 env_requirements=env_requirements,
             )  # fmt: skip
             seeds = range(EVAL_SEED_BASE, EVAL_SEED_BASE + args.eval_episodes)
-            scores = rollout_iae(policy, seeds, n_steps=args.eval_steps)
+            scores = rollout_iae(policy, seeds, n_steps=args.eval_steps, plant=args.plant)
             ep_rew = [e["r"] for e in self.model.ep_info_buffer] if self.model.ep_info_buffer else []
             wall = round(time.time() - t0, 2)
             self.wall_times.append(wall)  # machine-dependent: meta.json's "timings", not the curve
@@ -279,6 +280,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m benchmarks.train_rl", description=__doc__.split("\n")[0])
     p.add_argument("--algo", choices=ALGOS, required=True)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--plant", choices=tuple(PLANT_ENV_IDS), default="linear",
+                   help="train (and evaluate) on PneumaticPosition-v0 (linear, default) or "
+                   "PneumaticPositionNonlinear-v0 (nonlinear); the YAML entry of that env id is used")  # fmt: skip
     p.add_argument("--timesteps", type=int, default=None, help="default: the YAML's n_timesteps")
     p.add_argument("--out", type=Path, required=True, help="run directory")
     p.add_argument("--resume", type=Path, default=None, help="model zip to continue from")
@@ -307,8 +311,8 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-SEED_RUN_OPTIONS = ("timesteps", "n_envs", "eval_freq", "eval_episodes", "eval_steps", "checkpoint_freq",
-                    "threads", "verbose")  # fmt: skip
+SEED_RUN_OPTIONS = ("plant", "timesteps", "n_envs", "eval_freq", "eval_episodes", "eval_steps",
+                    "checkpoint_freq", "threads", "verbose")  # fmt: skip
 """`train` options a job of ``--seeds`` passes on (the others name places, or depend on the machine)."""
 
 
@@ -354,6 +358,8 @@ def _seed_options(args: argparse.Namespace) -> list[str]:
         value = getattr(args, name)
         if name == "threads" and value is None:
             value = 1  # several runs side by side, and the same numbers wherever a run lands
+        if name == "plant" and value == "linear":
+            continue  # the default: the jobs of linear studies stay as they were
         if value is not None:
             out += [f"--{name.replace('_', '-')}", str(value)]
     return out
@@ -395,7 +401,8 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
         torch.set_num_threads(args.threads)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    hp_raw = load_hyperparams(args.algo, args.hyperparams)
+    env_id = PLANT_ENV_IDS[args.plant]
+    hp_raw = load_hyperparams(args.algo, args.hyperparams, env_id)
     hp = split_hyperparams(hp_raw)
     n_envs = args.n_envs or hp["n_envs"]
     timesteps = args.timesteps or hp["n_timesteps"]
@@ -403,7 +410,7 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
 
     set_random_seed(args.seed)
     adapter = make_sb3_vec_env(n_envs, max_episode_steps=hp["max_episode_steps"], seed=args.seed,
-                               info_keys=(), action_repeat=hp["action_repeat"],
+                               info_keys=(), action_repeat=hp["action_repeat"], plant=args.plant,
                                **hp["env_kwargs"])  # fmt: skip
     env = VecMonitor(adapter)
     if hp["frame_stack"] > 1:
@@ -441,8 +448,8 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
     )
     # a first meta.json now, so that checkpoints written during training load with the right
     # action repeat and frame stack (the final one below replaces it)
-    early = {"algo": args.algo, "env_id": ENV_ID, "provenance": {"command": command}, "seed": args.seed,
-             "frame_stack": hp["frame_stack"], "action_repeat": hp["action_repeat"],
+    early = {"algo": args.algo, "env_id": env_id, "plant": args.plant, "provenance": {"command": command},
+             "seed": args.seed, "frame_stack": hp["frame_stack"], "action_repeat": hp["action_repeat"],
              "env_requirements": requirements, "complete": False}  # fmt: skip
     write_json_atomic(out / "meta.json", early)
     t0 = time.time()
@@ -472,7 +479,8 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
     decisions = model.num_timesteps - start_steps  # one per agent step; action_repeat env steps each
     meta = {
         "algo": args.algo,
-        "env_id": ENV_ID,
+        "env_id": env_id,
+        "plant": args.plant,
         "seed": args.seed,
         "timesteps": int(model.num_timesteps),
         "env_steps": int(model.num_timesteps) * hp["action_repeat"],
@@ -495,6 +503,7 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
             "seeds": f"{EVAL_SEED_BASE}..{EVAL_SEED_BASE + args.eval_episodes - 1}",
             "episode_steps": args.eval_steps,
             "metric": "IAE per 10 s random-step episode (m s), deterministic actions, train load range",
+            "plant": args.plant,
         },
         "final_eval_iae_median": final.get("eval_iae_median"),
         "final_eval_iae_mean": final.get("eval_iae_mean"),

@@ -154,8 +154,10 @@ defaults (``--params defaults``) leaves them out."""
 OPTIONAL_DEPENDENCY: dict[str, tuple[str, str]] = {"mpc": ("osqp", 'pip install "pneumatic-gym[mpc]"')}
 """Hand-written controllers that need an optional package: ``{id: (module, install command)}``."""
 
-LEARNED: tuple[str, ...] = ("ppo", "sac", "td3")
-"""Ids of the RL agents, available when `controllers.rl` and a checkpoint are."""
+LEARNED: tuple[str, ...] = ("ppo", "sac", "td3", "ppo-nl", "sac-nl", "td3-nl")
+"""Ids of the RL agents, available when `controllers.rl` and a checkpoint are: ``<algo>`` trained on the
+linear plant, ``<algo>-nl`` on the nonlinear one (`controllers.rl.AGENT_IDS`); each is scored on the
+plant of the scenario, whichever it was trained on."""
 
 CONTROLLER_IDS: tuple[str, ...] = HAND_WRITTEN + LEARNED
 """Every id the benchmark knows, in leaderboard order."""

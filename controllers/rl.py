@@ -31,6 +31,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 
 from pneumatic_gym.envs.core import DEFAULT_DT
+from pneumatic_gym.envs.nonlinear import PneumaticPositionNonlinearVectorEnv
 from pneumatic_gym.envs.vector import INFO_KEYS, PneumaticPositionVectorEnv
 from pneumatic_gym.evaluation.metrics import iae
 from pneumatic_gym.evaluation.runner import rollout
@@ -38,12 +39,14 @@ from pneumatic_gym.evaluation.scenarios import Scenario
 from pneumatic_gym.loads import LoadContext
 
 __all__ = [
+    "AGENT_IDS",
     "ALGOS",
     "CHECKPOINT_DIR",
     "SB3_ALGOS",
     "ActionRepeater",
     "FrameStacker",
     "LoadedAgent",
+    "PLANT_ENV_IDS",
     "SB3VecEnvAdapter",
     "checkpoint_file",
     "import_sb3",
@@ -56,6 +59,15 @@ __all__ = [
 
 ALGOS = ("ppo", "sac", "td3")
 """Algorithm ids of the shipped agents (lowercase, as in the benchmark's results)."""
+
+AGENT_IDS = ("ppo", "sac", "td3", "ppo-nl", "sac-nl", "td3-nl")
+"""Ids of the shipped checkpoints: ``<algo>`` trained on the linear plant (``PneumaticPosition-v0``),
+``<algo>-nl`` on the nonlinear one (``PneumaticPositionNonlinear-v0``)."""
+
+PLANT_ENV_IDS = {"linear": "PneumaticPosition-v0", "nonlinear": "PneumaticPositionNonlinear-v0"}
+"""The registered env of each plant (training runs record theirs in meta.json's ``env_id``)."""
+
+_VECTOR_ENVS = {"linear": PneumaticPositionVectorEnv, "nonlinear": PneumaticPositionNonlinearVectorEnv}
 
 SB3_ALGOS = ("ppo", "sac", "td3", "a2c", "ddpg")
 """Stable-Baselines3 algorithms whose checkpoints `load_agent` loads (a user's own models)."""
@@ -105,17 +117,22 @@ def make_sb3_vec_env(
     seed: int | None = None,
     info_keys: Sequence[str] | None = None,
     action_repeat: int = 1,
+    plant: str = "linear",
     **env_kwargs: Any,
 ) -> Any:
     """An `SB3VecEnvAdapter` over a new `PneumaticPositionVectorEnv` (env kwargs as the single env's).
+
+    ``plant`` ``"nonlinear"`` makes it over `PneumaticPositionNonlinearVectorEnv` instead.
 
     ``seed`` (optional) seeds sub-env ``i`` with ``seed + i`` at the first reset, as SB3 does.
     ``info_keys`` selects the native ``info`` keys copied into SB3's per-env info dicts (default all;
     ``()`` for training, where SB3 needs only ``terminal_observation`` and ``TimeLimit.truncated``).
     ``action_repeat`` k holds each action for k native steps (decisions at 200 / k Hz).
     """
-    venv = PneumaticPositionVectorEnv(num_envs=num_envs, max_episode_steps=max_episode_steps,
-                                      autoreset_mode=AutoresetMode.SAME_STEP, **env_kwargs)  # fmt: skip
+    if plant not in _VECTOR_ENVS:
+        raise ValueError(f"plant must be one of {', '.join(map(repr, _VECTOR_ENVS))}, got {plant!r}")
+    venv = _VECTOR_ENVS[plant](num_envs=num_envs, max_episode_steps=max_episode_steps,
+                               autoreset_mode=AutoresetMode.SAME_STEP, **env_kwargs)  # fmt: skip
     adapter = SB3VecEnvAdapter(venv, info_keys=info_keys, action_repeat=action_repeat)
     if seed is not None:
         adapter.seed(seed)
@@ -287,7 +304,7 @@ class SB3VecEnvAdapter:
 def _resolve_checkpoint(algo_id_or_path: str | Path) -> tuple[Path, Path]:
     """(directory, model file) of an algo id, a checkpoint directory or a model zip."""
     key = str(algo_id_or_path)
-    if key.lower() in ALGOS and not Path(key).exists():
+    if key.lower() in AGENT_IDS and not Path(key).exists():
         directory = CHECKPOINT_DIR / key.lower()
         model = directory / MODEL_FILE
     else:
@@ -327,8 +344,8 @@ def _algo_of_zip(model: Path, meta: dict[str, Any], directory: Path) -> str:
     algo = str(meta.get("algo", "")).lower()
     if algo in SB3_ALGOS:
         return algo
-    if directory.resolve().parent == CHECKPOINT_DIR.resolve() and directory.name.lower() in ALGOS:
-        return directory.name.lower()
+    if directory.resolve().parent == CHECKPOINT_DIR.resolve() and directory.name.lower() in AGENT_IDS:
+        return directory.name.lower().removesuffix("-nl")
     try:
         with zipfile.ZipFile(model) as zf:
             data = zf.read("data").decode("utf-8", "replace")
@@ -676,6 +693,7 @@ def rollout_iae(
     seeds: Iterable[int],
     n_steps: int = 2000,
     split: str = "train",
+    plant: str = "linear",
     **env_kwargs: Any,
 ) -> np.ndarray:
     """Per-episode IAE (m s) of ``policy`` on random-step episodes, one per seed, run as one batch.
@@ -683,14 +701,15 @@ def rollout_iae(
     Each episode lasts ``n_steps`` samples (the registered 10 s by default) with the load drawn from the
     ``split`` range of `LoadContext` (``"train"`` or the held-out ``"test"``), through the harness's
     `rollout` (batched over the native vector env; an episode that hits an end stop is held there, so
-    a crash is not rewarded). The error is taken from the true position.
+    a crash is not rewarded). The error is taken from the true position. ``plant`` is the
+    `Scenario.plant` the episodes run on (``"linear"`` or ``"nonlinear"``).
     """
     seeds = tuple(int(s) for s in seeds)
     load = env_kwargs.pop("load", None) or LoadContext(split=split)  # type: ignore[arg-type]
     dt = float(env_kwargs.get("dt", DEFAULT_DT))
     scenario = Scenario(name="rl-eval", description=f"random steps, {split} loads (RL evaluation)",
                         duration=n_steps * dt, seeds=seeds, env_kwargs={"load": load, **env_kwargs},
-                        learn_from_scratch=False, learning=None)  # fmt: skip
+                        learn_from_scratch=False, learning=None, plant=plant)  # fmt: skip
     traj = rollout(policy, scenario, mode="batched")
     errors = traj.setpoint - traj.position
     return np.array([iae(traj.time, errors[i]) for i in range(len(seeds))])

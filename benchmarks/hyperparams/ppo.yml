@@ -1,7 +1,7 @@
 # PPO on PneumaticPosition-v0, rl-zoo3 format (top-level key: the env id).
 # Training episodes are cut to 1000 steps (5 s) by the TimeLimit wrapper below: 200 Hz control makes
 # 2000-step episodes long for credit assignment; the harness scores the registered 10 s episodes.
-PneumaticPosition-v0:
+PneumaticPosition-v0: &linear
   n_envs: 16
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'
@@ -20,3 +20,8 @@ PneumaticPosition-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
   policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-1.0)"
+
+# The nonlinear plant (python -m benchmarks.train_rl --plant nonlinear): the linear entry's settings
+# (a YAML merge key), the starting point of the nonlinear-trained agents (docs/rl.md).
+PneumaticPositionNonlinear-v0:
+  <<: *linear

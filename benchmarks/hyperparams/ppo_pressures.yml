@@ -1,5 +1,5 @@
 # PPO with the chamber pressures observed (the full state: no partial observability); otherwise ppo.yml.
-PneumaticPosition-v0:
+PneumaticPosition-v0: &linear
   n_envs: 16
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'
@@ -19,3 +19,8 @@ PneumaticPosition-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
   policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-1.0)"
+
+# The nonlinear plant (python -m benchmarks.train_rl --plant nonlinear): the linear entry's settings
+# (a YAML merge key), the starting point of the nonlinear-trained agents (docs/rl.md).
+PneumaticPositionNonlinear-v0:
+  <<: *linear

@@ -10,7 +10,7 @@
 # evaluated checkpoint (docs/rl.md).
 # 4 envs, two gradient steps per vector step of 4 transitions (replay ratio 0.5); net_arch [64, 64].
 # n_timesteps counts decisions (SB3 steps): 200k decisions = 800k env samples.
-PneumaticPosition-v0:
+PneumaticPosition-v0: &linear
   n_envs: 4
   n_timesteps: !!float 2e5
   policy: 'MlpPolicy'
@@ -29,3 +29,8 @@ PneumaticPosition-v0:
   ent_coef: 'auto'
   action_repeat: 4
   policy_kwargs: "dict(net_arch=[64, 64])"
+
+# The nonlinear plant (python -m benchmarks.train_rl --plant nonlinear): the linear entry's settings
+# (a YAML merge key), the starting point of the nonlinear-trained agents (docs/rl.md).
+PneumaticPositionNonlinear-v0:
+  <<: *linear

@@ -7,7 +7,7 @@
 # gamma 0.95 per decision is a 20-decision (0.4 s) horizon, as 0.98 per 5 ms sample was for PPO.
 # 4 envs, two gradient steps per vector step of 4 transitions (replay ratio 0.5); net_arch [64, 64].
 # n_timesteps counts decisions (SB3 steps): 200k decisions = 800k env samples.
-PneumaticPosition-v0:
+PneumaticPosition-v0: &linear
   n_envs: 4
   n_timesteps: !!float 2e5
   policy: 'MlpPolicy'
@@ -27,3 +27,8 @@ PneumaticPosition-v0:
   noise_std: 0.1
   action_repeat: 4
   policy_kwargs: "dict(net_arch=[64, 64])"
+
+# The nonlinear plant (python -m benchmarks.train_rl --plant nonlinear): the linear entry's settings
+# (a YAML merge key), the starting point of the nonlinear-trained agents (docs/rl.md).
+PneumaticPositionNonlinear-v0:
+  <<: *linear

@@ -1,0 +1,283 @@
+"""The RL goal of issue 12 and the sim-to-sim transfer table, from the benchmark's per-episode records.
+
+    python -m benchmarks.score --plant linear --out results/linear
+    python -m benchmarks.score --plant nonlinear --out results/nonlinear
+    python -m benchmarks.rl_goal results/linear/results.json results/nonlinear/results.json \
+        --out results/rl_goal.json
+
+**The goal** (issue 12, section 3): on the 1000-episode Monte Carlo over training loads
+(``monte-carlo``) and over held-out loads (``monte-carlo-heldout``), per episode seed ``i`` the ratio
+``IAE_agent(i) / min_c IAE_c(i)`` over the six hand-written controllers `HAND_WRITTEN_BASELINES`
+(not ``oracle``, ``mpc`` or ``zero``); the goal is met on a plant when the median of the ratios over the
+seeds is at most `GOAL` (0.9) on both scenarios. `per_seed_ratios` computes the ratios and
+`goal_rows` the medians, per (plant, scenario, agent); the baselines must all be in the records on
+every seed the agent was scored on (a missing one would flatter the agent), else a ``ValueError``
+names what is missing.
+
+The second reading of the goal (the median over an agent's *training* seeds of its median IAE over
+the scenario's episodes, divided by the best hand-written median) needs one scored agent per training
+seed: give them in the records as controllers ``<id>@<seed>`` (``python -m benchmarks.score --policy
+RUN/best_model.zip --policy-name ppo-nl@3 ...``); `seed_medians_rows` groups them by the part before
+``@``.
+
+**The transfer table** (`transfer_rows`): per agent and scenario, its median IAE on each plant, the
+ratio nonlinear / linear, and on each plant its ratio to the best hand-written median IAE there.
+
+Both read `results.json` files of `benchmarks.score` (their ``records``: one per controller, scenario
+and episode, with ``plant``, ``seed`` and ``iae``); each file may hold one plant, and a (plant,
+scenario, controller, seed) found twice is an error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+HAND_WRITTEN_BASELINES: tuple[str, ...] = ("anfc", "anfc-leaky", "anfc-pretrained", "afpdc", "fuzzy-pd", "pid")
+"""The hand-written controllers the goal compares with (issue 12): not ``oracle``, ``mpc`` or ``zero``."""
+
+GOAL_SCENARIOS: tuple[str, ...] = ("monte-carlo", "monte-carlo-heldout")
+"""The scenarios of the goal: 1000 episodes each, training loads and held-out loads."""
+
+GOAL = 0.9
+"""The goal: median per-seed ratio at most this, on both scenarios."""
+
+AGENTS: tuple[str, ...] = ("ppo", "sac", "td3", "ppo-nl", "sac-nl", "td3-nl")
+"""The shipped agents, linear-trained then nonlinear-trained (`controllers.registry.LEARNED`)."""
+
+PLANTS: tuple[str, ...] = ("linear", "nonlinear")
+
+
+def index_iae(records: Iterable[Mapping[str, Any]]) -> dict[tuple[str, str, str], dict[int, float]]:
+    """``{(plant, scenario, controller): {seed: iae}}`` from benchmark records (a duplicate is an error)."""
+    out: dict[tuple[str, str, str], dict[int, float]] = {}
+    for rec in records:
+        try:
+            key = (str(rec["plant"]), str(rec["scenario"]), str(rec["controller"]))
+            seed, value = int(rec["seed"]), rec["iae"]
+        except KeyError as exc:
+            raise ValueError(f"a record without {exc.args[0]!r}: {dict(rec)}") from None
+        cell = out.setdefault(key, {})
+        if seed in cell:
+            raise ValueError(f"two records for plant {key[0]!r}, scenario {key[1]!r}, {key[2]!r}, seed {seed}")
+        cell[seed] = float("nan") if value is None else float(value)
+    return out
+
+
+def per_seed_ratios(
+    table: Mapping[tuple[str, str, str], Mapping[int, float]],
+    plant: str,
+    scenario: str,
+    agent: str,
+    baselines: Sequence[str] = HAND_WRITTEN_BASELINES,
+) -> dict[int, float]:
+    """``{seed: IAE_agent / min over baselines of IAE}`` on every seed the agent was scored on."""
+    mine = table.get((plant, scenario, agent))
+    if not mine:
+        raise ValueError(f"no records of {agent!r} on scenario {scenario!r}, plant {plant!r}")
+    missing = [b for b in baselines if not set(mine) <= set(table.get((plant, scenario, b), {}))]
+    if missing:
+        raise ValueError(
+            f"the baselines {missing} lack records on some of {agent!r}'s seeds of {scenario!r} "
+            f"(plant {plant!r}): the goal needs every hand-written controller on every seed"
+        )
+    out = {}
+    for seed, value in sorted(mine.items()):
+        best = min(table[(plant, scenario, b)][seed] for b in baselines)
+        out[seed] = value / best
+    return out
+
+
+def goal_rows(records: Iterable[Mapping[str, Any]], agents: Sequence[str] | None = None,
+              baselines: Sequence[str] = HAND_WRITTEN_BASELINES) -> list[dict[str, Any]]:  # fmt: skip
+    """Per (plant, agent, scenario of `GOAL_SCENARIOS`) found in the records: the goal's numbers.
+
+    Each row: ``plant``, ``agent``, ``scenario``, ``episodes``, ``median_ratio`` (the goal's number),
+    ``ratio_of_medians`` (agent's median IAE / the best baseline's median IAE), ``best_baseline`` (by
+    median IAE), ``met`` (``median_ratio <= GOAL``). Agents default to every controller in the
+    records that is not a baseline, ``oracle``, ``mpc`` or ``zero``.
+    """
+    table = index_iae(records)
+    rows = []
+    present = sorted({(p, c) for (p, s, c) in table if s in GOAL_SCENARIOS})
+    for plant in PLANTS:
+        names = [c for (p, c) in present if p == plant]
+        chosen = [a for a in (agents if agents is not None else _agents_of(names)) if a in names]
+        for agent in chosen:
+            for scenario in GOAL_SCENARIOS:
+                if (plant, scenario, agent) not in table:
+                    continue
+                ratios = per_seed_ratios(table, plant, scenario, agent, baselines)
+                medians = {b: float(np.median(list(table[(plant, scenario, b)].values()))) for b in baselines}
+                best = min(medians, key=medians.get)  # type: ignore[arg-type]
+                mine = float(np.median(list(table[(plant, scenario, agent)].values())))
+                median_ratio = float(np.median(list(ratios.values())))
+                rows.append({"plant": plant, "agent": agent, "scenario": scenario, "episodes": len(ratios),
+                             "median_ratio": median_ratio, "ratio_of_medians": mine / medians[best],
+                             "agent_median_iae": mine, "best_baseline": best,
+                             "best_baseline_median_iae": medians[best],
+                             "met": bool(median_ratio <= GOAL)})  # fmt: skip
+    return rows
+
+
+def _agents_of(names: Iterable[str]) -> list[str]:
+    skip = set(HAND_WRITTEN_BASELINES) | {"oracle", "mpc", "zero"}
+    known = [a for a in AGENTS if a in names]
+    return known + sorted(n for n in names if n not in skip and n not in known)
+
+
+def goal_verdict(rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per plant: the agents that meet the goal on both scenarios (``met_by``), and the best agent's
+    worse scenario ratio (``best``: ``{"agent", "worst_median_ratio"}``), from `goal_rows`."""
+    out: dict[str, dict[str, Any]] = {}
+    for plant in PLANTS:
+        per_agent: dict[str, list[Mapping[str, Any]]] = {}
+        for r in rows:
+            if r["plant"] == plant:
+                per_agent.setdefault(r["agent"], []).append(r)
+        full = {a: rs for a, rs in per_agent.items() if {r["scenario"] for r in rs} == set(GOAL_SCENARIOS)}
+        if not full:
+            continue
+        worst = {a: max(r["median_ratio"] for r in rs) for a, rs in full.items()}
+        best = min(worst, key=worst.get)  # type: ignore[arg-type]
+        out[plant] = {"met_by": sorted(a for a, w in worst.items() if w <= GOAL),
+                      "best": {"agent": best, "worst_median_ratio": worst[best]}}  # fmt: skip
+    return out
+
+
+def seed_medians_rows(records: Iterable[Mapping[str, Any]],
+                      baselines: Sequence[str] = HAND_WRITTEN_BASELINES) -> list[dict[str, Any]]:  # fmt: skip
+    """The second reading: controllers ``<group>@<seed>`` grouped; per (plant, group, scenario) the
+    median over the group's seeds of (its median IAE / the best baseline's median IAE)."""
+    table = index_iae(records)
+    groups: dict[tuple[str, str, str], list[float]] = {}
+    for (plant, scenario, name), values in table.items():
+        if "@" not in name or scenario not in GOAL_SCENARIOS:
+            continue
+        medians = []
+        for b in baselines:
+            if (plant, scenario, b) not in table:
+                raise ValueError(f"no records of baseline {b!r} on {scenario!r} (plant {plant!r})")
+            medians.append(float(np.median(list(table[(plant, scenario, b)].values()))))
+        groups.setdefault((plant, name.split("@")[0], scenario), []).append(
+            float(np.median(list(values.values()))) / min(medians))
+    return [{"plant": p, "agent": g, "scenario": s, "seeds": len(v), "median_over_seeds": float(np.median(v)),
+             "per_seed": v} for (p, g, s), v in sorted(groups.items())]  # fmt: skip
+
+
+def transfer_rows(records: Iterable[Mapping[str, Any]], agents: Sequence[str] = AGENTS,
+                  baselines: Sequence[str] = HAND_WRITTEN_BASELINES) -> list[dict[str, Any]]:  # fmt: skip
+    """Per agent and scenario of `GOAL_SCENARIOS` scored on both plants: the transfer gap.
+
+    Each row: ``agent``, ``scenario``, ``iae_linear``, ``iae_nonlinear`` (median IAE, m s),
+    ``nonlinear_over_linear``, ``vs_best_linear``, ``vs_best_nonlinear`` (the agent's median over the
+    best baseline's median on that plant) and ``best_linear``/``best_nonlinear`` (which baseline).
+    """
+    table = index_iae(records)
+    rows = []
+    for agent in agents:
+        for scenario in GOAL_SCENARIOS:
+            if not all((p, scenario, agent) in table for p in PLANTS):
+                continue
+            row: dict[str, Any] = {"agent": agent, "scenario": scenario}
+            for plant in PLANTS:
+                mine = float(np.median(list(table[(plant, scenario, agent)].values())))
+                medians = {b: float(np.median(list(table[(plant, scenario, b)].values())))
+                           for b in baselines if (plant, scenario, b) in table}  # fmt: skip
+                if len(medians) != len(baselines):
+                    missing = sorted(set(baselines) - set(medians))
+                    raise ValueError(f"no records of {missing} on {scenario!r} (plant {plant!r})")
+                best = min(medians, key=medians.get)  # type: ignore[arg-type]
+                row[f"iae_{plant}"] = mine
+                row[f"vs_best_{plant}"] = mine / medians[best]
+                row[f"best_{plant}"] = best
+            row["nonlinear_over_linear"] = row["iae_nonlinear"] / row["iae_linear"]
+            rows.append(row)
+    return rows
+
+
+def format_goal(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The goal rows as a Markdown table (IAE in mm s)."""
+    lines = ["| plant | agent | scenario | median per-seed ratio | ratio of medians | agent IAE (mm s) | "
+             "best hand-written (mm s) | <= 0.9 |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for r in rows:
+        lines.append(f"| {r['plant']} | {r['agent']} | {r['scenario']} | {r['median_ratio']:.3f} | "
+                     f"{r['ratio_of_medians']:.3f} | {1e3 * r['agent_median_iae']:.1f} | "
+                     f"{r['best_baseline']} {1e3 * r['best_baseline_median_iae']:.1f} | "
+                     f"{'yes' if r['met'] else 'no'} |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def format_transfer(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The transfer rows as a Markdown table (IAE in mm s)."""
+    lines = ["| agent | scenario | IAE linear (mm s) | IAE nonlinear (mm s) | nonlinear / linear | "
+             "vs best hand-written, linear | vs best hand-written, nonlinear |",
+             "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for r in rows:
+        lines.append(f"| {r['agent']} | {r['scenario']} | {1e3 * r['iae_linear']:.1f} | "
+                     f"{1e3 * r['iae_nonlinear']:.1f} | {r['nonlinear_over_linear']:.2f} | "
+                     f"{r['vs_best_linear']:.2f} ({r['best_linear']}) | "
+                     f"{r['vs_best_nonlinear']:.2f} ({r['best_nonlinear']}) |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def read_records(paths: Sequence[Path]) -> list[dict[str, Any]]:
+    """The records of several ``results.json`` files, in order (an incomplete file is an error)."""
+    records: list[dict[str, Any]] = []
+    for path in paths:
+        try:
+            doc = json.loads(Path(path).read_text())
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"cannot read benchmark results {path}: {exc}") from None
+        if not isinstance(doc, dict) or "records" not in doc:
+            raise ValueError(f"{path} is not a results.json of benchmarks.score (no 'records')")
+        if doc.get("complete") is False:
+            raise ValueError(f"{path} is an interrupted benchmark (complete: false)")
+        records += doc["records"]
+    return records
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.rl_goal", description=__doc__.split("\n")[0])
+    parser.add_argument("results", nargs="+", type=Path, help="results.json files of benchmarks.score")
+    parser.add_argument("--out", type=Path, default=None, help="write the tables as JSON here")
+    args = parser.parse_args(argv)
+    try:
+        records = read_records(args.results)
+        goal = goal_rows(records)
+        verdict = goal_verdict(goal)
+        transfer = transfer_rows(records)
+        seeds = seed_medians_rows(records)
+    except ValueError as exc:
+        print(f"python -m benchmarks.rl_goal: error: {exc}", file=sys.stderr)
+        return 2
+    print("RL goal (median over episode seeds of agent IAE / best hand-written IAE on that seed; goal <= 0.9)")
+    print(format_goal(goal))
+    for plant, v in verdict.items():
+        print(f"{plant}: goal met by {v['met_by'] or 'no agent'}; best agent {v['best']['agent']} "
+              f"(worse scenario {v['best']['worst_median_ratio']:.3f})")  # fmt: skip
+    if transfer:
+        print("\nTransfer (median IAE over the scenario's episodes)")
+        print(format_transfer(transfer))
+    if seeds:
+        print("\nSecond reading (median over training seeds of median IAE / best hand-written median IAE)")
+        for r in seeds:
+            print(f"  {r['plant']:9s} {r['agent']:10s} {r['scenario']:20s} {r['median_over_seeds']:.3f} "
+                  f"over {r['seeds']} seeds ({', '.join(f'{v:.3f}' for v in r['per_seed'])})")  # fmt: skip
+    if args.out is not None:
+        from pneumatic_gym.evaluation.io import write_json_atomic
+
+        write_json_atomic(args.out, {"goal": goal, "verdict": verdict, "transfer": transfer,
+                                     "seed_medians": seeds, "inputs": [str(p) for p in args.results]})  # fmt: skip
+        print(f"\nwrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
