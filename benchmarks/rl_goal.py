@@ -39,7 +39,9 @@ from typing import Any
 
 import numpy as np
 
-HAND_WRITTEN_BASELINES: tuple[str, ...] = ("anfc", "anfc-leaky", "anfc-pretrained", "afpdc", "fuzzy-pd", "pid")
+HAND_WRITTEN_BASELINES: tuple[str, ...] = (
+    "anfc", "anfc-leaky", "anfc-pretrained", "afpdc", "fuzzy-pd", "pid"
+)  # fmt: skip
 """The hand-written controllers the goal compares with (issue 12): not ``oracle``, ``mpc`` or ``zero``."""
 
 GOAL_SCENARIOS: tuple[str, ...] = ("monte-carlo", "monte-carlo-heldout")
@@ -65,7 +67,8 @@ def index_iae(records: Iterable[Mapping[str, Any]]) -> dict[tuple[str, str, str]
             raise ValueError(f"a record without {exc.args[0]!r}: {dict(rec)}") from None
         cell = out.setdefault(key, {})
         if seed in cell:
-            raise ValueError(f"two records for plant {key[0]!r}, scenario {key[1]!r}, {key[2]!r}, seed {seed}")
+            raise ValueError(f"two records for plant {key[0]!r}, scenario {key[1]!r}, {key[2]!r}, "
+                             f"seed {seed}")  # fmt: skip
         cell[seed] = float("nan") if value is None else float(value)
     return out
 
@@ -244,7 +247,8 @@ def read_records(paths: Sequence[Path]) -> list[dict[str, Any]]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.rl_goal", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.rl_goal",
+                                     description=__doc__.split("\n")[0])  # fmt: skip
     parser.add_argument("results", nargs="+", type=Path, help="results.json files of benchmarks.score")
     parser.add_argument("--out", type=Path, default=None, help="write the tables as JSON here")
     args = parser.parse_args(argv)
@@ -257,7 +261,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         print(f"python -m benchmarks.rl_goal: error: {exc}", file=sys.stderr)
         return 2
-    print("RL goal (median over episode seeds of agent IAE / best hand-written IAE on that seed; goal <= 0.9)")
+    print("RL goal (median over episode seeds of agent IAE / best hand-written IAE on that seed; "
+          "goal <= 0.9)")
     print(format_goal(goal))
     for plant, v in verdict.items():
         print(f"{plant}: goal met by {v['met_by'] or 'no agent'}; best agent {v['best']['agent']} "
@@ -273,8 +278,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.out is not None:
         from pneumatic_gym.evaluation.io import write_json_atomic
 
-        write_json_atomic(args.out, {"goal": goal, "verdict": verdict, "transfer": transfer,
-                                     "seed_medians": seeds, "inputs": [str(p) for p in args.results]})  # fmt: skip
+        doc = {"goal": goal, "verdict": verdict, "transfer": transfer, "seed_medians": seeds,
+               "inputs": [str(p) for p in args.results]}  # fmt: skip
+        write_json_atomic(args.out, doc)
         print(f"\nwrote {args.out}")
     return 0
 

@@ -18,8 +18,9 @@ keeps what finished (``"complete": false``).
 Every controller is built before the first scenario runs: one that cannot be built (a bad ``--params``
 value, a corrupt checkpoint) stops the run with the reason and exit status 2, as do an unknown id in a
 ``--params`` file and an ``--out`` that cannot be written. Only a learned agent (``ppo``, ``sac``,
-``td3``) that was not asked for by name and whose checkpoint is missing is skipped, with a line on
-stdout saying so, recorded in ``results.json`` (``provenance.skipped_controllers``).
+``td3`` trained on the linear plant, ``ppo-nl``, ``sac-nl``, ``td3-nl`` on the nonlinear one; each runs
+on the plant of ``--plant``) that was not asked for by name and whose checkpoint is missing is
+skipped, with a line on stdout saying so, recorded in ``results.json`` (``provenance.skipped_controllers``).
 
 Your own controller, beside the others in the same tables, plots and files (its records' ``controller``
 is ``--policy-name``, default the file's stem or the callable's name)::

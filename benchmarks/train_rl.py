@@ -282,7 +282,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--plant", choices=tuple(PLANT_ENV_IDS), default="linear",
                    help="train (and evaluate) on PneumaticPosition-v0 (linear, default) or "
-                   "PneumaticPositionNonlinear-v0 (nonlinear); the YAML entry of that env id is used")  # fmt: skip
+                   "PneumaticPositionNonlinear-v0 (nonlinear); the YAML entry of that env id is "
+                   "used")  # fmt: skip
     p.add_argument("--timesteps", type=int, default=None, help="default: the YAML's n_timesteps")
     p.add_argument("--out", type=Path, required=True, help="run directory")
     p.add_argument("--resume", type=Path, default=None, help="model zip to continue from")

@@ -1,4 +1,4 @@
-"""RL on both plants: training on the nonlinear plant, the ``-nl`` ids, the goal metric, the transfer table."""
+"""RL on both plants: nonlinear training, the ``-nl`` ids, the goal metric, the transfer table."""
 
 from __future__ import annotations
 
@@ -55,8 +55,9 @@ def test_goal_metric_on_hand_made_records() -> None:
     assert goal_verdict(rows) == {"linear": {"met_by": ["ppo"], "best": {"agent": "ppo",
                                                                            "worst_median_ratio": 0.8}}}
     # one scenario above 0.9: not met
-    recs2 = [dict(r, iae=r["iae"] * 1.25) if r["controller"] == "ppo" and r["scenario"] == "monte-carlo-heldout"
-             else r for r in recs]  # fmt: skip
+    recs2 = [dict(r, iae=r["iae"] * 1.25)
+             if r["controller"] == "ppo" and r["scenario"] == "monte-carlo-heldout" else r
+             for r in recs]  # fmt: skip
     verdict = goal_verdict(goal_rows(recs2))["linear"]
     assert verdict["met_by"] == [] and verdict["best"]["worst_median_ratio"] == pytest.approx(1.0)
 
@@ -71,7 +72,7 @@ def test_goal_metric_needs_every_baseline_on_every_seed() -> None:
 
 
 def test_second_reading_groups_training_seeds() -> None:
-    base = _baselines([1.0, 1.0, 1.0])  # every baseline's median: 2.0 except ... by hand: all have median 2
+    base = _baselines([1.0, 1.0, 1.0])  # by hand: each baseline is 1 on one seed, 2 on two: median 2
     recs = _records("linear", "monte-carlo", {**base, "ppo@0": [1.0, 1.2, 1.4], "ppo@1": [2.0, 2.0, 2.0],
                                               "ppo@2": [0.9, 0.9, 0.9]})  # fmt: skip
     (row,) = seed_medians_rows(recs)
@@ -85,8 +86,9 @@ def test_transfer_table_on_hand_made_records(tmp_path: Path) -> None:
     for scenario in GOAL_SCENARIOS:
         recs += _records("linear", scenario, {**{b: [2.0, 2.0, 2.0] for b in HAND_WRITTEN_BASELINES},
                                               "pid": [1.0, 1.0, 1.0], "ppo": [1.0, 2.0, 3.0]})  # fmt: skip
-        recs += _records("nonlinear", scenario, {**{b: [4.0, 4.0, 4.0] for b in HAND_WRITTEN_BASELINES},
-                                                 "fuzzy-pd": [3.0, 3.0, 3.0], "ppo": [5.0, 6.0, 7.0]})  # fmt: skip
+        nl = {**{b: [4.0, 4.0, 4.0] for b in HAND_WRITTEN_BASELINES}, "fuzzy-pd": [3.0, 3.0, 3.0],
+              "ppo": [5.0, 6.0, 7.0]}  # fmt: skip
+        recs += _records("nonlinear", scenario, nl)
     rows = transfer_rows(recs)
     assert len(rows) == 2 and rows[0]["agent"] == "ppo"
     r = rows[0]
@@ -115,15 +117,16 @@ def test_train_rl_on_the_nonlinear_plant(tmp_path: Path) -> None:
 
     hp = tmp_path / "ppo.yml"
     hp.write_text(
-        "PneumaticPositionNonlinear-v0:\n  n_timesteps: 256\n  policy: 'MlpPolicy'\n  n_envs: 2\n  n_steps: 64\n"
+        "PneumaticPositionNonlinear-v0:\n  n_timesteps: 256\n  policy: 'MlpPolicy'\n"
+        "  n_envs: 2\n  n_steps: 64\n"
         "  batch_size: 64\n  n_epochs: 1\n  normalize: \"{'norm_obs': True, 'norm_reward': False}\"\n"
         "  env_wrapper:\n    - gymnasium.wrappers.TimeLimit:\n        max_episode_steps: 100\n"
         '  policy_kwargs: "dict(net_arch=[8])"\n'
     )
     out = tmp_path / "run"
-    argv = ["--algo", "ppo", "--plant", "nonlinear", "--seed", "1", "--out", str(out), "--hyperparams", str(hp),
-            "--eval-freq", "128", "--eval-episodes", "2", "--eval-steps", "100", "--threads", "1",
-            "--no-progress", "--verbose", "0"]  # fmt: skip
+    argv = ["--algo", "ppo", "--plant", "nonlinear", "--seed", "1", "--out", str(out),
+            "--hyperparams", str(hp), "--eval-freq", "128", "--eval-episodes", "2", "--eval-steps", "100",
+            "--threads", "1", "--no-progress", "--verbose", "0"]  # fmt: skip
     meta = train(argv)
     assert meta["env_id"] == "PneumaticPositionNonlinear-v0" and meta["plant"] == "nonlinear"
     assert json.loads((out / "meta.json").read_text())["eval"]["plant"] == "nonlinear"
