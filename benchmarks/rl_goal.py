@@ -23,6 +23,17 @@ RUN/best_model.zip --policy-name ppo-nl@3 ...``); `seed_medians_rows` groups the
 **The transfer table** (`transfer_rows`): per agent and scenario, its median IAE on each plant, the
 ratio nonlinear / linear, and on each plant its ratio to the best hand-written median IAE there.
 
+**Selecting agents on tuning seeds** (`candidate_records`, ``--candidates``): the same goal number for
+training runs on seeds disjoint from the scored ones (the scored Monte Carlo uses seeds 0-999; the
+default tuning seeds are `TUNING_SEEDS`, 1000000-1000199), against the baselines scored on the same
+seeds by ``benchmarks.score --seeds``::
+
+    python -m benchmarks.score --plant nonlinear --scenarios monte-carlo,monte-carlo-heldout \
+        --seeds 1000000-1000199 --controllers anfc,anfc-leaky,anfc-pretrained,afpdc,fuzzy-pd,pid \
+        --no-plots --out /work/runs/nl/tune_nl_base
+    python -m benchmarks.rl_goal /work/runs/nl/tune_nl_base/results.json --plant nonlinear \
+        --candidates '/work/runs/nl/goal/*'
+
 Both read `results.json` files of `benchmarks.score` (their ``records``: one per controller, scenario
 and episode, with ``plant``, ``seed`` and ``iae``); each file may hold one plant, and a (plant,
 scenario, controller, seed) found twice is an error.
@@ -54,6 +65,29 @@ AGENTS: tuple[str, ...] = ("ppo", "sac", "td3", "ppo-nl", "sac-nl", "td3-nl")
 """The shipped agents, linear-trained then nonlinear-trained (`controllers.registry.LEARNED`)."""
 
 PLANTS: tuple[str, ...] = ("linear", "nonlinear")
+
+TUNING_SEEDS: tuple[int, ...] = tuple(range(1_000_000, 1_000_200))
+"""Episode seeds for choosing among agents (disjoint from the scored 0-999; the train_rl evaluation's
+random-step episodes use the first 16 of these numbers with another scenario)."""
+
+
+def candidate_records(runs: Sequence[Path], plant: str, seeds: Sequence[int] = TUNING_SEEDS,
+                      model: str = "best_model.zip") -> list[dict[str, Any]]:  # fmt: skip
+    """Benchmark records of training runs (their ``model``, loaded with `load_agent`) on the goal's
+    scenarios over ``seeds``; each run's records are named ``<run folder>/<model stem>``."""
+    from controllers.rl import load_agent
+    from pneumatic_gym.evaluation.runner import rollout, score
+    from pneumatic_gym.evaluation.scenarios import get_scenario
+
+    out: list[dict[str, Any]] = []
+    for run in runs:
+        agent = load_agent(Path(run) / model)
+        for name in GOAL_SCENARIOS:
+            scenario = get_scenario(name).with_seeds(list(seeds)).with_plant(plant)
+            for rec in score(rollout(agent, scenario), scenario):
+                out.append({"controller": f"{Path(run).name}/{Path(model).stem}", "scenario": name,
+                            "iae": rec["iae"], "seed": rec["seed"], "plant": rec["plant"]})  # fmt: skip
+    return out
 
 
 def index_iae(records: Iterable[Mapping[str, Any]]) -> dict[tuple[str, str, str], dict[int, float]]:
@@ -251,9 +285,24 @@ def main(argv: Sequence[str] | None = None) -> int:
                                      description=__doc__.split("\n")[0])  # fmt: skip
     parser.add_argument("results", nargs="+", type=Path, help="results.json files of benchmarks.score")
     parser.add_argument("--out", type=Path, default=None, help="write the tables as JSON here")
+    parser.add_argument("--candidates", default=None, metavar="GLOB",
+                        help="training run folders to score on the results' seeds (tuning seeds: see above)")
+    parser.add_argument("--plant", choices=PLANTS, default="linear", help="--candidates: the plant")
+    parser.add_argument("--model", default="best_model.zip", help="--candidates: which model of each run")
     args = parser.parse_args(argv)
     try:
         records = read_records(args.results)
+        if args.candidates is not None:
+            import glob
+
+            runs = sorted(Path(p) for p in glob.glob(args.candidates) if (Path(p) / args.model).is_file())
+            if not runs:
+                raise ValueError(f"no run folder with a {args.model} matches {args.candidates!r}")
+            seeds = sorted({int(r["seed"]) for r in records if r["plant"] == args.plant})
+            if set(seeds) & set(range(1000)):
+                raise ValueError("--candidates chooses agents: give baseline results on tuning seeds "
+                                 "(not the scored 0-999)")  # fmt: skip
+            records += candidate_records(runs, args.plant, seeds, args.model)
         goal = goal_rows(records)
         verdict = goal_verdict(goal)
         transfer = transfer_rows(records)

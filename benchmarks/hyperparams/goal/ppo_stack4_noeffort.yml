@@ -1,0 +1,26 @@
+# RL-goal lever, honest reward shaping: ppo_2m_stack4.yml with effort_weight 0 (the reward is then -|e| / error_scale,
+# the IAE per step: the score, and nothing else).
+PneumaticPosition-v0: &linear
+  n_envs: 16
+  n_timesteps: !!float 2e6
+  frame_stack: 4
+  env_kwargs: "{'effort_weight': 0.0}"
+  policy: 'MlpPolicy'
+  normalize: "{'norm_obs': True, 'norm_reward': True}"
+  env_wrapper:
+    - gymnasium.wrappers.TimeLimit:
+        max_episode_steps: 1000
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 10
+  gamma: 0.98
+  gae_lambda: 0.95
+  learning_rate: !!float 3e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-1.0)"
+
+PneumaticPositionNonlinear-v0:
+  <<: *linear
