@@ -161,3 +161,15 @@ def test_agents_of_both_plants_act_on_both_plants(cid: str, plant: str) -> None:
                                         "nonlinear": "PneumaticPositionNonlinear-v0"}[trained_on]
     iae = rollout_iae(agent, range(1_000_000, 1_000_002), n_steps=400, plant=plant)
     assert np.all(np.isfinite(iae)) and np.all(iae > 0)
+
+
+def test_candidates_are_chosen_on_tuning_seeds_only(tmp_path: Path, capsys) -> None:
+    from benchmarks.rl_goal import main
+
+    recs = _records("linear", "monte-carlo", _baselines([1.0, 1.0]))  # seeds 0 and 1: scored seeds
+    path = tmp_path / "results.json"
+    path.write_text(json.dumps({"complete": True, "records": recs}))
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "best_model.zip").write_bytes(b"")  # refused before it is loaded
+    assert main([str(path), "--candidates", str(tmp_path / "run*")]) == 2
+    assert "tuning seeds" in capsys.readouterr().err
