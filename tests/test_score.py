@@ -145,6 +145,9 @@ def test_registry_skips_missing_learned_agents():
         "ppo",
         "sac",
         "td3",
+        "ppo-nl",
+        "sac-nl",
+        "td3-nl",
     }
     with pytest.raises(KeyError, match="valid controllers"):
         make_controller("nope")
