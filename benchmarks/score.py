@@ -19,8 +19,9 @@ keeps what finished (``"complete": false``).
 Every controller is built before the first scenario runs: one that cannot be built (a bad ``--params``
 value, a corrupt checkpoint) stops the run with the reason and exit status 2, as do an unknown id in a
 ``--params`` file and an ``--out`` that cannot be written. Only a learned agent (``ppo``, ``sac``,
-``td3``) that was not asked for by name and whose checkpoint is missing is skipped, with a line on
-stdout saying so, recorded in ``results.json`` (``provenance.skipped_controllers``).
+``td3`` trained on the linear plant, ``ppo-nl``, ``sac-nl``, ``td3-nl`` on the nonlinear one; each runs
+on the plant of ``--plant``) that was not asked for by name and whose checkpoint is missing is
+skipped, with a line on stdout saying so, recorded in ``results.json`` (``provenance.skipped_controllers``).
 
 The hand-written controllers take the tuned set of the plant they run on (``--params tuned``,
 ``controllers/tuned_params.json``); ``--tuned-on PLANT`` takes another plant's set instead (the transfer
