@@ -203,6 +203,46 @@ def claims_table(summaries: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def long_runs(summaries: Sequence[Mapping[str, Any]], periods: Sequence[int] = (12, 46, 120)) -> str:
+    """IAE per 16 s period (mm s) at the given periods (1-based; 12 ends at the paper's 192 s): a row
+    per plant and spring, a column per controller."""
+    rows = [
+        (s["plant"], k, v)
+        for s in summaries
+        for k, v in s.get("long_run", {}).get("iae_per_period", {}).items()
+    ]
+    if not rows:
+        return "(no long runs in these summaries: reproduce_paper --long-run PERIODS)"
+    names = list(rows[0][2])
+    lines = ["| plant, spring | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+    for plant, k, table in rows:
+        cells = []
+        for c in names:
+            series = table.get(c)
+            picked = [] if series is None else [series[n - 1] for n in periods if n <= len(series)]
+            cells.append(" / ".join(f"{1e3 * x:.1f}" for x in picked) if picked else "-")
+        lines.append(f"| {plant}, {float(k):g} N/m | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def sensitivity(summaries: Sequence[Mapping[str, Any]]) -> str:
+    """The sensitivity variants' IAE after learning / after the change (mm s), a column per plant."""
+    plants = [s["plant"] for s in summaries]
+    variants = [v["variant"] for v in summaries[0].get("sensitivity", [])]
+    lines = ["| variant | " + " | ".join(f"{p}: after learning / after change" for p in plants) + " |",
+             "|---" * (len(plants) + 1) + "|"]  # fmt: skip
+    for name in variants:
+        cells = []
+        for s in summaries:
+            row = next((v for v in s.get("sensitivity", []) if v["variant"] == name), None)
+            if row is None:
+                cells.append("-")
+            else:
+                cells.append(f"{1e3 * row['iae_after_learning']:.1f} / {1e3 * row['iae_after_change']:.1f}")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scores", nargs="+", type=Path, default=[], help="benchmarks.score output folders")
@@ -232,7 +272,10 @@ def main(argv: list[str] | None = None) -> str:
     if args.paper:
         summaries = [load_summary(p) for p in args.paper]
         parts += ["### The paper's phases (IAE per 16 s period, mm s)", paper_phases(summaries),
-                  "### The paper's claims", claims_table(summaries)]  # fmt: skip
+                  "### The paper's claims", claims_table(summaries),
+                  "### Sensitivity (tuned parameters)", sensitivity(summaries),
+                  "### Long runs (IAE per period, mm s, at periods 12 / 46 / 120)",
+                  long_runs(summaries)]  # fmt: skip
     text = "\n\n".join(parts)
     print(text)
     return text
