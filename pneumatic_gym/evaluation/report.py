@@ -320,6 +320,10 @@ _STYLE = {
     "td3": {"color": "tab:pink", "lw": 0.9},
     "anfc-leaky": {"color": "tab:olive", "lw": 1.2},
     "anfc-pretrained": {"color": "tab:cyan", "lw": 1.0, "ls": "--"},
+    # the agents trained on the nonlinear plant: their own colours, dashed
+    "ppo-nl": {"color": "#d4a000", "lw": 0.9, "ls": "--"},
+    "sac-nl": {"color": "#4a2c17", "lw": 0.9, "ls": "--"},
+    "td3-nl": {"color": "#9b1d8a", "lw": 0.9, "ls": "--"},
 }
 
 
