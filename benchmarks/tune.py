@@ -4,6 +4,7 @@
     python -m benchmarks.tune --plant nonlinear --jobs 2 --docs docs/tuning.md   # the nonlinear set
     python -m benchmarks.tune --controllers anfc,pid --budget 25 --out /tmp/t.json
     python -m benchmarks.tune --quick --out /tmp/tuned.json   # a smoke run (short episodes, short guard)
+    python -m benchmarks.tune --quick   # the same, written to results/tuned_params.quick.json (QUICK_OUT)
 
 The protocol is the same for every controller (ANFC, ANFC with sigma-modification, AFPDC, FuzzyPD, PID,
 MPC) and for each plant (``--plant linear``, the default, or ``nonlinear``):
@@ -118,6 +119,10 @@ GUARD_SEED = TUNING_SEEDS[-1]
 """The guard episode's seed (a tuning seed; the episode draws nothing: fixed spring, square wave)."""
 QUICK_GUARD = {"periods": 16, "horizon_scale": 0.25}
 """``--quick``: 16 periods of the quarter-scale square wave (4 s each, 64 s); the reference: period 12."""
+
+QUICK_OUT = "results/tuned_params.quick.json"
+"""Where ``--quick`` writes without ``--out`` (relative to the working directory, as score's
+``results/``): a smoke run's short-episode parameters never replace the package's tuned set unasked."""
 
 RETIRED_WRITERS: tuple[str, ...] = ("benchmarks.tune_leakage",)
 """Writers of the tuned file that this protocol replaced (their records are dropped when it writes):
@@ -838,8 +843,9 @@ def _parse(argv: Iterable[str] | None) -> argparse.Namespace:
     parser.add_argument("--plant", choices=PLANTS, default="linear",
                         help="the plant tuned on: 'linear' (PneumaticPosition-v0, default) or 'nonlinear' "
                         "(PneumaticPositionNonlinear-v0); the result goes under that key of --out")
-    parser.add_argument("--out", default=str(TUNED_PARAMS),
-                        help="tuned-parameters file to update (default: controllers/tuned_params.json)")
+    parser.add_argument("--out", default=None,
+                        help="tuned-parameters file to update (default: controllers/tuned_params.json; with "
+                        f"--quick: {QUICK_OUT}, a smoke run never rewrites the package's file unasked)")
     parser.add_argument(
         "--sensitivity",
         action="store_true",
@@ -859,6 +865,8 @@ def _parse(argv: Iterable[str] | None) -> argparse.Namespace:
     if unknown or not ids:
         parser.error(f"unknown controller(s) {unknown}; tuned controllers are {', '.join(TUNED_IDS)}")
     args.controllers = ids
+    if args.out is None:
+        args.out = QUICK_OUT if args.quick else str(TUNED_PARAMS)
     if args.budget < 1:
         parser.error("--budget must be at least 1 (the default point)")
     return args

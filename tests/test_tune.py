@@ -261,3 +261,14 @@ def test_quick_nonlinear_run_adds_its_plant_to_the_file(quick_run: dict, tmp_pat
     other = nl["controllers"]["fuzzy-pd"]["default_objective"]
     assert other != pytest.approx(lin["default_objective"], rel=1e-3)
     assert tune.jobs_dir(out, "nonlinear").is_dir() and not tune.jobs_dir(out, "linear").exists()
+
+
+def test_quick_without_out_never_writes_the_package_file() -> None:
+    # a smoke run (`tune --quick`) must not replace the shipped tuned set with short-episode parameters
+    from benchmarks.registry import TUNED_PARAMS
+
+    assert Path(tune._parse(["--quick"]).out) == Path(tune.QUICK_OUT)
+    assert Path(tune._parse(["--quick"]).out).resolve() != Path(TUNED_PARAMS).resolve()
+    assert Path(tune._parse(["--quick", "--plant", "nonlinear"]).out) == Path(tune.QUICK_OUT)
+    assert Path(tune._parse([]).out) == Path(TUNED_PARAMS)  # the full protocol: the package's file
+    assert tune._parse(["--quick", "--out", "/tmp/x.json"]).out == "/tmp/x.json"
