@@ -328,6 +328,10 @@ def load_overrides(path: str | os.PathLike[str] | None, plant: str = "linear") -
         raise ValueError(f"{path}: not a JSON file of controller parameters ({exc})") from None
     if isinstance(data, dict) and isinstance(data.get(plant), dict):
         data = data[plant]
+    elif isinstance(data, dict) and any(isinstance(data.get(p), dict) for p in PLANTS):
+        sets = [p for p in PLANTS if isinstance(data.get(p), dict)]
+        have = ", ".join(map(repr, sets))
+        raise ValueError(f"{path} is keyed by plant and has no {plant!r} set (it has {have})")
     elif isinstance(data, dict) and isinstance(data.get("controllers"), dict):
         data = data["controllers"]
     if not isinstance(data, dict):

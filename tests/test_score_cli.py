@@ -51,6 +51,19 @@ def test_unknown_id_in_params_file_is_an_error_listing_the_valid_ones(tmp_path, 
         load_overrides(params)
 
 
+def test_a_plant_keyed_file_without_the_plant_set_names_the_missing_plant(tmp_path, capsys, monkeypatch):
+    params = tmp_path / "params.json"
+    params.write_text(json.dumps({"format": 2, "linear": {"pid": {"kp": 10.0}}, "provenance": {}}))
+    with pytest.raises(ValueError, match="no 'nonlinear' set"):
+        load_overrides(params, plant="nonlinear")
+    assert load_overrides(params, plant="linear") == {"pid": {"kp": 10.0}}
+    _no_rollout(monkeypatch)
+    code = score.main(["--params", str(params), "--plant", "nonlinear", "--controllers", "pid", "--out",
+                       str(tmp_path), *TINY])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and "'nonlinear'" in err and "unknown controller" not in err
+
+
 def test_a_flat_params_file_still_applies(tmp_path):
     """A user's flat {id: {kw: value}} file: the named keywords on the constructor defaults, as before."""
     params = tmp_path / "params.json"
