@@ -184,6 +184,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         args.tuned_on = args.plant
     elif str(args.params) == "defaults":
         parser.error("--tuned-on chooses a tuned set; it has no meaning with --params defaults")
+    elif str(args.params) != "tuned" and Path(args.params).is_file() and (
+        overrides_plant(args.params, args.tuned_on) is None
+    ):  # a flat file has one set for every plant: --tuned-on would be silently ignored
+        parser.error(f"--tuned-on {args.tuned_on} chooses the {args.tuned_on!r} set of a file keyed by "
+                     f"plant; --params {args.params} has none")  # fmt: skip
     args.scenarios = _names(args.scenarios, SCENARIO_NAMES, "scenarios", parser)
     args.seeds = None if args.seeds is None else _seeds(args.seeds, parser)
     if not (args.horizon_scale > 0):

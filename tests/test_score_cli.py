@@ -64,6 +64,16 @@ def test_a_plant_keyed_file_without_the_plant_set_names_the_missing_plant(tmp_pa
     assert code == 2 and "'nonlinear'" in err and "unknown controller" not in err
 
 
+def test_tuned_on_with_a_flat_params_file_is_an_error(tmp_path, capsys):
+    # a flat file has no per-plant sets: --tuned-on would be ignored and the records say tuned_on None
+    params = tmp_path / "params.json"
+    params.write_text(json.dumps({"pid": {"kp": 10.0}}))
+    with pytest.raises(SystemExit) as exc:
+        score.parse_args(["--params", str(params), "--plant", "nonlinear", "--tuned-on", "linear"])
+    assert exc.value.code == 2 and "--tuned-on linear" in capsys.readouterr().err
+    assert score.parse_args(["--params", str(params), "--plant", "nonlinear"]).tuned_on == "nonlinear"
+
+
 def test_a_flat_params_file_still_applies(tmp_path):
     """A user's flat {id: {kw: value}} file: the named keywords on the constructor defaults, as before."""
     params = tmp_path / "params.json"
