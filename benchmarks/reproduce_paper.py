@@ -246,8 +246,11 @@ def long_square_wave(
     options = dict(base.reset_options)
     if spring is not None:
         options["spring_constant"] = float(spring)
+    k = options.get("spring_constant", 1000.0)
     scenario = replace(base, duration=periods * _period(base), reset_options=options, windows=(),
-                       seeds=base.seeds if seed is None else (int(seed),))  # fmt: skip
+                       seeds=base.seeds if seed is None else (int(seed),),
+                       description=f"paper square wave, k = {k:g} N/m, learning from zero weights "
+                       f"({periods} periods)")  # fmt: skip
     return replace(scenario, windows=_periods(scenario))
 
 

@@ -272,3 +272,12 @@ def test_quick_without_out_never_writes_the_package_file() -> None:
     assert Path(tune._parse(["--quick", "--plant", "nonlinear"]).out) == Path(tune.QUICK_OUT)
     assert Path(tune._parse([]).out) == Path(TUNED_PARAMS)  # the full protocol: the package's file
     assert tune._parse(["--quick", "--out", "/tmp/x.json"]).out == "/tmp/x.json"
+
+
+def test_guard_scenario_describes_its_own_spring_and_periods() -> None:
+    # the record's description (provenance of tuned_params.json) said the paper's 1000 N/m and 12 periods
+    g = tune.guard_scenario(quick=True)
+    assert g.reset_options["spring_constant"] == tune.GUARD_SPRING
+    assert f"k = {tune.GUARD_SPRING:g} N/m" in g.description
+    assert f"({tune.QUICK_GUARD['periods']} periods)" in g.description
+    assert f"({tune.GUARD_PERIODS} periods)" in tune.guard_scenario().description
