@@ -255,7 +255,16 @@ def main(argv: list[str] | None = None) -> str:
     parts: list[str] = []
     groups: dict[tuple[str, str, str], list[Mapping[str, Any]]] = {}
     for path in args.scores:
-        groups.update(group(load_results(path)["records"]))
+        records = load_results(path)["records"]
+        moved = sorted({str(r["tuned_on"]) for r in records if r.get("tuned_on") not in (None, r["plant"])})
+        if moved:  # another plant's tuned set: a transfer run, not this plant's leaderboard
+            parser.error(f"--scores {path}: records tuned on {', '.join(moved)} (a --tuned-on run); give it "
+                         "as --tuning-transfer")  # fmt: skip
+        new = group(records)
+        twice = sorted(set(new) & set(groups))
+        if twice:
+            parser.error(f"--scores {path}: {twice[0]} is also in an earlier --scores folder")
+        groups.update(new)
     plants = sorted({p for (p, _, _) in groups})
     for plant in plants:
         parts += [

@@ -92,3 +92,21 @@ def test_long_runs_pick_the_periods_and_sensitivity_rows():
                "sensitivity": [{"variant": "v", "iae_after_learning": 0.02, "iae_after_change": 0.03}]}  # fmt: skip
     assert rt.long_runs([summary]).splitlines()[-1] == "| linear, 600 N/m | 12.0 / 46.0 / 120.0 |"
     assert rt.sensitivity([summary]).splitlines()[-1] == "| v | 20.0 / 30.0 |"
+
+
+def test_scores_refuse_a_transfer_run_and_a_cell_given_twice(tmp_path, capsys):
+    # a --tuned-on run passed as --scores would be printed as the plant's own leaderboard
+    rec = _rec("pid", "monte-carlo", 0, 0.05, plant="nonlinear", tuned_on="linear")
+    moved = _write(tmp_path, "moved", [rec])
+    with pytest.raises(SystemExit):
+        rt.main(["--scores", str(moved)])
+    assert "--tuning-transfer" in capsys.readouterr().err
+    a = _write(tmp_path, "a", [_rec("pid", "monte-carlo", 0, 0.05)])
+    b = _write(tmp_path, "b", [_rec("pid", "monte-carlo", 0, 0.06)])
+    with pytest.raises(SystemExit):
+        rt.main(["--scores", str(a), str(b)])
+    assert "also in an earlier" in capsys.readouterr().err
+    nl = [_rec("pid", "monte-carlo", 0, 0.05, plant="nonlinear", tuned_on="nonlinear"),
+          _rec("ppo", "monte-carlo", 0, 0.04, plant="nonlinear", tuned_on=None)]
+    own = _write(tmp_path, "own", nl)
+    assert "nonlinear plant" in rt.main(["--scores", str(a), str(own)])
