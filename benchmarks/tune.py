@@ -862,7 +862,9 @@ def _parse(argv: Iterable[str] | None) -> argparse.Namespace:
     args.backend_options = backend_options(args, parser)
     ids = [s.strip() for s in args.controllers.split(",") if s.strip()]
     unknown = [s for s in ids if s not in TUNED_IDS]
-    if unknown or not ids:
+    if not ids:
+        parser.error(f"--controllers names no controller; tuned controllers are {', '.join(TUNED_IDS)}")
+    if unknown:
         parser.error(f"unknown controller(s) {unknown}; tuned controllers are {', '.join(TUNED_IDS)}")
     args.controllers = ids
     if args.out is None:

@@ -281,3 +281,9 @@ def test_guard_scenario_describes_its_own_spring_and_periods() -> None:
     assert f"k = {tune.GUARD_SPRING:g} N/m" in g.description
     assert f"({tune.QUICK_GUARD['periods']} periods)" in g.description
     assert f"({tune.GUARD_PERIODS} periods)" in tune.guard_scenario().description
+
+
+def test_an_empty_controller_list_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        tune._parse(["--controllers", ","])
+    assert "names no controller" in capsys.readouterr().err
