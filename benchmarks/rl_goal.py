@@ -102,7 +102,8 @@ def index_iae(records: Iterable[Mapping[str, Any]]) -> dict[tuple[str, str, str]
         cell = out.setdefault(key, {})
         if seed in cell:
             raise ValueError(f"two records for plant {key[0]!r}, scenario {key[1]!r}, {key[2]!r}, "
-                             f"seed {seed}")  # fmt: skip
+                             f"seed {seed} (give each plant's run once; a --tuned-on run is not an input "
+                             "of the goal)")  # fmt: skip
         cell[seed] = float("nan") if value is None else float(value)
     return out
 
