@@ -89,7 +89,8 @@ def test_long_runs_pick_the_periods_and_sensitivity_rows():
     series = [0.001 * (n + 1) for n in range(120)]  # period n (1-based) scores n mm s
     summary = {"plant": "linear", "controllers": {}, "claims": [],
                "long_run": {"periods": 120, "iae_per_period": {"600": {"anfc": series}}},
-               "sensitivity": [{"variant": "v", "iae_after_learning": 0.02, "iae_after_change": 0.03}]}  # fmt: skip
+               "sensitivity": [{"variant": "v", "iae_after_learning": 0.02,
+                                "iae_after_change": 0.03}]}  # fmt: skip
     assert rt.long_runs([summary]).splitlines()[-1] == "| linear, 600 N/m | 12.0 / 46.0 / 120.0 |"
     assert rt.sensitivity([summary]).splitlines()[-1] == "| v | 20.0 / 30.0 |"
 
