@@ -43,11 +43,16 @@ def load_results(path: str | Path) -> dict[str, Any]:
         path = path / "results.json"
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no results.json (run python -m benchmarks.score --out ...)")
-    doc = json.loads(path.read_text())
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"cannot read benchmark results {path}: {exc}") from None
     if not isinstance(doc, dict) or "records" not in doc:
-        raise ValueError(f"{path}: not a benchmarks.score results file (no 'records')")
+        raise ValueError(f"{path}: not a results.json of benchmarks.score (no 'records')")
     if not doc.get("complete", False):
-        raise ValueError(f"{path}: the run did not complete; its tables would be partial")
+        raise ValueError(
+            f"{path}: the run did not complete (an interrupted benchmark); its numbers would be partial"
+        )
     return doc
 
 

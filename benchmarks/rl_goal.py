@@ -42,7 +42,6 @@ scenario, controller, seed) found twice is an error.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -204,7 +203,8 @@ def seed_medians_rows(records: Iterable[Mapping[str, Any]],
                 raise ValueError(f"no records of baseline {b!r} on {scenario!r} (plant {plant!r})")
             medians.append(float(np.median(list(table[(plant, scenario, b)].values()))))
         groups.setdefault((plant, name.split("@")[0], scenario), []).append(
-            float(np.median(list(values.values()))) / min(medians))
+            float(np.median(list(values.values()))) / min(medians)
+        )
     return [{"plant": p, "agent": g, "scenario": s, "seeds": len(v), "median_over_seeds": float(np.median(v)),
              "per_seed": v} for (p, g, s), v in sorted(groups.items())]  # fmt: skip
 
@@ -267,17 +267,11 @@ def format_transfer(rows: Sequence[Mapping[str, Any]]) -> str:
 
 def read_records(paths: Sequence[Path]) -> list[dict[str, Any]]:
     """The records of several ``results.json`` files, in order (an incomplete file is an error)."""
+    from benchmarks.results_tables import load_results
+
     records: list[dict[str, Any]] = []
     for path in paths:
-        try:
-            doc = json.loads(Path(path).read_text())
-        except (OSError, ValueError) as exc:
-            raise ValueError(f"cannot read benchmark results {path}: {exc}") from None
-        if not isinstance(doc, dict) or "records" not in doc:
-            raise ValueError(f"{path} is not a results.json of benchmarks.score (no 'records')")
-        if doc.get("complete") is False:
-            raise ValueError(f"{path} is an interrupted benchmark (complete: false)")
-        records += doc["records"]
+        records += load_results(path)["records"]
     return records
 
 
@@ -286,8 +280,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                                      description=__doc__.split("\n")[0])  # fmt: skip
     parser.add_argument("results", nargs="+", type=Path, help="results.json files of benchmarks.score")
     parser.add_argument("--out", type=Path, default=None, help="write the tables as JSON here")
-    parser.add_argument("--candidates", default=None, metavar="GLOB",
-                        help="training run folders to score on the results' seeds (tuning seeds: see above)")
+    parser.add_argument(
+        "--candidates",
+        default=None,
+        metavar="GLOB",
+        help="training run folders to score on the results' seeds (tuning seeds: see above)",
+    )
     parser.add_argument("--plant", choices=PLANTS, default="linear", help="--candidates: the plant")
     parser.add_argument("--model", default="best_model.zip", help="--candidates: which model of each run")
     args = parser.parse_args(argv)
@@ -308,11 +306,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         verdict = goal_verdict(goal)
         transfer = transfer_rows(records)
         seeds = seed_medians_rows(records)
-    except ValueError as exc:
+    except (OSError, ValueError) as exc:
         print(f"python -m benchmarks.rl_goal: error: {exc}", file=sys.stderr)
         return 2
-    print("RL goal (median over episode seeds of agent IAE / best hand-written IAE on that seed; "
-          "goal <= 0.9)")
+    print(
+        "RL goal (median over episode seeds of agent IAE / best hand-written IAE on that seed; goal <= 0.9)"
+    )
     print(format_goal(goal))
     for plant, v in verdict.items():
         print(f"{plant}: goal met by {v['met_by'] or 'no agent'}; best agent {v['best']['agent']} "
