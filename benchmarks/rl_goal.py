@@ -265,6 +265,10 @@ def format_transfer(rows: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+GOAL_EPISODES = 1000
+"""The goal is stated on the full benchmark's 1000-episode Monte Carlo scenarios."""
+
+
 def read_records(paths: Sequence[Path]) -> list[dict[str, Any]]:
     """The records of several ``results.json`` files, in order (an incomplete file is an error)."""
     from benchmarks.results_tables import load_results
@@ -313,6 +317,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         "RL goal (median over episode seeds of agent IAE / best hand-written IAE on that seed; goal <= 0.9)"
     )
     print(format_goal(goal))
+    short = sorted({(r["scenario"], r["episodes"]) for r in goal if r["episodes"] < GOAL_EPISODES})
+    for scenario, n in short:
+        print(f"note: {scenario} has {n} episodes here, not the goal's {GOAL_EPISODES} "
+              "(a --quick or partial run)")  # fmt: skip
     for plant, v in verdict.items():
         print(f"{plant}: goal met by {v['met_by'] or 'no agent'}; best agent {v['best']['agent']} "
               f"(worse scenario {v['best']['worst_median_ratio']:.3f})")  # fmt: skip

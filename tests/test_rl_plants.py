@@ -173,3 +173,17 @@ def test_candidates_are_chosen_on_tuning_seeds_only(tmp_path: Path, capsys) -> N
     (tmp_path / "run" / "best_model.zip").write_bytes(b"")  # refused before it is loaded
     assert main([str(path), "--candidates", str(tmp_path / "run*")]) == 2
     assert "tuning seeds" in capsys.readouterr().err
+
+
+def test_goal_says_when_the_monte_carlo_is_short(tmp_path: Path, capsys) -> None:
+    """A --quick run's verdicts are printed with a note: they are not the goal's 1000 episodes."""
+    from benchmarks.rl_goal import main
+
+    iae = _baselines([1.0, 1.0, 1.0])
+    iae["ppo"] = [0.8, 0.8, 0.8]
+    path = tmp_path / "results.json"
+    path.write_text(json.dumps({"complete": True, "records": _records("linear", "monte-carlo", iae)}))
+    assert main([str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "| linear | ppo | monte-carlo | 0.800 |" in out
+    assert "note: monte-carlo has 3 episodes here, not the goal's 1000" in out
