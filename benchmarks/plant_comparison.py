@@ -15,6 +15,7 @@ range, the numbers docs/results.md quotes.
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -23,8 +24,7 @@ import numpy as np
 from benchmarks.registry import plant_params
 from controllers.registry import CONTROLLER_IDS, make_controller
 from pneumatic_gym.evaluation.metrics import compute_metrics
-from pneumatic_gym.evaluation.protocol import reset_policy
-from pneumatic_gym.evaluation.runner import make_env_kwargs
+from pneumatic_gym.evaluation.runner import rollout
 from pneumatic_gym.evaluation.scenarios import get_scenario
 
 WINDOW_S = 16.0
@@ -34,40 +34,17 @@ ZOOM_S = 1.5
 
 
 def run(controller_id: str, plant: str, duration: float = WINDOW_S) -> dict[str, np.ndarray]:
-    """One episode of ``paper-static`` on ``plant``, the pressures read at every sample."""
-    import gymnasium as gym
-
-    scenario = get_scenario("paper-static").with_plant(plant)
-    model_params = plant_params(plant)[1]
-    policy = make_controller(controller_id, params=model_params, dt=scenario.dt, plant=plant)
-    env_id = "PneumaticPositionNonlinear-v0" if plant == "nonlinear" else "PneumaticPosition-v0"
-    kwargs = make_env_kwargs(scenario, policy)
-    kwargs["episode_duration"] = duration + scenario.dt
-    env = gym.make(f"pneumatic_gym:{env_id}", **kwargs).unwrapped
-    forget = getattr(policy, "forget", None)
-    if callable(forget):
-        forget()
-    reset_policy(policy, None)
-    if hasattr(policy, "learning"):
-        policy.learning = scenario.learning
-    obs, info = env.reset(seed=int(scenario.seeds[0]), options=scenario.reset_options or None)
-    steps = int(round(duration / scenario.dt))
-    rows: list[tuple[float, ...]] = []
-    start = True
-    for _ in range(steps + 1):
-        p_p, p_n = env.chamber_pressures
-        rows.append((float(info["time"]), float(info["position"]), float(info["setpoint"]), p_p, p_n))
-        action, _ = policy.predict(obs, episode_start=np.array([start]), deterministic=True)
-        start = False
-        obs, _, terminated, truncated, info = env.step(action)
-        rows[-1] = (*rows[-1], float(info["voltage"]))
-        if terminated or truncated:
-            break
-    env.close()
-    data = np.array(rows)
-    data[-1, 5] = data[-2, 5]  # the runner's convention: the last sample has no action of its own
-    names = ("time", "position", "setpoint", "p_p", "p_n", "voltage")
-    return {name: data[:, k] for k, name in enumerate(names)}
+    """One episode of ``paper-static`` on ``plant`` (`runner.rollout`), the pressures read at every sample."""
+    scenario = replace(get_scenario("paper-static"), duration=duration, windows=()).with_plant(plant)
+    policy = make_controller(controller_id, params=plant_params(plant)[1], dt=scenario.dt, plant=plant)
+    pressures: list[tuple[float, float]] = []
+    traj = rollout(policy, scenario, mode="single",
+                   on_step=lambda env: pressures.append(env.chamber_pressures))  # fmt: skip
+    p = np.array(pressures)
+    if len(p) < traj.time.size:  # an end stop ended the episode: the piston rests there, so do the chambers
+        p = np.concatenate([p, np.repeat(p[-1:], traj.time.size - len(p), axis=0)])
+    return {"time": traj.time, "position": traj.position[0], "setpoint": traj.setpoint[0],
+            "voltage": traj.voltage[0], "p_p": p[:, 0], "p_n": p[:, 1]}  # fmt: skip
 
 
 def summary(trace: dict[str, np.ndarray]) -> dict[str, float]:

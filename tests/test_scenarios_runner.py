@@ -172,3 +172,18 @@ def test_scaled_scenario_keeps_structure():
     assert s.env_kwargs["reference"].period == 8.0
     with pytest.raises(ValueError):
         get_scenario("paper-static").scaled(0.0)
+
+
+def test_on_step_sees_every_sample_of_the_single_env() -> None:
+    """``on_step`` is called after the reset and after every step, with the env in that sample's state."""
+    from controllers.registry import make_controller
+    from pneumatic_gym.evaluation.runner import rollout
+    from pneumatic_gym.evaluation.scenarios import get_scenario
+
+    scenario = get_scenario("random-steps", quick=True)
+    seen: list[float] = []
+    traj = rollout(make_controller("pid"), scenario, seeds=[0], on_step=lambda env: seen.append(env.state[2]))
+    # the paper state's dx is the position's deviation from mid-stroke: the recorded position itself
+    np.testing.assert_allclose(seen, traj.position[0], rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match="on_step"):
+        rollout(make_controller("pid"), scenario, seeds=[0], mode="batched", on_step=lambda env: None)

@@ -166,6 +166,7 @@ def rollout(
     *,
     mode: str = "auto",
     progress: Callable[[int], None] | None = None,
+    on_step: Callable[[Any], None] | None = None,
 ) -> Trajectories:
     """Run ``policy`` on ``scenario``, one episode per seed, and record the trajectories.
 
@@ -185,6 +186,11 @@ def rollout(
         env's about a hundred whatever the batch size).
     progress : callable, optional
         Called with the number of env steps done (per chunk), for progress bars.
+    on_step : callable, optional
+        Called with the env after every reset and every step (sample ``i`` of the trajectory, until an
+        end stop ends the episode), to read what `Trajectories` does not record, e.g. the chamber
+        pressures ``env.chamber_pressures``. Single-env episodes only: ``mode`` "auto" then runs
+        them, "batched" is an error.
 
     Returns
     -------
@@ -206,8 +212,11 @@ def rollout(
         raise ValueError("rollout needs at least one seed")
     if mode not in ("auto", "batched", "single"):
         raise ValueError(f"mode must be 'auto', 'batched' or 'single', got {mode!r}")
+    if on_step is not None and mode == "batched":
+        raise ValueError("on_step reads a single env: it needs mode 'single' or 'auto', not 'batched'")
     if mode == "auto":
-        mode = "batched" if len(seeds) >= BATCH_THRESHOLD and is_batched(policy) else "single"
+        batched = on_step is None and len(seeds) >= BATCH_THRESHOLD and is_batched(policy)
+        mode = "batched" if batched else "single"
     has_flag = scenario.learning is not None and hasattr(policy, "learning")
     saved_flag = getattr(policy, "learning", None)
     if has_flag:
@@ -217,7 +226,7 @@ def rollout(
         if mode == "batched":
             data = _rollout_batched(policy, scenario, seeds, progress)
         else:
-            data = _rollout_single(policy, scenario, seeds, progress)
+            data = _rollout_single(policy, scenario, seeds, progress, on_step)
     finally:
         if has_flag:
             policy.learning = saved_flag
@@ -268,7 +277,11 @@ def _rollout_batched(
 
 
 def _rollout_single(
-    policy: Any, scenario: Scenario, seeds: tuple[int, ...], progress: Callable[[int], None] | None
+    policy: Any,
+    scenario: Scenario,
+    seeds: tuple[int, ...],
+    progress: Callable[[int], None] | None,
+    on_step: Callable[[Any], None] | None = None,
 ) -> tuple[np.ndarray, ...]:
     steps = scenario.num_steps
     single_env = PneumaticPositionNonlinearEnv if scenario.plant == "nonlinear" else PneumaticPositionEnv
@@ -284,6 +297,8 @@ def _rollout_single(
         pol = copy.deepcopy(template) if template is not None else policy
         obs, info = env.reset(seed=seed, options=options)
         x, r, v, k_spring = [info["position"]], [info["setpoint"]], [], [info["spring_constant"]]
+        if on_step is not None:
+            on_step(env)
         _start_episodes(pol, scenario, None)
         state: Any = None
         predict, step = pol.predict, env.step
@@ -297,6 +312,8 @@ def _rollout_single(
             x.append(info["position"])
             r.append(info["setpoint"])
             k_spring.append(info["spring_constant"])
+            if on_step is not None:
+                on_step(env)
             if terminated:
                 done[row] = True
                 rest = steps - k - 1
