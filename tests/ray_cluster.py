@@ -107,11 +107,15 @@ class LocalCluster:
     @staticmethod
     def _common(cpus: int) -> list[str]:
         nm, om, agent, agent_grpc, runtime, metrics, lo = free_ports(7)
+        # the 51 worker ports must not hold one of the node's other ports (Ray refuses to start then)
+        start = 20000 + lo % 20000
+        while any(start <= q <= start + 50 for q in (nm, om, agent, agent_grpc, runtime, metrics)):
+            start = 20000 + (start + 51 - 20000) % 20000
         return ["--node-ip-address", "127.0.0.1", "--num-cpus", str(cpus),
                 "--node-manager-port", str(nm), "--object-manager-port", str(om),
                 "--dashboard-agent-listen-port", str(agent), "--dashboard-agent-grpc-port", str(agent_grpc),
                 "--runtime-env-agent-port", str(runtime), "--metrics-export-port", str(metrics),
-                "--min-worker-port", str(20000 + lo % 20000), "--max-worker-port", str(20050 + lo % 20000),
+                "--min-worker-port", str(start), "--max-worker-port", str(start + 50),
                 "--object-store-memory", str(200 * 2**20)]  # fmt: skip
 
     def _wait_for(self, n: int, timeout: float = 90.0) -> None:
