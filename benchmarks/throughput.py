@@ -15,8 +15,9 @@ rounds, so the ratios survive a noisy shared machine. The cases are those issue 
   same way (the same timed loop: only ``step(a)``); the episodes ended per step are counted over the
   next 2,000 steps, untimed (until issue 10's third round they were counted inside our timed loop, a
   cost the peer's loop did not have);
-* between resets: the same env, reset (not timed) before each round, then 60 timed steps (before any
-  setpoint switch, load change or time limit; episodes ended are counted), against the bare compiled
+* between resets: the same env, reset (not timed) before each round, then 60 timed steps (only
+  ``step(a)``; before any setpoint switch, load change or time limit: the episodes ended in the same
+  steps are counted on a second, untimed pass), against the bare compiled
   plant update (`bare_plant_update`: the linear plant's kernel over the batch with per-sub-env
   coefficients, nothing else) and CartPoleVectorEnv;
 * the autoreset path on its own: the cost of resetting m sub-envs in one step.
@@ -132,13 +133,17 @@ def _first_steps_cases(n: int, steps: int, ends: dict[str, float]) -> dict[str, 
     bare_plant_update(z, c, pc, flat[0], vmax)
 
     def run_ours() -> float:
+        step = ours.step
         ours.reset(seed=0)
-        ended = 0
         t0 = time.perf_counter()
-        for a in actions:
-            _, _, term, trunc, _ = ours.step(a)
-            ended += int(term.sum() + trunc.sum())
+        for a in actions:  # as for CartPoleVectorEnv: nothing but the steps is timed
+            step(a)
         rate = steps * n / (time.perf_counter() - t0)
+        ours.reset(seed=0)  # the same steps again, untimed, to count the episodes ended in them
+        ended = 0
+        for a in actions:
+            _, _, term, trunc, _ = step(a)
+            ended += int(term.sum() + trunc.sum())
         ends[f"between resets[{n}]"] = ended / steps
         return rate
 
@@ -399,8 +404,11 @@ def main(argv: list[str] | None = None) -> int:
         mine = vec[f"PneumaticPosition, between resets[{n}]"]
         for name, rate in vec.items():
             print(f"  {name:44s} {rate:14,.0f}   ours / this = {mine / rate:5.2f}")
-        print(f"  {'':44s} ({ends[f'between resets[{n}]']:.2f} episodes ended per step)")
+        bare = vec[f"bare compiled plant update[{n}]"]
+        print(f"  {'between resets: bare update / ours':44s} {bare / mine:14.2f}   (issue 10's target: "
+              f"at most 1.5; {ends[f'between resets[{n}]']:.2f} episodes ended per step)")  # fmt: skip
         results["vector"].update(vec)
+        results.setdefault("between_resets_bare_over_ours", {})[str(n)] = bare / mine
     results["episodes_ended_per_step"] = ends
 
     print(f"\nreset path of the vector env (8192 envs), microseconds per call (median of {rounds})")
