@@ -39,6 +39,7 @@ import numpy as np
 from numba import njit
 
 import pneumatic_gym
+from pneumatic_gym.kernels import KERNEL_OPTIONS
 from pneumatic_gym.kernels.linear import plant_step
 
 SINGLE_PEERS = ("PneumaticPosition-v0", "CartPole-v1", "MountainCarContinuous-v0")
@@ -76,9 +77,13 @@ def _single_case(env_id: str, steps: int, **kwargs: object) -> Callable[[], floa
     return run
 
 
-@njit(cache=True)
+@njit(**KERNEL_OPTIONS)
 def bare_plant_update(z, c, pc, actions, vmax):  # type: ignore[no-untyped-def]
-    """The linear plant's kernel over the batch (`kernels.linear.plant_step`), nothing else."""
+    """The linear plant's kernel over the batch (`kernels.linear.plant_step`), nothing else: the physical
+    limit of the env's step. It reads the env's own tables (field-major, `pneumatic_gym.kernels`) and is
+    compiled as the env kernels are (`KERNEL_OPTIONS`: the noalias pipeline, no NRT), so that it gets the
+    same compiler help (LLVM vectorises it as it does the env's main pass) and the comparison is
+    honest."""
     for i in range(actions.shape[0]):
         plant_step(z, c, pc, i, float(actions[i]) * vmax)
 

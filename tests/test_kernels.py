@@ -65,24 +65,24 @@ def test_kernels_as_plain_python_give_the_fixture_bit_for_bit(tmp_path) -> None:
 
 @njit(inline="always")
 def _toy_step(z, c, pc, i, u):  # type: ignore[no-untyped-def]
-    z[i, 0] = z[i, 0] + c[i, 0] * u  # a pure integrator with a per-sub-env gain
+    z[0, i] = z[0, i] + c[0, i] * u  # a pure integrator with a per-sub-env gain
 
 
 @njit(inline="always")
 def _toy_observe(z, c, pc, i):  # type: ignore[no-untyped-def]
-    return pc[0], pc[1], z[i, 0] < 0.05
+    return pc[0], pc[1], z[0, i] < 0.05
 
 
 @njit(inline="always")
 def _toy_load_change(z, c, pc, i, before, after):  # type: ignore[no-untyped-def]
-    c[i, 0] = c[i, 1]
+    c[0, i] = c[1, i]
 
 
 @njit(inline="always")
 def _toy_reset(z, c, pc, i, before, after, init):  # type: ignore[no-untyped-def]
-    c[i, 0] = 1e-7 * before  # gain from the spring constant: m per V and step
-    c[i, 1] = 1e-7 * after
-    z[i, 0] = init[0]
+    c[0, i] = 1e-7 * before  # gain from the spring constant: m per V and step
+    c[1, i] = 1e-7 * after
+    z[0, i] = init[0]
 
 
 TOY = PlantModel(

@@ -116,12 +116,12 @@ class PneumaticPositionNonlinearEnv(PneumaticPositionEnv):
     def chamber_pressures(self) -> tuple[float, float]:
         """Absolute pressures ``(p_p, p_n)`` of the two chambers (Pa)."""
         z = self._tables()[0]
-        return float(z[0, Z_PP]), float(z[0, Z_PN])
+        return float(z[Z_PP, 0]), float(z[Z_PN, 0])
 
     @property
     def state(self) -> np.ndarray:
         """The plant state ``[p_p, p_n, x, v]`` (Pa, Pa, m, m/s), plus the spool's command (V) with a lag."""
-        z = self._tables()[0][0]
+        z = self._tables()[0][:, 0]
         state = [z[Z_PP], z[Z_PN], z[Z_X], z[Z_V]]
         if self.config.params.has_spool_state:
             state.append(z[Z_SPOOL])
@@ -156,4 +156,4 @@ class PneumaticPositionNonlinearVectorEnv(PneumaticPositionVectorEnv):
     @property
     def chamber_pressures(self) -> np.ndarray:
         """Absolute chamber pressures of every sub-env, shape ``(2, num_envs)`` (Pa)."""
-        return self._z[:, [Z_PP, Z_PN]].T.copy()
+        return self._z[[Z_PP, Z_PN], : self.num_envs]  # (a new array)

@@ -172,13 +172,14 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
         self.observation_space = self.config.observation_space()
         self._renderer: Any = None
         self._episode: Episode | None = None
-        # the tables of pneumatic_gym.kernels.env for one sub-env, in two blocks (few kernel arguments)
+        # the tables of pneumatic_gym.kernels.env for one sub-env (field-major tables of one column), in
+        # two blocks (few kernel arguments)
         plant = self._plant
         self._kernels = env_kernels(plant)
         pc = plant.constants(self.config)
         prm = ke.env_constants(self.config, None, mark_pending=False)
         self._fb, _ = ke.single_blocks(plant.n_state, plant.n_coef, pc, prm, 2)
-        self._kb = np.zeros((1, ke.N_INT), dtype=np.int64)
+        self._kb = np.zeros((ke.N_INT, 1), dtype=np.int64)
         self._noise_std = self.config.sensor_noise_std
         self._obs_dim = len(self.config.observation_fields)
         self._generic = False  # a setpoint profile evaluated every step (not piecewise constant)
@@ -198,7 +199,7 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
     @property
     def params(self) -> PlantParams:
         """Plant parameters in force now (the spring changes when the load does)."""
-        spring = float(self._tables()[3][0, ke.SPRING])
+        spring = float(self._tables()[3][ke.SPRING, 0])
         if self._params_now[0] != spring:
             self._params_now = (spring, self.config.params.replace(spring=spring))
         return self._params_now[1]
@@ -212,14 +213,14 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
     def chamber_pressures(self) -> tuple[float, float]:
         """Absolute pressures ``(p_p, p_n)`` of the two chambers in the linear model (Pa)."""
         params = self.params
-        x, _, q, sigma = self._tables()[0][0].tolist()
+        x, _, q, sigma = self._tables()[0][:, 0].tolist()
         dpp, dpn = chamber_pressure_deviations(pressure_coefficients(params), x, q, sigma)
         return params.p_p0 + dpp, params.p_n0 + dpn
 
     @property
     def state(self) -> np.ndarray:
         """The plant state in the paper's variables ``[dPp, dPn, dx, dxdot]`` (Pa, Pa, m, m/s)."""
-        x, v, q, sigma = self._tables()[0][0].tolist()
+        x, v, q, sigma = self._tables()[0][:, 0].tolist()
         return np.array(paper_state_from_motion(self.params, x, v, q, sigma))
 
     def _tables(self) -> tuple[np.ndarray, ...]:
@@ -249,7 +250,7 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
             setpoint0 = np.zeros(1)
         self._generic = ep.steps is None
         z, coef, pc, fs, prm, switch, table = self._tables()
-        if len(steps) + 1 > switch.shape[1]:  # a wider setpoint table
+        if len(steps) + 1 > switch.shape[0]:  # a wider setpoint table
             self._fb, (z, coef, pc, fs, prm, switch, table) = ke.single_blocks(
                 plant.n_state, plant.n_coef, pc.copy(), prm.copy(), len(steps) + 1
             )
@@ -314,7 +315,7 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
         p = self.config.params
         z, _, _, fs, *_ = self._tables()
         frame = render_frame(
-            float(z[0, 0]), float(fs[0, ke.SETPOINT]), p.stroke, p_p=pp, p_n=pn,
+            float(z[0, 0]), float(fs[ke.SETPOINT, 0]), p.stroke, p_p=pp, p_n=pn,
             p_atm=p.p_atm, p_supply=p.p_supply, voltage=self._voltage, max_voltage=p.max_voltage,
         )  # fmt: skip
         if self.render_mode == "rgb_array":
@@ -341,8 +342,8 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
 
     def _generic_setpoint(self) -> None:
         """The next step's setpoint of a profile that is not piecewise constant (evaluated here)."""
-        k = int(self._kb[0, ke.K]) + 1
-        self._tables()[3][0, ke.SETPOINT] = float(self._episode.profile(k * self.config.dt))
+        k = int(self._kb[ke.K, 0]) + 1
+        self._tables()[3][ke.SETPOINT, 0] = float(self._episode.profile(k * self.config.dt))
 
     def _rest_against_stop(self, spring: float) -> None:
         """After an end-stop termination, the piston rests against the stop the last step carried it
@@ -353,15 +354,15 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
         x, half = float(z[0, 0]), 0.5 * p.stroke
         if x > half or x < -half:
             stop = half if x > half else -half
-            q = float(z[0, 2]) + spring / p.mass * (x - stop)  # q is taken with k: the pressures unchanged
-            z[0, :3] = (stop, 0.0, q)
+            q = float(z[2, 0]) + spring / p.mass * (x - stop)  # q is taken with k: the pressures unchanged
+            z[:3, 0] = (stop, 0.0, q)
 
     def _held_pressures(self) -> tuple[list[float], bool]:
         """The observed chamber pressures (clipped to the observation box) and ``pressure_valid`` of the
         state held after the end (`_step_after_end`; the plant's, so a subclass with another plant
         overrides it)."""
         p = self.params
-        x, _, q, sigma = self._tables()[0][0].tolist()
+        x, _, q, sigma = self._tables()[0][:, 0].tolist()
         dpp, dpn = chamber_pressure_deviations(pressure_coefficients(p), x, q, sigma)
         observed = [min(max(v, p.p_atm), p.p_supply) for v in (p.p_p0 + dpp, p.p_n0 + dpn)]
         valid = (p.p_atm - p.p_p0 <= dpp <= p.p_supply - p.p_p0
@@ -389,7 +390,7 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
             self._warned_after_end = True
         c = self.config
         z, _, _, fs, *_ = self._tables()
-        setpoint, error, spring = float(fs[0, ke.SETPOINT]), float(fs[0, ke.ERROR]), float(fs[0, ke.SPRING])
+        setpoint, error, spring = float(fs[ke.SETPOINT, 0]), float(fs[ke.ERROR, 0]), float(fs[ke.SPRING, 0])
         self._rest_against_stop(spring)
         x = float(z[0, 0])
         values = [x, setpoint, error, 0.0]
@@ -398,6 +399,6 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
             values += observed
         if c.observe_spring:
             values.append(spring)
-        info = {"time": int(self._kb[0, ke.K]) * c.dt, "position": x, "setpoint": setpoint,
+        info = {"time": int(self._kb[ke.K, 0]) * c.dt, "position": x, "setpoint": setpoint,
                 "voltage": self._voltage, "spring_constant": spring, "pressure_valid": valid}  # fmt: skip
         return np.array(values, dtype=np.float32), 0.0, True, False, info

@@ -27,7 +27,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from pneumatic_gym.envs.core import EnvConfig, check_observed_spring, draw_episode, first_step_at
-from pneumatic_gym.kernels import HoldsKernels, env_kernels
+from pneumatic_gym.kernels import HoldsKernels, env_kernels, table_stride
 from pneumatic_gym.kernels import env as ke
 from pneumatic_gym.kernels.linear import LINEAR
 from pneumatic_gym.plant import PlantParams
@@ -108,20 +108,24 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         plant = self._plant
         self._kernels = env_kernels(plant)
         self._rngs: list[np.random.Generator | None] = [None] * n
-        # the tables of pneumatic_gym.kernels.env, one row per sub-env
-        self._z = np.zeros((n, plant.n_state))
-        self._c = np.zeros((n, plant.n_coef))
+        # the tables of pneumatic_gym.kernels.env, field-major: a row per field, a column per sub-env
+        # (then padding, `table_stride`)
+        stride = table_stride(n)
+        self._z = np.zeros((plant.n_state, stride))
+        self._c = np.zeros((plant.n_coef, stride))
         self._pc = plant.constants(c)
-        self._fs = np.zeros((n, ke.N_FLOAT))
-        self._fs[:, ke.CHANGE_STEP] = self._fs[:, ke.NEXT_SWITCH] = np.inf
-        self._ks = np.zeros((n, ke.N_INT), dtype=np.int64)
-        self._switch = np.full((n, 2), np.inf)
-        self._levels = np.zeros((n, 2))
+        self._fs = np.zeros((ke.N_FLOAT, stride))
+        self._fs[ke.CHANGE_STEP] = self._fs[ke.NEXT_SWITCH] = np.inf
+        self._ks = np.zeros((ke.N_INT, stride), dtype=np.int64)
+        self._switch = np.full((2, stride), np.inf)
+        self._levels = np.zeros((2, stride))
         self._prm = ke.env_constants(c, self.max_episode_steps, mark_pending=not self._same_step)
         # NEXT_STEP autoreset: sub-envs whose episode ended in the last step (reset in this one)
         self._pending = np.zeros(n, dtype=bool)
         self._pending_rows = np.zeros(0, dtype=np.int64)
         self._ended = np.empty(n, dtype=np.int64)
+        self._flags = np.zeros(n, dtype=np.uint8)  # vector_step's scratch
+        self._scratch = np.zeros((ke.N_SCRATCH, stride))
         self._no_noise = np.zeros(n)
         self._noise_std = c.sensor_noise_std
         self._obs_dim = len(c.observation_fields)
@@ -181,7 +185,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
     @property
     def spring_constants(self) -> np.ndarray:
         """Spring constant in force in each sub-env (N/m)."""
-        return self._fs[:, ke.SPRING].copy()
+        return self._fs[ke.SPRING, : self.num_envs].copy()
 
     @property
     def observation_fields(self) -> tuple[str, ...]:
@@ -222,7 +226,8 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         obs, rewards, terminated, truncated, info, valid = out
         count = self._kernels.vector_step(
             arr, self._pending, noise, self._z, self._c, self._pc, self._fs, self._ks, self._switch,
-            self._levels, self._prm, obs, rewards, terminated, truncated, info, valid, self._ended,
+            self._levels, self._prm, obs, rewards, terminated, truncated, info, valid, self._ended, self._flags,
+            self._scratch,
         )  # fmt: skip
         if count < 0:
             self._raise_bad_actions(arr)
@@ -343,7 +348,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         fs, ks, pending = self._fs, self._ks, self._pending
         for i in self._generic:
             if not pending[i]:
-                fs[i, ke.SETPOINT] = float(self._profiles[i](int(ks[i, ke.K] + 1) * dt))
+                fs[ke.SETPOINT, i] = float(self._profiles[i](int(ks[ke.K, i] + 1) * dt))
 
     def _fast_reset_draws(self) -> tuple[str, Any] | None:
         """How an autoreset draws (no reset options): from `LoadContext.draw` and, for the reference,
@@ -456,11 +461,11 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
 
     def _ensure_width(self, width: int) -> None:
         """Widen the setpoint tables to at least ``width`` entries (inf switches, the last level)."""
-        have = self._switch.shape[1]
+        have = self._switch.shape[0]
         if width > have:
             grow = width - have
-            self._switch = np.pad(self._switch, ((0, 0), (0, grow)), constant_values=np.inf)
-            self._levels = np.pad(self._levels, ((0, 0), (0, grow)), mode="edge")
+            self._switch = np.pad(self._switch, ((0, grow), (0, 0)), constant_values=np.inf)
+            self._levels = np.pad(self._levels, ((0, grow), (0, 0)), mode="edge")
 
     def _info_dict(self, info: np.ndarray, valid: np.ndarray) -> dict[str, Any]:
         # rows of a block that is fresh every step: an array handed out never changes afterwards

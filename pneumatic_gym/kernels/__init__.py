@@ -3,8 +3,9 @@
 Layout
 ------
 * `pneumatic_gym.kernels.env` holds the env's step and reset as one source (``row_advance``,
-  ``row_due``, ``row_events``, ``row_outputs``: the per-sub-env step with all its bookkeeping;
-  ``vector_step``, the batch, in passes, the rare events only for the sub-envs that have one due;
+  ``row_due``, ``row_events``, ``row_measure``, ``row_outputs``: the per-sub-env step with all its
+  bookkeeping; ``vector_step``, the batch, in passes: a vectorised main pass over every sub-env, the
+  rare events (and the outputs again) only for the sub-envs that have one due;
   ``single_step``, the same rows as the N = 1 case; ``reset_rows``, everything of a reset, the
   autoreset's uniform draws included (`kernels.env.next_double`, from each sub-env's bit generator)).
 * `pneumatic_gym.kernels.linear` is the linear plant of eqs. 12-22 (`plant.motion_step`'s reduced
@@ -27,22 +28,28 @@ own name). A plant is a `PlantModel`:
 
 * ``functions``: four ``@njit(inline="always")`` functions over the tables below, for sub-env ``i``:
 
-  - ``plant_step(z, c, pc, i, u)``: advance the state ``z[i]`` over one control period with the valve
-    voltage ``u`` (V) held;
+  - ``plant_step(z, c, pc, i, u)``: advance the state ``z[:, i]`` over one control period with the
+    valve voltage ``u`` (V) held;
   - ``plant_observe(z, c, pc, i) -> (p_p, p_n, valid)``: the observed absolute chamber pressures (Pa)
     and whether the state is physical (``info["pressure_valid"]``);
   - ``plant_load_change(z, c, pc, i, spring_before, spring_after)``: the load spring steps (N/m) at
     the start of the current sample (the env's load schedule);
   - ``plant_reset(z, c, pc, i, spring_before, spring_after, init)``: a new episode: set up the
-    sub-env's coefficient row ``c[i]`` for its spring schedule (the linear plant computes the
+    sub-env's coefficients ``c[:, i]`` for its spring schedule (the linear plant computes the
     coefficients of the spring in force here and those of ``spring_after`` in ``plant_load_change``)
-    and set ``z[i]`` to ``init`` (a row of ``n_state`` floats).
+    and set ``z[:, i]`` to ``init`` (``n_state`` floats).
 
-* the tables: ``z`` is the plant state, shape ``(N, n_state)`` (row ``i`` is sub-env ``i``), with
-  **column 0 the piston position** (m from mid-stroke: the env measures it, clips it to the stroke and
-  ends the episode at the end stops); ``c`` the per-sub-env coefficients or parameters, ``(N, n_coef)``;
-  ``pc`` the plant's constants, a 1-D float array from ``constants(config)``. (One row per sub-env:
-  a field-major layout puts the rows of a table a power of two apart, and a step went 25x slower.)
+* the tables, **field-major**: ``z`` is the plant state, shape ``(n_state, S)`` (row ``r`` is field
+  ``r`` of every sub-env, ``z[r, i]`` that of sub-env ``i``; the columns past the number of sub-envs
+  are padding), with **row 0 the piston position** (m from mid-stroke: the env measures it, clips it to
+  the stroke and ends the episode at the end stops); ``c`` the per-sub-env coefficients or parameters,
+  ``(n_coef, S)``; ``pc`` the plant's constants, a 1-D float array from ``constants(config)``. Each row
+  is contiguous over the sub-envs, so that the step's loop over the sub-envs reads and writes every
+  field as a contiguous stream and LLVM vectorises it (the linear plant: four sub-envs per
+  instruction). The row stride ``S`` is padded (`table_stride`): rows a power of two apart fight over
+  the same cache sets (an unpadded field-major layout made a step 25x slower). The single env is the
+  case of one sub-env (``S = 1``: every table a column of one block). A plant function reads and
+  writes only column ``i`` of ``z`` and ``c`` (the vectorised loop steps several sub-envs at once).
 * ``constants(config) -> np.ndarray`` (Python): ``pc`` from the env's `EnvConfig`;
   ``initial_state(config, episode) -> tuple`` (Python): the ``init`` row of a reset from the drawn
   `core.Episode` (the ``initial_state`` reset option);
@@ -52,17 +59,30 @@ own name). A plant is a `PlantModel`:
 The linear plant is `kernels.linear.LINEAR`: ``z = [dx, dxdot, q, sigma]``, ``c`` the 9 ZOH coefficients
 and the two spring-dependent pressure coefficients for the spring in force (a load change computes
 the new ones: what a step reads stays 88 bytes a sub-env). The nonlinear plant (issue 11) plugs in as
-``kernels.nonlinear`` with ``z = [x, v, p_p, p_n, ...]`` (position first), ``c`` its per-sub-env
-parameter rows (the spring, and what else varies per episode), ``plant_step`` its RK4 substeps. The
-env classes take the plant model as the class attribute ``_plant`` (`PneumaticPositionEnv`,
+``kernels.nonlinear`` with ``z = [x, v, p_p, p_n, ...]`` (position first), ``c`` its parameters, a
+column per sub-env (the spring, and what else varies per episode), ``plant_step`` its RK4 substeps
+(scalar code: its loop does not vectorise). The env classes take the plant model as the class attribute ``_plant`` (`PneumaticPositionEnv`,
 `PneumaticPositionVectorEnv`) and call only `env_kernels`: a nonlinear env is a subclass that sets
 ``_plant`` (and its own ``params`` type and the Python properties that read the state:
 ``PneumaticPositionEnv.params``, ``chamber_pressures`` and ``state`` use the linear model's
 `pneumatic_gym.plant` functions).
 
 Rules for plant functions: ``@njit(inline="always")``, no allocation (the env kernels run without
-NRT: `_OPTIONS`), no ``fastmath``, the same operations in the same order in every path that must
-agree (native == sync is checked bit for bit).
+NRT: `KERNEL_OPTIONS`), no ``fastmath``, the same operations in the same order in every path that must
+agree (native == sync is checked bit for bit); for a plant whose step LLVM can vectorise (the linear
+one), no branch that depends on the sub-env's data other than selects (``a if cond else b``,
+``min``/``max``) and no call that is not inlined.
+
+No aliasing
+-----------
+The env kernels are compiled with every array argument marked ``noalias`` (`NoAliasCompiler`; without
+it LLVM would not vectorise a loop over a dozen arrays: it refuses for "too many memory checks"). The
+contract of a kernel call: **no array the kernel writes overlaps another array argument** (distinct
+arrays, or disjoint views of one buffer, as the single env's block is; read-only arguments may be the
+same array). The envs keep it: the tables are their own; the output arrays come from `_outputs`,
+which writes only arrays nothing outside the env holds (so not an action array a user made from an
+earlier output: holding it keeps the output from being reused); the action array is the caller's
+(or a copy), read only. A call that broke the contract could compute wrong numbers without any error.
 """
 
 from __future__ import annotations
@@ -78,8 +98,10 @@ from pathlib import Path
 from typing import Any
 
 import numba
+import numba.core.compiler
 
-__all__ = ["PlantModel", "EnvKernels", "env_kernels", "HoldsKernels", "PLANT_FUNCTIONS"]
+__all__ = ["PlantModel", "EnvKernels", "env_kernels", "HoldsKernels", "PLANT_FUNCTIONS", "KERNEL_OPTIONS",
+           "NoAliasCompiler", "table_stride"]
 
 PLANT_FUNCTIONS = ("plant_step", "plant_observe", "plant_load_change", "plant_reset")
 """The names the env kernels call; a `PlantModel` supplies one function for each."""
@@ -108,7 +130,7 @@ class PlantModel:
         """Hash of the plant's source files, of the kernels the env templates call from other files
         (`kernels.references`) and of the compile options: part of the env kernels' cache name (numba's
         cache is keyed on the template file alone)."""
-        h = hashlib.sha256((self.name + repr(_OPTIONS)).encode())
+        h = hashlib.sha256((self.name + repr(KERNEL_OPTIONS) + repr(NOALIAS)).encode())
         for source in (*self.sources, Path(__file__).with_name("references.py")):
             h.update(Path(source).read_bytes())
         return h.hexdigest()[:12]
@@ -124,13 +146,39 @@ class EnvKernels:
     reset_rows: Callable[..., Any]
 
 
+class NoAliasCompiler(numba.core.compiler.Compiler):
+    """numba's default pipeline, with every array argument of the compiled function marked ``noalias``
+    (numba's ``noalias`` flag, otherwise set only for its parallel loops): LLVM may then assume that
+    a store through one argument changes no other, and vectorises the env's step without run-time
+    overlap checks (see "No aliasing" above for the contract of a call)."""
+
+    def __init__(self, typingctx, targetctx, library, args, return_type, flags, locals):  # type: ignore[no-untyped-def]
+        flags = flags.copy()
+        flags.noalias = True
+        super().__init__(typingctx, targetctx, library, args, return_type, flags, locals)
+
+
+NOALIAS = isinstance(getattr(numba.core.compiler.Flags, "noalias", None), property)
+"""Whether this numba has the ``noalias`` flag (numba 0.68 has; without it the kernels compile with
+numba's default pipeline: the same numbers, but the step's loop stays scalar)."""
+
 # the env templates: the public kernels are cached; the row steps are inlined into both callers.
 # No NRT: they allocate nothing, and its reference counting of the array arguments of the inlined
 # plant functions and of row views cost ~100 ns per sub-env and step (measured: 113 -> 17 us at 1024)
-_OPTIONS = {"cache": True, "_nrt": False, "error_model": "numpy"}
-_TEMPLATES = ("row_advance", "row_due", "row_events", "row_outputs", "vector_step", "single_step",
+KERNEL_OPTIONS: dict[str, Any] = {"cache": True, "_nrt": False, "error_model": "numpy"}
+if NOALIAS:
+    KERNEL_OPTIONS["pipeline_class"] = NoAliasCompiler
+
+
+def table_stride(n: int) -> int:
+    """The row stride of the field-major tables of ``n`` sub-envs: ``n`` rounded up to a cache line
+    (8 doubles), plus one cache line (so rows are never a power of two apart: see the module docstring)."""
+    return -(-n // 8) * 8 + 8
+
+
+_TEMPLATES = ("row_advance", "row_due", "row_events", "row_measure", "row_outputs", "vector_step", "single_step",
               "reset_rows")  # fmt: skip
-_INLINED = ("row_advance", "row_due", "row_events", "row_outputs")
+_INLINED = ("row_advance", "row_due", "row_events", "row_measure", "row_outputs")
 
 
 @cache
@@ -160,7 +208,7 @@ def env_kernels(plant: PlantModel) -> EnvKernels:
         if name in _INLINED:
             scope[name] = numba.njit(inline="always")(fn)
         else:
-            scope[name] = numba.njit(**_OPTIONS)(fn)
+            scope[name] = numba.njit(**KERNEL_OPTIONS)(fn)
     return EnvKernels(plant, scope["vector_step"], scope["single_step"], scope["reset_rows"])
 
 

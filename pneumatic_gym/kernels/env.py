@@ -3,23 +3,26 @@
 These functions are templates: they call the plant through the names ``plant_step``, ``plant_observe``,
 ``plant_load_change`` and ``plant_reset``, which `pneumatic_gym.kernels.env_kernels` binds to a plant's
 functions before it compiles them (so they are not compiled here, and cannot be called from this
-module). Tables, one row per sub-env (the single env is one row; a sub-env's data is contiguous: rows
-of a field-major table would lie a power of two apart and fight over the same cache sets, which made
-a step 25 times slower in a first version):
+module). The tables are field-major (`pneumatic_gym.kernels`): row ``r`` of a table holds field ``r``
+of every sub-env, contiguous over the sub-envs, the row stride padded (`kernels.table_stride`; the
+single env's tables are columns of one block, ``S = 1``):
 
-* ``z`` (plant state, column 0 the position), ``c`` (plant coefficients), ``pc`` (plant constants):
+* ``z`` (plant state, row 0 the position), ``c`` (plant coefficients), ``pc`` (plant constants):
   the plant's (`pneumatic_gym.kernels`);
-* ``fs`` float columns `SETPOINT`, `ERROR` (the last error, for the error change), `SPRING` (in force),
+* ``fs`` float rows `SETPOINT`, `ERROR` (the last error, for the error change), `SPRING` (in force),
   `SPRING_AFTER`, `CHANGE_STEP` (the first sample of the spring after; inf if none), `NEXT_SWITCH` (the
   step of the next setpoint switch);
-* ``ks`` int columns `K` (steps into the episode), `CURSOR` (the setpoint segment);
-* ``switch``, ``levels``: the setpoint table, shape ``(N, W)``: switch steps then inf, levels then the
+* ``ks`` int rows `K` (steps into the episode), `CURSOR` (the setpoint segment);
+* ``switch``, ``levels``: the setpoint table, shape ``(W, S)``: switch steps then inf, levels then the
   last level repeated (a profile that is not piecewise constant has an all-inf table; its setpoint is
   written into ``fs`` by the env before each step);
-* ``prm``: the env's constants (`HALF` ... `OBSERVE_SPRING`), from ``EnvConfig`` (`env_constants`).
+* ``prm``: the env's constants (`HALF` ... `OBSERVE_SPRING`), from ``EnvConfig`` (`env_constants`);
+* the vector step's scratch: ``scratch`` (float rows `S_MEASURED` ... `S_PN`, ``(N_SCRATCH, S)``) and
+  ``flags`` (uint8, one per sub-env: `DUE`, `ENDS`).
 
-Outputs of a step, per sub-env: the observation row (float32), reward, terminated, truncated, the
-``info`` rows `INFO_TIME` ... `INFO_SPRING` and the pressure validity. The operations and their order are
+Outputs of a step, per sub-env: the observation row (float32; the kernels write it through the flat
+view of the observation array, `write_observation`), reward, terminated, truncated, the ``info``
+rows `INFO_TIME` ... `INFO_SPRING` and the pressure validity. The operations and their order are
 those of the NumPy envs these kernels replaced (tests/test_reference_trajectories.py).
 """
 
@@ -35,10 +38,10 @@ from numba.extending import intrinsic
 
 from pneumatic_gym.kernels.references import change_step, first_step, random_steps_row
 
-# fs columns
+# fs rows
 SETPOINT, ERROR, SPRING, SPRING_AFTER, CHANGE_STEP, NEXT_SWITCH = range(6)
 N_FLOAT = 6
-# ks columns
+# ks rows
 K, CURSOR = 0, 1
 N_INT = 2
 # prm entries
@@ -51,6 +54,12 @@ N_LD = 8
 # rows of the float info table
 INFO_TIME, INFO_POSITION, INFO_SETPOINT, INFO_VOLTAGE, INFO_SPRING = range(5)
 N_INFO = 5
+# rows of the vector step's scratch table: the observation's columns that are in no other table
+S_MEASURED, S_ERROR_CHANGE, S_PP, S_PN = range(4)
+N_SCRATCH = 4
+# bits of the vector step's flags: an event due (load change or setpoint switch); an episode that ends,
+# or a pending row (NEXT_STEP autoreset) to unmark
+DUE, ENDS = 1, 2
 
 NO_BITGENS = np.zeros(0, dtype=np.uint64)  # `reset_rows` draws nothing itself (`bitgen_table`)
 
@@ -128,92 +137,111 @@ else:
 
 
 @njit(inline="always")
-def write_observation(obs, i, measured, setpoint, error, error_change, pp, pn, spring, pressures,  # type: ignore[no-untyped-def]
+def write_observation(obs, base, measured, setpoint, error, error_change, pp, pn, spring, pressures,  # type: ignore[no-untyped-def]
                       observe_spring):  # fmt: skip
-    """Observation row ``obs[i]``: the four columns, then the pressures and the spring if observed
-    (float32)."""
-    obs[i, 0] = measured
-    obs[i, 1] = setpoint
-    obs[i, 2] = error
-    obs[i, 3] = error_change
+    """One observation row into ``obs[base:]`` of the flat (1-D) observation array: the four columns,
+    then the pressures and the spring if observed (float32). (Flat, not ``obs[i, j]``: with a 2-D
+    array's run-time row stride LLVM cannot prove two sub-envs' rows apart and does not vectorise.)"""
+    obs[base] = measured
+    obs[base + 1] = setpoint
+    obs[base + 2] = error
+    obs[base + 3] = error_change
     if pressures:
-        obs[i, 4] = pp
-        obs[i, 5] = pn
+        obs[base + 4] = pp
+        obs[base + 5] = pn
         if observe_spring:
-            obs[i, 6] = spring
+            obs[base + 6] = spring
     elif observe_spring:
-        obs[i, 4] = spring
+        obs[base + 4] = spring
 
 
 def row_advance(i, a, z, c, pc, ks, vmax, deadband):  # type: ignore[no-untyped-def]
     """Step 1 of sub-env ``i`` with the checked, clipped action ``a``: the plant over one control period
-    (dead band, voltage held) and the step count. Returns the voltage and the new step count (float)."""
+    (dead band, voltage held) and the step count. Returns the voltage and the new step count (float).
+    (Branch-free: it is the body of the vectorised loop of `vector_step`.)"""
     u = a * vmax
-    if deadband > 0.0 and abs(u) <= deadband:
-        u = 0.0
+    u = 0.0 if (deadband > 0.0) & (abs(u) <= deadband) else u
     plant_step(z, c, pc, i, u)
-    k = ks[i, K] + 1
-    ks[i, K] = k
+    k = ks[K, i] + 1
+    ks[K, i] = k
     return u, float(k)
 
 
 def row_due(i, kf, fs):  # type: ignore[no-untyped-def]
     """Whether a load change or a setpoint switch is due at step ``kf`` (then `row_events`)."""
-    return (kf >= fs[i, CHANGE_STEP]) | (kf >= fs[i, NEXT_SWITCH])
+    return (kf >= fs[CHANGE_STEP, i]) | (kf >= fs[NEXT_SWITCH, i])
 
 
 def row_events(i, kf, z, c, pc, fs, ks, switch, levels):  # type: ignore[no-untyped-def]
     """Step 2 (the rare branch, where `row_due`): the load change and the setpoint switches due at
     step ``kf``."""
-    if kf >= fs[i, CHANGE_STEP]:  # the load changes (eq. 12's k steps, as at t = 196 s)
-        plant_load_change(z, c, pc, i, fs[i, SPRING], fs[i, SPRING_AFTER])
-        fs[i, SPRING] = fs[i, SPRING_AFTER]
-        fs[i, CHANGE_STEP] = math.inf
-    if kf >= fs[i, NEXT_SWITCH]:  # past every switch reached (the table ends in inf)
-        cursor = ks[i, CURSOR] + 1
-        while kf >= switch[i, cursor + 1]:
+    if kf >= fs[CHANGE_STEP, i]:  # the load changes (eq. 12's k steps, as at t = 196 s)
+        plant_load_change(z, c, pc, i, fs[SPRING, i], fs[SPRING_AFTER, i])
+        fs[SPRING, i] = fs[SPRING_AFTER, i]
+        fs[CHANGE_STEP, i] = math.inf
+    if kf >= fs[NEXT_SWITCH, i]:  # past every switch reached (the table ends in inf)
+        cursor = ks[CURSOR, i] + 1
+        while kf >= switch[cursor + 1, i]:
             cursor += 1
-        ks[i, CURSOR] = cursor
-        fs[i, NEXT_SWITCH] = switch[i, cursor + 1]
-        fs[i, SETPOINT] = levels[i, cursor]
+        ks[CURSOR, i] = cursor
+        fs[NEXT_SWITCH, i] = switch[cursor + 1, i]
+        fs[SETPOINT, i] = levels[cursor, i]
 
 
-def row_outputs(i, a, noise, z, c, pc, fs, obs, half, dt, error_scale, effort_weight, use_noise,  # type: ignore[no-untyped-def]
-                terminate_invalid, pressures, observe_spring):  # fmt: skip
-    """Step 3: measurement, error, error change, reward, pressures, end stops; the observation row
-    ``obs[i]``. The env's constants come as arguments (read once per call of the kernel: the tables
-    might alias as far as the compiler knows, so a constant read from ``prm`` in the loop is read again
-    in every row). Returns ``(reward, terminated, pressure_valid, position, setpoint)``."""
-    x = z[i, 0]
+def row_measure(i, a, noise, z, c, pc, fs, half, dt, error_scale, effort_weight, use_noise,  # type: ignore[no-untyped-def]
+                terminate_invalid):  # fmt: skip
+    """Step 3's arithmetic: measurement, error, error change (from ``fs[ERROR, i]``), reward, pressures,
+    end stops, from the state as it is; writes nothing (branch-free: `vector_step` vectorises it).
+    Returns ``(measured, setpoint, error, error_change, reward, terminated, pp, pn, valid, x)``."""
+    x = z[0, i]
     xm = x + noise if use_noise else x
     measured = min(max(xm, -half), half)
-    setpoint = fs[i, SETPOINT]
+    setpoint = fs[SETPOINT, i]
     error = setpoint - measured
-    error_change = (error - fs[i, ERROR]) / dt
-    fs[i, ERROR] = error
+    error_change = (error - fs[ERROR, i]) / dt
     terminated = (x >= half) | (x <= -half)
     reward = -abs(error) / error_scale - effort_weight * a * a
     pp, pn, valid = plant_observe(z, c, pc, i)
-    if terminate_invalid:
-        terminated = terminated | (not valid)
-    write_observation(obs, i, measured, setpoint, error, error_change, pp, pn, fs[i, SPRING], pressures,
+    terminated = terminated | (terminate_invalid & (not valid))
+    return measured, setpoint, error, error_change, reward, terminated, pp, pn, valid, x
+
+
+def row_outputs(i, a, noise, z, c, pc, fs, obs, base, half, dt, error_scale, effort_weight, use_noise,  # type: ignore[no-untyped-def]
+                terminate_invalid, pressures, observe_spring):  # fmt: skip
+    """Step 3 of one sub-env (`row_measure`): the error kept for the next error change and the
+    observation row into ``obs[base:]`` (flat). The env's constants come as arguments (read once per
+    call of the kernel). Returns ``(reward, terminated, pressure_valid, position, setpoint)``."""
+    measured, setpoint, error, error_change, reward, terminated, pp, pn, valid, x = row_measure(
+        i, a, noise, z, c, pc, fs, half, dt, error_scale, effort_weight, use_noise, terminate_invalid
+    )
+    fs[ERROR, i] = error
+    write_observation(obs, base, measured, setpoint, error, error_change, pp, pn, fs[SPRING, i], pressures,
                       observe_spring)  # fmt: skip
     return reward, terminated, valid, x, setpoint
 
 
 def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm,  # type: ignore[no-untyped-def]
-                obs, rewards, terminated, truncated, info, valid, ended):  # fmt: skip
+                obs, rewards, terminated, truncated, info, valid, ended, flags, scratch):  # fmt: skip
     """The vector env's step over the batch; returns the number of episodes ended (their rows in ``ended``).
 
     ``actions`` (float32 or float64, shape ``(N,)``) are checked first: if one is NaN or infinite,
-    nothing changes and the return value is ``-1 - i`` for the first such sub-env ``i``. Then the row
-    steps as passes over the batch: the plant and the step count (`row_advance`), listing the sub-envs
-    with an event due (`row_due`, into ``ended``, used as scratch); the events of the listed sub-envs
-    (`row_events`: the rare branches out of the arithmetic passes); the outputs (`row_outputs`) and
-    the episodes ended (rarely taken branches, cheaper than a branch-free count). Sub-envs with
-    ``pending`` set (NEXT_STEP: their episode ended in the last step) are stepped too, harmlessly: the
-    env resets them next (`reset_rows` overwrites their whole state and outputs); they are unmarked,
-    and with ``prm[MARK_PENDING]`` the sub-envs ending now are marked.
+    nothing changes and the return value is ``-1 - i`` for the first such sub-env ``i``. Then, in
+    passes over the batch:
+
+    1. the main pass, branch-free so that LLVM vectorises it (no array argument overlaps another:
+       `pneumatic_gym.kernels`): action clip, plant and step count (`row_advance`), time limit, the
+       event test (`row_due`), the outputs from the state after the plant step (`row_measure`: reward,
+       flags, validity, ``info`` rows, and the observation's own columns into ``scratch``), and per
+       sub-env ``flags`` (`DUE`; `ENDS`: terminated, truncated or pending), OR-reduced. For a sub-env
+       with an event due the last error is kept (a select): its outputs are made again in pass 3;
+    2. the observation rows from ``scratch`` and ``fs`` (`write_observation`, through the flat view);
+    3. only if a flag is set anywhere, the flagged sub-envs in order, scalar: the events due
+       (`row_events`) and then the outputs again from the updated state (`row_outputs`), the same
+       order of operations as one sub-env's step (plant and count, events, outputs); then the episode
+       ends. Sub-envs with ``pending`` set (NEXT_STEP: their episode ended in the last step) are
+       stepped too, harmlessly: the env resets them next (`reset_rows` overwrites their whole state
+       and outputs); they are unmarked, and with ``prm[MARK_PENDING]`` the sub-envs ending now are
+       marked.
     """
     n = actions.shape[0]
     finite = True
@@ -226,40 +254,72 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
     vmax, deadband, dt = prm[VMAX], prm[DEADBAND], prm[DT]
     max_steps = prm[MAX_STEPS]
     limit = max_steps > 0.0
-    due = 0
-    for i in range(n):
-        a = min(max(float(actions[i]), -1.0), 1.0)
-        u, kf = row_advance(i, a, z, c, pc, ks, vmax, deadband)
-        info[INFO_VOLTAGE, i] = u
-        truncated[i] = limit & (kf >= max_steps)
-        if row_due(i, kf, fs):
-            ended[due] = i
-            due += 1
-    for j in range(due):
-        i = ended[j]
-        row_events(i, float(ks[i, K]), z, c, pc, fs, ks, switch, levels)
     half, error_scale, effort_weight = prm[HALF], prm[ERROR_SCALE], prm[EFFORT_WEIGHT]
     use_noise = prm[NOISE] != 0.0
     terminate_invalid = prm[TERMINATE_INVALID] != 0.0
     pressures, observe_spring = prm[OBSERVE_PRESSURES] != 0.0, prm[OBSERVE_SPRING] != 0.0
     mark = prm[MARK_PENDING] != 0.0
-    count = 0
+    flagged = np.uint8(0)
     for i in range(n):
         a = min(max(float(actions[i]), -1.0), 1.0)
-        nz = noise[i] if use_noise else 0.0
-        r, te, ok, x, setpoint = row_outputs(i, a, nz, z, c, pc, fs, obs, half, dt, error_scale,
-                                             effort_weight, use_noise, terminate_invalid, pressures,
-                                             observe_spring)  # fmt: skip
+        u, kf = row_advance(i, a, z, c, pc, ks, vmax, deadband)
+        tr = limit & (kf >= max_steps)
+        due = row_due(i, kf, fs)
+        last = fs[ERROR, i]
+        measured, setpoint, error, error_change, r, te, pp, pn, ok, x = row_measure(
+            i, a, noise[i] if use_noise else 0.0, z, c, pc, fs, half, dt, error_scale, effort_weight,
+            use_noise, terminate_invalid,
+        )  # fmt: skip
+        fs[ERROR, i] = last if due else error
+        scratch[S_MEASURED, i] = measured
+        scratch[S_ERROR_CHANGE, i] = error_change
+        scratch[S_PP, i] = pp
+        scratch[S_PN, i] = pn
         rewards[i] = r
         terminated[i] = te
+        truncated[i] = tr
         valid[i] = ok
-        info[INFO_TIME, i] = float(ks[i, K]) * dt
+        info[INFO_TIME, i] = kf * dt
         info[INFO_POSITION, i] = x
         info[INFO_SETPOINT, i] = setpoint
-        info[INFO_SPRING, i] = fs[i, SPRING]
+        info[INFO_VOLTAGE, i] = u
+        info[INFO_SPRING, i] = fs[SPRING, i]
+        f = np.uint8(due) | (np.uint8(te | tr | pending[i]) << np.uint8(1))
+        flags[i] = f
+        flagged |= f
+    flat = obs.reshape(-1)
+    d = obs.shape[1]
+    if d == 4:  # the default observation: a loop of its own, the row length a constant
+        for i in range(n):
+            write_observation(flat, 4 * i, scratch[S_MEASURED, i], fs[SETPOINT, i], fs[ERROR, i],
+                              scratch[S_ERROR_CHANGE, i], 0.0, 0.0, 0.0, False, False)  # fmt: skip
+    else:
+        for i in range(n):
+            write_observation(flat, d * i, scratch[S_MEASURED, i], fs[SETPOINT, i], fs[ERROR, i],
+                              scratch[S_ERROR_CHANGE, i], scratch[S_PP, i], scratch[S_PN, i], fs[SPRING, i],
+                              pressures, observe_spring)  # fmt: skip
+    if flagged == 0:
+        return 0
+    count = 0
+    for i in range(n):
+        f = flags[i]
+        if f == 0:
+            continue
+        if f & DUE:
+            row_events(i, float(ks[K, i]), z, c, pc, fs, ks, switch, levels)
+            a = min(max(float(actions[i]), -1.0), 1.0)
+            r, te, ok, x, setpoint = row_outputs(i, a, noise[i] if use_noise else 0.0, z, c, pc, fs, flat,
+                                                 d * i, half, dt, error_scale, effort_weight, use_noise,
+                                                 terminate_invalid, pressures, observe_spring)  # fmt: skip
+            rewards[i] = r
+            terminated[i] = te
+            valid[i] = ok
+            info[INFO_POSITION, i] = x
+            info[INFO_SETPOINT, i] = setpoint
+            info[INFO_SPRING, i] = fs[SPRING, i]
         if pending[i]:
             pending[i] = False
-        elif te or truncated[i]:
+        elif terminated[i] or truncated[i]:
             ended[count] = i
             count += 1
             if mark:
@@ -271,10 +331,11 @@ def single_step(a, noise, fb, kb, obs):  # type: ignore[no-untyped-def]
     """The single env's step: the vector env's row steps for its one sub-env, the tables packed in
     two blocks.
 
-    ``fb`` (float64, ``(1, R)``) holds ``z``, ``c``, ``pc``, ``fs``, ``prm``, ``switch`` and ``levels``
-    one after the other (`single_blocks`), ``kb`` is ``ks``; ``obs`` the observation (1-D). Returns
-    ``(ok, reward, terminated, voltage, pressure_valid, time, position, setpoint, spring)``; ``ok``
-    False (nothing changed) if ``a`` is NaN or infinite. ``a`` outside [-1, 1] is clipped.
+    ``fb`` (float64, ``(R, 1)``: a column block) holds ``z``, ``c``, ``pc``, ``fs``, ``prm``, ``switch``
+    and ``levels`` one after the other (`single_blocks`), ``kb`` is ``ks``; ``obs`` the observation
+    (1-D). Returns ``(ok, reward, terminated, voltage, pressure_valid, time, position, setpoint,
+    spring)``; ``ok`` False (nothing changed) if ``a`` is NaN or infinite. ``a`` outside [-1, 1] is
+    clipped.
     """
     if not (a >= -1.0 and a <= 1.0):
         if not math.isfinite(a):
@@ -282,28 +343,28 @@ def single_step(a, noise, fb, kb, obs):  # type: ignore[no-untyped-def]
         a = 1.0 if a > 1.0 else -1.0
     o_c = N_STATE
     o_pc = o_c + N_COEF
-    n_pc = int(fb[0, o_pc])
+    n_pc = int(fb[o_pc, 0])
     o_fs = o_pc + 1 + n_pc
     o_prm = o_fs + N_FLOAT
     o_tab = o_prm + N_PRM
-    width = (fb.shape[1] - o_tab) // 2
-    z = fb[:, 0:o_c]
-    c = fb[:, o_c:o_pc]
-    pc = fb[0, o_pc + 1 : o_fs]
-    fs = fb[:, o_fs:o_prm]
-    prm = fb[0, o_prm:o_tab]
-    switch = fb[:, o_tab : o_tab + width]
-    levels = fb[:, o_tab + width : o_tab + 2 * width]
+    width = (fb.shape[0] - o_tab) // 2
+    z = fb[0:o_c]
+    c = fb[o_c:o_pc]
+    pc = fb[o_pc + 1 : o_fs, 0]
+    fs = fb[o_fs:o_prm]
+    prm = fb[o_prm:o_tab, 0]
+    switch = fb[o_tab : o_tab + width]
+    levels = fb[o_tab + width : o_tab + 2 * width]
     dt = prm[DT]
     u, kf = row_advance(0, a, z, c, pc, kb, prm[VMAX], prm[DEADBAND])
     if row_due(0, kf, fs):  # (no time limit here: gym.make's TimeLimit)
         row_events(0, kf, z, c, pc, fs, kb, switch, levels)
     r, te, ok, x, setpoint = row_outputs(
-        0, a, noise, z, c, pc, fs, obs[np.newaxis, :], prm[HALF], dt, prm[ERROR_SCALE],
+        0, a, noise, z, c, pc, fs, obs, 0, prm[HALF], dt, prm[ERROR_SCALE],
         prm[EFFORT_WEIGHT], prm[NOISE] != 0.0, prm[TERMINATE_INVALID] != 0.0, prm[OBSERVE_PRESSURES] != 0.0,
         prm[OBSERVE_SPRING] != 0.0,
     )  # fmt: skip
-    return (True, r, te, u, ok, kf * dt, x, setpoint, fs[0, SPRING])
+    return (True, r, te, u, ok, kf * dt, x, setpoint, fs[SPRING, 0])
 
 
 def load_constants(load: Any, default_spring: float) -> np.ndarray:
@@ -368,7 +429,7 @@ def reset_rows(rows, ld, sched, init, bitgens, draws, rs, times, steps, step_lev
     kernel draws ``draws[j]`` itself from sub-env ``i``'s bit generator, the calls the env would make
     (``rng.random(out=draws[j, :head])``, then two more if the load changes): the same stream.
     """
-    width = switch.shape[1]
+    width = switch.shape[0]
     half = prm[HALF]
     dt = prm[DT]
     random = draws.shape[0] > 0 and rs[0] > 0.0
@@ -376,6 +437,8 @@ def reset_rows(rows, ld, sched, init, bitgens, draws, rs, times, steps, step_lev
     draw_here = load and bitgens.shape[0] > 0
     k0 = int(ld[LD_DOUBLES]) if load else 0
     head = draws.shape[1] - (2 if k0 == 2 else 0)
+    flat = obs.reshape(-1)
+    d = obs.shape[1]
     for j in range(rows.shape[0]):
         i = rows[j]
         if draw_here:
@@ -388,47 +451,47 @@ def reset_rows(rows, ld, sched, init, bitgens, draws, rs, times, steps, step_lev
         used = load_draw(draws[j], ld, sched[j]) if load else 0
         before, after = sched[j, 0], sched[j, 1]
         plant_reset(z, c, pc, i, before, after, init[j])
-        fs[i, SPRING] = before
-        fs[i, SPRING_AFTER] = after
-        fs[i, CHANGE_STEP] = change_step(before, after, sched[j, 2], dt)
-        ks[i, K] = 0
-        ks[i, CURSOR] = 0
+        fs[SPRING, i] = before
+        fs[SPRING_AFTER, i] = after
+        fs[CHANGE_STEP, i] = change_step(before, after, sched[j, 2], dt)
+        ks[K, i] = 0
+        ks[CURSOR, i] = 0
         if random:
             length = random_steps_row(draws[j, used:], int(rs[0]), rs[1], rs[2], rs[3], rs[4], rs[5], rs[6],
-                                      times, levels[i])  # fmt: skip
+                                      times, levels[:, i])  # fmt: skip
             for w in range(length):
-                switch[i, w] = first_step(times[w], dt)
-            last = levels[i, length - 1]
+                switch[w, i] = first_step(times[w], dt)
+            last = levels[length - 1, i]
             for w in range(length, width):
-                switch[i, w] = math.inf
-                levels[i, w] = last
-            fs[i, SETPOINT] = levels[i, 0]
+                switch[w, i] = math.inf
+                levels[w, i] = last
+            fs[SETPOINT, i] = levels[0, i]
         else:
             lo, hi = segs[j, 0], segs[j, 1]
             if hi == lo:
                 for w in range(width):
-                    switch[i, w] = math.inf
-                    levels[i, w] = 0.0
-                fs[i, SETPOINT] = setpoint0[j]
+                    switch[w, i] = math.inf
+                    levels[w, i] = 0.0
+                fs[SETPOINT, i] = setpoint0[j]
             else:
                 length = hi - lo
                 for w in range(length):
-                    switch[i, w] = steps[lo + w]
-                    levels[i, w] = step_levels[lo + w]
+                    switch[w, i] = steps[lo + w]
+                    levels[w, i] = step_levels[lo + w]
                 last = step_levels[hi - 1]
                 for w in range(length, width):
-                    switch[i, w] = math.inf
-                    levels[i, w] = last
-                fs[i, SETPOINT] = step_levels[lo]
-        fs[i, NEXT_SWITCH] = switch[i, 1]
-        x = z[i, 0]
+                    switch[w, i] = math.inf
+                    levels[w, i] = last
+                fs[SETPOINT, i] = step_levels[lo]
+        fs[NEXT_SWITCH, i] = switch[1, i]
+        x = z[0, i]
         xm = x + noise[j] if prm[NOISE] != 0.0 else x
         measured = half if xm > half else (-half if xm < -half else xm)
-        setpoint = fs[i, SETPOINT]
+        setpoint = fs[SETPOINT, i]
         error = setpoint - measured
-        fs[i, ERROR] = error
+        fs[ERROR, i] = error
         pp, pn, ok = plant_observe(z, c, pc, i)
-        write_observation(obs, i, measured, setpoint, error, 0.0, pp, pn, fs[i, SPRING],
+        write_observation(flat, d * i, measured, setpoint, error, 0.0, pp, pn, fs[SPRING, i],
                           prm[OBSERVE_PRESSURES] != 0.0, prm[OBSERVE_SPRING] != 0.0)  # fmt: skip
         rewards[i] = 0.0
         terminated[i] = False
@@ -438,32 +501,33 @@ def reset_rows(rows, ld, sched, init, bitgens, draws, rs, times, steps, step_lev
         info[INFO_POSITION, i] = x
         info[INFO_SETPOINT, i] = setpoint
         info[INFO_VOLTAGE, i] = 0.0
-        info[INFO_SPRING, i] = fs[i, SPRING]
+        info[INFO_SPRING, i] = fs[SPRING, i]
 
 
 def single_blocks(n_state: int, n_coef: int, pc: np.ndarray, prm: np.ndarray, width: int) -> tuple:
-    """The float block ``fb`` (one row) of `single_step` and the views of its tables (z, c, pc, fs, prm,
-    switch, levels): ``fb[0, N_STATE + N_COEF]`` holds ``len(pc)``, so the kernel finds the rest."""
+    """The float block ``fb`` (one column) of `single_step` and the views of its tables (z, c, pc, fs,
+    prm, switch, levels): ``fb[N_STATE + N_COEF, 0]`` holds ``len(pc)``, so the kernel finds the rest."""
     o_pc = n_state + n_coef
     o_fs = o_pc + 1 + len(pc)
     o_prm = o_fs + N_FLOAT
     o_tab = o_prm + N_PRM
-    fb = np.zeros((1, o_tab + 2 * width))
-    fb[0, o_pc] = len(pc)
-    fb[0, o_pc + 1 : o_fs] = pc
-    fb[0, o_prm:o_tab] = prm
-    fb[0, o_tab : o_tab + width] = math.inf
+    fb = np.zeros((o_tab + 2 * width, 1))
+    fb[o_pc, 0] = len(pc)
+    fb[o_pc + 1 : o_fs, 0] = pc
+    fb[o_prm:o_tab, 0] = prm
+    fb[o_tab : o_tab + width, 0] = math.inf
     return fb, block_views(fb, n_state, n_coef)
 
 
 def block_views(fb: np.ndarray, n_state: int, n_coef: int) -> tuple:
-    """The table views of a `single_blocks` block (each a one-row table, C-contiguous as the vector
-    env's tables are, so both envs share one compiled `reset_rows`)."""
+    """The table views of a `single_blocks` block: field-major tables of one sub-env (``(rows, 1)``
+    slices of the column, C-contiguous as the vector env's tables are, and ``pc``, ``prm`` 1-D), so
+    that both envs share one compiled `reset_rows`."""
     o_c = n_state
     o_pc = o_c + n_coef
-    o_fs = o_pc + 1 + int(fb[0, o_pc])
+    o_fs = o_pc + 1 + int(fb[o_pc, 0])
     o_prm = o_fs + N_FLOAT
     o_tab = o_prm + N_PRM
-    width = (fb.shape[1] - o_tab) // 2
-    return (fb[:, 0:o_c], fb[:, o_c:o_pc], fb[0, o_pc + 1 : o_fs], fb[:, o_fs:o_prm], fb[0, o_prm:o_tab],
-            fb[:, o_tab : o_tab + width], fb[:, o_tab + width : o_tab + 2 * width])  # fmt: skip
+    width = (fb.shape[0] - o_tab) // 2
+    return (fb[0:o_c], fb[o_c:o_pc], fb[o_pc + 1 : o_fs, 0], fb[o_fs:o_prm], fb[o_prm:o_tab, 0],
+            fb[o_tab : o_tab + width], fb[o_tab + width : o_tab + 2 * width])  # fmt: skip

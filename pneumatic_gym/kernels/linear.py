@@ -1,8 +1,8 @@
 """Kernels of the linear plant (eqs. 12-22): the exact ZOH step in motion coordinates, and its coefficients.
 
-The state of sub-env ``i`` is the row ``z[i] = [dx, dxdot, q, sigma]`` (`plant.motion_step`'s
-reduced coordinates plus the pressure-sum mode); its coefficients are the row ``c[i]``: the 9 ZOH
-coefficients (`plant.MOTION_COEFFICIENTS`) for the spring in force and the spring-dependent pressure
+The state of sub-env ``i`` is the column ``z[:, i] = [dx, dxdot, q, sigma]`` (`plant.motion_step`'s
+reduced coordinates plus the pressure-sum mode; the tables are field-major, see `pneumatic_gym.kernels`);
+its coefficients are the column ``c[:, i]``: the 9 ZOH coefficients (`plant.MOTION_COEFFICIENTS`) for the spring in force and the spring-dependent pressure
 coefficients ``px``, ``nx`` (`plant.pressure_coefficients`); a load change computes the new spring's
 (a reset does not compute them in advance: the table a step reads stays small). The operations and their order
 are those of the NumPy code these kernels replaced, so the numbers are the same bit for bit. `LINEAR`
@@ -19,10 +19,10 @@ from numba import njit
 
 from pneumatic_gym.kernels import PlantModel
 
-# columns of the state table z
+# rows of the state table z
 X, V, Q, SIGMA = 0, 1, 2, 3
 N_STATE = 4
-# columns of the coefficient table c: the coefficients for the spring in force (88 bytes a sub-env;
+# rows of the coefficient table c: the coefficients for the spring in force (88 bytes a sub-env;
 # the load change computes the new ones when it comes, rather than every reset storing them)
 COEF, PX, NX = 0, 9, 10
 N_COEF = 11
@@ -122,21 +122,24 @@ def motion_update_batch(c, x, v, q, u, out):  # type: ignore[no-untyped-def]
 
 @njit(inline="always")
 def plant_step(z, c, pc, i, u):  # type: ignore[no-untyped-def]
-    x, v, q = motion_update(c[i, 0], c[i, 1], c[i, 2], c[i, 3], c[i, 4], c[i, 5], c[i, 6], c[i, 7],
-                            c[i, 8], z[i, X], z[i, V], z[i, Q], u)  # fmt: skip
-    z[i, X] = x
-    z[i, V] = v
-    z[i, Q] = q
+    x, v, q = motion_update(c[0, i], c[1, i], c[2, i], c[3, i], c[4, i], c[5, i], c[6, i], c[7, i],
+                            c[8, i], z[X, i], z[V, i], z[Q, i], u)  # fmt: skip
+    z[X, i] = x
+    z[V, i] = v
+    z[Q, i] = q
+    # the pressure-sum mode integrates the voltage (zero gain for a symmetric cylinder: sigma kept as it
+    # is, a select, so that the store is unconditional; a conditional store kept LLVM's vectorised loop
+    # from ever running: its run-time overlap check of the row with itself always failed)
     g = pc[SUM_GAIN_DT]
-    if g != 0.0:  # the pressure-sum mode integrates the voltage (zero gain for a symmetric cylinder)
-        z[i, SIGMA] = z[i, SIGMA] + g * u
+    sigma = z[SIGMA, i]
+    z[SIGMA, i] = sigma + g * u if g != 0.0 else sigma
 
 
 @njit(inline="always")
 def plant_observe(z, c, pc, i):  # type: ignore[no-untyped-def]
-    x, q, sigma = z[i, X], z[i, Q], z[i, SIGMA]
-    dpp = pc[PQ] * q + c[i, PX] * x + pc[PS] * sigma  # plant.chamber_pressure_deviations
-    dpn = pc[NQ] * q + c[i, NX] * x + pc[NS] * sigma
+    x, q, sigma = z[X, i], z[Q, i], z[SIGMA, i]
+    dpp = pc[PQ] * q + c[PX, i] * x + pc[PS] * sigma  # plant.chamber_pressure_deviations
+    dpn = pc[NQ] * q + c[NX, i] * x + pc[NS] * sigma
     # branch-free (a step over 8192 sub-envs 10 % faster than with `and` and conditional expressions;
     # the same numbers: the state is finite, and lo > 0 leaves no signed zero to choose between)
     valid = (pc[LO_P] <= dpp) & (dpp <= pc[HI_P]) & (pc[LO_N] <= dpn) & (dpn <= pc[HI_N])
@@ -152,23 +155,23 @@ def _coefficients_into(c, pc, i, spring):  # type: ignore[no-untyped-def]
     and `plant.pressure_coefficients` give: same closed form, same operations)."""
     r = motion_zoh((spring + pc[KP]) / pc[MASS], pc[BETA], pc[GAMMA], pc[DT])
     for row in range(9):
-        c[i, COEF + row] = r[row]
+        c[COEF + row, i] = r[row]
     dx = spring / pc[AREA]  # plant.pressure_coefficients: ap inv (k / A), -an inv (k / A)
-    c[i, PX] = pc[AP_INV] * dx
-    c[i, NX] = pc[AN_INV] * dx
+    c[PX, i] = pc[AP_INV] * dx
+    c[NX, i] = pc[AN_INV] * dx
 
 
 @njit(inline="always")
 def plant_load_change(z, c, pc, i, spring_before, spring_after):  # type: ignore[no-untyped-def]
     _coefficients_into(c, pc, i, spring_after)
-    z[i, Q] = z[i, Q] + (spring_before - spring_after) / pc[MASS] * z[i, X]  # q is taken with k
+    z[Q, i] = z[Q, i] + (spring_before - spring_after) / pc[MASS] * z[X, i]  # q is taken with k
 
 
 @njit(inline="always")
 def plant_reset(z, c, pc, i, spring_before, spring_after, init):  # type: ignore[no-untyped-def]
     _coefficients_into(c, pc, i, spring_before)
     for row in range(N_STATE):
-        z[i, row] = init[row]
+        z[row, i] = init[row]
 
 
 def constants(config: Any) -> np.ndarray:

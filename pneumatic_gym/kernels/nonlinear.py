@@ -175,8 +175,9 @@ def rest_states(params: NonlinearParams, n: int = 1) -> np.ndarray:
 
 
 # -- the plant functions of the env kernels (the plug-in point of pneumatic_gym.kernels) -------------
-# z: one row per sub-env, the state with the position first (as the env kernels need); c: the parameter
-# row of each sub-env (the spring the one in force); pc: the constants below, then the base parameter row.
+# field-major tables (pneumatic_gym.kernels): z, the state, a column per sub-env with the position first
+# (as the env kernels need); c: the parameter row (`ROW_FIELDS`) of each sub-env as its column (the
+# spring the one in force); pc: the constants below, then the base parameter row.
 Z_X, Z_V, Z_PP, Z_PN, Z_SPOOL = range(5)
 N_STATE = 5
 N_COEF = len(ROW_FIELDS)
@@ -185,19 +186,19 @@ PC_DT, PC_SUBSTEPS, PC_P0, PC_P_ATM, PC_P_SUPPLY, PC_OBS_LO, PC_OBS_HI, PC_ROW =
 
 @njit(inline="always")
 def plant_step(z, c, pc, i, u):  # noqa: ANN001, ANN201
-    p_p, p_n, x, v, s = advance(c[i], z[i, Z_PP], z[i, Z_PN], z[i, Z_X], z[i, Z_V], z[i, Z_SPOOL], u,
+    p_p, p_n, x, v, s = advance(c[:, i], z[Z_PP, i], z[Z_PN, i], z[Z_X, i], z[Z_V, i], z[Z_SPOOL, i], u,
                                 pc[PC_DT], int(pc[PC_SUBSTEPS]))  # fmt: skip
-    z[i, Z_X] = x
-    z[i, Z_V] = v
-    z[i, Z_PP] = p_p
-    z[i, Z_PN] = p_n
-    z[i, Z_SPOOL] = s
+    z[Z_X, i] = x
+    z[Z_V, i] = v
+    z[Z_PP, i] = p_p
+    z[Z_PN, i] = p_n
+    z[Z_SPOOL, i] = s
 
 
 @njit(inline="always")
 def plant_observe(z, c, pc, i):  # noqa: ANN001, ANN201
     """The true pressures, inside the observation box; valid: both inside ``[p_atm, p_supply]``."""
-    pp, pn = z[i, Z_PP], z[i, Z_PN]
+    pp, pn = z[Z_PP, i], z[Z_PN, i]
     lo, hi = pc[PC_P_ATM], pc[PC_P_SUPPLY]
     valid = lo <= pp <= hi and lo <= pn <= hi
     lo, hi = pc[PC_OBS_LO], pc[PC_OBS_HI]
@@ -208,7 +209,7 @@ def plant_observe(z, c, pc, i):  # noqa: ANN001, ANN201
 
 @njit(inline="always")
 def plant_load_change(z, c, pc, i, spring_before, spring_after):  # noqa: ANN001, ANN201
-    c[i, SPRING] = spring_after
+    c[SPRING, i] = spring_after
 
 
 @njit(inline="always")
@@ -216,14 +217,14 @@ def plant_reset(z, c, pc, i, spring_before, spring_after, init):  # noqa: ANN001
     """The base parameter row with the episode's first spring; the state ``rest + init`` (deviations
     ``[dx, dxdot, dPp, dPn, spool]`` from rest at mid-stroke at the rest pressure)."""
     for r in range(N_COEF):
-        c[i, r] = pc[PC_ROW + r]
-    c[i, SPRING] = spring_before
+        c[r, i] = pc[PC_ROW + r]
+    c[SPRING, i] = spring_before
     p0 = pc[PC_P0]
-    z[i, Z_X] = init[0]
-    z[i, Z_V] = init[1]
-    z[i, Z_PP] = p0 + init[2]
-    z[i, Z_PN] = p0 + init[3]
-    z[i, Z_SPOOL] = init[4]
+    z[Z_X, i] = init[0]
+    z[Z_V, i] = init[1]
+    z[Z_PP, i] = p0 + init[2]
+    z[Z_PN, i] = p0 + init[3]
+    z[Z_SPOOL, i] = init[4]
 
 
 def design_spring(config: Any) -> float:
