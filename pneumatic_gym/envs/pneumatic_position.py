@@ -250,7 +250,7 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
             setpoint0 = np.zeros(1)
         self._generic = ep.steps is None
         z, coef, pc, fs, prm, switch, table = self._tables()
-        if len(steps) + 1 > switch.shape[0]:  # a wider setpoint table
+        if len(steps) + 1 > switch.shape[1]:  # a wider setpoint table
             self._fb, (z, coef, pc, fs, prm, switch, table) = ke.single_blocks(
                 plant.n_state, plant.n_coef, pc.copy(), prm.copy(), len(steps) + 1
             )

@@ -109,7 +109,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         self._kernels = env_kernels(plant)
         self._rngs: list[np.random.Generator | None] = [None] * n
         # the tables of pneumatic_gym.kernels.env, field-major: a row per field, a column per sub-env
-        # (then padding, `table_stride`)
+        # (then padding, `table_stride`); the setpoint tables a row per sub-env
         stride = table_stride(n)
         self._z = np.zeros((plant.n_state, stride))
         self._c = np.zeros((plant.n_coef, stride))
@@ -117,14 +117,15 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         self._fs = np.zeros((ke.N_FLOAT, stride))
         self._fs[ke.CHANGE_STEP] = self._fs[ke.NEXT_SWITCH] = np.inf
         self._ks = np.zeros((ke.N_INT, stride), dtype=np.int64)
-        self._switch = np.full((2, stride), np.inf)
-        self._levels = np.zeros((2, stride))
+        self._switch = np.full((n, 2), np.inf)  # (the setpoint tables: a row per sub-env)
+        self._levels = np.zeros((n, 2))
         self._prm = ke.env_constants(c, self.max_episode_steps, mark_pending=not self._same_step)
         # NEXT_STEP autoreset: sub-envs whose episode ended in the last step (reset in this one)
         self._pending = np.zeros(n, dtype=bool)
         self._pending_rows = np.zeros(0, dtype=np.int64)
         self._ended = np.empty(n, dtype=np.int64)
-        self._flags = np.zeros(n, dtype=np.uint8)  # vector_step's scratch
+        # vector_step's scratch (the flags padded with zeros to whole 8-byte words: it scans them so)
+        self._flags = np.zeros(-(-n // 8) * 8, dtype=np.uint8)
         self._scratch = np.zeros((ke.N_SCRATCH, stride))
         self._no_noise = np.zeros(n)
         self._noise_std = c.sensor_noise_std
@@ -226,8 +227,8 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         obs, rewards, terminated, truncated, info, valid = out
         count = self._kernels.vector_step(
             arr, self._pending, noise, self._z, self._c, self._pc, self._fs, self._ks, self._switch,
-            self._levels, self._prm, obs, rewards, terminated, truncated, info, valid, self._ended, self._flags,
-            self._scratch,
+            self._levels, self._prm, obs, rewards, terminated, truncated, info, valid, self._ended,
+            self._flags, self._scratch,
         )  # fmt: skip
         if count < 0:
             self._raise_bad_actions(arr)
@@ -461,11 +462,11 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
 
     def _ensure_width(self, width: int) -> None:
         """Widen the setpoint tables to at least ``width`` entries (inf switches, the last level)."""
-        have = self._switch.shape[0]
+        have = self._switch.shape[1]
         if width > have:
             grow = width - have
-            self._switch = np.pad(self._switch, ((0, grow), (0, 0)), constant_values=np.inf)
-            self._levels = np.pad(self._levels, ((0, grow), (0, 0)), mode="edge")
+            self._switch = np.pad(self._switch, ((0, 0), (0, grow)), constant_values=np.inf)
+            self._levels = np.pad(self._levels, ((0, 0), (0, grow)), mode="edge")
 
     def _info_dict(self, info: np.ndarray, valid: np.ndarray) -> dict[str, Any]:
         # rows of a block that is fresh every step: an array handed out never changes afterwards

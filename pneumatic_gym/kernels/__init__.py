@@ -61,17 +61,18 @@ and the two spring-dependent pressure coefficients for the spring in force (a lo
 the new ones: what a step reads stays 88 bytes a sub-env). The nonlinear plant (issue 11) plugs in as
 ``kernels.nonlinear`` with ``z = [x, v, p_p, p_n, ...]`` (position first), ``c`` its parameters, a
 column per sub-env (the spring, and what else varies per episode), ``plant_step`` its RK4 substeps
-(scalar code: its loop does not vectorise). The env classes take the plant model as the class attribute ``_plant`` (`PneumaticPositionEnv`,
-`PneumaticPositionVectorEnv`) and call only `env_kernels`: a nonlinear env is a subclass that sets
-``_plant`` (and its own ``params`` type and the Python properties that read the state:
-``PneumaticPositionEnv.params``, ``chamber_pressures`` and ``state`` use the linear model's
-`pneumatic_gym.plant` functions).
+(scalar code: its loop does not vectorise). The env classes take the plant model as the class
+attribute ``_plant`` (`PneumaticPositionEnv`, `PneumaticPositionVectorEnv`) and call only
+`env_kernels`: a nonlinear env is a subclass that sets ``_plant`` (and its own ``params`` type and the
+Python properties that read the state: ``PneumaticPositionEnv.params``, ``chamber_pressures`` and
+``state`` use the linear model's `pneumatic_gym.plant` functions).
 
 Rules for plant functions: ``@njit(inline="always")``, no allocation (the env kernels run without
 NRT: `KERNEL_OPTIONS`), no ``fastmath``, the same operations in the same order in every path that must
 agree (native == sync is checked bit for bit); for a plant whose step LLVM can vectorise (the linear
-one), no branch that depends on the sub-env's data other than selects (``a if cond else b``,
-``min``/``max``) and no call that is not inlined.
+one), no branch other than selects (``a if cond else b``, ``min``/``max``), no conditional store (store
+the old value instead: a store under a branch gave LLVM a run-time overlap check of a row with itself
+that always failed, and the scalar loop ran) and no call that is not inlined.
 
 No aliasing
 -----------
@@ -176,8 +177,8 @@ def table_stride(n: int) -> int:
     return -(-n // 8) * 8 + 8
 
 
-_TEMPLATES = ("row_advance", "row_due", "row_events", "row_measure", "row_outputs", "vector_step", "single_step",
-              "reset_rows")  # fmt: skip
+_TEMPLATES = ("row_advance", "row_due", "row_events", "row_measure", "row_outputs", "vector_step",
+              "single_step", "reset_rows")  # fmt: skip
 _INLINED = ("row_advance", "row_due", "row_events", "row_measure", "row_outputs")
 
 

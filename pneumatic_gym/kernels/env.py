@@ -13,11 +13,13 @@ single env's tables are columns of one block, ``S = 1``):
   `SPRING_AFTER`, `CHANGE_STEP` (the first sample of the spring after; inf if none), `NEXT_SWITCH` (the
   step of the next setpoint switch);
 * ``ks`` int rows `K` (steps into the episode), `CURSOR` (the setpoint segment);
-* ``switch``, ``levels``: the setpoint table, shape ``(W, S)``: switch steps then inf, levels then the
-  last level repeated (a profile that is not piecewise constant has an all-inf table; its setpoint is
-  written into ``fs`` by the env before each step);
+* ``switch``, ``levels``: the setpoint table, shape ``(N, W)``, **a row per sub-env** (only the event
+  and reset paths read it, and a reset writes a whole row: field-major, it wrote W cache lines far
+  apart, and resets took twice as long): switch steps then inf, levels then the last level repeated
+  (a profile that is not piecewise constant has an all-inf table; its setpoint is written into ``fs``
+  by the env before each step);
 * ``prm``: the env's constants (`HALF` ... `OBSERVE_SPRING`), from ``EnvConfig`` (`env_constants`);
-* the vector step's scratch: ``scratch`` (float rows `S_MEASURED` ... `S_PN`, ``(N_SCRATCH, S)``) and
+* the vector step's scratch: ``scratch`` (float rows `S_MEASURED`, `S_ERROR_CHANGE`) and
   ``flags`` (uint8, one per sub-env: `DUE`, `ENDS`).
 
 Outputs of a step, per sub-env: the observation row (float32; the kernels write it through the flat
@@ -54,9 +56,10 @@ N_LD = 8
 # rows of the float info table
 INFO_TIME, INFO_POSITION, INFO_SETPOINT, INFO_VOLTAGE, INFO_SPRING = range(5)
 N_INFO = 5
-# rows of the vector step's scratch table: the observation's columns that are in no other table
-S_MEASURED, S_ERROR_CHANGE, S_PP, S_PN = range(4)
-N_SCRATCH = 4
+# rows of the vector step's scratch table: the observation's columns that are in no other table and
+# cannot be recomputed (the pressures can: `plant_observe` reads the state alone)
+S_MEASURED, S_ERROR_CHANGE = range(2)
+N_SCRATCH = 2
 # bits of the vector step's flags: an event due (load change or setpoint switch); an episode that ends,
 # or a pending row (NEXT_STEP autoreset) to unmark
 DUE, ENDS = 1, 2
@@ -181,11 +184,11 @@ def row_events(i, kf, z, c, pc, fs, ks, switch, levels):  # type: ignore[no-unty
         fs[CHANGE_STEP, i] = math.inf
     if kf >= fs[NEXT_SWITCH, i]:  # past every switch reached (the table ends in inf)
         cursor = ks[CURSOR, i] + 1
-        while kf >= switch[cursor + 1, i]:
+        while kf >= switch[i, cursor + 1]:
             cursor += 1
         ks[CURSOR, i] = cursor
-        fs[NEXT_SWITCH, i] = switch[cursor + 1, i]
-        fs[SETPOINT, i] = levels[cursor, i]
+        fs[NEXT_SWITCH, i] = switch[i, cursor + 1]
+        fs[SETPOINT, i] = levels[i, cursor]
 
 
 def row_measure(i, a, noise, z, c, pc, fs, half, dt, error_scale, effort_weight, use_noise,  # type: ignore[no-untyped-def]
@@ -225,17 +228,21 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
     """The vector env's step over the batch; returns the number of episodes ended (their rows in ``ended``).
 
     ``actions`` (float32 or float64, shape ``(N,)``) are checked first: if one is NaN or infinite,
-    nothing changes and the return value is ``-1 - i`` for the first such sub-env ``i``. Then, in
-    passes over the batch:
+    nothing changes and the return value is ``-1 - i`` for the first such sub-env ``i``. ``noise``
+    (``(N,)``, read whether or not the env has sensor noise) is this step's measurement noise;
+    ``flags`` has ``N`` rounded up to a multiple of 8 entries, those past ``N`` zero. Then, in passes
+    over the batch:
 
     1. the main pass, branch-free so that LLVM vectorises it (no array argument overlaps another:
        `pneumatic_gym.kernels`): action clip, plant and step count (`row_advance`), time limit, the
        event test (`row_due`), the outputs from the state after the plant step (`row_measure`: reward,
-       flags, validity, ``info`` rows, and the observation's own columns into ``scratch``), and per
+       flags, validity, ``info`` rows, and the measurement and error change into ``scratch``), and per
        sub-env ``flags`` (`DUE`; `ENDS`: terminated, truncated or pending), OR-reduced. For a sub-env
        with an event due the last error is kept (a select): its outputs are made again in pass 3;
-    2. the observation rows from ``scratch`` and ``fs`` (`write_observation`, through the flat view);
-    3. only if a flag is set anywhere, the flagged sub-envs in order, scalar: the events due
+    2. the observation rows from ``scratch``, ``fs`` and the plant's pressures (`write_observation`,
+       through the flat view: in the main pass its stores kept LLVM from vectorising);
+    3. only if a flag is set anywhere, the flagged sub-envs in order (``flags`` scanned eight at a
+       time), scalar: the events due
        (`row_events`) and then the outputs again from the updated state (`row_outputs`), the same
        order of operations as one sub-env's step (plant and count, events, outputs); then the episode
        ends. Sub-envs with ``pending`` set (NEXT_STEP: their episode ended in the last step) are
@@ -260,21 +267,20 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
     pressures, observe_spring = prm[OBSERVE_PRESSURES] != 0.0, prm[OBSERVE_SPRING] != 0.0
     mark = prm[MARK_PENDING] != 0.0
     flagged = np.uint8(0)
-    for i in range(n):
+    for i in range(n):  # 1. the main pass (vectorised)
         a = min(max(float(actions[i]), -1.0), 1.0)
         u, kf = row_advance(i, a, z, c, pc, ks, vmax, deadband)
         tr = limit & (kf >= max_steps)
         due = row_due(i, kf, fs)
         last = fs[ERROR, i]
-        measured, setpoint, error, error_change, r, te, pp, pn, ok, x = row_measure(
-            i, a, noise[i] if use_noise else 0.0, z, c, pc, fs, half, dt, error_scale, effort_weight,
-            use_noise, terminate_invalid,
-        )  # fmt: skip
+        # (the noise read whatever use_noise: a load under a mask of zeros faulted, on every call, where
+        # the array's pages had never been touched (the env's zeros from calloc): half the kernel's time)
+        measured, setpoint, error, error_change, r, te, _, _, ok, x = row_measure(
+            i, a, noise[i], z, c, pc, fs, half, dt, error_scale, effort_weight, use_noise, terminate_invalid
+        )
         fs[ERROR, i] = last if due else error
         scratch[S_MEASURED, i] = measured
         scratch[S_ERROR_CHANGE, i] = error_change
-        scratch[S_PP, i] = pp
-        scratch[S_PN, i] = pn
         rewards[i] = r
         terminated[i] = te
         truncated[i] = tr
@@ -287,6 +293,8 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
         f = np.uint8(due) | (np.uint8(te | tr | pending[i]) << np.uint8(1))
         flags[i] = f
         flagged |= f
+    # 2. the observation rows. The error from fs: that of a row with an event due is the last one, but
+    # pass 3 writes its row again; the pressures again from the state, as the main pass had them
     flat = obs.reshape(-1)
     d = obs.shape[1]
     if d == 4:  # the default observation: a loop of its own, the row length a constant
@@ -295,35 +303,41 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
                               scratch[S_ERROR_CHANGE, i], 0.0, 0.0, 0.0, False, False)  # fmt: skip
     else:
         for i in range(n):
+            pp, pn, _ = plant_observe(z, c, pc, i)
             write_observation(flat, d * i, scratch[S_MEASURED, i], fs[SETPOINT, i], fs[ERROR, i],
-                              scratch[S_ERROR_CHANGE, i], scratch[S_PP, i], scratch[S_PN, i], fs[SPRING, i],
-                              pressures, observe_spring)  # fmt: skip
+                              scratch[S_ERROR_CHANGE, i], pp, pn, fs[SPRING, i], pressures,
+                              observe_spring)  # fmt: skip
     if flagged == 0:
         return 0
     count = 0
-    for i in range(n):
-        f = flags[i]
-        if f == 0:
+    words = flags.view(np.uint64)  # 3. the flagged rows, scalar; eight flags at a time: most are zero
+    for w in range(words.shape[0]):
+        if words[w] == 0:
             continue
-        if f & DUE:
-            row_events(i, float(ks[K, i]), z, c, pc, fs, ks, switch, levels)
-            a = min(max(float(actions[i]), -1.0), 1.0)
-            r, te, ok, x, setpoint = row_outputs(i, a, noise[i] if use_noise else 0.0, z, c, pc, fs, flat,
-                                                 d * i, half, dt, error_scale, effort_weight, use_noise,
-                                                 terminate_invalid, pressures, observe_spring)  # fmt: skip
-            rewards[i] = r
-            terminated[i] = te
-            valid[i] = ok
-            info[INFO_POSITION, i] = x
-            info[INFO_SETPOINT, i] = setpoint
-            info[INFO_SPRING, i] = fs[SPRING, i]
-        if pending[i]:
-            pending[i] = False
-        elif terminated[i] or truncated[i]:
-            ended[count] = i
-            count += 1
-            if mark:
-                pending[i] = True
+        for i in range(8 * w, min(8 * w + 8, n)):
+            f = flags[i]
+            if f == 0:
+                continue
+            if f & DUE:
+                row_events(i, float(ks[K, i]), z, c, pc, fs, ks, switch, levels)
+                a = min(max(float(actions[i]), -1.0), 1.0)
+                r, te, ok, x, setpoint = row_outputs(
+                    i, a, noise[i], z, c, pc, fs, flat, d * i, half, dt, error_scale, effort_weight,
+                    use_noise, terminate_invalid, pressures, observe_spring,
+                )  # fmt: skip
+                rewards[i] = r
+                terminated[i] = te
+                valid[i] = ok
+                info[INFO_POSITION, i] = x
+                info[INFO_SETPOINT, i] = setpoint
+                info[INFO_SPRING, i] = fs[SPRING, i]
+            if pending[i]:
+                pending[i] = False
+            elif terminated[i] or truncated[i]:
+                ended[count] = i
+                count += 1
+                if mark:
+                    pending[i] = True
     return count
 
 
@@ -332,7 +346,8 @@ def single_step(a, noise, fb, kb, obs):  # type: ignore[no-untyped-def]
     two blocks.
 
     ``fb`` (float64, ``(R, 1)``: a column block) holds ``z``, ``c``, ``pc``, ``fs``, ``prm``, ``switch``
-    and ``levels`` one after the other (`single_blocks`), ``kb`` is ``ks``; ``obs`` the observation
+    and ``levels`` one after the other (`single_blocks`; the setpoint table's row as a column, its
+    transpose the ``(1, W)`` table), ``kb`` is ``ks``; ``obs`` the observation
     (1-D). Returns ``(ok, reward, terminated, voltage, pressure_valid, time, position, setpoint,
     spring)``; ``ok`` False (nothing changed) if ``a`` is NaN or infinite. ``a`` outside [-1, 1] is
     clipped.
@@ -353,11 +368,11 @@ def single_step(a, noise, fb, kb, obs):  # type: ignore[no-untyped-def]
     pc = fb[o_pc + 1 : o_fs, 0]
     fs = fb[o_fs:o_prm]
     prm = fb[o_prm:o_tab, 0]
-    switch = fb[o_tab : o_tab + width]
-    levels = fb[o_tab + width : o_tab + 2 * width]
     dt = prm[DT]
     u, kf = row_advance(0, a, z, c, pc, kb, prm[VMAX], prm[DEADBAND])
     if row_due(0, kf, fs):  # (no time limit here: gym.make's TimeLimit)
+        switch = fb[o_tab : o_tab + width].T  # the setpoint table's one row (1, W)
+        levels = fb[o_tab + width : o_tab + 2 * width].T
         row_events(0, kf, z, c, pc, fs, kb, switch, levels)
     r, te, ok, x, setpoint = row_outputs(
         0, a, noise, z, c, pc, fs, obs, 0, prm[HALF], dt, prm[ERROR_SCALE],
@@ -429,7 +444,7 @@ def reset_rows(rows, ld, sched, init, bitgens, draws, rs, times, steps, step_lev
     kernel draws ``draws[j]`` itself from sub-env ``i``'s bit generator, the calls the env would make
     (``rng.random(out=draws[j, :head])``, then two more if the load changes): the same stream.
     """
-    width = switch.shape[0]
+    width = switch.shape[1]
     half = prm[HALF]
     dt = prm[DT]
     random = draws.shape[0] > 0 and rs[0] > 0.0
@@ -458,32 +473,32 @@ def reset_rows(rows, ld, sched, init, bitgens, draws, rs, times, steps, step_lev
         ks[CURSOR, i] = 0
         if random:
             length = random_steps_row(draws[j, used:], int(rs[0]), rs[1], rs[2], rs[3], rs[4], rs[5], rs[6],
-                                      times, levels[:, i])  # fmt: skip
+                                      times, levels[i])  # fmt: skip
             for w in range(length):
-                switch[w, i] = first_step(times[w], dt)
-            last = levels[length - 1, i]
+                switch[i, w] = first_step(times[w], dt)
+            last = levels[i, length - 1]
             for w in range(length, width):
-                switch[w, i] = math.inf
-                levels[w, i] = last
-            fs[SETPOINT, i] = levels[0, i]
+                switch[i, w] = math.inf
+                levels[i, w] = last
+            fs[SETPOINT, i] = levels[i, 0]
         else:
             lo, hi = segs[j, 0], segs[j, 1]
             if hi == lo:
                 for w in range(width):
-                    switch[w, i] = math.inf
-                    levels[w, i] = 0.0
+                    switch[i, w] = math.inf
+                    levels[i, w] = 0.0
                 fs[SETPOINT, i] = setpoint0[j]
             else:
                 length = hi - lo
                 for w in range(length):
-                    switch[w, i] = steps[lo + w]
-                    levels[w, i] = step_levels[lo + w]
+                    switch[i, w] = steps[lo + w]
+                    levels[i, w] = step_levels[lo + w]
                 last = step_levels[hi - 1]
                 for w in range(length, width):
-                    switch[w, i] = math.inf
-                    levels[w, i] = last
+                    switch[i, w] = math.inf
+                    levels[i, w] = last
                 fs[SETPOINT, i] = step_levels[lo]
-        fs[NEXT_SWITCH, i] = switch[1, i]
+        fs[NEXT_SWITCH, i] = switch[i, 1]
         x = z[0, i]
         xm = x + noise[j] if prm[NOISE] != 0.0 else x
         measured = half if xm > half else (-half if xm < -half else xm)
@@ -521,8 +536,9 @@ def single_blocks(n_state: int, n_coef: int, pc: np.ndarray, prm: np.ndarray, wi
 
 def block_views(fb: np.ndarray, n_state: int, n_coef: int) -> tuple:
     """The table views of a `single_blocks` block: field-major tables of one sub-env (``(rows, 1)``
-    slices of the column, C-contiguous as the vector env's tables are, and ``pc``, ``prm`` 1-D), so
-    that both envs share one compiled `reset_rows`."""
+    slices of the column; ``pc``, ``prm`` 1-D; the setpoint tables ``(1, W)``, the transposes of their
+    slices), all C-contiguous as the vector env's tables are, so that both envs share one compiled
+    `reset_rows`."""
     o_c = n_state
     o_pc = o_c + n_coef
     o_fs = o_pc + 1 + int(fb[o_pc, 0])
@@ -530,4 +546,4 @@ def block_views(fb: np.ndarray, n_state: int, n_coef: int) -> tuple:
     o_tab = o_prm + N_PRM
     width = (fb.shape[0] - o_tab) // 2
     return (fb[0:o_c], fb[o_c:o_pc], fb[o_pc + 1 : o_fs, 0], fb[o_fs:o_prm], fb[o_prm:o_tab, 0],
-            fb[o_tab : o_tab + width], fb[o_tab + width : o_tab + 2 * width])  # fmt: skip
+            fb[o_tab : o_tab + width].T, fb[o_tab + width : o_tab + 2 * width].T)  # fmt: skip

@@ -2,11 +2,12 @@
 
 The state of sub-env ``i`` is the column ``z[:, i] = [dx, dxdot, q, sigma]`` (`plant.motion_step`'s
 reduced coordinates plus the pressure-sum mode; the tables are field-major, see `pneumatic_gym.kernels`);
-its coefficients are the column ``c[:, i]``: the 9 ZOH coefficients (`plant.MOTION_COEFFICIENTS`) for the spring in force and the spring-dependent pressure
-coefficients ``px``, ``nx`` (`plant.pressure_coefficients`); a load change computes the new spring's
-(a reset does not compute them in advance: the table a step reads stays small). The operations and their order
-are those of the NumPy code these kernels replaced, so the numbers are the same bit for bit. `LINEAR`
-is the `PlantModel` the envs step (see `pneumatic_gym.kernels`).
+its coefficients are the column ``c[:, i]``: the 9 ZOH coefficients (`plant.MOTION_COEFFICIENTS`)
+for the spring in force and the spring-dependent pressure coefficients ``px``, ``nx``
+(`plant.pressure_coefficients`); a load change computes the new spring's (a reset does not compute
+them in advance: the table a step reads stays small). The operations and their order are those of
+the NumPy code these kernels replaced, so the numbers are the same bit for bit. `LINEAR` is the
+`PlantModel` the envs step (see `pneumatic_gym.kernels`).
 """
 
 from __future__ import annotations
