@@ -4,17 +4,19 @@ from __future__ import annotations
 
 import json
 import os
+import platform
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from numba import njit
 from reference_trajectories import FIXTURE
 
 from benchmarks.startup import MAKE_AND_STEP
 from pneumatic_gym import LoadContext, PneumaticPositionEnv, PneumaticPositionVectorEnv
-from pneumatic_gym.kernels import PlantModel, env_kernels
+from pneumatic_gym.kernels import NOALIAS, PlantModel, env_kernels
 from pneumatic_gym.kernels.linear import LINEAR
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -153,3 +155,33 @@ def test_numba_starts_without_scipy_linalg_and_blas_kernels_still_work() -> None
                          capture_output=True, text=True)  # fmt: skip
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got == {"deferred": True, "have_blas": True, "matmul": True, "dot": True, "scipy_after": True}
+
+
+_ASM_SCRIPT = """
+import json, re
+import gymnasium as gym
+import pneumatic_gym  # noqa: F401 (registers the ids)
+env = gym.make_vec("PneumaticPosition-v0", num_envs=8, vectorization_mode="vector_entry_point")
+env.reset(seed=0)
+env.step(env.action_space.sample())  # float32 actions: the signature a policy's actions give
+vs = env.unwrapped._kernels.vector_step
+asm = vs.inspect_asm(vs.signatures[0])
+print(json.dumps({"packed": len(re.findall(r"\\bv?mulpd\\b", asm)),
+                  "scalar": len(re.findall(r"\\bv?mulsd\\b", asm))}))
+"""
+
+
+@pytest.mark.skipif(platform.machine().lower() not in ("x86_64", "amd64") or not NOALIAS,
+                    reason="the check reads x86-64 assembly of the noalias kernels")  # fmt: skip
+def test_the_vector_step_of_the_linear_plant_is_vectorised(tmp_path) -> None:
+    """The linear `vector_step`'s main pass is vectorised: its machine code multiplies packed doubles
+    (the plant's nine ZOH multiplies at least). A table layout, a plant branch or a lost ``noalias`` that
+    kept LLVM from vectorising would leave scalar multiplies only. (Compiled afresh in a subprocess:
+    numba shows no assembly for cached code.) It cannot see a vectorised loop whose run-time overlap
+    check always fails (a conditional store did that once): docs/performance.md measures the step."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path),
+           "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", _ASM_SCRIPT], env=env, check=True, cwd=ROOT, timeout=600,
+                         capture_output=True, text=True)  # fmt: skip
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["packed"] >= 9, got

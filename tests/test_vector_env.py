@@ -209,3 +209,26 @@ def test_outputs_handed_out_never_change_and_dropped_ones_are_reused() -> None:
     env.step(env.action_space.sample())
     reused = [id(a) == i for a, i in zip(env._last_outputs, last, strict=True)]
     assert reused == [True, True, False, False, True, True]  # terminated, truncated: still held here
+
+
+def test_an_output_passed_back_as_the_actions_is_not_overwritten_while_the_kernel_reads_it() -> None:
+    """The env kernels assume that no array they write overlaps another argument (``noalias``,
+    `pneumatic_gym.kernels`): an earlier step's rewards or an ``info`` row handed back as the actions
+    must give the same trajectory as a copy of them (`_outputs` never reuses an array the caller
+    holds)."""
+    kwargs = {"num_envs": 8, "max_episode_steps": 30}
+    env, ref = PneumaticPositionVectorEnv(**kwargs), PneumaticPositionVectorEnv(**kwargs)
+    env.reset(seed=3)
+    ref.reset(seed=3)
+    env.action_space.seed(3)
+    actions = env.action_space.sample()
+    got, want = env.step(actions), ref.step(actions.copy())
+    for k in range(60):
+        back = got[1] if k % 2 else got[4]["voltage"] / 10.0  # float64 (n,): read as it is, not copied
+        if k % 2:
+            assert env._action_array(back) is back
+        got, want = env.step(back), ref.step(back.copy())
+        for a, b in zip(got[:4], want[:4], strict=True):
+            np.testing.assert_array_equal(a, b, strict=True)
+        for key in KEYS:
+            np.testing.assert_array_equal(got[4][key], want[4][key], err_msg=key)
