@@ -263,7 +263,10 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         view of it (the ``info`` rows are views of one block), a wrapper keeping it, a buffer exported
         from it all count), else it is left to its holder and a fresh one is made. Dropped arrays are
         thus reused, still in the cache (at 8192 sub-envs a step writes 0.5 MB of outputs). The info
-        rows are padded by one cache line, so that they do not lie a power of two apart.
+        rows are padded by one cache line, so that they do not lie a power of two apart. The env kernels
+        rely on this: no array they write may overlap another of their arguments (they are compiled
+        ``noalias``, `pneumatic_gym.kernels`), and an action array made from an earlier output is held by
+        the caller, so it is never one of the arrays the kernel writes.
         """
         n = self.num_envs
         last = self._last_outputs

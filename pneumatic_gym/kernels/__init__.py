@@ -151,17 +151,27 @@ class NoAliasCompiler(numba.core.compiler.Compiler):
     """numba's default pipeline, with every array argument of the compiled function marked ``noalias``
     (numba's ``noalias`` flag, otherwise set only for its parallel loops): LLVM may then assume that
     a store through one argument changes no other, and vectorises the env's step without run-time
-    overlap checks (see "No aliasing" above for the contract of a call)."""
+    overlap checks between arrays (see "No aliasing" above for the contract of a call)."""
 
-    def __init__(self, typingctx, targetctx, library, args, return_type, flags, locals):  # type: ignore[no-untyped-def]
-        flags = flags.copy()
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.state.flags = self.state.flags.copy()  # (the dispatcher's flags are shared: not changed)
+        self.state.flags.noalias = True
+
+
+def _has_noalias_flag() -> bool:
+    try:
+        flags = numba.core.compiler.Flags()
         flags.noalias = True
-        super().__init__(typingctx, targetctx, library, args, return_type, flags, locals)
+        return flags.noalias is True
+    except Exception:  # noqa: BLE001 - any numba without the flag
+        return False
 
 
-NOALIAS = isinstance(getattr(numba.core.compiler.Flags, "noalias", None), property)
-"""Whether this numba has the ``noalias`` flag (numba 0.68 has; without it the kernels compile with
-numba's default pipeline: the same numbers, but the step's loop stays scalar)."""
+NOALIAS = _has_noalias_flag()
+"""Whether this numba has the ``noalias`` flag (numba 0.68 has). Without it the env kernels compile with
+numba's default pipeline: the same numbers, but the step's main pass stays scalar (LLVM refuses to
+vectorise it for "too many memory checks"), some 2x slower."""
 
 # the env templates: the public kernels are cached; the row steps are inlined into both callers.
 # No NRT: they allocate nothing, and its reference counting of the array arguments of the inlined
