@@ -27,7 +27,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from pneumatic_gym.envs.core import EnvConfig, check_observed_spring, draw_episode, first_step_at
-from pneumatic_gym.kernels import HoldsKernels, env_kernels
+from pneumatic_gym.kernels import HoldsKernels, env_kernels, table_stride
 from pneumatic_gym.kernels import env as ke
 from pneumatic_gym.kernels.linear import LINEAR
 from pneumatic_gym.plant import PlantParams
@@ -108,20 +108,25 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         plant = self._plant
         self._kernels = env_kernels(plant)
         self._rngs: list[np.random.Generator | None] = [None] * n
-        # the tables of pneumatic_gym.kernels.env, one row per sub-env
-        self._z = np.zeros((n, plant.n_state))
-        self._c = np.zeros((n, plant.n_coef))
+        # the tables of pneumatic_gym.kernels.env, field-major: a row per field, a column per sub-env
+        # (then padding, `table_stride`); the setpoint tables a row per sub-env
+        stride = table_stride(n)
+        self._z = np.zeros((plant.n_state, stride))
+        self._c = np.zeros((plant.n_coef, stride))
         self._pc = plant.constants(c)
-        self._fs = np.zeros((n, ke.N_FLOAT))
-        self._fs[:, ke.CHANGE_STEP] = self._fs[:, ke.NEXT_SWITCH] = np.inf
-        self._ks = np.zeros((n, ke.N_INT), dtype=np.int64)
-        self._switch = np.full((n, 2), np.inf)
+        self._fs = np.zeros((ke.N_FLOAT, stride))
+        self._fs[ke.CHANGE_STEP] = self._fs[ke.NEXT_SWITCH] = np.inf
+        self._ks = np.zeros((ke.N_INT, stride), dtype=np.int64)
+        self._switch = np.full((n, 2), np.inf)  # (the setpoint tables: a row per sub-env)
         self._levels = np.zeros((n, 2))
         self._prm = ke.env_constants(c, self.max_episode_steps, mark_pending=not self._same_step)
         # NEXT_STEP autoreset: sub-envs whose episode ended in the last step (reset in this one)
         self._pending = np.zeros(n, dtype=bool)
         self._pending_rows = np.zeros(0, dtype=np.int64)
         self._ended = np.empty(n, dtype=np.int64)
+        # vector_step's scratch (the flags padded with zeros to whole 8-byte words: it scans them so)
+        self._flags = np.zeros(-(-n // 8) * 8, dtype=np.uint8)
+        self._scratch = np.zeros((ke.N_SCRATCH, stride))
         self._no_noise = np.zeros(n)
         self._noise_std = c.sensor_noise_std
         self._obs_dim = len(c.observation_fields)
@@ -181,7 +186,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
     @property
     def spring_constants(self) -> np.ndarray:
         """Spring constant in force in each sub-env (N/m)."""
-        return self._fs[:, ke.SPRING].copy()
+        return self._fs[ke.SPRING, : self.num_envs].copy()
 
     @property
     def observation_fields(self) -> tuple[str, ...]:
@@ -223,6 +228,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         count = self._kernels.vector_step(
             arr, self._pending, noise, self._z, self._c, self._pc, self._fs, self._ks, self._switch,
             self._levels, self._prm, obs, rewards, terminated, truncated, info, valid, self._ended,
+            self._flags, self._scratch,
         )  # fmt: skip
         if count < 0:
             self._raise_bad_actions(arr)
@@ -257,7 +263,10 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         view of it (the ``info`` rows are views of one block), a wrapper keeping it, a buffer exported
         from it all count), else it is left to its holder and a fresh one is made. Dropped arrays are
         thus reused, still in the cache (at 8192 sub-envs a step writes 0.5 MB of outputs). The info
-        rows are padded by one cache line, so that they do not lie a power of two apart.
+        rows are padded by one cache line, so that they do not lie a power of two apart. The env kernels
+        rely on this: no array they write may overlap another of their arguments (they are compiled
+        ``noalias``, `pneumatic_gym.kernels`), and an action array made from an earlier output is held by
+        the caller, so it is never one of the arrays the kernel writes.
         """
         n = self.num_envs
         last = self._last_outputs
@@ -343,7 +352,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         fs, ks, pending = self._fs, self._ks, self._pending
         for i in self._generic:
             if not pending[i]:
-                fs[i, ke.SETPOINT] = float(self._profiles[i](int(ks[i, ke.K] + 1) * dt))
+                fs[ke.SETPOINT, i] = float(self._profiles[i](int(ks[ke.K, i] + 1) * dt))
 
     def _fast_reset_draws(self) -> tuple[str, Any] | None:
         """How an autoreset draws (no reset options): from `LoadContext.draw` and, for the reference,
