@@ -255,14 +255,14 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
                 plant.n_state, plant.n_coef, pc.copy(), prm.copy(), len(steps) + 1
             )
         obs = np.empty(self._obs_dim, dtype=np.float32)
-        info = np.empty((ke.N_INFO, 1))
+        voltage = np.empty(1)
         valid = np.empty(1, dtype=bool)
         s = ep.schedule
         self._kernels.reset_rows(
             np.zeros(1, dtype=np.int64), np.zeros(0), np.array([[s.before, s.after, s.change_time]]),
             np.array([plant.initial_state(c, ep)], dtype=float), ke.NO_BITGENS, np.zeros((0, 0)), np.zeros(7),
             np.zeros(1), steps, levels, segs, setpoint0, noise, z, coef, pc, fs, self._kb, switch, table,
-            prm, obs.reshape(1, -1), np.empty(1), np.empty(1, dtype=bool), np.empty(1, dtype=bool), info,
+            prm, obs.reshape(1, -1), np.empty(1), np.empty(1, dtype=bool), np.empty(1, dtype=bool), voltage,
             valid,
         )  # fmt: skip
         self._voltage = 0.0
@@ -270,8 +270,8 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
         self._warned_after_end = False
         if self.render_mode == "human":
             self.render()
-        t, x, setpoint, voltage, spring = info[:, 0].tolist()
-        return obs, {"time": t, "position": x, "setpoint": setpoint, "voltage": voltage,
+        t, x, setpoint, u, spring = (float(row[0]) for row in ke.info_rows(z, fs, self._kb, voltage, prm, 1))
+        return obs, {"time": t, "position": x, "setpoint": setpoint, "voltage": u,
                      "spring_constant": spring, "pressure_valid": bool(valid[0])}  # fmt: skip
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:

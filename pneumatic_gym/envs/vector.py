@@ -10,9 +10,16 @@ ends returns the reset observation, reward 0; or ``SAME_STEP``).
 
 A step is one compiled call over the batch (`kernels.env.vector_step`: action check and clip, plant,
 load changes, setpoint switches, time limits, measurement, reward, pressure validity, observation and
-``info`` rows), plus, for the sub-envs due for an autoreset, their draws from their own generators in
-Python and one compiled call for the rest of their reset (`kernels.env.reset_rows`). docs/performance.md
+the valve voltage), plus, for the sub-envs due for an autoreset, their draws from their own generators
+in Python and one compiled call for the rest of their reset (`kernels.env.reset_rows`). docs/performance.md
 has the figures.
+
+``info`` is a `LazyInfo`: a dict with all of today's keys from the start, whose arrays of time,
+position, setpoint, voltage and spring constant are read out of the env's tables
+(`kernels.env.info_rows`) only when a value is first read, or, if the mapping is still held when the
+env is about to change its tables (the next `step` or `reset`: `_outputs`), then, before they change.
+A mapping nobody holds or reads costs no work beyond its making. Arrays handed out never change
+afterwards: each read-out makes fresh ones.
 """
 
 from __future__ import annotations
@@ -45,6 +52,136 @@ the count of the same code differs between Python versions)."""
 
 INFO_KEYS = ("time", "position", "setpoint", "voltage", "spring_constant", "pressure_valid")
 """The ``info`` keys of every step and reset (each with its ``_key`` mask)."""
+
+_LAZY_KEYS = INFO_KEYS[:5]  # in the order of kernels.env.info_rows; pressure_valid is written by the kernel
+
+
+class _Pending:
+    """The stored value of a `LazyInfo` key not yet read out (seen only through ``dict``'s own methods
+    called on the mapping, e.g. ``dict.__getitem__(info, key)``)."""
+
+    def __repr__(self) -> str:
+        return "<not yet read out>"
+
+
+_PENDING = _Pending()
+
+
+class LazyInfo(dict):  # type: ignore[type-arg]
+    """The vector env's ``info``: a ``dict`` whose float arrays are read out of the env's tables on first use.
+
+    Every key is in the dict from the start (``len``, ``in``, ``keys()`` need no values). The first
+    access to any value, through any path (``[]``, ``get``, ``items``, ``values``, ``copy``, ``pop``,
+    ``setdefault``, ``==``, ``repr``, pickling and copying, and the copies that iterate:
+    ``dict(info)``, ``{**info}``, ``d.update(info)``, ``f(**info)``, ``|``), reads all of them out
+    (`materialise`); so does the env, before it changes its tables, if the mapping is still held then.
+    Overriding ``__iter__`` is what makes CPython's dict merge take its generic path (``keys()``, then
+    ``[]``) instead of copying the stored values; only ``dict``'s own methods called explicitly on
+    the mapping (``dict.__getitem__(info, k)``, ``dict.values(info)``) see the placeholders.
+    Setting a new key (Gymnasium's wrappers add theirs) reads nothing out; setting or deleting one of
+    the lazy keys reads them out first. Pickled or copied, it becomes a plain ``dict`` of its values.
+    """
+
+    __slots__ = ("_tables",)
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:  # as dict's (then nothing is pending)
+        super().__init__(*args, **kwargs)
+        self._tables: tuple[np.ndarray, ...] | None = None  # the env sets (z, fs, ks, voltage, prm)
+
+    def materialise(self) -> None:
+        """Read the lazy values out of the tables (once; later calls do nothing)."""
+        tables = self._tables
+        if tables is not None:
+            self._tables = None
+            for key, value in zip(_LAZY_KEYS, ke.info_rows(*tables), strict=True):
+                dict.__setitem__(self, key, value)
+
+    @property
+    def materialised(self) -> bool:
+        """Whether the values have been read out."""
+        return self._tables is None
+
+    def __getitem__(self, key: Any) -> Any:
+        self.materialise()
+        return dict.__getitem__(self, key)
+
+    def __iter__(self) -> Any:  # (keys only; overridden so that dict merges call __getitem__)
+        return dict.__iter__(self)
+
+    def __setitem__(self, key: Any, value: Any) -> None:
+        if key in _LAZY_KEYS:
+            self.materialise()
+        dict.__setitem__(self, key, value)
+
+    def __delitem__(self, key: Any) -> None:
+        if key in _LAZY_KEYS:
+            self.materialise()
+        dict.__delitem__(self, key)
+
+    def get(self, key: Any, default: Any = None) -> Any:
+        self.materialise()
+        return dict.get(self, key, default)
+
+    def items(self) -> Any:
+        self.materialise()
+        return dict.items(self)
+
+    def values(self) -> Any:
+        self.materialise()
+        return dict.values(self)
+
+    def copy(self) -> dict[str, Any]:
+        self.materialise()
+        return dict(dict.items(self))
+
+    def pop(self, *args: Any) -> Any:
+        self.materialise()
+        return dict.pop(self, *args)
+
+    def popitem(self) -> Any:
+        self.materialise()
+        return dict.popitem(self)
+
+    def setdefault(self, key: Any, default: Any = None) -> Any:
+        self.materialise()
+        return dict.setdefault(self, key, default)
+
+    def update(self, *args: Any, **kwargs: Any) -> None:
+        self.materialise()
+        dict.update(self, *args, **kwargs)
+
+    def __ior__(self, other: Any) -> LazyInfo:
+        self.update(other)
+        return self
+
+    def __eq__(self, other: object) -> bool:
+        self.materialise()
+        if isinstance(other, LazyInfo):
+            other.materialise()
+        return dict.__eq__(self, other)
+
+    def __ne__(self, other: object) -> bool:
+        self.materialise()
+        if isinstance(other, LazyInfo):
+            other.materialise()
+        return dict.__ne__(self, other)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        self.materialise()
+        return dict.__repr__(self)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (dict, (self.copy(),))
+
+    def __copy__(self) -> dict[str, Any]:
+        return self.copy()
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> dict[str, Any]:
+        import copy
+
+        return copy.deepcopy(self.copy(), memo)
 
 
 class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
@@ -135,6 +272,8 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         self._generic: set[int] = set()
         self._started = False
         self._last_outputs: tuple[np.ndarray, ...] | None = None  # reused by _outputs once unheld
+        self._last_info: tuple[LazyInfo] | None = None  # read out by _outputs if still held
+        self._voltage = np.zeros(n)  # the valve voltage of the last step (written by the kernels)
         # inputs of reset_rows that stay the same between autoresets (read only)
         self._fast = self._fast_reset_draws()
         self._zeros = np.zeros(n)
@@ -214,20 +353,20 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         self._pending[:] = False
         self._pending_rows = np.zeros(0, dtype=np.int64)
         self._started = True
-        return out[0], self._info_dict(out[4], out[5])
+        return out[0], self._info(out[4])
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         if not self._started:
             raise RuntimeError("call reset() before step()")
         arr = self._action_array(actions)
         noise = self._draw_noise(arr) if self._noise_std else self._no_noise
+        out = self._outputs()  # (before anything changes the tables: the last info may be read out)
         if self._generic:
             self._generic_setpoints()
-        out = self._outputs()
-        obs, rewards, terminated, truncated, info, valid = out
+        obs, rewards, terminated, truncated, valid = out
         count = self._kernels.vector_step(
             arr, self._pending, noise, self._z, self._c, self._pc, self._fs, self._ks, self._switch,
-            self._levels, self._prm, obs, rewards, terminated, truncated, info, valid, self._ended,
+            self._levels, self._prm, obs, rewards, terminated, truncated, self._voltage, valid, self._ended,
             self._flags, self._scratch,
         )  # fmt: skip
         if count < 0:
@@ -238,12 +377,13 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         if self._same_step:
             return self._same_step_reset(ended, out)
         self._pending_rows = ended
-        return obs, rewards, terminated, truncated, self._info_dict(info, valid)
+        return obs, rewards, terminated, truncated, self._info(valid)
 
     def __getstate__(self) -> dict[str, Any]:
         state = super().__getstate__()
         state.pop("_bitgens", None)  # addresses: made again from the copied generators
         state["_last_outputs"] = None  # (a copy's outputs are its own)
+        state["_last_info"] = None
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -256,22 +396,29 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
     _plant = LINEAR
 
     def _outputs(self) -> tuple[np.ndarray, ...]:
-        """The output arrays of a step: obs, rewards, terminated, truncated, the info rows, validity.
+        """The output arrays of a step or reset: obs, rewards, terminated, truncated, validity; called
+        before anything changes the tables.
 
-        An array handed out is never written again: each of the last step's arrays is written anew only
-        if nothing but this env refers to it any more (its reference count: a caller's variable, a
-        view of it (the ``info`` rows are views of one block), a wrapper keeping it, a buffer exported
-        from it all count), else it is left to its holder and a fresh one is made. Dropped arrays are
-        thus reused, still in the cache (at 8192 sub-envs a step writes 0.5 MB of outputs). The info
-        rows are padded by one cache line, so that they do not lie a power of two apart. The env kernels
-        rely on this: no array they write may overlap another of their arguments (they are compiled
-        ``noalias``, `pneumatic_gym.kernels`), and an action array made from an earlier output is held by
-        the caller, so it is never one of the arrays the kernel writes.
+        Nothing handed out changes afterwards. The last ``info`` (`LazyInfo`), if anyone still holds
+        it (its reference count, measured as the arrays' below: a caller's variable, a wrapper, a view
+        of its keys all count), has its values read out of the tables now, before they change; a
+        mapping nobody holds is dropped unread. Each of the last step's arrays is written anew only
+        if nothing but this env refers to it any more (a caller's variable, a view of it, the
+        ``info`` holding it, a wrapper keeping it, a buffer exported from it all count), else it is
+        left to its holder and a fresh one is made. Dropped arrays are thus reused, still in the cache
+        (at 8192 sub-envs a step writes 0.5 MB of outputs). The env kernels rely on this: no array
+        they write may overlap another of their arguments (they are compiled ``noalias``,
+        `pneumatic_gym.kernels`), and an action array made from an earlier output is held by the
+        caller, so it is never one of the arrays the kernel writes.
         """
+        if self._last_info is not None:
+            if _reference_counts(self._last_info)[0] != _UNHELD:
+                self._last_info[0].materialise()
+            self._last_info = None  # (an unheld mapping goes now, and with it its hold on `valid`)
         n = self.num_envs
         last = self._last_outputs
         if last is None:
-            out: list[np.ndarray | None] = [None] * 6
+            out: list[np.ndarray | None] = [None] * 5
         else:
             counts = _reference_counts(last)
             out = [a if count == _UNHELD else None for a, count in zip(last, counts, strict=True)]
@@ -279,11 +426,9 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
             out[0] = np.empty((n, self._obs_dim), dtype=np.float32)
         if out[1] is None:
             out[1] = np.empty(n)
-        for j in (2, 3, 5):
+        for j in (2, 3, 4):
             if out[j] is None:
                 out[j] = np.empty(n, dtype=bool)
-        if out[4] is None:
-            out[4] = np.empty((ke.N_INFO, n + 8))
         result = tuple(out)
         self._last_outputs = result
         return result
@@ -292,23 +437,23 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         self, ended: np.ndarray, out: tuple[np.ndarray, ...]
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """SAME_STEP autoreset: ended rows start their next episode now; the last step goes to info."""
-        obs, rewards, terminated, truncated, info, valid = out
+        obs, rewards, terminated, truncated, valid = out
         if not ended.size:
-            return obs, rewards, terminated, truncated, self._info_dict(info, valid)
+            return obs, rewards, terminated, truncated, self._info(valid)
         done = terminated | truncated
         final_obs = np.full(self.num_envs, None, dtype=object)
         for i in ended.tolist():
             final_obs[i] = obs[i].copy()
-        final_info = {key: value.copy() for key, value in self._info_dict(info, valid).items()
-                      if not key.startswith("_")}  # fmt: skip
+        # read out now: the reset changes the tables
+        final_info = dict(zip(_LAZY_KEYS, ke.info_rows(*self._info_tables()), strict=True),
+                          pressure_valid=valid.copy())  # fmt: skip
         for key in list(final_info):
             final_info[f"_{key}"] = done
         # the ending step keeps its reward and flags: the reset writes those into scratch arrays
-        scratch = (obs, np.empty_like(rewards), np.empty_like(terminated), np.empty_like(truncated),
-                   info, valid)  # fmt: skip
+        scratch = (obs, np.empty_like(rewards), np.empty_like(terminated), np.empty_like(truncated), valid)
         self._reset_rows(ended, None, scratch)
-        result = self._info_dict(info, valid)
-        result.update(final_obs=final_obs, _final_obs=done, final_info=final_info, _final_info=done)
+        result = self._info(valid)
+        dict.update(result, final_obs=final_obs, _final_obs=done, final_info=final_info, _final_info=done)
         return obs, rewards, terminated, truncated, result
 
     def _action_array(self, actions: Any) -> np.ndarray:
@@ -456,11 +601,11 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
             for i, profile in generic:
                 self._generic.add(i)
                 self._profiles[i] = profile
-        obs, rewards, terminated, truncated, info, valid = out
+        obs, rewards, terminated, truncated, valid = out
         self._kernels.reset_rows(
             rows, ld, sched, init, bitgens, draws, self._rs, self._times, steps, levels, segs, setpoint0,
             noise, self._z, self._c, self._pc, self._fs, self._ks, self._switch, self._levels, self._prm,
-            obs, rewards, terminated, truncated, info, valid,
+            obs, rewards, terminated, truncated, self._voltage, valid,
         )  # fmt: skip
 
     def _ensure_width(self, width: int) -> None:
@@ -471,15 +616,19 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
             self._switch = np.pad(self._switch, ((0, 0), (0, grow)), constant_values=np.inf)
             self._levels = np.pad(self._levels, ((0, 0), (0, grow)), mode="edge")
 
-    def _info_dict(self, info: np.ndarray, valid: np.ndarray) -> dict[str, Any]:
-        # rows of a block that is fresh every step: an array handed out never changes afterwards
+    def _info(self, valid: np.ndarray) -> LazyInfo:
+        """The ``info`` of the state the tables hold now (its float values read out when first used, or
+        by `_outputs` before the tables change); ``valid`` is the step's validity array."""
         mask = self._mask
-        n = self.num_envs
-        return {
-            "time": info[ke.INFO_TIME, :n], "_time": mask,
-            "position": info[ke.INFO_POSITION, :n], "_position": mask,
-            "setpoint": info[ke.INFO_SETPOINT, :n], "_setpoint": mask,
-            "voltage": info[ke.INFO_VOLTAGE, :n], "_voltage": mask,
-            "spring_constant": info[ke.INFO_SPRING, :n], "_spring_constant": mask,
-            "pressure_valid": valid, "_pressure_valid": mask,
-        }  # fmt: skip
+        info = LazyInfo(
+            time=_PENDING, _time=mask, position=_PENDING, _position=mask, setpoint=_PENDING, _setpoint=mask,
+            voltage=_PENDING, _voltage=mask, spring_constant=_PENDING, _spring_constant=mask,
+            pressure_valid=valid, _pressure_valid=mask,
+        )  # fmt: skip
+        info._tables = self._info_tables()
+        self._last_info = (info,)
+        return info
+
+    def _info_tables(self) -> tuple[Any, ...]:
+        """The arguments of `kernels.env.info_rows`: where the ``info`` values of the last step are."""
+        return (self._z, self._fs, self._ks, self._voltage, self._prm, self.num_envs)

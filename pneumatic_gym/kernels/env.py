@@ -23,9 +23,12 @@ single env's tables are columns of one block, ``S = 1``):
   ``flags`` (uint8, one per sub-env: `DUE`, `ENDS`).
 
 Outputs of a step, per sub-env: the observation row (float32; the kernels write it through the flat
-view of the observation array, `write_observation`), reward, terminated, truncated, the ``info``
-rows `INFO_TIME` ... `INFO_SPRING` and the pressure validity. The operations and their order are
-those of the NumPy envs these kernels replaced (tests/test_reference_trajectories.py).
+view of the observation array, `write_observation`), reward, terminated, truncated, the pressure
+validity and the valve voltage (into a row the env owns: it is known only here). The rest of the
+``info`` values are not written per step: they are in the tables after the step, and `info_rows`
+reads them out (the vector env does so only when its ``info`` is read, or still held when the tables
+are about to change). The operations and their order are those of the NumPy envs these kernels
+replaced (tests/test_reference_trajectories.py).
 """
 
 from __future__ import annotations
@@ -53,9 +56,6 @@ N_PRM = 12
 # entries of the load-draw constants ``ld`` of `reset_rows` (`load_constants`)
 LD_DOUBLES, LD_LO, LD_HI, LD_LOG, LD_P, LD_CT_LO, LD_CT_HI, LD_DEFAULT = range(8)
 N_LD = 8
-# rows of the float info table
-INFO_TIME, INFO_POSITION, INFO_SETPOINT, INFO_VOLTAGE, INFO_SPRING = range(5)
-N_INFO = 5
 # rows of the vector step's scratch table: the observation's columns that are in no other table and
 # cannot be recomputed (the pressures can: `plant_observe` reads the state alone)
 S_MEASURED, S_ERROR_CHANGE = range(2)
@@ -224,7 +224,7 @@ def row_outputs(i, a, noise, z, c, pc, fs, obs, base, half, dt, error_scale, eff
 
 
 def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm,  # type: ignore[no-untyped-def]
-                obs, rewards, terminated, truncated, info, valid, ended, flags, scratch):  # fmt: skip
+                obs, rewards, terminated, truncated, voltage, valid, ended, flags, scratch):  # fmt: skip
     """The vector env's step over the batch; returns the number of episodes ended (their rows in ``ended``).
 
     ``actions`` (float32 or float64, shape ``(N,)``) are checked first: if one is NaN or infinite,
@@ -236,7 +236,7 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
     1. the main pass, branch-free so that LLVM vectorises it (no array argument overlaps another:
        `pneumatic_gym.kernels`): action clip, plant and step count (`row_advance`), time limit, the
        event test (`row_due`), the outputs from the state after the plant step (`row_measure`: reward,
-       flags, validity, ``info`` rows, and the measurement and error change into ``scratch``), and per
+       flags, validity, the valve voltage, and the measurement and error change into ``scratch``), and per
        sub-env ``flags`` (`DUE`; `ENDS`: terminated, truncated or pending), OR-reduced. For a sub-env
        with an event due the last error is kept (a select): its outputs are made again in pass 3;
     2. the observation rows from ``scratch``, ``fs`` and the plant's pressures (`write_observation`,
@@ -275,7 +275,7 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
         last = fs[ERROR, i]
         # (the noise read whatever use_noise: a load under a mask of zeros faulted, on every call, where
         # the array's pages had never been touched (the env's zeros from calloc): half the kernel's time)
-        measured, setpoint, error, error_change, r, te, _, _, ok, x = row_measure(
+        measured, _, error, error_change, r, te, _, _, ok, _ = row_measure(
             i, a, noise[i], z, c, pc, fs, half, dt, error_scale, effort_weight, use_noise, terminate_invalid
         )
         fs[ERROR, i] = last if due else error
@@ -285,11 +285,7 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
         terminated[i] = te
         truncated[i] = tr
         valid[i] = ok
-        info[INFO_TIME, i] = kf * dt
-        info[INFO_POSITION, i] = x
-        info[INFO_SETPOINT, i] = setpoint
-        info[INFO_VOLTAGE, i] = u
-        info[INFO_SPRING, i] = fs[SPRING, i]
+        voltage[i] = u
         f = np.uint8(due) | (np.uint8(te | tr | pending[i]) << np.uint8(1))
         flags[i] = f
         flagged |= f
@@ -321,16 +317,13 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
             if f & DUE:
                 row_events(i, float(ks[K, i]), z, c, pc, fs, ks, switch, levels)
                 a = min(max(float(actions[i]), -1.0), 1.0)
-                r, te, ok, x, setpoint = row_outputs(
+                r, te, ok, _, _ = row_outputs(
                     i, a, noise[i], z, c, pc, fs, flat, d * i, half, dt, error_scale, effort_weight,
                     use_noise, terminate_invalid, pressures, observe_spring,
                 )  # fmt: skip
                 rewards[i] = r
                 terminated[i] = te
                 valid[i] = ok
-                info[INFO_POSITION, i] = x
-                info[INFO_SETPOINT, i] = setpoint
-                info[INFO_SPRING, i] = fs[SPRING, i]
             if pending[i]:
                 pending[i] = False
             elif terminated[i] or truncated[i]:
@@ -428,7 +421,7 @@ def load_draw(row, ld, sched_row):  # type: ignore[no-untyped-def]
 
 def reset_rows(rows, ld, sched, init, bitgens, draws, rs, times, steps, step_levels, segs, setpoint0, noise,  # type: ignore[no-untyped-def]
                z, c, pc, fs, ks, switch, levels, prm,
-               obs, rewards, terminated, truncated, info, valid):  # fmt: skip
+               obs, rewards, terminated, truncated, voltage, valid):  # fmt: skip
     """Start new episodes in sub-envs ``rows`` from their draws, and write their first outputs.
 
     Entry ``j`` belongs to sub-env ``rows[j]``: its spring schedule ``sched[j] = (before, after,
@@ -439,10 +432,11 @@ def reset_rows(rows, ld, sched, init, bitgens, draws, rs, times, steps, step_lev
     and ``rs = (n_max, duration, min_hold, max_hold, low, high, min_step)`` (``times`` a scratch buffer
     of ``n_max + 1``); otherwise ``steps[segs[j, 0]:segs[j, 1]]`` and ``step_levels[...]`` (an empty
     segment: a profile evaluated by the env, starting at ``setpoint0[j]``). The outputs of row ``i`` are
-    those of a reset: the first observation (error change 0), reward 0, no flags, the ``info`` at
-    t = 0 (voltage 0). With ``bitgens`` non-empty (`bitgen_table`, an entry per sub-env) and ``ld``, the
-    kernel draws ``draws[j]`` itself from sub-env ``i``'s bit generator, the calls the env would make
-    (``rng.random(out=draws[j, :head])``, then two more if the load changes): the same stream.
+    those of a reset: the first observation (error change 0), reward 0, no flags, voltage 0 (the rest
+    of the ``info`` at t = 0 is in the tables: `info_rows`). With ``bitgens`` non-empty
+    (`bitgen_table`, an entry per sub-env) and ``ld``, the kernel draws ``draws[j]`` itself from
+    sub-env ``i``'s bit generator, the calls the env would make (``rng.random(out=draws[j, :head])``,
+    then two more if the load changes): the same stream.
     """
     width = switch.shape[1]
     half = prm[HALF]
@@ -512,11 +506,20 @@ def reset_rows(rows, ld, sched, init, bitgens, draws, rs, times, steps, step_lev
         terminated[i] = False
         truncated[i] = False
         valid[i] = ok
-        info[INFO_TIME, i] = 0.0
-        info[INFO_POSITION, i] = x
-        info[INFO_SETPOINT, i] = setpoint
-        info[INFO_VOLTAGE, i] = 0.0
-        info[INFO_SPRING, i] = fs[SPRING, i]
+        voltage[i] = 0.0
+
+
+def info_rows(z: np.ndarray, fs: np.ndarray, ks: np.ndarray, voltage: np.ndarray, prm: np.ndarray,
+              n: int) -> tuple:
+    """The float ``info`` values of the last step or reset of sub-envs ``0 .. n-1``, read from the
+    tables (fresh arrays, shape ``(n,)``): time, position, setpoint, voltage, spring constant. The
+    numbers the step computed: the time is ``float(k) * dt`` as the kernels compute it (``k`` int64
+    converted to float64, then one multiplication), the position the plant state's row 0 (`row_measure`
+    measures it there after the step), setpoint and spring the ``fs`` rows after the step's events;
+    ``voltage`` is the row `vector_step` and `reset_rows` write. (Field-major: each is a contiguous
+    row, copied.)"""
+    return (ks[K, :n].astype(np.float64) * prm[DT], z[0, :n].copy(), fs[SETPOINT, :n].copy(),
+            voltage[:n].copy(), fs[SPRING, :n].copy())  # fmt: skip
 
 
 def single_blocks(n_state: int, n_coef: int, pc: np.ndarray, prm: np.ndarray, width: int) -> tuple:
