@@ -73,11 +73,12 @@ class LazyInfo(dict):  # type: ignore[type-arg]
     Every key is in the dict from the start (``len``, ``in``, ``keys()`` need no values). The first
     access to any value, through any path (``[]``, ``get``, ``items``, ``values``, ``copy``, ``pop``,
     ``setdefault``, ``==``, ``repr``, pickling and copying, and the copies that iterate:
-    ``dict(info)``, ``{**info}``, ``d.update(info)``, ``f(**info)``, ``|``), reads all of them out
-    (`materialise`); so does the env, before it changes its tables, if the mapping is still held then.
-    Overriding ``__iter__`` is what makes CPython's dict merge take its generic path (``keys()``, then
-    ``[]``) instead of copying the stored values; only ``dict``'s own methods called explicitly on
-    the mapping (``dict.__getitem__(info, k)``, ``dict.values(info)``) see the placeholders.
+    ``dict(info)``, ``info.copy()``, ``{**info}``, ``d.update(info)``, ``f(**info)``, ``|``), reads
+    all of them out (`materialise`); so does the env, before it changes its tables, if the mapping is
+    still held then. Overriding ``__iter__`` is what makes CPython's dict merge (and ``dict.copy``)
+    take its generic path (``keys()``, then ``[]``) instead of copying the stored values; only
+    ``dict``'s own methods called explicitly on the mapping (``dict.__getitem__(info, k)``,
+    ``dict.values(info)``) and C code that reads a dict's storage directly see the placeholders.
     Setting a new key (Gymnasium's wrappers add theirs) reads nothing out; setting or deleting one of
     the lazy keys reads them out first. Pickled or copied, it becomes a plain ``dict`` of its values.
     """
@@ -130,10 +131,6 @@ class LazyInfo(dict):  # type: ignore[type-arg]
         self.materialise()
         return dict.values(self)
 
-    def copy(self) -> dict[str, Any]:
-        self.materialise()
-        return dict(dict.items(self))
-
     def pop(self, *args: Any) -> Any:
         self.materialise()
         return dict.pop(self, *args)
@@ -145,6 +142,10 @@ class LazyInfo(dict):  # type: ignore[type-arg]
     def setdefault(self, key: Any, default: Any = None) -> Any:
         self.materialise()
         return dict.setdefault(self, key, default)
+
+    def clear(self) -> None:
+        self._tables = None
+        dict.clear(self)
 
     def update(self, *args: Any, **kwargs: Any) -> None:
         self.materialise()
@@ -166,22 +167,12 @@ class LazyInfo(dict):  # type: ignore[type-arg]
             other.materialise()
         return dict.__ne__(self, other)
 
-    __hash__ = None  # type: ignore[assignment]
-
     def __repr__(self) -> str:
         self.materialise()
         return dict.__repr__(self)
 
-    def __reduce__(self) -> tuple[Any, ...]:
-        return (dict, (self.copy(),))
-
-    def __copy__(self) -> dict[str, Any]:
-        return self.copy()
-
-    def __deepcopy__(self, memo: dict[int, Any]) -> dict[str, Any]:
-        import copy
-
-        return copy.deepcopy(self.copy(), memo)
+    def __reduce__(self) -> tuple[Any, ...]:  # (pickle, copy.copy, copy.deepcopy: a plain dict)
+        return (dict, (dict(self),))
 
 
 class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
