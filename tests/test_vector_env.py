@@ -232,3 +232,215 @@ def test_an_output_passed_back_as_the_actions_is_not_overwritten_while_the_kerne
             np.testing.assert_array_equal(a, b, strict=True)
         for key in KEYS:
             np.testing.assert_array_equal(got[4][key], want[4][key], err_msg=key)
+
+
+# -- the lazy info (envs.vector.LazyInfo) --------------------------------------------------------------
+
+
+def assert_info_equal(native: dict, expected: dict, context: str, rows: np.ndarray | None = None) -> None:
+    """``native``'s keys and values (``rows`` of them) are those of ``expected`` (a sync env's info)."""
+    for key in KEYS:
+        a, b = native[key], expected[key]
+        if rows is not None:
+            a, b = a[rows], b[rows]
+        np.testing.assert_array_equal(a, b, err_msg=f"{key} {context}", strict=True)
+        np.testing.assert_array_equal(native[f"_{key}"], expected[f"_{key}"], err_msg=f"_{key} {context}")
+
+
+def lazy_pair(env_id: str, mode: AutoresetMode, **kwargs):
+    sync = gym.make_vec(env_id, num_envs=4, vectorization_mode="sync", max_episode_steps=25,
+                        vector_kwargs={"autoreset_mode": mode}, **kwargs)  # fmt: skip
+    native = gym.make_vec(env_id, num_envs=4, max_episode_steps=25, autoreset_mode=mode, **kwargs)
+    return sync, native
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize(
+    ("env_id", "kwargs"),
+    [
+        ("PneumaticPosition-v0", {"load": LoadContext(change_probability=1.0,
+                                                      change_time_range=(0.02, 0.1))}),  # fmt: skip
+        ("PneumaticPosition-v0", {"reference": Sine(period=0.3)}),  # set before each step
+        ("PneumaticPositionNonlinear-v0", {}),
+    ],
+)
+def test_info_held_across_steps_keeps_its_own_steps_values(mode, env_id, kwargs) -> None:
+    """An info mapping held while the env steps on (read at once, or first read steps later, or never
+    read until the end) has the values of its own step: those of the sync env at that step; the ones
+    not held are dropped. Episode ends (autoresets), load changes, setpoint switches and a profile
+    evaluated before each step all change the tables the values are read from."""
+    sync, native = lazy_pair(env_id, mode, **kwargs)
+    s_info = sync.reset(seed=5)[1]
+    v_info = native.reset(seed=5)[1]
+    held = [(v_info, copy.deepcopy(s_info), "of the first reset")]
+    s_info = sync.reset(seed=6)[1]
+    v_info = native.reset(seed=6)[1]  # the first reset's mapping, held unread, is read out here
+    held.append((v_info, copy.deepcopy(s_info), "of the second reset"))
+    rng = np.random.default_rng(1)
+    ends = 0
+    for t in range(150):
+        a = rng.uniform(-1, 1, (4, 1)).astype(np.float32)
+        s, v = sync.step(a), native.step(a)
+        expected = copy.deepcopy(s[4])
+        info = v[4]
+        done = None
+        if mode is AutoresetMode.SAME_STEP:
+            assert ("final_info" in info) == ("final_info" in expected)
+            if "final_info" in info:
+                done = expected["_final_info"]
+                np.testing.assert_array_equal(info["_final_info"], done)
+                assert_info_equal(info["final_info"], expected["final_info"], f"final at step {t}", done)
+                ends += int(done.sum())
+        else:
+            ends += int(np.sum(s[2] | s[3]))
+        if t % 3 == 0:  # read now, and again at the end
+            assert_info_equal(info, expected, f"at step {t}, read at once")
+        if t % 3 != 2:  # held (t % 3 == 1: unread until the end)
+            held.append((info, expected, f"of step {t}"))
+        del info, v
+    assert ends > 10
+    for info, expected, context in held:
+        assert_info_equal(info, expected, f"{context}, read at the end")
+        if "final_info" in expected:
+            done = expected["_final_info"]
+            assert_info_equal(info["final_info"], expected["final_info"], f"final {context}", done)
+
+
+class CountReadOuts:
+    """Counts the calls of `kernels.env.info_rows` (each read-out of an info mapping's values)."""
+
+    def __init__(self, monkeypatch) -> None:
+        from pneumatic_gym.kernels import env as ke
+
+        self.calls = 0
+        real = ke.info_rows
+
+        def counted(*args):
+            self.calls += 1
+            return real(*args)
+
+        monkeypatch.setattr(ke, "info_rows", counted)
+
+
+def test_info_nobody_holds_or_reads_is_never_read_out(monkeypatch) -> None:
+    """Steps whose info nobody keeps never read the info values out (not even through Gymnasium's
+    wrappers, one of which adds keys to it); a held mapping is read out once, when the env is about to
+    change (at the next step or reset) or when first read, whichever comes first."""
+    count = CountReadOuts(monkeypatch)
+    env = gym.make_vec("PneumaticPosition-v0", num_envs=8, max_episode_steps=10)
+    env = gym.wrappers.vector.RecordEpisodeStatistics(gym.wrappers.vector.NormalizeObservation(env))
+    env.reset(seed=0)
+    a = np.zeros((8, 1), dtype=np.float32)
+    seen = False
+    for _ in range(40):
+        info = env.step(a)[4]
+        assert len(info) >= 12 and "time" in info and "_spring_constant" in info
+        assert set(KEYS) <= set(info.keys()) and set(KEYS) <= set(iter(info))
+        seen |= "episode" in info
+        del info
+    assert seen  # (episodes ended: the wrapper added its keys)
+    assert count.calls == 0
+    kept = env.step(a)[4]
+    assert count.calls == 0
+    env.step(a)
+    assert count.calls == 1  # read out before the step changed the tables
+    kept["time"], kept["position"]
+    assert count.calls == 1
+    read = env.step(a)[4]
+    read["voltage"]
+    assert count.calls == 2  # read out on first use
+    env.step(a)
+    env.reset(seed=1)
+    assert count.calls == 2  # (already read out)
+    kept = env.reset(seed=2)[1]
+    env.reset(seed=3)
+    assert count.calls == 3
+    del kept, read
+
+
+@pytest.mark.parametrize(
+    "path",
+    [
+        lambda info: info["time"] is not None and {key: info[key] for key in info},
+        lambda info: {key: info.get(key) for key in info.keys()},
+        lambda info: dict(info.items()),
+        lambda info: dict(zip(list(info.keys()), list(info.values()), strict=True)),
+        lambda info: dict(info),
+        lambda info: {**info},
+        lambda info: (lambda d: d.update(info) or d)({}),
+        lambda info: (lambda **kw: kw)(**info),
+        lambda info: info | {},
+        lambda info: {} | info,
+        lambda info: (lambda d: d.__ior__(info))({}),
+        lambda info: info.copy(),
+        lambda info: copy.copy(info),
+        lambda info: copy.deepcopy(info),
+        lambda info: pickle.loads(pickle.dumps(info)),
+        lambda info: {key: info.pop(key) for key in list(info)},
+        lambda info: {key: info.setdefault(key, None) for key in list(info)},
+        lambda info: dict(reversed([info.popitem() for _ in range(len(info))])),
+    ],
+    ids=["getitem", "get", "items", "values", "dict()", "{**}", "update", "**kwargs", "or", "ror", "ior",
+         "copy", "copy.copy", "deepcopy", "pickle", "pop", "setdefault", "popitem"],  # fmt: skip
+)
+def test_info_behaves_as_a_dict_on_every_path(path) -> None:
+    """Every way of reading values out of the info mapping gives the values of its step (the sync env's)
+    and never the placeholder, with the env stepped on in between; keys, length and membership need
+    no read-out; the copies are plain dicts of their own."""
+    sync, native = lazy_pair("PneumaticPosition-v0", AutoresetMode.NEXT_STEP)
+    sync.reset(seed=3)
+    native.reset(seed=3)
+    a = np.full((4, 1), 0.7, dtype=np.float32)
+    for _ in range(3):
+        expected = copy.deepcopy(sync.step(a)[4])
+        info = native.step(a)[4]
+    assert len(info) == len(expected) and list(info) == list(info.keys()) == list(expected)
+    assert "setpoint" in info and "final_info" not in info
+    info["added"] = "a key of a wrapper"
+    assert not info.materialised
+    values = path(info)
+    sync.step(a)
+    native.step(a)  # (the tables change: what was read must not)
+    assert info.materialised or values is info
+    assert values.pop("added") == "a key of a wrapper"
+    assert_info_equal(values, expected, "read through this path")
+    assert list(values) == list(expected)  # every key, in the order of today's dict
+
+
+def test_info_equality_repr_and_changes() -> None:
+    """``==``, ``!=`` (either side) and ``repr`` read the values out (one sub-env: arrays of one element
+    compare as bools), the reset's info too; a lazy key set, deleted or updated before any read, or a
+    cleared mapping, stays so after the env has stepped on."""
+    sync = gym.make_vec("PneumaticPosition-v0", num_envs=1, vectorization_mode="sync")
+    native = gym.make_vec("PneumaticPosition-v0", num_envs=1)
+    a = np.ones((1, 1))
+
+    def fresh(reset: bool = False) -> tuple[dict, dict]:
+        s, v = (sync.reset(seed=4), native.reset(seed=4)) if reset else (sync.step(a), native.step(a))
+        info = v[-1]
+        assert not info.materialised
+        return info, copy.deepcopy(s[-1])
+
+    info, expected = fresh(reset=True)
+    assert info == expected
+    info, expected = fresh(reset=True)
+    assert expected == info
+    info, expected = fresh()
+    assert not (info != expected)
+    info, expected = fresh()
+    assert not (expected != info)
+    info, expected = fresh()
+    text = repr(info)
+    assert "not yet read out" not in text and text == repr({key: expected[key] for key in info})
+    changes = [lambda d: d.__setitem__("time", "replaced"), lambda d: d.__delitem__("time"),
+               lambda d: d.update(time="replaced"), lambda d: d.__ior__({"time": "replaced"}),
+               lambda d: d.clear()]  # fmt: skip
+    for change in changes:
+        info, expected = fresh()
+        change(info)
+        native.step(a)  # (a later read-out must not undo the change)
+        sync.step(a)
+        if info:
+            assert info.get("time", "deleted") in ("replaced", "deleted")
+            np.testing.assert_array_equal(info["setpoint"], expected["setpoint"], strict=True)
+        assert len(info) in (0, 11, 12)
