@@ -83,15 +83,12 @@ class LazyInfo(dict):  # type: ignore[type-arg]
     the lazy keys reads them out first. Pickled or copied, it becomes a plain ``dict`` of its values.
     """
 
-    __slots__ = ("_tables",)
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:  # as dict's (then nothing is pending)
-        super().__init__(*args, **kwargs)
-        self._tables: tuple[np.ndarray, ...] | None = None  # the env sets (z, fs, ks, voltage, prm)
+    __slots__ = ("_tables",)  # (z, fs, ks, voltage, prm) until read out, then None; unset: nothing pending
+    # (no __init__ of its own: dict's, in C, is what a step pays for)
 
     def materialise(self) -> None:
         """Read the lazy values out of the tables (once; later calls do nothing)."""
-        tables = self._tables
+        tables = getattr(self, "_tables", None)
         if tables is not None:
             self._tables = None
             for key, value in zip(_LAZY_KEYS, ke.info_rows(*tables), strict=True):
@@ -100,7 +97,7 @@ class LazyInfo(dict):  # type: ignore[type-arg]
     @property
     def materialised(self) -> bool:
         """Whether the values have been read out."""
-        return self._tables is None
+        return getattr(self, "_tables", None) is None
 
     def __getitem__(self, key: Any) -> Any:
         self.materialise()
