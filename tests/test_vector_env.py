@@ -307,28 +307,52 @@ def test_info_held_across_steps_keeps_its_own_steps_values(mode, env_id, kwargs)
 
 
 class CountReadOuts:
-    """Counts the calls of `kernels.env.info_rows` (each read-out of an info mapping's values)."""
+    """Counts the calls of `kernels.env.info_rows` (each read-out of an info mapping's values) for
+    ``num_envs`` sub-envs (None: any; a single env reads its reset's info through it too)."""
 
-    def __init__(self, monkeypatch) -> None:
+    def __init__(self, monkeypatch, num_envs: int | None = None) -> None:
         from pneumatic_gym.kernels import env as ke
 
         self.calls = 0
         real = ke.info_rows
 
         def counted(*args):
-            self.calls += 1
+            self.calls += num_envs is None or args[-1] == num_envs
             return real(*args)
 
         monkeypatch.setattr(ke, "info_rows", counted)
 
 
+class CountStores:
+    """Counts the steps whose kernel call stores the last ``info``'s values (`vector_step` given a block
+    of at least ``num_envs`` columns), by wrapping the env's kernels."""
+
+    def __init__(self, env) -> None:
+        self.calls = 0
+        env = env.unwrapped
+        real, n = env._kernels, env.num_envs
+
+        class Kernels:
+            def __getattr__(_, name):
+                return getattr(real, name)
+
+            def vector_step(_, *args):
+                self.calls += int(args[-1].shape[1] >= n)
+                return real.vector_step(*args)
+
+        env._kernels = Kernels()
+
+
 def test_info_nobody_holds_or_reads_is_never_read_out(monkeypatch) -> None:
-    """Steps whose info nobody keeps never read the info values out (not even through Gymnasium's
-    wrappers, one of which adds keys to it); a held mapping is read out once, when the env is about to
-    change (at the next step or reset) or when first read, whichever comes first."""
+    """Steps whose info nobody keeps never read the info values out nor have the kernel store them (not
+    even through Gymnasium's wrappers, one of which adds keys to it). A mapping held unread into the
+    next step is filled by that step's kernel call, with no read-out in Python; one read first is read
+    out once, then, and not stored again; one held unread into a reset, or into a step whose setpoint
+    profile is evaluated in Python, is read out there."""
     count = CountReadOuts(monkeypatch)
     env = gym.make_vec("PneumaticPosition-v0", num_envs=8, max_episode_steps=10)
     env = gym.wrappers.vector.RecordEpisodeStatistics(gym.wrappers.vector.NormalizeObservation(env))
+    stores = CountStores(env)
     env.reset(seed=0)
     a = np.zeros((8, 1), dtype=np.float32)
     seen = False
@@ -339,23 +363,85 @@ def test_info_nobody_holds_or_reads_is_never_read_out(monkeypatch) -> None:
         seen |= "episode" in info
         del info
     assert seen  # (episodes ended: the wrapper added its keys)
-    assert count.calls == 0
+    assert count.calls == 0 and stores.calls == 0
     kept = env.step(a)[4]
-    assert count.calls == 0
+    assert count.calls == 0 and stores.calls == 0
     env.step(a)
-    assert count.calls == 1  # read out before the step changed the tables
+    assert count.calls == 0 and stores.calls == 1  # stored by the kernel before it changed the tables
+    assert not kept.materialised
     kept["time"], kept["position"]
-    assert count.calls == 1
+    assert count.calls == 0 and stores.calls == 1
     read = env.step(a)[4]
     read["voltage"]
-    assert count.calls == 2  # read out on first use
+    assert count.calls == 1  # read out on first use
     env.step(a)
+    assert stores.calls == 1  # (read already: not stored again)
     env.reset(seed=1)
-    assert count.calls == 2  # (already read out)
+    assert count.calls == 1  # (already read out)
     kept = env.reset(seed=2)[1]
     env.reset(seed=3)
-    assert count.calls == 3
+    assert count.calls == 2 and stores.calls == 1  # a reset: read out in Python
+    kept = env.step(a)[4]
+    env.reset(seed=4)
+    assert count.calls == 3 and stores.calls == 1
     del kept, read
+    sine = gym.make_vec("PneumaticPosition-v0", num_envs=8, reference=Sine(period=0.3))
+    sine_stores = CountStores(sine)
+    sine.reset(seed=0)
+    kept = sine.step(a)[4]
+    sine.step(a)
+    assert count.calls == 4 and sine_stores.calls == 0  # the profile changes the setpoint first
+    del kept
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_info_held_unread_is_filled_by_the_step_kernel(monkeypatch, mode) -> None:
+    """A mapping held unread into the next step gets its values from that step's kernel call (no
+    read-out in Python but SAME_STEP's ``final_info``), as the tables held them on entry: those of the
+    sync env at its own step, through autoresets (NEXT_STEP's pending rows: their reset values),
+    load changes and setpoint switches (the kernel's rare pass comes after the stores). One read
+    before the next step keeps its values and is not stored again."""
+    count = CountReadOuts(monkeypatch, num_envs=4)
+    load = LoadContext(change_probability=1.0, change_time_range=(0.02, 0.1))
+    sync, native = lazy_pair("PneumaticPosition-v0", mode, load=load)
+    stores = CountStores(native)
+    expected = copy.deepcopy(sync.reset(seed=7)[1])
+    info = native.reset(seed=7)[1]
+    rng = np.random.default_rng(7)
+    ends = finals = 0
+    for t in range(120):
+        a = rng.uniform(-1, 1, (4, 1)).astype(np.float32)
+        read = t % 4 == 3
+        if read:
+            assert_info_equal(info, expected, f"of step {t - 1}, read before the next step")
+        s, v = sync.step(a), native.step(a)
+        assert stores.calls == t + 1 - (t + 1) // 4  # every step but those after a read
+        if not read:
+            assert not info.materialised
+            assert_info_equal(info, expected, f"of step {t - 1}, filled by the kernel of step {t}")
+        else:
+            assert_info_equal(info, expected, f"of step {t - 1}, read before step {t}")
+        ends += int(np.sum(s[2] | s[3]))
+        finals += "final_info" in v[4]
+        expected, info = copy.deepcopy(s[4]), v[4]
+        del v
+    assert ends > 10 and count.calls == finals + 120 // 4
+
+
+def test_info_held_unread_survives_a_step_refused_for_bad_actions() -> None:
+    """A step refused for NaN actions changes nothing: the held mapping, still unread, is stored by the
+    next step that runs, with its own step's values."""
+    sync, native = lazy_pair("PneumaticPosition-v0", AutoresetMode.NEXT_STEP)
+    sync.reset(seed=2)
+    native.reset(seed=2)
+    a = np.full((4, 1), 0.5, dtype=np.float32)
+    expected, info = copy.deepcopy(sync.step(a)[4]), native.step(a)[4]
+    with pytest.raises(ValueError, match="finite"):
+        native.step(np.full((4, 1), np.nan, dtype=np.float32))
+    sync.step(a)
+    native.step(a)
+    assert not info.materialised
+    assert_info_equal(info, expected, "held across a refused step")
 
 
 @pytest.mark.parametrize(

@@ -15,11 +15,22 @@ in Python and one compiled call for the rest of their reset (`kernels.env.reset_
 has the figures.
 
 ``info`` is a `LazyInfo`: a dict with all of today's keys from the start, whose arrays of time,
-position, setpoint, voltage and spring constant are read out of the env's tables
-(`kernels.env.info_rows`) only when a value is first read, or, if the mapping is still held when the
-env is about to change its tables (the next `step` or `reset`: `_outputs`), then, before they change.
-A mapping nobody holds or reads costs no work beyond its making. Arrays handed out never change
-afterwards: each read-out makes fresh ones.
+position, setpoint, voltage and spring constant stay in the env's tables until they are needed:
+
+* read (any value, through any path) while the env has not stepped on: read out of the tables in
+  Python (`kernels.env.info_rows`, fresh arrays);
+* still held, unread, when the env steps on (the ordinary ``obs, r, te, tr, info = env.step(a)``
+  loop: the variable holds the last mapping during the next call): the next step's kernel stores the
+  values the tables hold on entry, the last step's, into a fresh block before it changes them
+  (`kernels.env.vector_step`'s ``info``), and the mapping's arrays become that block's rows, when
+  read. What this costs is what writing the ``info`` rows every step cost before (5 stores a
+  sub-env); a gather in Python here made such loops 35 % slower (docs/performance.md);
+* still held, unread, when the tables change before the kernel (a `reset`, or a setpoint profile
+  evaluated in Python before the step: `_generic_setpoints`): read out in Python there, first;
+* held by nobody (its reference count, `_held_info`): dropped unread, at no cost beyond its making.
+
+Arrays handed out never change afterwards: each read-out or block is fresh, and nothing writes it
+again.
 """
 
 from __future__ import annotations
@@ -74,29 +85,35 @@ class LazyInfo(dict):  # type: ignore[type-arg]
     access to any value, through any path (``[]``, ``get``, ``items``, ``values``, ``copy``, ``pop``,
     ``setdefault``, ``==``, ``repr``, pickling and copying, and the copies that iterate:
     ``dict(info)``, ``info.copy()``, ``{**info}``, ``d.update(info)``, ``f(**info)``, ``|``), reads
-    all of them out (`materialise`); so does the env, before it changes its tables, if the mapping is
-    still held then. Overriding ``__iter__`` is what makes CPython's dict merge (and ``dict.copy``)
-    take its generic path (``keys()``, then ``[]``) instead of copying the stored values; only
-    ``dict``'s own methods called explicitly on the mapping (``dict.__getitem__(info, k)``,
-    ``dict.values(info)``) and C code that reads a dict's storage directly see the placeholders.
-    Setting a new key (Gymnasium's wrappers add theirs) reads nothing out; setting or deleting one of
-    the lazy keys reads them out first. Pickled or copied, it becomes a plain ``dict`` of its values.
+    all of them out (`materialise`); if the mapping is still held unread when the env steps on, the
+    step kernel stores them (see the module docstring). Overriding ``__iter__`` is what makes
+    CPython's dict merge (and ``dict.copy``) take its generic path (``keys()``, then ``[]``) instead
+    of copying the stored values; only ``dict``'s own methods called explicitly on the mapping
+    (``dict.__getitem__(info, k)``, ``dict.values(info)``) and C code that reads a dict's storage
+    directly see the placeholders. Setting a new key (Gymnasium's wrappers add theirs) reads nothing
+    out; setting or deleting one of the lazy keys reads them out first. Pickled or copied, it becomes a
+    plain ``dict`` of its values.
     """
 
-    __slots__ = ("_tables",)  # (z, fs, ks, voltage, prm) until read out, then None; unset: nothing pending
+    # ``_tables``: the arguments of `kernels.env.info_rows` (z, fs, ks, voltage, prm, n) while the values
+    # are in the env's tables; a (5, n) float array (views of the block the step kernel stored them in,
+    # `INFO_TIME` ... rows) once the env has stepped on; None when read out; unset: nothing pending
+    __slots__ = ("_tables",)
     # (no __init__ of its own: dict's, in C, is what a step pays for)
 
     def materialise(self) -> None:
-        """Read the lazy values out of the tables (once; later calls do nothing)."""
+        """Set the lazy values: read out of the tables, or the rows of the block the step kernel stored
+        them in (once; later calls do nothing)."""
         tables = getattr(self, "_tables", None)
         if tables is not None:
             self._tables = None
-            for key, value in zip(_LAZY_KEYS, ke.info_rows(*tables), strict=True):
+            rows = tables if type(tables) is np.ndarray else ke.info_rows(*tables)
+            for key, value in zip(_LAZY_KEYS, rows, strict=True):
                 dict.__setitem__(self, key, value)
 
     @property
     def materialised(self) -> bool:
-        """Whether the values have been read out."""
+        """Whether the values have been set (read out, or taken from the stored block)."""
         return getattr(self, "_tables", None) is None
 
     def __getitem__(self, key: Any) -> Any:
@@ -182,7 +199,8 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
     episode returns the new episode's first observation, and ``info["final_obs"]`` /
     ``info["final_info"]`` hold the last ones, as ``SyncVectorEnv`` does; SB3's convention). Observations have
     shape ``(num_envs, d)``, actions ``(num_envs, 1)``; ``info`` holds the single env's keys as arrays,
-    each with its ``_key`` mask, as ``SyncVectorEnv`` stacks them. Reset options apply to every
+    each with its ``_key`` mask, as ``SyncVectorEnv`` stacks them (a `LazyInfo`: a ``dict`` whose
+    arrays are made when first read). Reset options apply to every
     sub-env. The plant parameters in force per sub-env are in `spring_constants` (only the spring
     differs between sub-envs).
     """
@@ -260,7 +278,8 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         self._generic: set[int] = set()
         self._started = False
         self._last_outputs: tuple[np.ndarray, ...] | None = None  # reused by _outputs once unheld
-        self._last_info: tuple[LazyInfo] | None = None  # read out by _outputs if still held
+        self._last_info: tuple[LazyInfo] | None = None  # the last info (`_held_info`)
+        self._no_capture = np.zeros((ke.N_INFO, 0))  # vector_step's block when no info is to be stored
         self._voltage = np.zeros(n)  # the valve voltage of the last step (written by the kernels)
         # inputs of reset_rows that stay the same between autoresets (read only)
         self._fast = self._fast_reset_draws()
@@ -336,6 +355,10 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
             if s is not None or self._rngs[i] is None:
                 self._rngs[i], _ = seeding.np_random(s)
         self._bitgens = ke.bitgen_table(self._rngs)
+        held = self._held_info()
+        if held is not None:  # (the reset changes the tables)
+            held.materialise()
+            del held
         out = self._outputs()
         self._reset_rows(np.arange(n, dtype=np.int64), options, out)
         self._pending[:] = False
@@ -348,17 +371,27 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
             raise RuntimeError("call reset() before step()")
         arr = self._action_array(actions)
         noise = self._draw_noise(arr) if self._noise_std else self._no_noise
-        out = self._outputs()  # (before anything changes the tables: the last info may be read out)
-        if self._generic:
+        held = self._held_info()
+        if self._generic:  # the profile changes setpoints before the kernel: read the last info out first
+            if held is not None:
+                held.materialise()
+                held = None
             self._generic_setpoints()
+        out = self._outputs()
         obs, rewards, terminated, truncated, valid = out
+        # a held mapping not yet read out: the kernel stores its values, from the tables on entry
+        last = self._no_capture if held is None else np.empty((ke.N_INFO, self._fs.shape[1]))
         count = self._kernels.vector_step(
             arr, self._pending, noise, self._z, self._c, self._pc, self._fs, self._ks, self._switch,
             self._levels, self._prm, obs, rewards, terminated, truncated, self._voltage, valid, self._ended,
-            self._flags, self._scratch,
+            self._flags, self._scratch, last,
         )  # fmt: skip
-        if count < 0:
+        if count < 0:  # (nothing changed: the held mapping is still to be read out of the tables)
+            self._last_info = None if held is None else (held,)
             self._raise_bad_actions(arr)
+        if held is not None:
+            held._tables = last[:, : self.num_envs]
+            del held
         if self._pending_rows.size:  # NEXT_STEP: these return their reset observation, reward 0
             self._reset_rows(self._pending_rows, None, out)
         ended = self._ended[:count].copy()
@@ -384,13 +417,10 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
     _plant = LINEAR
 
     def _outputs(self) -> tuple[np.ndarray, ...]:
-        """The output arrays of a step or reset: obs, rewards, terminated, truncated, validity; called
-        before anything changes the tables.
+        """The output arrays of a step or reset: obs, rewards, terminated, truncated, validity (called
+        after `_held_info`: an ``info`` nobody holds no longer holds ``valid``).
 
-        Nothing handed out changes afterwards. The last ``info`` (`LazyInfo`), if anyone still holds
-        it (its reference count, measured as the arrays' below: a caller's variable, a wrapper, a view
-        of its keys all count), has its values read out of the tables now, before they change; a
-        mapping nobody holds is dropped unread. Each of the last step's arrays is written anew only
+        Nothing handed out changes afterwards. Each of the last step's arrays is written anew only
         if nothing but this env refers to it any more (a caller's variable, a view of it, the
         ``info`` holding it, a wrapper keeping it, a buffer exported from it all count), else it is
         left to its holder and a fresh one is made. Dropped arrays are thus reused, still in the cache
@@ -399,10 +429,6 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         `pneumatic_gym.kernels`), and an action array made from an earlier output is held by the
         caller, so it is never one of the arrays the kernel writes.
         """
-        if self._last_info is not None:
-            if _reference_counts(self._last_info)[0] != _UNHELD:
-                self._last_info[0].materialise()
-            self._last_info = None  # (an unheld mapping goes now, and with it its hold on `valid`)
         n = self.num_envs
         last = self._last_outputs
         if last is None:
@@ -420,6 +446,23 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         result = tuple(out)
         self._last_outputs = result
         return result
+
+    def _held_info(self) -> LazyInfo | None:
+        """The last ``info`` if anyone still holds it and its values are still to be read out of the
+        tables (else None); the env's own reference to it goes either way (a mapping nobody holds is
+        dropped unread, and with it its hold on ``valid``). Called before anything changes the tables:
+        the caller has the values read out (`LazyInfo.materialise`) or stored by the step kernel.
+
+        Held: its reference count, measured as `_outputs` measures the arrays' (a caller's variable,
+        ``_`` included, a wrapper, a view of its keys all count)."""
+        last = self._last_info
+        if last is None:
+            return None
+        self._last_info = None
+        if _reference_counts(last)[0] == _UNHELD:  # type: ignore[arg-type]
+            return None
+        info = last[0]
+        return info if type(getattr(info, "_tables", None)) is tuple else None
 
     def _same_step_reset(
         self, ended: np.ndarray, out: tuple[np.ndarray, ...]
@@ -606,7 +649,8 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
 
     def _info(self, valid: np.ndarray) -> LazyInfo:
         """The ``info`` of the state the tables hold now (its float values read out when first used, or
-        by `_outputs` before the tables change); ``valid`` is the step's validity array."""
+        stored by the next step's kernel, or read out before the tables change: `_held_info`);
+        ``valid`` is the step's validity array."""
         mask = self._mask
         info = LazyInfo(
             time=_PENDING, _time=mask, position=_PENDING, _position=mask, setpoint=_PENDING, _setpoint=mask,

@@ -187,9 +187,9 @@ def table_stride(n: int) -> int:
     return -(-n // 8) * 8 + 8
 
 
-_TEMPLATES = ("row_advance", "row_due", "row_events", "row_measure", "row_outputs", "vector_step",
-              "single_step", "reset_rows")  # fmt: skip
-_INLINED = ("row_advance", "row_due", "row_events", "row_measure", "row_outputs")
+_TEMPLATES = ("row_advance", "row_due", "row_events", "row_measure", "row_outputs", "main_pass",
+              "vector_step", "single_step", "reset_rows")  # fmt: skip
+_INLINED = ("row_advance", "row_due", "row_events", "row_measure", "row_outputs", "main_pass")
 
 
 @cache

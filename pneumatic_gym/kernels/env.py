@@ -25,10 +25,14 @@ single env's tables are columns of one block, ``S = 1``):
 Outputs of a step, per sub-env: the observation row (float32; the kernels write it through the flat
 view of the observation array, `write_observation`), reward, terminated, truncated, the pressure
 validity and the valve voltage (into a row the env owns: it is known only here). The rest of the
-``info`` values are not written per step: they are in the tables after the step, and `info_rows`
-reads them out (the vector env does so only when its ``info`` is read, or still held when the tables
-are about to change). The operations and their order are those of the NumPy envs these kernels
-replaced (tests/test_reference_trajectories.py).
+``info`` values (time, position, setpoint, spring) are not written per step: they are in the tables
+after the step. The vector env's lazy ``info`` gets them either from `info_rows` (read out in Python
+when first read, or before a reset or a setpoint profile changes the tables) or, for a mapping still
+held and unread when the env steps on, from `vector_step` itself: given a block ``info`` of shape
+``(N_INFO, >= N)``, its main pass stores the values the tables hold on entry, the last step's
+``info``, into rows `INFO_TIME` ... `INFO_SPRING` before it changes them (given ``(N_INFO, 0)`` it
+stores nothing). The operations and their order are those of the NumPy envs these kernels replaced
+(tests/test_reference_trajectories.py).
 """
 
 from __future__ import annotations
@@ -63,6 +67,10 @@ N_SCRATCH = 2
 # bits of the vector step's flags: an event due (load change or setpoint switch); an episode that ends,
 # or a pending row (NEXT_STEP autoreset) to unmark
 DUE, ENDS = 1, 2
+# rows of the block `vector_step` fills, with ``capture``, with the ``info`` values of the step before it
+# (as the tables hold them on entry); the order of `info_rows`
+INFO_TIME, INFO_POSITION, INFO_SETPOINT, INFO_VOLTAGE, INFO_SPRING = range(5)
+N_INFO = 5
 
 NO_BITGENS = np.zeros(0, dtype=np.uint64)  # `reset_rows` draws nothing itself (`bitgen_table`)
 
@@ -223,8 +231,48 @@ def row_outputs(i, a, noise, z, c, pc, fs, obs, base, half, dt, error_scale, eff
     return reward, terminated, valid, x, setpoint
 
 
+def main_pass(n, capture, actions, pending, noise, z, c, pc, fs, ks, rewards, terminated, truncated,  # type: ignore[no-untyped-def]
+              voltage, valid, flags, scratch, info, vmax, deadband, dt, max_steps, limit, half, error_scale,
+              effort_weight, use_noise, terminate_invalid):  # fmt: skip
+    """Pass 1 of `vector_step` over sub-envs ``0 .. n-1`` (branch-free: LLVM vectorises it); returns
+    the OR of the ``flags``. With ``capture`` (a constant at each call: inlined, each copy has its own
+    loop), first the ``info`` values of the step before, as the tables hold them on entry, into
+    ``info``'s rows `INFO_TIME` ... `INFO_SPRING` (the time ``float(k) * dt``, as the step computed it)."""
+    flagged = np.uint8(0)
+    for i in range(n):
+        if capture:
+            info[INFO_TIME, i] = float(ks[K, i]) * dt
+            info[INFO_POSITION, i] = z[0, i]
+            info[INFO_SETPOINT, i] = fs[SETPOINT, i]
+            info[INFO_VOLTAGE, i] = voltage[i]
+            info[INFO_SPRING, i] = fs[SPRING, i]
+        a = min(max(float(actions[i]), -1.0), 1.0)
+        u, kf = row_advance(i, a, z, c, pc, ks, vmax, deadband)
+        tr = limit & (kf >= max_steps)
+        due = row_due(i, kf, fs)
+        last = fs[ERROR, i]
+        # (the noise read whatever use_noise: a load under a mask of zeros faulted, on every call, where
+        # the array's pages had never been touched (the env's zeros from calloc): half the kernel's time)
+        measured, _, error, error_change, r, te, _, _, ok, _ = row_measure(
+            i, a, noise[i], z, c, pc, fs, half, dt, error_scale, effort_weight, use_noise, terminate_invalid
+        )
+        fs[ERROR, i] = last if due else error
+        scratch[S_MEASURED, i] = measured
+        scratch[S_ERROR_CHANGE, i] = error_change
+        rewards[i] = r
+        terminated[i] = te
+        truncated[i] = tr
+        valid[i] = ok
+        voltage[i] = u
+        f = np.uint8(due) | (np.uint8(te | tr | pending[i]) << np.uint8(1))
+        flags[i] = f
+        flagged |= f
+    return flagged
+
+
 def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm,  # type: ignore[no-untyped-def]
-                obs, rewards, terminated, truncated, voltage, valid, ended, flags, scratch):  # fmt: skip
+                obs, rewards, terminated, truncated, voltage, valid, ended, flags, scratch,
+                info):  # fmt: skip
     """The vector env's step over the batch; returns the number of episodes ended (their rows in ``ended``).
 
     ``actions`` (float32 or float64, shape ``(N,)``) are checked first: if one is NaN or infinite,
@@ -233,12 +281,16 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
     ``flags`` has ``N`` rounded up to a multiple of 8 entries, those past ``N`` zero. Then, in passes
     over the batch:
 
-    1. the main pass, branch-free so that LLVM vectorises it (no array argument overlaps another:
-       `pneumatic_gym.kernels`): action clip, plant and step count (`row_advance`), time limit, the
+    1. the main pass (`main_pass`), branch-free so that LLVM vectorises it (no array argument overlaps
+       another: `pneumatic_gym.kernels`): action clip, plant and step count (`row_advance`), time limit, the
        event test (`row_due`), the outputs from the state after the plant step (`row_measure`: reward,
        flags, validity, the valve voltage, and the measurement and error change into ``scratch``), and per
        sub-env ``flags`` (`DUE`; `ENDS`: terminated, truncated or pending), OR-reduced. For a sub-env
-       with an event due the last error is kept (a select): its outputs are made again in pass 3;
+       with an event due the last error is kept (a select): its outputs are made again in pass 3.
+       If ``info`` has at least ``N`` columns, first, per sub-env, the ``info`` values of the step
+       before as the tables hold them (time ``float(k) * dt``, position, setpoint, the ``voltage`` row,
+       spring; a NEXT_STEP pending row holds its reset's) into its rows `INFO_TIME` ... `INFO_SPRING`;
+       else nothing is stored there (a copy of the loop of its own: `main_pass`);
     2. the observation rows from ``scratch``, ``fs`` and the plant's pressures (`write_observation`,
        through the flat view: in the main pass its stores kept LLVM from vectorising);
     3. only if a flag is set anywhere, the flagged sub-envs in order (``flags`` scanned eight at a
@@ -266,29 +318,19 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
     terminate_invalid = prm[TERMINATE_INVALID] != 0.0
     pressures, observe_spring = prm[OBSERVE_PRESSURES] != 0.0, prm[OBSERVE_SPRING] != 0.0
     mark = prm[MARK_PENDING] != 0.0
-    flagged = np.uint8(0)
-    for i in range(n):  # 1. the main pass (vectorised)
-        a = min(max(float(actions[i]), -1.0), 1.0)
-        u, kf = row_advance(i, a, z, c, pc, ks, vmax, deadband)
-        tr = limit & (kf >= max_steps)
-        due = row_due(i, kf, fs)
-        last = fs[ERROR, i]
-        # (the noise read whatever use_noise: a load under a mask of zeros faulted, on every call, where
-        # the array's pages had never been touched (the env's zeros from calloc): half the kernel's time)
-        measured, _, error, error_change, r, te, _, _, ok, _ = row_measure(
-            i, a, noise[i], z, c, pc, fs, half, dt, error_scale, effort_weight, use_noise, terminate_invalid
-        )
-        fs[ERROR, i] = last if due else error
-        scratch[S_MEASURED, i] = measured
-        scratch[S_ERROR_CHANGE, i] = error_change
-        rewards[i] = r
-        terminated[i] = te
-        truncated[i] = tr
-        valid[i] = ok
-        voltage[i] = u
-        f = np.uint8(due) | (np.uint8(te | tr | pending[i]) << np.uint8(1))
-        flags[i] = f
-        flagged |= f
+    # 1. the main pass, in two copies (``capture`` a constant in each: LLVM unswitched the loop-invariant
+    # test only partly and if-converted the stores into masked ones, which a target without them would
+    # not vectorise)
+    if info.shape[1] >= n:
+        flagged = main_pass(n, True, actions, pending, noise, z, c, pc, fs, ks, rewards, terminated,
+                            truncated, voltage, valid, flags, scratch, info, vmax, deadband, dt,
+                            max_steps, limit, half, error_scale, effort_weight, use_noise,
+                            terminate_invalid)  # fmt: skip
+    else:
+        flagged = main_pass(n, False, actions, pending, noise, z, c, pc, fs, ks, rewards, terminated,
+                            truncated, voltage, valid, flags, scratch, info, vmax, deadband, dt,
+                            max_steps, limit, half, error_scale, effort_weight, use_noise,
+                            terminate_invalid)  # fmt: skip
     # 2. the observation rows. The error from fs: that of a row with an event due is the last one, but
     # pass 3 writes its row again; the pressures again from the state, as the main pass had them
     flat = obs.reshape(-1)
