@@ -208,7 +208,7 @@ def test_outputs_handed_out_never_change_and_dropped_ones_are_reused() -> None:
     last = [id(a) for a in env._last_outputs]
     env.step(env.action_space.sample())
     reused = [id(a) == i for a, i in zip(env._last_outputs, last, strict=True)]
-    assert reused == [True, True, False, False, True, True]  # terminated, truncated: still held here
+    assert reused == [True, True, False, False, True]  # terminated, truncated: still held here
 
 
 def test_an_output_passed_back_as_the_actions_is_not_overwritten_while_the_kernel_reads_it() -> None:

@@ -14,9 +14,8 @@ the valve voltage), plus, for the sub-envs due for an autoreset, their draws fro
 in Python and one compiled call for the rest of their reset (`kernels.env.reset_rows`). docs/performance.md
 has the figures.
 
-``info`` is a `LazyInfo`: a dict with all of today's keys from the start. The valve voltage is an
-output array of the step (like the rewards: reused only once nobody holds it); the arrays of time,
-position, setpoint and spring constant stay in the env's tables until they are needed:
+``info`` is a `LazyInfo`: a dict with all of today's keys from the start, whose arrays of time,
+position, setpoint, voltage and spring constant stay in the env's tables until they are needed:
 
 * read (any value, through any path) while the env has not stepped on: read out of the tables in
   Python (`kernels.env.info_rows`, fresh arrays);
@@ -24,9 +23,8 @@ position, setpoint and spring constant stay in the env's tables until they are n
   loop: the variable holds the last mapping during the next call): the next step's kernel stores the
   values the tables hold on entry, the last step's, into a fresh block before it changes them
   (`kernels.env.vector_step`'s ``info``), and the mapping's arrays become that block's rows, when
-  read. That costs what writing the ``info`` rows every step cost before (4 stores a sub-env, the
-  voltage stored once as before); a gather in Python here made such loops 35 % slower
-  (docs/performance.md);
+  read. What this costs is what writing the ``info`` rows every step cost before (5 stores a
+  sub-env); a gather in Python here made such loops 35 % slower (docs/performance.md);
 * still held, unread, when the tables change before the kernel (a `reset`, or a setpoint profile
   evaluated in Python before the step: `_generic_setpoints`): read out in Python there, first;
 * held by nobody (its reference count, `_held_info`): dropped unread, at no cost beyond its making.
@@ -98,9 +96,8 @@ class LazyInfo(dict):  # type: ignore[type-arg]
     """
 
     # ``_tables``: the arguments of `kernels.env.info_rows` (z, fs, ks, voltage, prm, n) while the values
-    # are in the env's tables; (block, voltage) once the step kernel has stored them (``block`` a view
-    # of its first n columns, rows `INFO_TIME` ...; ``voltage`` the step's own output array); None when
-    # set; unset: nothing pending
+    # are in the env's tables; a (5, n) float array (views of the block the step kernel stored them in,
+    # `INFO_TIME` ... rows) once the env has stepped on; None when read out; unset: nothing pending
     __slots__ = ("_tables",)
     # (no __init__ of its own: dict's, in C, is what a step pays for)
 
@@ -110,12 +107,7 @@ class LazyInfo(dict):  # type: ignore[type-arg]
         tables = getattr(self, "_tables", None)
         if tables is not None:
             self._tables = None
-            if len(tables) == 2:  # stored by the step kernel: (block rows, the step's voltage)
-                block, voltage = tables
-                rows = (block[ke.INFO_TIME], block[ke.INFO_POSITION], block[ke.INFO_SETPOINT], voltage,
-                        block[ke.INFO_SPRING])  # fmt: skip
-            else:
-                rows = ke.info_rows(*tables)
+            rows = tables if type(tables) is np.ndarray else ke.info_rows(*tables)
             for key, value in zip(_LAZY_KEYS, rows, strict=True):
                 dict.__setitem__(self, key, value)
 
@@ -288,6 +280,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         self._last_outputs: tuple[np.ndarray, ...] | None = None  # reused by _outputs once unheld
         self._last_info: tuple[LazyInfo] | None = None  # the last info (`_held_info`)
         self._no_capture = np.zeros((ke.N_INFO, 0))  # vector_step's block when no info is to be stored
+        self._voltage = np.zeros(n)  # the valve voltage of the last step (written by the kernels)
         # inputs of reset_rows that stay the same between autoresets (read only)
         self._fast = self._fast_reset_draws()
         self._zeros = np.zeros(n)
@@ -371,7 +364,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         self._pending[:] = False
         self._pending_rows = np.zeros(0, dtype=np.int64)
         self._started = True
-        return out[0], self._info(out[4], out[5])
+        return out[0], self._info(out[4])
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         if not self._started:
@@ -385,19 +378,19 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
                 held = None
             self._generic_setpoints()
         out = self._outputs()
-        obs, rewards, terminated, truncated, valid, voltage = out
+        obs, rewards, terminated, truncated, valid = out
         # a held mapping not yet read out: the kernel stores its values, from the tables on entry
         last = self._no_capture if held is None else np.empty((ke.N_INFO, self._fs.shape[1]))
         count = self._kernels.vector_step(
             arr, self._pending, noise, self._z, self._c, self._pc, self._fs, self._ks, self._switch,
-            self._levels, self._prm, obs, rewards, terminated, truncated, voltage, valid, self._ended,
+            self._levels, self._prm, obs, rewards, terminated, truncated, self._voltage, valid, self._ended,
             self._flags, self._scratch, last,
         )  # fmt: skip
         if count < 0:  # (nothing changed: the held mapping is still to be read out of the tables)
             self._last_info = None if held is None else (held,)
             self._raise_bad_actions(arr)
         if held is not None:
-            held._tables = (last[:, : self.num_envs], held._tables[3])  # type: ignore[index]
+            held._tables = last[:, : self.num_envs]
             del held
         if self._pending_rows.size:  # NEXT_STEP: these return their reset observation, reward 0
             self._reset_rows(self._pending_rows, None, out)
@@ -405,7 +398,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         if self._same_step:
             return self._same_step_reset(ended, out)
         self._pending_rows = ended
-        return obs, rewards, terminated, truncated, self._info(valid, voltage)
+        return obs, rewards, terminated, truncated, self._info(valid)
 
     def __getstate__(self) -> dict[str, Any]:
         state = super().__getstate__()
@@ -424,9 +417,8 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
     _plant = LINEAR
 
     def _outputs(self) -> tuple[np.ndarray, ...]:
-        """The output arrays of a step or reset: obs, rewards, terminated, truncated, validity, voltage
-        (called after `_held_info`: an ``info`` nobody holds no longer holds ``valid`` and ``voltage``;
-        one still held keeps them, and the voltage is part of its values).
+        """The output arrays of a step or reset: obs, rewards, terminated, truncated, validity (called
+        after `_held_info`: an ``info`` nobody holds no longer holds ``valid``).
 
         Nothing handed out changes afterwards. Each of the last step's arrays is written anew only
         if nothing but this env refers to it any more (a caller's variable, a view of it, the
@@ -440,7 +432,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         n = self.num_envs
         last = self._last_outputs
         if last is None:
-            out: list[np.ndarray | None] = [None] * 6
+            out: list[np.ndarray | None] = [None] * 5
         else:
             counts = _reference_counts(last)
             out = [a if count == _UNHELD else None for a, count in zip(last, counts, strict=True)]
@@ -451,8 +443,6 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         for j in (2, 3, 4):
             if out[j] is None:
                 out[j] = np.empty(n, dtype=bool)
-        if out[5] is None:
-            out[5] = np.empty(n)
         result = tuple(out)
         self._last_outputs = result
         return result
@@ -472,31 +462,28 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         if _reference_counts(last)[0] == _UNHELD:  # type: ignore[arg-type]
             return None
         info = last[0]
-        tables = getattr(info, "_tables", None)
-        return info if tables is not None and len(tables) != 2 else None
+        return info if type(getattr(info, "_tables", None)) is tuple else None
 
     def _same_step_reset(
         self, ended: np.ndarray, out: tuple[np.ndarray, ...]
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """SAME_STEP autoreset: ended rows start their next episode now; the last step goes to info."""
-        obs, rewards, terminated, truncated, valid, voltage = out
+        obs, rewards, terminated, truncated, valid = out
         if not ended.size:
-            return obs, rewards, terminated, truncated, self._info(valid, voltage)
+            return obs, rewards, terminated, truncated, self._info(valid)
         done = terminated | truncated
         final_obs = np.full(self.num_envs, None, dtype=object)
         for i in ended.tolist():
             final_obs[i] = obs[i].copy()
-        # read out now: the reset changes the tables (and writes the reset rows' voltage)
-        final_info = dict(zip(_LAZY_KEYS, ke.info_rows(*self._info_tables(voltage)), strict=True),
+        # read out now: the reset changes the tables
+        final_info = dict(zip(_LAZY_KEYS, ke.info_rows(*self._info_tables()), strict=True),
                           pressure_valid=valid.copy())  # fmt: skip
-        final_info["voltage"] = voltage.copy()
         for key in list(final_info):
             final_info[f"_{key}"] = done
         # the ending step keeps its reward and flags: the reset writes those into scratch arrays
-        scratch = (obs, np.empty_like(rewards), np.empty_like(terminated), np.empty_like(truncated), valid,
-                   voltage)  # fmt: skip
+        scratch = (obs, np.empty_like(rewards), np.empty_like(terminated), np.empty_like(truncated), valid)
         self._reset_rows(ended, None, scratch)
-        result = self._info(valid, voltage)
+        result = self._info(valid)
         dict.update(result, final_obs=final_obs, _final_obs=done, final_info=final_info, _final_info=done)
         return obs, rewards, terminated, truncated, result
 
@@ -645,11 +632,11 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
             for i, profile in generic:
                 self._generic.add(i)
                 self._profiles[i] = profile
-        obs, rewards, terminated, truncated, valid, voltage = out
+        obs, rewards, terminated, truncated, valid = out
         self._kernels.reset_rows(
             rows, ld, sched, init, bitgens, draws, self._rs, self._times, steps, levels, segs, setpoint0,
             noise, self._z, self._c, self._pc, self._fs, self._ks, self._switch, self._levels, self._prm,
-            obs, rewards, terminated, truncated, voltage, valid,
+            obs, rewards, terminated, truncated, self._voltage, valid,
         )  # fmt: skip
 
     def _ensure_width(self, width: int) -> None:
@@ -660,21 +647,20 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
             self._switch = np.pad(self._switch, ((0, 0), (0, grow)), constant_values=np.inf)
             self._levels = np.pad(self._levels, ((0, 0), (0, grow)), mode="edge")
 
-    def _info(self, valid: np.ndarray, voltage: np.ndarray) -> LazyInfo:
+    def _info(self, valid: np.ndarray) -> LazyInfo:
         """The ``info`` of the state the tables hold now (its float values read out when first used, or
         stored by the next step's kernel, or read out before the tables change: `_held_info`);
-        ``valid`` and ``voltage`` are the step's output arrays."""
+        ``valid`` is the step's validity array."""
         mask = self._mask
         info = LazyInfo(
             time=_PENDING, _time=mask, position=_PENDING, _position=mask, setpoint=_PENDING, _setpoint=mask,
             voltage=_PENDING, _voltage=mask, spring_constant=_PENDING, _spring_constant=mask,
             pressure_valid=valid, _pressure_valid=mask,
         )  # fmt: skip
-        info._tables = self._info_tables(voltage)
+        info._tables = self._info_tables()
         self._last_info = (info,)
         return info
 
-    def _info_tables(self, voltage: np.ndarray) -> tuple[Any, ...]:
-        """The arguments of `kernels.env.info_rows`: where the ``info`` values of the last step are
-        (``voltage`` its output array)."""
-        return (self._z, self._fs, self._ks, voltage, self._prm, self.num_envs)
+    def _info_tables(self) -> tuple[Any, ...]:
+        """The arguments of `kernels.env.info_rows`: where the ``info`` values of the last step are."""
+        return (self._z, self._fs, self._ks, self._voltage, self._prm, self.num_envs)

@@ -24,12 +24,12 @@ single env's tables are columns of one block, ``S = 1``):
 
 Outputs of a step, per sub-env: the observation row (float32; the kernels write it through the flat
 view of the observation array, `write_observation`), reward, terminated, truncated, the pressure
-validity and the valve voltage (an output array like the rewards: it is known only here). The rest of
-the ``info`` values (time, position, setpoint, spring) are not written per step: they are in the
-tables after the step. The vector env's lazy ``info`` gets them either from `info_rows` (read out in
-Python when first read, or before a reset or a setpoint profile changes the tables) or, for a mapping
-still held and unread when the env steps on, from `vector_step` itself: given a block ``info`` of
-shape ``(N_INFO, >= N)``, its main pass stores the values the tables hold on entry, the last step's
+validity and the valve voltage (into a row the env owns: it is known only here). The rest of the
+``info`` values (time, position, setpoint, spring) are not written per step: they are in the tables
+after the step. The vector env's lazy ``info`` gets them either from `info_rows` (read out in Python
+when first read, or before a reset or a setpoint profile changes the tables) or, for a mapping still
+held and unread when the env steps on, from `vector_step` itself: given a block ``info`` of shape
+``(N_INFO, >= N)``, its main pass stores the values the tables hold on entry, the last step's
 ``info``, into rows `INFO_TIME` ... `INFO_SPRING` before it changes them (given ``(N_INFO, 0)`` it
 stores nothing). The operations and their order are those of the NumPy envs these kernels replaced
 (tests/test_reference_trajectories.py).
@@ -67,10 +67,10 @@ N_SCRATCH = 2
 # bits of the vector step's flags: an event due (load change or setpoint switch); an episode that ends,
 # or a pending row (NEXT_STEP autoreset) to unmark
 DUE, ENDS = 1, 2
-# rows of the block `vector_step` stores the ``info`` values of the step before it in (as the tables
-# hold them on entry; the voltage is an output array of its own, never written again once handed out)
-INFO_TIME, INFO_POSITION, INFO_SETPOINT, INFO_SPRING = range(4)
-N_INFO = 4
+# rows of the block `vector_step` fills, with ``capture``, with the ``info`` values of the step before it
+# (as the tables hold them on entry); the order of `info_rows`
+INFO_TIME, INFO_POSITION, INFO_SETPOINT, INFO_VOLTAGE, INFO_SPRING = range(5)
+N_INFO = 5
 
 NO_BITGENS = np.zeros(0, dtype=np.uint64)  # `reset_rows` draws nothing itself (`bitgen_table`)
 
@@ -244,6 +244,7 @@ def main_pass(n, capture, actions, pending, noise, z, c, pc, fs, ks, rewards, te
             info[INFO_TIME, i] = float(ks[K, i]) * dt
             info[INFO_POSITION, i] = z[0, i]
             info[INFO_SETPOINT, i] = fs[SETPOINT, i]
+            info[INFO_VOLTAGE, i] = voltage[i]
             info[INFO_SPRING, i] = fs[SPRING, i]
         a = min(max(float(actions[i]), -1.0), 1.0)
         u, kf = row_advance(i, a, z, c, pc, ks, vmax, deadband)
@@ -287,10 +288,9 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
        sub-env ``flags`` (`DUE`; `ENDS`: terminated, truncated or pending), OR-reduced. For a sub-env
        with an event due the last error is kept (a select): its outputs are made again in pass 3.
        If ``info`` has at least ``N`` columns, first, per sub-env, the ``info`` values of the step
-       before as the tables hold them (time ``float(k) * dt``, position, setpoint, spring; a
-       NEXT_STEP pending row holds its reset's) into its rows `INFO_TIME` ... `INFO_SPRING` (that
-       step's voltage is its own output array); else nothing is stored there (a copy of the loop of
-       its own: `main_pass`);
+       before as the tables hold them (time ``float(k) * dt``, position, setpoint, the ``voltage`` row,
+       spring; a NEXT_STEP pending row holds its reset's) into its rows `INFO_TIME` ... `INFO_SPRING`;
+       else nothing is stored there (a copy of the loop of its own: `main_pass`);
     2. the observation rows from ``scratch``, ``fs`` and the plant's pressures (`write_observation`,
        through the flat view: in the main pass its stores kept LLVM from vectorising);
     3. only if a flag is set anywhere, the flagged sub-envs in order (``flags`` scanned eight at a
@@ -558,10 +558,10 @@ def info_rows(z: np.ndarray, fs: np.ndarray, ks: np.ndarray, voltage: np.ndarray
     numbers the step computed: the time is ``float(k) * dt`` as the kernels compute it (``k`` int64
     converted to float64, then one multiplication), the position the plant state's row 0 (`row_measure`
     measures it there after the step), setpoint and spring the ``fs`` rows after the step's events;
-    ``voltage`` is the output array `vector_step` and `reset_rows` write, handed back as it is (the
-    caller's to copy if it is written again). (Field-major: the others are contiguous rows, copied.)"""
-    return (ks[K, :n].astype(np.float64) * prm[DT], z[0, :n].copy(), fs[SETPOINT, :n].copy(), voltage,
-            fs[SPRING, :n].copy())  # fmt: skip
+    ``voltage`` is the row `vector_step` and `reset_rows` write. (Field-major: each is a contiguous
+    row, copied.)"""
+    return (ks[K, :n].astype(np.float64) * prm[DT], z[0, :n].copy(), fs[SETPOINT, :n].copy(),
+            voltage[:n].copy(), fs[SPRING, :n].copy())  # fmt: skip
 
 
 def single_blocks(n_state: int, n_coef: int, pc: np.ndarray, prm: np.ndarray, width: int) -> tuple:
