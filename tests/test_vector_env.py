@@ -11,6 +11,7 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 from pneumatic_gym import LoadContext, PlantParams, PneumaticPositionVectorEnv
+from pneumatic_gym.kernels import env as ke
 from pneumatic_gym.references import Constant, Sine, SquareWave
 
 KEYS = ("time", "position", "setpoint", "voltage", "spring_constant", "pressure_valid")
@@ -324,20 +325,25 @@ class CountReadOuts:
 
 
 class CountStores:
-    """Counts the steps whose kernel call stores the last ``info``'s values (`vector_step` given a block
-    of at least ``num_envs`` columns), by wrapping the env's kernels."""
+    """Counts the steps whose kernel call stores ``info`` values (`vector_step` given a block of at least
+    ``num_envs`` columns) in mode ``store``: by default the last ``info``'s (`STORE_PREV`), or this
+    step's (`STORE_EAGER`), by wrapping the env's kernels."""
 
-    def __init__(self, env) -> None:
+    def __init__(self, env, store: int | None = None) -> None:
+        from pneumatic_gym.kernels import env as ke
+
         self.calls = 0
         env = env.unwrapped
         real, n = env._kernels, env.num_envs
+        store = ke.STORE_PREV if store is None else store
 
         class Kernels:
             def __getattr__(_, name):
                 return getattr(real, name)
 
             def vector_step(_, *args):
-                self.calls += int(args[-1].shape[1] >= n)
+                stored = args[-2] if args[-1].shape[1] >= n else ke.STORE_NONE
+                self.calls += int(stored == store)
                 return real.vector_step(*args)
 
         env._kernels = Kernels()
@@ -400,32 +406,125 @@ def test_info_held_unread_is_filled_by_the_step_kernel(monkeypatch, mode) -> Non
     read-out in Python but SAME_STEP's ``final_info``), as the tables held them on entry: those of the
     sync env at its own step, through autoresets (NEXT_STEP's pending rows: their reset values),
     load changes and setpoint switches (the kernel's rare pass comes after the stores). One read
-    before the next step keeps its values and is not stored again."""
+    before the next step keeps its values and is not stored again: that step stores its own values
+    instead (eager), so the one after it has nothing to store for its held mapping."""
     count = CountReadOuts(monkeypatch, num_envs=4)
     load = LoadContext(change_probability=1.0, change_time_range=(0.02, 0.1))
     sync, native = lazy_pair("PneumaticPosition-v0", mode, load=load)
     stores = CountStores(native)
+    eager = CountStores(native, ke.STORE_EAGER)
     expected = copy.deepcopy(sync.reset(seed=7)[1])
     info = native.reset(seed=7)[1]
     rng = np.random.default_rng(7)
-    ends = finals = 0
+    ends = finals = prev = 0
     for t in range(120):
         a = rng.uniform(-1, 1, (4, 1)).astype(np.float32)
         read = t % 4 == 3
         if read:
             assert_info_equal(info, expected, f"of step {t - 1}, read before the next step")
         s, v = sync.step(a), native.step(a)
-        assert stores.calls == t + 1 - (t + 1) // 4  # every step but those after a read
+        prev += t == 0 or t % 4 in (1, 2)  # (not after a read, nor after the eager step that follows it)
+        assert stores.calls == prev and eager.calls == (t + 1) // 4
         if not read:
             assert not info.materialised
             assert_info_equal(info, expected, f"of step {t - 1}, filled by the kernel of step {t}")
         else:
             assert_info_equal(info, expected, f"of step {t - 1}, read before step {t}")
         ends += int(np.sum(s[2] | s[3]))
-        finals += "final_info" in v[4]
+        finals += "final_info" in v[4] and not read  # (after a read, copied from the kernel's block)
         expected, info = copy.deepcopy(s[4]), v[4]
         del v
     assert ends > 10 and count.calls == finals + 120 // 4
+
+
+def _events_seen(expected: list) -> tuple[int, int]:
+    """Load changes and setpoint switches within an episode in a list of sync infos (step to step)."""
+    changes = switches = 0
+    for a, b in zip(expected, expected[1:], strict=False):
+        same = b["time"] > a["time"]  # (the same episode)
+        changes += int(np.sum(same & (b["spring_constant"] != a["spring_constant"])))
+        switches += int(np.sum(same & (b["setpoint"] != a["setpoint"])))
+    return changes, switches
+
+
+@pytest.mark.parametrize("reference", [None, SquareWave(period=0.03)], ids=["random-steps", "square-wave"])
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_info_read_every_step_is_stored_by_the_kernel_after_the_step(monkeypatch, mode, reference) -> None:
+    """A loop that reads every step's info: after the first read (out of the tables, in Python), each
+    step's kernel stores its own values after the step (eager) and nothing is read out in Python again,
+    not even SAME_STEP's ``final_info``; every mapping holds the sync env's values, through load
+    changes, setpoint switches, time limits and autoresets (the reset rows' columns set after the
+    kernel; ``final_info`` the values before the reset), and keeps them once the env has stepped on."""
+    count = CountReadOuts(monkeypatch, num_envs=4)
+    load = LoadContext(change_probability=1.0, change_time_range=(0.02, 0.1))
+    kwargs = {} if reference is None else {"reference": reference}
+    sync, native = lazy_pair("PneumaticPosition-v0", mode, load=load, **kwargs)
+    eager = CountStores(native, ke.STORE_EAGER)
+    prev = CountStores(native)
+    sync.reset(seed=11)
+    native.reset(seed=11)
+    rng = np.random.default_rng(11)
+    kept, expected_all = [], []
+    ends = finals = 0
+    for t in range(150):
+        a = rng.uniform(-1, 1, (4, 1)).astype(np.float32)
+        s, (_, _, te, tr, info) = sync.step(a), native.step(a)
+        expected = copy.deepcopy(s[4])
+        assert_info_equal(info, expected, f"of step {t}, read at once")
+        assert count.calls == 1 and eager.calls == t and prev.calls == 0, t  # read out once: the first
+        if "final_info" in expected:
+            done = expected["_final_info"]
+            assert_info_equal(info["final_info"], expected["final_info"], f"final of step {t}", done)
+            finals += 1
+        ends += int(np.sum(te | tr))
+        kept.append((info, expected))
+        expected_all.append(expected)
+    changes, switches = _events_seen(expected_all)
+    assert ends > 10 and changes > 2 and (reference is None or switches > 10)
+    assert finals > 3 if mode is AutoresetMode.SAME_STEP else finals == 0
+    for t, (info, expected) in enumerate(kept):
+        assert_info_equal(info, expected, f"of step {t}, read again at the end")
+        if "final_info" in expected:
+            done = expected["_final_info"]
+            assert_info_equal(info["final_info"], expected["final_info"], f"final of step {t}", done)
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_info_read_held_or_dropped_from_step_to_step(monkeypatch, mode) -> None:
+    """Reading, holding unread and dropping switched at random from step to step (each step's store
+    mode follows the last mapping: read, held, dropped): every mapping not dropped holds its own step's
+    values (the sync env's), read at once, after the next step or at the end; and every mode is seen."""
+    load = LoadContext(change_probability=1.0, change_time_range=(0.02, 0.1))
+    sync, native = lazy_pair("PneumaticPosition-v0", mode, load=load, reference=SquareWave(period=0.03))
+    stores = {store: CountStores(native, store) for store in (ke.STORE_NONE, ke.STORE_PREV, ke.STORE_EAGER)}
+    sync.reset(seed=5)
+    native.reset(seed=5)
+    rng = np.random.default_rng(5)
+    ways = ("read", "read and drop", "hold", "keep", "drop")
+    kept, last = [], None
+    for t in range(200):
+        a = rng.uniform(-1, 1, (4, 1)).astype(np.float32)
+        way = ways[rng.integers(len(ways))]
+        s = sync.step(a)
+        info = native.step(a)[4]
+        if last is not None:  # the last step's, held into this one
+            assert_info_equal(last[0], last[1], f"of step {t - 1}, held into step {t}")
+            last = None
+        expected = copy.deepcopy(s[4])
+        if way.startswith("read"):
+            assert_info_equal(info, expected, f"of step {t}, read at once")
+        if way in ("read", "hold"):
+            last = (info, expected)
+        elif way == "keep":
+            kept.append((info, expected, t))
+        del info
+    for info, expected, t in kept:
+        assert_info_equal(info, expected, f"of step {t}, read at the end")
+        if "final_info" in expected:
+            done = expected["_final_info"]
+            assert_info_equal(info["final_info"], expected["final_info"], f"final of step {t}", done)
+    calls = {store: counter.calls for store, counter in stores.items()}
+    assert min(calls.values()) > 20, calls
 
 
 def test_info_held_unread_survives_a_step_refused_for_bad_actions() -> None:

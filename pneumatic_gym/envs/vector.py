@@ -27,10 +27,21 @@ position, setpoint, voltage and spring constant stay in the env's tables until t
   sub-env); a gather in Python here made such loops 35 % slower (docs/performance.md);
 * still held, unread, when the tables change before the kernel (a `reset`, or a setpoint profile
   evaluated in Python before the step: `_generic_setpoints`): read out in Python there, first;
-* held by nobody (its reference count, `_held_info`): dropped unread, at no cost beyond its making.
+* held by nobody (its reference count, `_last_info_store`): dropped unread, at no cost beyond its making.
+
+A loop that reads its ``info`` every step would pay the Python read-out every step; so when the last
+mapping was read (by an access, not filled by a kernel's store) before the env steps on, the step
+predicts that its own will be read too: its kernel stores this step's values after the step into a
+fresh block (``STORE_EAGER``; its rare pass rewrites the columns of rows with an event), the env sets
+the columns of the rows it resets after the kernel (NEXT_STEP's pending rows, SAME_STEP's ended ones,
+whose ``final_info`` is copied from the block first) to their reset values, and the mapping returned
+holds the block (its arrays the rows, views over the first ``num_envs`` columns, when read). With a
+setpoint profile evaluated in Python (`_generic_setpoints`) the mapping is read out as above. The three
+are exclusive: last read, this step's stored after the step; last held unread, the last one's stored
+on entry; last dropped (or held, its values already in a block), nothing.
 
 Arrays handed out never change afterwards: each read-out or block is fresh, and nothing writes it
-again.
+again once the step has returned it.
 """
 
 from __future__ import annotations
@@ -278,7 +289,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         self._generic: set[int] = set()
         self._started = False
         self._last_outputs: tuple[np.ndarray, ...] | None = None  # reused by _outputs once unheld
-        self._last_info: tuple[LazyInfo] | None = None  # the last info (`_held_info`)
+        self._last_info: tuple[LazyInfo] | None = None  # the last info (`_last_info_store`)
         self._no_capture = np.zeros((ke.N_INFO, 0))  # vector_step's block when no info is to be stored
         self._voltage = np.zeros(n)  # the valve voltage of the last step (written by the kernels)
         # inputs of reset_rows that stay the same between autoresets (read only)
@@ -355,7 +366,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
             if s is not None or self._rngs[i] is None:
                 self._rngs[i], _ = seeding.np_random(s)
         self._bitgens = ke.bitgen_table(self._rngs)
-        held = self._held_info()
+        _, held = self._last_info_store()
         if held is not None:  # (the reset changes the tables)
             held.materialise()
             del held
@@ -371,34 +382,40 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
             raise RuntimeError("call reset() before step()")
         arr = self._action_array(actions)
         noise = self._draw_noise(arr) if self._noise_std else self._no_noise
-        held = self._held_info()
+        store, held = self._last_info_store()
         if self._generic:  # the profile changes setpoints before the kernel: read the last info out first
             if held is not None:
                 held.materialise()
                 held = None
+            store = ke.STORE_NONE  # (and this step's is read out in Python, if read)
             self._generic_setpoints()
         out = self._outputs()
         obs, rewards, terminated, truncated, valid = out
-        # a held mapping not yet read out: the kernel stores its values, from the tables on entry
-        last = self._no_capture if held is None else np.empty((ke.N_INFO, self._fs.shape[1]))
+        # the kernel stores the values of a held mapping not yet read out, from the tables on entry
+        # (STORE_PREV), or, the last mapping read, this step's values for the mapping it returns (STORE_EAGER)
+        block = self._no_capture if store == ke.STORE_NONE else np.empty((ke.N_INFO, self._fs.shape[1]))
         count = self._kernels.vector_step(
             arr, self._pending, noise, self._z, self._c, self._pc, self._fs, self._ks, self._switch,
             self._levels, self._prm, obs, rewards, terminated, truncated, self._voltage, valid, self._ended,
-            self._flags, self._scratch, last,
+            self._flags, self._scratch, store, block,
         )  # fmt: skip
         if count < 0:  # (nothing changed: the held mapping is still to be read out of the tables)
             self._last_info = None if held is None else (held,)
             self._raise_bad_actions(arr)
         if held is not None:
-            held._tables = last[:, : self.num_envs]
+            held._tables = block[:, : self.num_envs]
             del held
-        if self._pending_rows.size:  # NEXT_STEP: these return their reset observation, reward 0
-            self._reset_rows(self._pending_rows, None, out)
+        eager = block if store == ke.STORE_EAGER else None
+        rows = self._pending_rows
+        if rows.size:  # NEXT_STEP: these return their reset observation, reward 0
+            self._reset_rows(rows, None, out)
+            if eager is not None:  # (their block columns: the reset's values)
+                ke.info_columns(self._z, self._fs, self._ks, self._voltage, self._prm, rows, eager)
         ended = self._ended[:count].copy()
         if self._same_step:
-            return self._same_step_reset(ended, out)
+            return self._same_step_reset(ended, out, eager)
         self._pending_rows = ended
-        return obs, rewards, terminated, truncated, self._info(valid)
+        return obs, rewards, terminated, truncated, self._info(valid, eager)
 
     def __getstate__(self) -> dict[str, Any]:
         state = super().__getstate__()
@@ -418,7 +435,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
 
     def _outputs(self) -> tuple[np.ndarray, ...]:
         """The output arrays of a step or reset: obs, rewards, terminated, truncated, validity (called
-        after `_held_info`: an ``info`` nobody holds no longer holds ``valid``).
+        after `_last_info_store`: an ``info`` nobody holds no longer holds ``valid``).
 
         Nothing handed out changes afterwards. Each of the last step's arrays is written anew only
         if nothing but this env refers to it any more (a caller's variable, a view of it, the
@@ -447,43 +464,56 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         self._last_outputs = result
         return result
 
-    def _held_info(self) -> LazyInfo | None:
-        """The last ``info`` if anyone still holds it and its values are still to be read out of the
-        tables (else None); the env's own reference to it goes either way (a mapping nobody holds is
-        dropped unread, and with it its hold on ``valid``). Called before anything changes the tables:
-        the caller has the values read out (`LazyInfo.materialise`) or stored by the step kernel.
+    def _last_info_store(self) -> tuple[int, LazyInfo | None]:
+        """What the step kernel is to store (`kernels.env.vector_step`'s ``store``), from the last
+        ``info``, and that mapping if the kernel is to store its values. The env's own reference to it
+        goes either way (a mapping nobody holds is dropped, and with it its hold on ``valid``). Called
+        before anything changes the tables:
+
+        * read (its values set by an access, not by a kernel's store): `STORE_EAGER`, None (a reader,
+          predicted to read this step's mapping too);
+        * still held, its values still to be read out of the tables: `STORE_PREV` and the mapping (the
+          caller has them stored by the step kernel, or read out, `LazyInfo.materialise`, if the tables
+          change first);
+        * else (dropped unread; or held, its values in a kernel's block): `STORE_NONE`, None.
 
         Held: its reference count, measured as `_outputs` measures the arrays' (a caller's variable,
         ``_`` included, a wrapper, a view of its keys all count)."""
         last = self._last_info
         if last is None:
-            return None
+            return ke.STORE_NONE, None
         self._last_info = None
-        if _reference_counts(last)[0] == _UNHELD:  # type: ignore[arg-type]
-            return None
-        info = last[0]
-        return info if type(getattr(info, "_tables", None)) is tuple else None
+        tables = getattr(last[0], "_tables", None)
+        if tables is None:
+            return ke.STORE_EAGER, None
+        if type(tables) is not tuple or _reference_counts(last)[0] == _UNHELD:  # type: ignore[arg-type]
+            return ke.STORE_NONE, None
+        return ke.STORE_PREV, last[0]
 
     def _same_step_reset(
-        self, ended: np.ndarray, out: tuple[np.ndarray, ...]
+        self, ended: np.ndarray, out: tuple[np.ndarray, ...], eager: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        """SAME_STEP autoreset: ended rows start their next episode now; the last step goes to info."""
+        """SAME_STEP autoreset: ended rows start their next episode now; the last step goes to info
+        (``eager``: the step's block of `kernels.env.STORE_EAGER`, or None)."""
         obs, rewards, terminated, truncated, valid = out
         if not ended.size:
-            return obs, rewards, terminated, truncated, self._info(valid)
+            return obs, rewards, terminated, truncated, self._info(valid, eager)
         done = terminated | truncated
         final_obs = np.full(self.num_envs, None, dtype=object)
         for i in ended.tolist():
             final_obs[i] = obs[i].copy()
-        # read out now: the reset changes the tables
-        final_info = dict(zip(_LAZY_KEYS, ke.info_rows(*self._info_tables()), strict=True),
-                          pressure_valid=valid.copy())  # fmt: skip
+        # read out now (the reset changes the tables), or copied from the kernel's block (the reset
+        # rows' columns are set to their reset values below)
+        rows = ke.info_rows(*self._info_tables()) if eager is None else eager[:, : self.num_envs].copy()
+        final_info = dict(zip(_LAZY_KEYS, rows, strict=True), pressure_valid=valid.copy())
         for key in list(final_info):
             final_info[f"_{key}"] = done
         # the ending step keeps its reward and flags: the reset writes those into scratch arrays
         scratch = (obs, np.empty_like(rewards), np.empty_like(terminated), np.empty_like(truncated), valid)
         self._reset_rows(ended, None, scratch)
-        result = self._info(valid)
+        if eager is not None:
+            ke.info_columns(self._z, self._fs, self._ks, self._voltage, self._prm, ended, eager)
+        result = self._info(valid, eager)
         dict.update(result, final_obs=final_obs, _final_obs=done, final_info=final_info, _final_info=done)
         return obs, rewards, terminated, truncated, result
 
@@ -647,17 +677,18 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
             self._switch = np.pad(self._switch, ((0, 0), (0, grow)), constant_values=np.inf)
             self._levels = np.pad(self._levels, ((0, 0), (0, grow)), mode="edge")
 
-    def _info(self, valid: np.ndarray) -> LazyInfo:
+    def _info(self, valid: np.ndarray, eager: np.ndarray | None = None) -> LazyInfo:
         """The ``info`` of the state the tables hold now (its float values read out when first used, or
-        stored by the next step's kernel, or read out before the tables change: `_held_info`);
-        ``valid`` is the step's validity array."""
+        stored by the next step's kernel, or read out before the tables change: `_last_info_store`), or,
+        given ``eager``, the step's block of `kernels.env.STORE_EAGER`, the values in its rows (views,
+        set when first used); ``valid`` is the step's validity array."""
         mask = self._mask
         info = LazyInfo(
             time=_PENDING, _time=mask, position=_PENDING, _position=mask, setpoint=_PENDING, _setpoint=mask,
             voltage=_PENDING, _voltage=mask, spring_constant=_PENDING, _spring_constant=mask,
             pressure_valid=valid, _pressure_valid=mask,
         )  # fmt: skip
-        info._tables = self._info_tables()
+        info._tables = self._info_tables() if eager is None else eager[:, : self.num_envs]
         self._last_info = (info,)
         return info
 

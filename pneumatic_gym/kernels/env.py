@@ -27,12 +27,13 @@ view of the observation array, `write_observation`), reward, terminated, truncat
 validity and the valve voltage (into a row the env owns: it is known only here). The rest of the
 ``info`` values (time, position, setpoint, spring) are not written per step: they are in the tables
 after the step. The vector env's lazy ``info`` gets them either from `info_rows` (read out in Python
-when first read, or before a reset or a setpoint profile changes the tables) or, for a mapping still
-held and unread when the env steps on, from `vector_step` itself: given a block ``info`` of shape
-``(N_INFO, >= N)``, its main pass stores the values the tables hold on entry, the last step's
-``info``, into rows `INFO_TIME` ... `INFO_SPRING` before it changes them (given ``(N_INFO, 0)`` it
-stores nothing). The operations and their order are those of the NumPy envs these kernels replaced
-(tests/test_reference_trajectories.py).
+when first read, or before a reset or a setpoint profile changes the tables) or from `vector_step`
+itself, given a block ``info`` of shape ``(N_INFO, >= N)`` and ``store``: for a mapping still held
+and unread when the env steps on (`STORE_PREV`), its main pass stores the values the tables hold on
+entry, the last step's ``info``, into rows `INFO_TIME` ... `INFO_SPRING` before it changes them; when
+the last mapping was read (`STORE_EAGER`), it stores this step's values after the step, for the
+mapping the step returns (`STORE_NONE`, or a block ``(N_INFO, 0)``: nothing). The operations and
+their order are those of the NumPy envs these kernels replaced (tests/test_reference_trajectories.py).
 """
 
 from __future__ import annotations
@@ -67,10 +68,14 @@ N_SCRATCH = 2
 # bits of the vector step's flags: an event due (load change or setpoint switch); an episode that ends,
 # or a pending row (NEXT_STEP autoreset) to unmark
 DUE, ENDS = 1, 2
-# rows of the block `vector_step` fills, with ``capture``, with the ``info`` values of the step before it
-# (as the tables hold them on entry); the order of `info_rows`
+# rows of the block `vector_step` fills with ``info`` values (`STORE_PREV`, `STORE_EAGER`); the order of
+# `info_rows`
 INFO_TIME, INFO_POSITION, INFO_SETPOINT, INFO_VOLTAGE, INFO_SPRING = range(5)
 N_INFO = 5
+# what `vector_step` stores into its block ``info``: nothing; the values the tables hold on entry (the last
+# step's ``info``, for a mapping held unread); this step's values after the step (for a reader's next
+# mapping)
+STORE_NONE, STORE_PREV, STORE_EAGER = range(3)
 
 NO_BITGENS = np.zeros(0, dtype=np.uint64)  # `reset_rows` draws nothing itself (`bitgen_table`)
 
@@ -231,16 +236,18 @@ def row_outputs(i, a, noise, z, c, pc, fs, obs, base, half, dt, error_scale, eff
     return reward, terminated, valid, x, setpoint
 
 
-def main_pass(n, capture, actions, pending, noise, z, c, pc, fs, ks, rewards, terminated, truncated,  # type: ignore[no-untyped-def]
+def main_pass(n, store, actions, pending, noise, z, c, pc, fs, ks, rewards, terminated, truncated,  # type: ignore[no-untyped-def]
               voltage, valid, flags, scratch, info, vmax, deadband, dt, max_steps, limit, half, error_scale,
               effort_weight, use_noise, terminate_invalid):  # fmt: skip
     """Pass 1 of `vector_step` over sub-envs ``0 .. n-1`` (branch-free: LLVM vectorises it); returns
-    the OR of the ``flags``. With ``capture`` (a constant at each call: inlined, each copy has its own
-    loop), first the ``info`` values of the step before, as the tables hold them on entry, into
-    ``info``'s rows `INFO_TIME` ... `INFO_SPRING` (the time ``float(k) * dt``, as the step computed it)."""
+    the OR of the ``flags``. ``store`` is a constant at each call (inlined, each copy has its own loop):
+    with `STORE_PREV`, first the ``info`` values of the step before, as the tables hold them on entry,
+    into ``info``'s rows `INFO_TIME` ... `INFO_SPRING` (the time ``float(k) * dt``, as the step computed
+    it); with `STORE_EAGER`, this step's values after the plant step (time, position, setpoint, voltage,
+    spring: what `info_rows` would read out were there no event; pass 3 rewrites the rows with one)."""
     flagged = np.uint8(0)
     for i in range(n):
-        if capture:
+        if store == STORE_PREV:
             info[INFO_TIME, i] = float(ks[K, i]) * dt
             info[INFO_POSITION, i] = z[0, i]
             info[INFO_SETPOINT, i] = fs[SETPOINT, i]
@@ -253,7 +260,7 @@ def main_pass(n, capture, actions, pending, noise, z, c, pc, fs, ks, rewards, te
         last = fs[ERROR, i]
         # (the noise read whatever use_noise: a load under a mask of zeros faulted, on every call, where
         # the array's pages had never been touched (the env's zeros from calloc): half the kernel's time)
-        measured, _, error, error_change, r, te, _, _, ok, _ = row_measure(
+        measured, setpoint, error, error_change, r, te, _, _, ok, x = row_measure(
             i, a, noise[i], z, c, pc, fs, half, dt, error_scale, effort_weight, use_noise, terminate_invalid
         )
         fs[ERROR, i] = last if due else error
@@ -264,6 +271,12 @@ def main_pass(n, capture, actions, pending, noise, z, c, pc, fs, ks, rewards, te
         truncated[i] = tr
         valid[i] = ok
         voltage[i] = u
+        if store == STORE_EAGER:
+            info[INFO_TIME, i] = kf * dt
+            info[INFO_POSITION, i] = x
+            info[INFO_SETPOINT, i] = setpoint
+            info[INFO_VOLTAGE, i] = u
+            info[INFO_SPRING, i] = fs[SPRING, i]
         f = np.uint8(due) | (np.uint8(te | tr | pending[i]) << np.uint8(1))
         flags[i] = f
         flagged |= f
@@ -271,7 +284,7 @@ def main_pass(n, capture, actions, pending, noise, z, c, pc, fs, ks, rewards, te
 
 
 def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm,  # type: ignore[no-untyped-def]
-                obs, rewards, terminated, truncated, voltage, valid, ended, flags, scratch,
+                obs, rewards, terminated, truncated, voltage, valid, ended, flags, scratch, store,
                 info):  # fmt: skip
     """The vector env's step over the batch; returns the number of episodes ended (their rows in ``ended``).
 
@@ -287,10 +300,13 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
        flags, validity, the valve voltage, and the measurement and error change into ``scratch``), and per
        sub-env ``flags`` (`DUE`; `ENDS`: terminated, truncated or pending), OR-reduced. For a sub-env
        with an event due the last error is kept (a select): its outputs are made again in pass 3.
-       If ``info`` has at least ``N`` columns, first, per sub-env, the ``info`` values of the step
-       before as the tables hold them (time ``float(k) * dt``, position, setpoint, the ``voltage`` row,
-       spring; a NEXT_STEP pending row holds its reset's) into its rows `INFO_TIME` ... `INFO_SPRING`;
-       else nothing is stored there (a copy of the loop of its own: `main_pass`);
+       If ``info`` has at least ``N`` columns, per ``store``: with `STORE_PREV`, first, per sub-env, the
+       ``info`` values of the step before as the tables hold them (time ``float(k) * dt``, position,
+       setpoint, the ``voltage`` row, spring; a NEXT_STEP pending row holds its reset's) into its rows
+       `INFO_TIME` ... `INFO_SPRING`; with `STORE_EAGER`, at the end, this step's (time, the position
+       after the plant step, setpoint, voltage, spring; pass 3 rewrites position, setpoint and spring of
+       a row with an event due, and the env those of the rows it resets); with `STORE_NONE`, or fewer
+       columns, nothing (each a copy of the loop of its own: `main_pass`);
     2. the observation rows from ``scratch``, ``fs`` and the plant's pressures (`write_observation`,
        through the flat view: in the main pass its stores kept LLVM from vectorising);
     3. only if a flag is set anywhere, the flagged sub-envs in order (``flags`` scanned eight at a
@@ -318,19 +334,27 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
     terminate_invalid = prm[TERMINATE_INVALID] != 0.0
     pressures, observe_spring = prm[OBSERVE_PRESSURES] != 0.0, prm[OBSERVE_SPRING] != 0.0
     mark = prm[MARK_PENDING] != 0.0
-    # 1. the main pass, in two copies (``capture`` a constant in each: LLVM unswitched the loop-invariant
+    # 1. the main pass, in three copies (``store`` a constant in each: LLVM unswitched a loop-invariant
     # test only partly and if-converted the stores into masked ones, which a target without them would
     # not vectorise)
-    if info.shape[1] >= n:
-        flagged = main_pass(n, True, actions, pending, noise, z, c, pc, fs, ks, rewards, terminated,
+    if info.shape[1] < n:
+        store = STORE_NONE
+    if store == STORE_PREV:
+        flagged = main_pass(n, STORE_PREV, actions, pending, noise, z, c, pc, fs, ks, rewards, terminated,
+                            truncated, voltage, valid, flags, scratch, info, vmax, deadband, dt,
+                            max_steps, limit, half, error_scale, effort_weight, use_noise,
+                            terminate_invalid)  # fmt: skip
+    elif store == STORE_EAGER:
+        flagged = main_pass(n, STORE_EAGER, actions, pending, noise, z, c, pc, fs, ks, rewards, terminated,
                             truncated, voltage, valid, flags, scratch, info, vmax, deadband, dt,
                             max_steps, limit, half, error_scale, effort_weight, use_noise,
                             terminate_invalid)  # fmt: skip
     else:
-        flagged = main_pass(n, False, actions, pending, noise, z, c, pc, fs, ks, rewards, terminated,
+        flagged = main_pass(n, STORE_NONE, actions, pending, noise, z, c, pc, fs, ks, rewards, terminated,
                             truncated, voltage, valid, flags, scratch, info, vmax, deadband, dt,
                             max_steps, limit, half, error_scale, effort_weight, use_noise,
                             terminate_invalid)  # fmt: skip
+    eager = store == STORE_EAGER
     # 2. the observation rows. The error from fs: that of a row with an event due is the last one, but
     # pass 3 writes its row again; the pressures again from the state, as the main pass had them
     flat = obs.reshape(-1)
@@ -358,6 +382,10 @@ def vector_step(actions, pending, noise, z, c, pc, fs, ks, switch, levels, prm, 
                 continue
             if f & DUE:
                 row_events(i, float(ks[K, i]), z, c, pc, fs, ks, switch, levels)
+                if eager:  # (the values the events changed)
+                    info[INFO_POSITION, i] = z[0, i]
+                    info[INFO_SETPOINT, i] = fs[SETPOINT, i]
+                    info[INFO_SPRING, i] = fs[SPRING, i]
                 a = min(max(float(actions[i]), -1.0), 1.0)
                 r, te, ok, _, _ = row_outputs(
                     i, a, noise[i], z, c, pc, fs, flat, d * i, half, dt, error_scale, effort_weight,
@@ -562,6 +590,17 @@ def info_rows(z: np.ndarray, fs: np.ndarray, ks: np.ndarray, voltage: np.ndarray
     row, copied.)"""
     return (ks[K, :n].astype(np.float64) * prm[DT], z[0, :n].copy(), fs[SETPOINT, :n].copy(),
             voltage[:n].copy(), fs[SPRING, :n].copy())  # fmt: skip
+
+
+def info_columns(z: np.ndarray, fs: np.ndarray, ks: np.ndarray, voltage: np.ndarray, prm: np.ndarray,
+                 rows: np.ndarray, block: np.ndarray) -> None:
+    """Columns ``rows`` of a `vector_step` ``info`` block set to what `info_rows` reads out of the
+    tables now (the same operations): for the rows reset after an eager step (`STORE_EAGER`)."""
+    block[INFO_TIME, rows] = ks[K, rows].astype(np.float64) * prm[DT]
+    block[INFO_POSITION, rows] = z[0, rows]
+    block[INFO_SETPOINT, rows] = fs[SETPOINT, rows]
+    block[INFO_VOLTAGE, rows] = voltage[rows]
+    block[INFO_SPRING, rows] = fs[SPRING, rows]
 
 
 def single_blocks(n_state: int, n_coef: int, pc: np.ndarray, prm: np.ndarray, width: int) -> tuple:
