@@ -35,7 +35,8 @@ predicts that its own will be read too: its kernel stores this step's values aft
 fresh block (``STORE_EAGER``; its rare pass rewrites the columns of rows with an event), the env sets
 the columns of the rows it resets after the kernel (NEXT_STEP's pending rows, SAME_STEP's ended ones,
 whose ``final_info`` is copied from the block first) to their reset values, and the mapping returned
-holds the block (its arrays the rows, views over the first ``num_envs`` columns, when read). With a
+is made holding the block's rows (views over the first ``num_envs`` columns; marked read when first
+read, so that the next step knows). With a
 setpoint profile evaluated in Python (`_generic_setpoints`) the mapping is read out as above. The three
 are exclusive: last read, this step's stored after the step; last held unread, the last one's stored
 on entry; last dropped (or held, its values already in a block), nothing.
@@ -88,6 +89,9 @@ class _Pending:
 
 _PENDING = _Pending()
 
+_FILLED = object()
+"""`LazyInfo._tables` of a mapping made holding its values (a step's eager block) and not yet read."""
+
 
 class LazyInfo(dict):  # type: ignore[type-arg]
     """The vector env's ``info``: a ``dict`` whose float arrays are read out of the env's tables on first use.
@@ -101,34 +105,40 @@ class LazyInfo(dict):  # type: ignore[type-arg]
     CPython's dict merge (and ``dict.copy``) take its generic path (``keys()``, then ``[]``) instead
     of copying the stored values; only ``dict``'s own methods called explicitly on the mapping
     (``dict.__getitem__(info, k)``, ``dict.values(info)``) and C code that reads a dict's storage
-    directly see the placeholders. Setting a new key (Gymnasium's wrappers add theirs) reads nothing
+    directly see the placeholders (a mapping made holding its values, the eager mode of the module
+    docstring, has none). Setting a new key (Gymnasium's wrappers add theirs) reads nothing
     out; setting or deleting one of the lazy keys reads them out first. Pickled or copied, it becomes a
     plain ``dict`` of its values.
     """
 
     # ``_tables``: the arguments of `kernels.env.info_rows` (z, fs, ks, voltage, prm, n) while the values
     # are in the env's tables; a (5, n) float array (views of the block the step kernel stored them in,
-    # `INFO_TIME` ... rows) once the env has stepped on; None when read out; unset: nothing pending
+    # `INFO_TIME` ... rows) once the env has stepped on; `_FILLED` for a mapping made holding its values
+    # (the rows of its step's eager block), unread; None once read (any access); unset: nothing pending
     __slots__ = ("_tables",)
     # (no __init__ of its own: dict's, in C, is what a step pays for)
 
     def materialise(self) -> None:
         """Set the lazy values: read out of the tables, or the rows of the block the step kernel stored
-        them in (once; later calls do nothing)."""
+        them in (once; later calls do nothing; a mapping made holding them is only marked read)."""
         tables = getattr(self, "_tables", None)
         if tables is not None:
             self._tables = None
+            if tables is _FILLED:
+                return
             rows = tables if type(tables) is np.ndarray else ke.info_rows(*tables)
             for key, value in zip(_LAZY_KEYS, rows, strict=True):
                 dict.__setitem__(self, key, value)
 
     @property
     def materialised(self) -> bool:
-        """Whether the values have been set (read out, or taken from the stored block)."""
+        """Whether the values have been read (by an access: read out, or taken from the stored block;
+        a mapping made holding them, unread, is not)."""
         return getattr(self, "_tables", None) is None
 
     def __getitem__(self, key: Any) -> Any:
-        self.materialise()
+        if getattr(self, "_tables", None) is not None:  # (the test first: a reader's loop calls this)
+            self.materialise()
         return dict.__getitem__(self, key)
 
     def __iter__(self) -> Any:  # (keys only; overridden so that dict merges call __getitem__)
@@ -484,7 +494,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
             return ke.STORE_NONE, None
         self._last_info = None
         tables = getattr(last[0], "_tables", None)
-        if tables is None:
+        if tables is None:  # (read: not made holding its values, `_FILLED`, nor only stored)
             return ke.STORE_EAGER, None
         if type(tables) is not tuple or _reference_counts(last)[0] == _UNHELD:  # type: ignore[arg-type]
             return ke.STORE_NONE, None
@@ -680,15 +690,21 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
     def _info(self, valid: np.ndarray, eager: np.ndarray | None = None) -> LazyInfo:
         """The ``info`` of the state the tables hold now (its float values read out when first used, or
         stored by the next step's kernel, or read out before the tables change: `_last_info_store`), or,
-        given ``eager``, the step's block of `kernels.env.STORE_EAGER`, the values in its rows (views,
-        set when first used); ``valid`` is the step's validity array."""
+        given ``eager``, the step's block of `kernels.env.STORE_EAGER`, holding its values (the rows, views
+        over the first ``num_envs`` columns); ``valid`` is the step's validity array."""
         mask = self._mask
+        if eager is None:
+            t = x = sp = u = k = _PENDING
+            tables = self._info_tables()
+        else:
+            rows = eager[:, : self.num_envs]
+            t, x, sp, u, k, tables = rows[0], rows[1], rows[2], rows[3], rows[4], _FILLED
         info = LazyInfo(
-            time=_PENDING, _time=mask, position=_PENDING, _position=mask, setpoint=_PENDING, _setpoint=mask,
-            voltage=_PENDING, _voltage=mask, spring_constant=_PENDING, _spring_constant=mask,
-            pressure_valid=valid, _pressure_valid=mask,
+            time=t, _time=mask, position=x, _position=mask, setpoint=sp, _setpoint=mask, voltage=u,
+            _voltage=mask, spring_constant=k, _spring_constant=mask, pressure_valid=valid,
+            _pressure_valid=mask,
         )  # fmt: skip
-        info._tables = self._info_tables() if eager is None else eager[:, : self.num_envs]
+        info._tables = tables
         self._last_info = (info,)
         return info
 
