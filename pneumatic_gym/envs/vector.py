@@ -76,6 +76,8 @@ the count of the same code differs between Python versions)."""
 INFO_KEYS = ("time", "position", "setpoint", "voltage", "spring_constant", "pressure_valid")
 """The ``info`` keys of every step and reset (each with its ``_key`` mask)."""
 
+_STORE_NONE, _STORE_PREV, _STORE_EAGER = ke.STORE_NONE, ke.STORE_PREV, ke.STORE_EAGER  # (read by every step)
+
 _LAZY_KEYS = INFO_KEYS[:5]  # in the order of kernels.env.info_rows; pressure_valid is written by the kernel
 
 
@@ -397,13 +399,13 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
             if held is not None:
                 held.materialise()
                 held = None
-            store = ke.STORE_NONE  # (and this step's is read out in Python, if read)
+            store = _STORE_NONE  # (and this step's is read out in Python, if read)
             self._generic_setpoints()
         out = self._outputs()
         obs, rewards, terminated, truncated, valid = out
         # the kernel stores the values of a held mapping not yet read out, from the tables on entry
         # (STORE_PREV), or, the last mapping read, this step's values for the mapping it returns (STORE_EAGER)
-        block = self._no_capture if store == ke.STORE_NONE else np.empty((ke.N_INFO, self._fs.shape[1]))
+        block = self._no_capture if store == _STORE_NONE else np.empty((ke.N_INFO, self._fs.shape[1]))
         count = self._kernels.vector_step(
             arr, self._pending, noise, self._z, self._c, self._pc, self._fs, self._ks, self._switch,
             self._levels, self._prm, obs, rewards, terminated, truncated, self._voltage, valid, self._ended,
@@ -415,7 +417,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         if held is not None:
             held._tables = block[:, : self.num_envs]
             del held
-        eager = block if store == ke.STORE_EAGER else None
+        eager = block if store == _STORE_EAGER else None
         rows = self._pending_rows
         if rows.size:  # NEXT_STEP: these return their reset observation, reward 0
             self._reset_rows(rows, None, out)
@@ -475,10 +477,10 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         return result
 
     def _last_info_store(self) -> tuple[int, LazyInfo | None]:
-        """What the step kernel is to store (`kernels.env.vector_step`'s ``store``), from the last
-        ``info``, and that mapping if the kernel is to store its values. The env's own reference to it
-        goes either way (a mapping nobody holds is dropped, and with it its hold on ``valid``). Called
-        before anything changes the tables:
+        """What the step kernel is to store (`kernels.env.vector_step`'s ``store``: `kernels.env.STORE_NONE`
+        ...), from the last ``info``, and that mapping if the kernel is to store its values. The env's own
+        reference to it goes either way (a mapping nobody holds is dropped, and with it its hold on
+        ``valid``). Called before anything changes the tables:
 
         * read (its values set by an access, not by a kernel's store): `STORE_EAGER`, None (a reader,
           predicted to read this step's mapping too);
@@ -491,14 +493,14 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         ``_`` included, a wrapper, a view of its keys all count)."""
         last = self._last_info
         if last is None:
-            return ke.STORE_NONE, None
+            return _STORE_NONE, None
         self._last_info = None
         tables = getattr(last[0], "_tables", None)
         if tables is None:  # (read: not made holding its values, `_FILLED`, nor only stored)
-            return ke.STORE_EAGER, None
+            return _STORE_EAGER, None
         if type(tables) is not tuple or _reference_counts(last)[0] == _UNHELD:  # type: ignore[arg-type]
-            return ke.STORE_NONE, None
-        return ke.STORE_PREV, last[0]
+            return _STORE_NONE, None
+        return _STORE_PREV, last[0]
 
     def _same_step_reset(
         self, ended: np.ndarray, out: tuple[np.ndarray, ...], eager: np.ndarray | None
