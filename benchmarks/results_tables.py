@@ -64,6 +64,13 @@ def group(records: Iterable[Mapping[str, Any]]) -> dict[tuple[str, str, str], li
     return out
 
 
+def markdown_table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> str:
+    """A Markdown table: the header cells, the separator line, a line per row of cells."""
+    lines = ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
 def _mean_std(values: Sequence[float]) -> tuple[float, float]:
     a = np.asarray(values, dtype=float)
     return float(a.mean()), float(a.std(ddof=1)) if a.size > 1 else 0.0
@@ -88,7 +95,7 @@ def leaderboard(groups: Mapping[tuple[str, str, str], list[Mapping[str, Any]]], 
     of the contenders (every controller but `REFERENCES`)."""
     cols = controller_order(groups, plant)
     scenarios = [s for s in SCENARIO_ORDER if any((plant, s, c) in groups for c in cols)]
-    lines = ["| scenario | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    rows = []
     for s in scenarios:
         cells, means = [], {}
         n = 0
@@ -105,16 +112,15 @@ def leaderboard(groups: Mapping[tuple[str, str, str], list[Mapping[str, Any]]], 
         if contenders:
             best = min(contenders, key=contenders.__getitem__)
             cells[cols.index(best)] = f"**{cells[cols.index(best)]}**"
-        lines.append(f"| {s} ({n}) | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+        rows.append([f"{s} ({n})", *cells])
+    return markdown_table(["scenario", *cols], rows)
 
 
 def metrics_table(groups: Mapping[tuple[str, str, str], list[Mapping[str, Any]]], plant: str,
                   scenario: str = "monte-carlo") -> str:  # fmt: skip
     """One scenario's metrics per controller: means over seeds (settling time over the seeds that have
     one), end-stop episodes counted."""
-    rows = ["| controller | IAE (mm s) | overshoot (%) | settling (s) | steady-state error (mm) | "
-            "effort (V² s) | end stops |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+    rows = []
     for c in controller_order(groups, plant):
         recs = groups.get((plant, scenario, c), [])
         if not recs:
@@ -130,8 +136,10 @@ def metrics_table(groups: Mapping[tuple[str, str, str], list[Mapping[str, Any]]]
             if ts
             else "-"
         )
-        rows.append(f"| {c} | {iae:.1f} | {os_:.1f} | {ts_txt} | {sse:.2f} | {effort:.0f} | {stops} |")
-    return "\n".join(rows)
+        rows.append([c, f"{iae:.1f}", f"{os_:.1f}", ts_txt, f"{sse:.2f}", f"{effort:.0f}", str(stops)])
+    header = ["controller", "IAE (mm s)", "overshoot (%)", "settling (s)", "steady-state error (mm)",
+              "effort (V² s)", "end stops"]  # fmt: skip
+    return markdown_table(header, rows)
 
 
 Groups = Mapping[tuple[str, str, str], list[Mapping[str, Any]]]
@@ -142,8 +150,7 @@ def tuning_transfer(own: Groups, other: Groups, plant: str = "nonlinear",
                     scenarios: Sequence[str] = TRANSFER_SCENARIOS) -> str:  # fmt: skip
     """Mean IAE of each hand-written controller on ``plant`` with its own tuned set and with the other
     plant's (``other``'s records, ``tuned_on`` != plant), and their ratio (other / own)."""
-    head = "| controller | " + " | ".join(f"{s}: own / transferred (ratio)" for s in scenarios) + " |"
-    lines = [head, "|---" * (len(scenarios) + 1) + "|"]
+    rows = []
     for c in (*HAND_WRITTEN, "mpc"):
         cells = []
         for s in scenarios:
@@ -159,8 +166,8 @@ def tuning_transfer(own: Groups, other: Groups, plant: str = "nonlinear",
             ma, mb = 1e3 * np.mean([r["iae"] for r in a]), 1e3 * np.mean([r["iae"] for r in b])
             cells.append(f"{ma:.1f} / {mb:.1f} ({mb / ma:.2f}x)")
         if any(x != "-" for x in cells):
-            lines.append(f"| {c} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+            rows.append([c, *cells])
+    return markdown_table(["controller", *(f"{s}: own / transferred (ratio)" for s in scenarios)], rows)
 
 
 def load_summary(path: str | Path) -> dict[str, Any]:
@@ -184,18 +191,15 @@ def paper_phases(summaries: Sequence[Mapping[str, Any]]) -> str:
     plants = [s["plant"] for s in summaries]
     names = [c for c in summaries[0]["controllers"] if all(c in s["controllers"] for s in summaries)]
     phases = " / ".join(label for _, label in PHASES)
-    lines = ["| controller | " + " | ".join(f"{p}: {phases}" for p in plants) + " |",
-             "|---" * (len(plants) + 1) + "|"]  # fmt: skip
-    for c in names:
-        cells = [" / ".join(f"{1e3 * s['controllers'][c][key]:.1f}" for key, _ in PHASES) for s in summaries]
-        lines.append(f"| {c} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    rows = [[c, *(" / ".join(f"{1e3 * s['controllers'][c][key]:.1f}" for key, _ in PHASES)
+                  for s in summaries)] for c in names]  # fmt: skip
+    return markdown_table(["controller", *(f"{p}: {phases}" for p in plants)], rows)
 
 
 def claims_table(summaries: Sequence[Mapping[str, Any]]) -> str:
     """The paper's claims (and the context lines) with each plant's verdict and evidence."""
     plants = [s["plant"] for s in summaries]
-    lines = ["| claim | " + " | ".join(plants) + " |", "|---" * (len(plants) + 1) + "|"]
+    rows = []
     for k, claim in enumerate(summaries[0]["claims"]):
         cells = []
         for s in summaries:
@@ -204,8 +208,8 @@ def claims_table(summaries: Sequence[Mapping[str, Any]]) -> str:
                 raise ValueError(f"the summaries list different claims at {k}: {claim['claim']!r}")
             verdict = "holds" if other["holds"] else "**does not hold**"
             cells.append(f"{verdict} ({other['evidence']})")
-        lines.append(f"| {claim['claim']} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+        rows.append([claim["claim"], *cells])
+    return markdown_table(["claim", *plants], rows)
 
 
 def long_runs(summaries: Sequence[Mapping[str, Any]], periods: Sequence[int] = (12, 46, 120)) -> str:
@@ -219,23 +223,22 @@ def long_runs(summaries: Sequence[Mapping[str, Any]], periods: Sequence[int] = (
     if not rows:
         return "(no long runs in these summaries: reproduce_paper --long-run PERIODS)"
     names = list(rows[0][2])
-    lines = ["| plant, spring | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+    lines = []
     for plant, k, table in rows:
         cells = []
         for c in names:
             series = table.get(c)
             picked = [] if series is None else [series[n - 1] for n in periods if n <= len(series)]
             cells.append(" / ".join(f"{1e3 * x:.1f}" for x in picked) if picked else "-")
-        lines.append(f"| {plant}, {float(k):g} N/m | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+        lines.append([f"{plant}, {float(k):g} N/m", *cells])
+    return markdown_table(["plant, spring", *names], lines)
 
 
 def sensitivity(summaries: Sequence[Mapping[str, Any]]) -> str:
     """The sensitivity variants' IAE after learning / after the change (mm s), a column per plant."""
     plants = [s["plant"] for s in summaries]
     variants = [v["variant"] for v in summaries[0].get("sensitivity", [])]
-    lines = ["| variant | " + " | ".join(f"{p}: after learning / after change" for p in plants) + " |",
-             "|---" * (len(plants) + 1) + "|"]  # fmt: skip
+    rows = []
     for name in variants:
         cells = []
         for s in summaries:
@@ -244,8 +247,8 @@ def sensitivity(summaries: Sequence[Mapping[str, Any]]) -> str:
                 cells.append("-")
             else:
                 cells.append(f"{1e3 * row['iae_after_learning']:.1f} / {1e3 * row['iae_after_change']:.1f}")
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+        rows.append([name, *cells])
+    return markdown_table(["variant", *(f"{p}: after learning / after change" for p in plants)], rows)
 
 
 def main(argv: list[str] | None = None) -> str:

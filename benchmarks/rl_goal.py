@@ -242,27 +242,30 @@ def transfer_rows(records: Iterable[Mapping[str, Any]], agents: Sequence[str] = 
 
 def format_goal(rows: Sequence[Mapping[str, Any]]) -> str:
     """The goal rows as a Markdown table (IAE in mm s)."""
-    lines = ["| plant | agent | scenario | median per-seed ratio | ratio of medians | agent IAE (mm s) | "
-             "best hand-written (mm s) | <= 0.9 |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for r in rows:
-        lines.append(f"| {r['plant']} | {r['agent']} | {r['scenario']} | {r['median_ratio']:.3f} | "
-                     f"{r['ratio_of_medians']:.3f} | {1e3 * r['agent_median_iae']:.1f} | "
-                     f"{r['best_baseline']} {1e3 * r['best_baseline_median_iae']:.1f} | "
-                     f"{'yes' if r['met'] else 'no'} |")  # fmt: skip
-    return "\n".join(lines)
+    from benchmarks.results_tables import markdown_table
+
+    header = ["plant", "agent", "scenario", "median per-seed ratio", "ratio of medians", "agent IAE (mm s)",
+              "best hand-written (mm s)", "<= 0.9"]  # fmt: skip
+    return markdown_table(header, [
+        [r["plant"], r["agent"], r["scenario"], f"{r['median_ratio']:.3f}", f"{r['ratio_of_medians']:.3f}",
+         f"{1e3 * r['agent_median_iae']:.1f}",
+         f"{r['best_baseline']} {1e3 * r['best_baseline_median_iae']:.1f}", "yes" if r["met"] else "no"]
+        for r in rows
+    ])  # fmt: skip
 
 
 def format_transfer(rows: Sequence[Mapping[str, Any]]) -> str:
     """The transfer rows as a Markdown table (IAE in mm s)."""
-    lines = ["| agent | scenario | IAE linear (mm s) | IAE nonlinear (mm s) | nonlinear / linear | "
-             "vs best hand-written, linear | vs best hand-written, nonlinear |",
-             "|---|---|---|---|---|---|---|"]  # fmt: skip
-    for r in rows:
-        lines.append(f"| {r['agent']} | {r['scenario']} | {1e3 * r['iae_linear']:.1f} | "
-                     f"{1e3 * r['iae_nonlinear']:.1f} | {r['nonlinear_over_linear']:.2f} | "
-                     f"{r['vs_best_linear']:.2f} ({r['best_linear']}) | "
-                     f"{r['vs_best_nonlinear']:.2f} ({r['best_nonlinear']}) |")  # fmt: skip
-    return "\n".join(lines)
+    from benchmarks.results_tables import markdown_table
+
+    header = ["agent", "scenario", "IAE linear (mm s)", "IAE nonlinear (mm s)", "nonlinear / linear",
+              "vs best hand-written, linear", "vs best hand-written, nonlinear"]  # fmt: skip
+    return markdown_table(header, [
+        [r["agent"], r["scenario"], f"{1e3 * r['iae_linear']:.1f}", f"{1e3 * r['iae_nonlinear']:.1f}",
+         f"{r['nonlinear_over_linear']:.2f}", f"{r['vs_best_linear']:.2f} ({r['best_linear']})",
+         f"{r['vs_best_nonlinear']:.2f} ({r['best_nonlinear']})"]
+        for r in rows
+    ])  # fmt: skip
 
 
 GOAL_EPISODES = 1000

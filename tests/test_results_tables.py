@@ -111,3 +111,11 @@ def test_scores_refuse_a_transfer_run_and_a_cell_given_twice(tmp_path, capsys):
           _rec("ppo", "monte-carlo", 0, 0.04, plant="nonlinear", tuned_on=None)]
     own = _write(tmp_path, "own", nl)
     assert "nonlinear plant" in rt.main(["--scores", str(a), str(own)])
+
+
+def test_markdown_table_is_markdown():
+    """The one table writer of results_tables and rl_goal: header, separator, a line per row (a
+    hand-written table, what GitHub renders)."""
+    text = rt.markdown_table(["a", "b c"], [["1", "x"], ["2", ""]])
+    assert text == "| a | b c |\n|---|---|\n| 1 | x |\n| 2 |  |"
+    assert rt.markdown_table(["only"], []) == "| only |\n|---|"
