@@ -579,6 +579,14 @@ def reset_rows(rows, ld, sched, init, bitgens, draws, rs, times, steps, step_lev
         voltage[i] = 0.0
 
 
+def _info_values(z: np.ndarray, fs: np.ndarray, ks: np.ndarray, voltage: np.ndarray, prm: np.ndarray,
+                 index: slice | np.ndarray) -> tuple:
+    """The float ``info`` values of sub-envs ``index`` read from the tables, in the order of the
+    ``INFO_*`` rows (the time a new array, the others views for a slice and copies for row numbers)."""
+    return (ks[K, index].astype(np.float64) * prm[DT], z[0, index], fs[SETPOINT, index], voltage[index],
+            fs[SPRING, index])  # fmt: skip
+
+
 def info_rows(z: np.ndarray, fs: np.ndarray, ks: np.ndarray, voltage: np.ndarray, prm: np.ndarray,
               n: int) -> tuple:
     """The float ``info`` values of the last step or reset of sub-envs ``0 .. n-1``, read from the
@@ -588,19 +596,16 @@ def info_rows(z: np.ndarray, fs: np.ndarray, ks: np.ndarray, voltage: np.ndarray
     measures it there after the step), setpoint and spring the ``fs`` rows after the step's events;
     ``voltage`` is the row `vector_step` and `reset_rows` write. (Field-major: each is a contiguous
     row, copied.)"""
-    return (ks[K, :n].astype(np.float64) * prm[DT], z[0, :n].copy(), fs[SETPOINT, :n].copy(),
-            voltage[:n].copy(), fs[SPRING, :n].copy())  # fmt: skip
+    time, *rest = _info_values(z, fs, ks, voltage, prm, slice(0, n))
+    return (time, *(row.copy() for row in rest))
 
 
 def info_columns(z: np.ndarray, fs: np.ndarray, ks: np.ndarray, voltage: np.ndarray, prm: np.ndarray,
                  rows: np.ndarray, block: np.ndarray) -> None:
     """Columns ``rows`` of a `vector_step` ``info`` block set to what `info_rows` reads out of the
-    tables now (the same operations): for the rows reset after an eager step (`STORE_EAGER`)."""
-    block[INFO_TIME, rows] = ks[K, rows].astype(np.float64) * prm[DT]
-    block[INFO_POSITION, rows] = z[0, rows]
-    block[INFO_SETPOINT, rows] = fs[SETPOINT, rows]
-    block[INFO_VOLTAGE, rows] = voltage[rows]
-    block[INFO_SPRING, rows] = fs[SPRING, rows]
+    tables now (the same read-out): for the rows reset after an eager step (`STORE_EAGER`)."""
+    for row, values in enumerate(_info_values(z, fs, ks, voltage, prm, rows)):
+        block[row, rows] = values
 
 
 def single_blocks(n_state: int, n_coef: int, pc: np.ndarray, prm: np.ndarray, width: int) -> tuple:
