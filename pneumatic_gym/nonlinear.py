@@ -31,13 +31,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from dataclasses import dataclass
 from functools import cached_property
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numba import njit
 
+from pneumatic_gym.params_file import load_params, save_params
 from pneumatic_gym.plant import PlantParams
 from pneumatic_gym.validation import real_number
 
@@ -259,6 +262,33 @@ class NonlinearParams:
     def replace(self, **changes: Any) -> NonlinearParams:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
+
+    # -- files -----------------------------------------------------------------------------------
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write these parameters to ``path`` as JSON, atomically (`pneumatic_gym.params_file`).
+
+        ``{"format": "pneumatic-gym.NonlinearParams", "version": 1, "params": {...}}``: floats bit for
+        bit, ``None`` kept.
+
+        Examples
+        --------
+        >>> import tempfile, pathlib
+        >>> f = pathlib.Path(tempfile.mkdtemp()) / "cylinder.json"
+        >>> p = NonlinearParams(static_friction=9.0, coulomb_friction=6.3)
+        >>> _ = p.save(f)
+        >>> NonlinearParams.load(f) == p
+        True
+        """
+        return save_params(self, path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> NonlinearParams:
+        """Read a file written by `save` or by ``CalibrationResult.save`` (fields missing: defaults).
+
+        Raises ``FileNotFoundError`` for a missing file and ``ValueError`` naming the file for another
+        format or version, an unknown field or a value that fails validation.
+        """
+        return load_params(cls, path)
 
     # -- derived quantities ----------------------------------------------------------------------
     @cached_property

@@ -27,13 +27,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from pneumatic_gym.kernels.linear import motion_update, motion_update_batch, motion_zoh, motion_zoh_batch
+from pneumatic_gym.params_file import load_params, save_params
 from pneumatic_gym.validation import real_number
 
 __all__ = [
@@ -193,6 +196,15 @@ class PlantParams:
     def replace(self, **changes: Any) -> PlantParams:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write these parameters to ``path`` as JSON, atomically (`pneumatic_gym.params_file`)."""
+        return save_params(self, path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> PlantParams:
+        """Read a file written by `save` (fields missing: defaults); errors name the file and field."""
+        return load_params(cls, path)
 
     # coefficients of the pressure equations (17)-(18)
     @property
