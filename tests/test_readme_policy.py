@@ -1,4 +1,6 @@
-"""The README's "Score your own controller" examples, run as printed (from a scratch folder).
+"""The user guide's "Score your own controller" examples, run as printed (from a scratch folder).
+
+The section is in docs/guide/controllers.md (the README links to it).
 
 The fenced blocks of that section run in order: a Python block starting with ``# <file>.py`` is written
 to that file, other Python blocks run as scripts, bash blocks run in bash, all with the repository on
@@ -21,18 +23,19 @@ pytest.importorskip("stable_baselines3")
 pytest.importorskip("matplotlib")
 
 ROOT = Path(__file__).resolve().parents[1]
+PAGE = ROOT / "docs" / "guide" / "controllers.md"
 SECTION = "## Score your own controller"
 
 
-def readme_blocks() -> list[tuple[str, str]]:
-    text = (ROOT / "README.md").read_text()
-    assert SECTION in text, f"README.md has no {SECTION!r} section"
+def section_blocks() -> list[tuple[str, str]]:
+    text = PAGE.read_text()
+    assert SECTION in text, f"{PAGE.relative_to(ROOT)} has no {SECTION!r} section"
     section = text.split(SECTION, 1)[1].split("\n## ", 1)[0]
     return re.findall(r"```(python|bash)\n(.*?)```", section, flags=re.S)
 
 
 def test_readme_policy_examples_run_as_printed(tmp_path):
-    blocks = readme_blocks()
+    blocks = section_blocks()
     assert [lang for lang, _ in blocks].count("bash") == 2
     env = {**os.environ, "PYTHONPATH": str(ROOT),
            "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}  # fmt: skip
@@ -52,7 +55,7 @@ def test_readme_policy_examples_run_as_printed(tmp_path):
             scored.append(re.search(r"--policy-name (\S+)", code).group(1))
         done = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
         output = f"{done.stdout[-2000:]}\n{done.stderr[-3000:]}"
-        assert done.returncode == 0, f"README block {i} failed:\n{code}\n{output}"
+        assert done.returncode == 0, f"block {i} of {PAGE.name} failed:\n{code}\n{output}"
         if lang == "bash":
             data = json.loads((tmp_path / "results" / "results.json").read_text())
             assert data["complete"] is True
