@@ -2,7 +2,7 @@
 
     python tests/reference_trajectories.py     # rewrites tests/data/reference_trajectories.npz
 
-The fixture was recorded from main at d67e415 (the NumPy envs, before the numba kernels of issue 10)
+The fixture was recorded from main at d67e415 (the NumPy envs, before the numba kernels)
 and must not be re-recorded to make a test pass: `tests/test_reference_trajectories.py` compares
 every observation, reward, flag and ``info`` value against it bit for bit. 14 option sets x 3 time
 limits (1, 300, none) x 2 envs (the single env stepped in a Gymnasium loop that resets when an

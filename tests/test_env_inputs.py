@@ -1,4 +1,4 @@
-"""Loud input errors of both envs (issue 9, items 5, 7, 8): nothing ignored or converted silently,
+"""Loud input errors of both envs: nothing ignored or converted silently,
 NumPy scalars accepted wherever Python numbers are, and stepping past `terminated` held physical."""
 
 from __future__ import annotations

@@ -125,7 +125,7 @@ def test_defaults_pose_the_projects_task() -> None:
     assert abs(NonlinearParams.ideal().linear_equivalent().valve_gain / 1.17e-4 - 1) <= 0.25
     # the mid-stroke volume is v0's (dead volume + A L/2)
     assert lin.v_p0 == pytest.approx(v0.v_p0, rel=1e-3) and lin.v_n0 == pytest.approx(v0.v_n0, rel=1e-3)
-    # the balanced null pressure raises k2 by 11-17 % over v0's 4 bar (issue 11)
+    # the balanced null pressure raises k2 by 11-17 % over v0's 4 bar
     ideal = NonlinearParams.ideal().linear_equivalent()
     assert 1.11 <= ideal.k2 / v0.k2 <= 1.17
     assert p.row.flags.writeable is False and p.row.dtype == np.float64

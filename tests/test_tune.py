@@ -271,7 +271,7 @@ def test_quick_without_out_never_writes_the_package_file() -> None:
     assert Path(tune._parse(["--quick"]).out).resolve() != Path(TUNED_PARAMS).resolve()
     assert Path(tune._parse(["--quick", "--plant", "nonlinear"]).out) == Path(tune.QUICK_OUT)
     assert Path(tune._parse([]).out) == Path(TUNED_PARAMS)  # the full protocol: the package's file
-    assert tune._parse(["--quick", "--out", "/tmp/x.json"]).out == "/tmp/x.json"
+    assert tune._parse(["--quick", "--out", "results/x.json"]).out == "results/x.json"
 
 
 def test_guard_scenario_describes_its_own_spring_and_periods() -> None:

@@ -58,7 +58,7 @@ own name). A plant is a `PlantModel`:
 
 The linear plant is `kernels.linear.LINEAR`: ``z = [dx, dxdot, q, sigma]``, ``c`` the 9 ZOH coefficients
 and the two spring-dependent pressure coefficients for the spring in force (a load change computes
-the new ones: what a step reads stays 88 bytes a sub-env). The nonlinear plant (issue 11) plugs in as
+the new ones: what a step reads stays 88 bytes a sub-env). The nonlinear plant plugs in as
 ``kernels.nonlinear`` with ``z = [x, v, p_p, p_n, ...]`` (position first), ``c`` its parameters, a
 column per sub-env (the spring, and what else varies per episode), ``plant_step`` its RK4 substeps
 (scalar code: its loop does not vectorise). The env classes take the plant model as the class
