@@ -2,10 +2,10 @@
 
 Two pieces:
 
-* :func:`render_frame` -- a pure-numpy rasteriser (no pygame, no matplotlib) that draws the
+* `render_frame` -- a pure-numpy rasteriser (no pygame, no matplotlib) that draws the
   cylinder as an ``(height, width, 3)`` ``uint8`` RGB image. It is what ``render_mode="rgb_array"``
   returns; it works headless and takes well under a millisecond for a 600x240 frame.
-* :class:`HumanRenderer` -- shows such frames in a pygame window (``render_mode="human"``).
+* `HumanRenderer` -- shows such frames in a pygame window (``render_mode="human"``).
   pygame is imported lazily, only when a frame is first shown, so it is needed for human mode
   only (``pip install "pneumatic-gym[render]"``).
 
@@ -266,7 +266,7 @@ def piston_column(position: float, stroke: float, width: int = 600, height: int 
     stroke : float
         Stroke length in metres.
     width, height : int
-        Frame size in pixels, as passed to :func:`render_frame`.
+        Frame size in pixels, as passed to `render_frame`.
 
     Returns
     -------
@@ -422,17 +422,17 @@ def _headless() -> bool:
 
 
 class HumanRenderer:
-    """Show frames from :func:`render_frame` in a pygame window.
+    """Show frames from `render_frame` in a pygame window.
 
-    The window opens lazily on the first :meth:`show`; pygame is imported only then, so the
+    The window opens lazily on the first `show`; pygame is imported only then, so the
     class can be constructed without pygame installed (``rgb_array`` mode never needs it).
 
     Headless machines: if, on Linux, neither ``DISPLAY`` nor ``WAYLAND_DISPLAY`` is set and
-    ``SDL_VIDEODRIVER`` is not set either, :meth:`show` sets ``SDL_VIDEODRIVER=dummy`` (SDL's
+    ``SDL_VIDEODRIVER`` is not set either, `show` sets ``SDL_VIDEODRIVER=dummy`` (SDL's
     offscreen driver) in the process environment before initialising the display, and it does the
     same if initialising the display fails. Frames are then drawn to an invisible surface, so an
     environment made with ``render_mode="human"`` can be constructed and stepped (e.g. by
-    Gymnasium's ``check_env``) without a display. :attr:`headless` tells which case happened.
+    Gymnasium's ``check_env``) without a display. `headless` tells which case happened.
 
     Parameters
     ----------
@@ -491,7 +491,7 @@ class HumanRenderer:
         Parameters
         ----------
         frame : numpy.ndarray
-            RGB image of shape ``(height, width, 3)``, e.g. from :func:`render_frame`. The window
+            RGB image of shape ``(height, width, 3)``, e.g. from `render_frame`. The window
             is (re)sized to the frame.
         fps : float or None, optional
             Frame-rate cap; ``None`` or ``<= 0`` shows the frame without waiting.
@@ -523,7 +523,7 @@ class HumanRenderer:
             self._clock.tick(fps)
 
     def close(self) -> None:
-        """Close the window; a later :meth:`show` opens a new one. Safe to call repeatedly."""
+        """Close the window; a later `show` opens a new one. Safe to call repeatedly."""
         if self._screen is not None:
             self._pg.display.quit()
             self._screen = None

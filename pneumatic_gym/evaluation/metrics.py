@@ -3,64 +3,64 @@
 Everything here works on any sampled trajectory, from the environment or from elsewhere;
 nothing simulates. The conventions, in one place:
 
-Error
-    ``error = setpoint - position`` (the controller's error). Size metrics use ``|error|``.
+**Error.**
+``error = setpoint - position`` (the controller's error). Size metrics use ``|error|``.
 
-Integrals (IAE, ISE, ITAE, RMSE, control effort)
-    Rectangle rule on the samples, with the time differences as weights: sample ``i`` stands
-    for the interval ``[t[i], t[i+1])`` (zero-order hold, as the valve voltage is applied);
-    the last sample closes the record and has weight zero. Non-uniform time works. With a
-    uniform step ``dt`` this differs from the trapezoidal rule only at the ends, by
-    ``dt * (f[0] - f[-1]) / 2``. ITAE weights by the time since the start of the record,
-    ``t - t[0]``, so every integral is invariant under a shift of the time axis.
-    ``rmse = sqrt(ise / (t[-1] - t[0]))``, the time-weighted root mean square.
+**Integrals (IAE, ISE, ITAE, RMSE, control effort).**
+Rectangle rule on the samples, with the time differences as weights: sample ``i`` stands
+for the interval ``[t[i], t[i+1])`` (zero-order hold, as the valve voltage is applied);
+the last sample closes the record and has weight zero. Non-uniform time works. With a
+uniform step ``dt`` this differs from the trapezoidal rule only at the ends, by
+``dt * (f[0] - f[-1]) / 2``. ITAE weights by the time since the start of the record,
+``t - t[0]``, so every integral is invariant under a shift of the time axis.
+``rmse = sqrt(ise / (t[-1] - t[0]))``, the time-weighted root mean square.
 
-Step segments
-    The setpoint is split into maximal runs of exactly equal values. A run is a *step
-    segment* when it holds for at least two samples and either starts the record or follows
-    another held run (so a sine or a ramp, whose value changes every sample, has no steps,
-    and neither has the hold at the end of a ramp), and when the position at its first
-    sample is not already at the setpoint. The step of a segment goes from the position at
-    its first sample, ``y0``, to the held setpoint ``r``: its size is ``r - y0``. The first
-    run is thereby a step from ``position[0]`` to ``setpoint[0]``, and a later step starts
-    wherever the previous segment left the piston (settled or not). A segment covers
-    ``[start_time, end_time)``, ``end_time`` being the next jump (or the end of the record).
+**Step segments.**
+The setpoint is split into maximal runs of exactly equal values. A run is a *step
+segment* when it holds for at least two samples and either starts the record or follows
+another held run (so a sine or a ramp, whose value changes every sample, has no steps,
+and neither has the hold at the end of a ramp), and when the position at its first
+sample is not already at the setpoint. The step of a segment goes from the position at
+its first sample, ``y0``, to the held setpoint ``r``: its size is ``r - y0``. The first
+run is thereby a step from ``position[0]`` to ``setpoint[0]``, and a later step starts
+wherever the previous segment left the piston (settled or not). A segment covers
+``[start_time, end_time)``, ``end_time`` being the next jump (or the end of the record).
 
-Step metrics (per segment), following python-control's ``step_info``
-    ``step_info`` scores a response from 0 against a final value (the last sample, or the
-    DC gain). We score against the setpoint: our "final value" is ``r``, and the relative
-    quantities of ``step_info`` become relative to the step size, i.e. we apply its rules to
-    ``position - y0`` with final value ``r - y0``. On the same data the two agree exactly
-    with ``step_info(position - y0, t - t0, yfinal=r - y0)``; ``step_info`` without
-    ``yfinal`` differs where the response settles away from the setpoint (a steady-state
-    error), as it then measures against the value the response settled to.
+**Step metrics (per segment), following python-control's ``step_info``.**
+``step_info`` scores a response from 0 against a final value (the last sample, or the
+DC gain). We score against the setpoint: our "final value" is ``r``, and the relative
+quantities of ``step_info`` become relative to the step size, i.e. we apply its rules to
+``position - y0`` with final value ``r - y0``. On the same data the two agree exactly
+with ``step_info(position - y0, t - t0, yfinal=r - y0)``; ``step_info`` without
+``yfinal`` differs where the response settles away from the setpoint (a steady-state
+error), as it then measures against the value the response settled to.
 
-    * ``overshoot``: ``100 * max(0, max((position - y0) / (r - y0)) - 1)``, percent of the
-      step.
-    * ``rise_time``: from the first sample at or beyond 10 % of the step to the first sample
-      at or beyond 90 % (no interpolation, as ``step_info``); ``None`` if the segment never
-      reaches 90 %.
-    * ``settling_time``: from the segment start to the first sample after the last one with
-      ``|error| >= settling_band * |r - y0|`` (the ``>=`` of ``step_info``); ``None`` if the
-      last sample of the segment is still outside the band.
-    * ``steady_state_error``: mean of ``|error|`` over the samples in the last 10 % of the
-      segment's duration (at least the last sample).
+* ``overshoot``: ``100 * max(0, max((position - y0) / (r - y0)) - 1)``, percent of the
+  step.
+* ``rise_time``: from the first sample at or beyond 10 % of the step to the first sample
+  at or beyond 90 % (no interpolation, as ``step_info``); ``None`` if the segment never
+  reaches 90 %.
+* ``settling_time``: from the segment start to the first sample after the last one with
+  ``|error| >= settling_band * |r - y0|`` (the ``>=`` of ``step_info``); ``None`` if the
+  last sample of the segment is still outside the band.
+* ``steady_state_error``: mean of ``|error|`` over the samples in the last 10 % of the
+  segment's duration (at least the last sample).
 
-Aggregates over segments
-    ``overshoot``, ``rise_time``, ``settling_time``, ``steady_state_error`` are means over
-    the step segments. A mean where some segment is ``None`` is ``None`` (as a NaN would
-    propagate): a run that failed to settle once has no settling time, rather than the mean
-    of the steps that did. With no step segments the step metrics are ``None`` and
-    ``steady_state_error`` is the mean ``|error|`` over the last 10 % of the record.
+**Aggregates over segments.**
+``overshoot``, ``rise_time``, ``settling_time``, ``steady_state_error`` are means over
+the step segments. A mean where some segment is ``None`` is ``None`` (as a NaN would
+propagate): a run that failed to settle once has no settling time, rather than the mean
+of the steps that did. With no step segments the step metrics are ``None`` and
+``steady_state_error`` is the mean ``|error|`` over the last 10 % of the record.
 
-Recovery after a load change at ``load_change_time``
-    Time from ``load_change_time`` until ``|error|`` re-enters and stays within the band,
-    looked at up to the next jump of the setpoint to a held value (or the end of the record),
-    as a new step starts a new transient. The band is ``recovery_band`` if given, else
-    ``settling_band`` times the size of the step segment in force, else times the
-    peak-to-peak range of the setpoint, else times its largest magnitude. ``0.0`` if the
-    error never leaves the band, ``None`` if it has not recovered by the end of the window,
-    or where there is no load change.
+**Recovery after a load change at ``load_change_time``.**
+Time from ``load_change_time`` until ``|error|`` re-enters and stays within the band,
+looked at up to the next jump of the setpoint to a held value (or the end of the record),
+as a new step starts a new transient. The band is ``recovery_band`` if given, else
+``settling_band`` times the size of the step segment in force, else times the
+peak-to-peak range of the setpoint, else times its largest magnitude. ``0.0`` if the
+error never leaves the band, ``None`` if it has not recovered by the end of the window,
+or where there is no load change.
 
 All results are plain Python floats or ``None`` (JSON-ready), never NaN or infinity.
 """

@@ -7,26 +7,20 @@ Two runs of the same scenario give identical numbers.
 
 The scenarios (`SCENARIOS`; ``get_scenario(name)``):
 
-========================  =========  ==========  ===========================================================
-name                      duration   seeds       what
-========================  =========  ==========  ===========================================================
-``paper-static``          192 s      0           `PAPER_SQUARE_WAVE` (+-50 mm, 16 s period), spring fixed at
-                                                 1000 N/m, adaptive controllers from zero weights, learning
-                                                 on. Windows ``during_learning`` (first period, 0-16 s) and
-                                                 ``after_learning`` (last period, 176-192 s).
-``paper-load-change``     256 s      0           the same, the spring stepping 1000 -> 3000 N/m at t = 196 s
-                                                 (`PAPER_CHANGE_TIME`, mid-hold). Windows ``before_change``
-                                                 (176-192 s), ``around_change`` (192-208 s, with the recovery
-                                                 time after 196 s) and ``after_change`` (240-256 s).
-``random-steps``          20 s       0-7         `RandomSteps` (+-80 mm, 1-3 s holds), spring drawn from the
-                                                 training range, changing once with probability 0.5 at 2-18 s.
-``sine-tracking``         20 s       0-3         a 50 mm, 4 s sine, spring from the training range (changing
-                                                 with probability 0.5). Window ``last_period`` (16-20 s).
-``monte-carlo``           10 s       0-999       random steps over the training load distribution
-                                                 (`LoadContext()`), as in training.
-``monte-carlo-heldout``   10 s       0-999       the same over the held-out range (``split="test"``,
-                                                 3000-6000 N/m): out of distribution.
-========================  =========  ==========  ===========================================================
+* ``paper-static`` (192 s, seed 0): `PAPER_SQUARE_WAVE` (+-50 mm, 16 s period), spring fixed at
+  1000 N/m, adaptive controllers from zero weights, learning on. Windows ``during_learning`` (first
+  period, 0-16 s) and ``after_learning`` (last period, 176-192 s).
+* ``paper-load-change`` (256 s, seed 0): the same, the spring stepping 1000 -> 3000 N/m at t = 196 s
+  (`PAPER_CHANGE_TIME`, mid-hold). Windows ``before_change`` (176-192 s), ``around_change``
+  (192-208 s, with the recovery time after 196 s) and ``after_change`` (240-256 s).
+* ``random-steps`` (20 s, seeds 0-7): `RandomSteps` (+-80 mm, 1-3 s holds), spring drawn from the
+  training range, changing once with probability 0.5 at 2-18 s.
+* ``sine-tracking`` (20 s, seeds 0-3): a 50 mm, 4 s sine, spring from the training range (changing
+  with probability 0.5). Window ``last_period`` (16-20 s).
+* ``monte-carlo`` (10 s, seeds 0-999): random steps over the training load distribution
+  (`LoadContext()`), as in training.
+* ``monte-carlo-heldout`` (10 s, seeds 0-999): the same over the held-out range (``split="test"``,
+  3000-6000 N/m): out of distribution.
 
 Every scenario runs the default plant at dt = 5 ms. Each episode (seed) starts adaptive controllers
 from their initial parameters (``learn_from_scratch``; ANFC from zero weights) with learning on: the
@@ -34,10 +28,10 @@ paper's setting, online adaptation, and the same for every controller. ``quick=T
 variants used by ``benchmarks.score --quick`` (paper runs of 4 / 6 periods with the load change at
 52 s, 2 random-step and sine seeds, 64 Monte-Carlo episodes).
 
-Seeds
-    Scoring seeds count from 0. A tuning script must draw its episodes from `TUNING_SEEDS`
-    (10000-10063), which no scenario uses, so that tuned parameters are never scored on the episodes
-    they were tuned on.
+**Seeds.**
+Scoring seeds count from 0. A tuning script must draw its episodes from `TUNING_SEEDS`
+(10000-10063), which no scenario uses, so that tuned parameters are never scored on the episodes
+they were tuned on.
 """
 
 from __future__ import annotations
