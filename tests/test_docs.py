@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -91,3 +92,35 @@ def test_every_page_is_in_the_nav_and_every_nav_entry_exists() -> None:
     assert len(listed) == len(set(listed)), "a page listed twice in the nav"
     on_disk = sorted(str(p.relative_to(DOCS)) for p in DOCS.rglob("*.md"))
     assert sorted(listed) == on_disk
+
+
+def mkdocs_build(config: Path, site: Path) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}
+    # never -q: mkdocs counts the warnings that --strict turns into errors only at the log levels it
+    # shows, so a quiet strict build with a broken link exits 0 (seen with mkdocs 1.6.1)
+    command = [sys.executable, "-m", "mkdocs", "build", "--strict", "-f", str(config), "-d", str(site)]
+    return subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+
+
+def test_site_builds_strictly_and_a_broken_link_fails_it(tmp_path: Path) -> None:
+    """`.ci/run`'s build, and the same build with one planted broken link and one broken anchor."""
+    pytest.importorskip("mkdocs")
+    pytest.importorskip("mkdocstrings")
+    done = mkdocs_build(ROOT / "mkdocs.yml", tmp_path / "site")
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert (tmp_path / "site" / "api" / "envs" / "index.html").is_file()
+    # a copy of the pages with a broken link, built against the same package sources
+    shutil.copytree(DOCS, tmp_path / "docs", ignore=shutil.ignore_patterns("figures"))
+    shutil.copytree(DOCS / "figures", tmp_path / "docs" / "figures")
+    page = tmp_path / "docs" / "guide" / "vector.md"
+    planted = "\nSee [a page](no-such-page.md) and [a heading](plants.md#no-such).\n"
+    page.write_text(page.read_text() + planted)
+    config = (ROOT / "mkdocs.yml").read_text().replace("docs_dir: docs", f"docs_dir: {tmp_path / 'docs'}")
+    config = config.replace('paths: ["."]', f'paths: ["{ROOT}"]')
+    assert str(tmp_path) in config and str(ROOT) in config
+    (tmp_path / "mkdocs.yml").write_text(config)
+    broken = mkdocs_build(tmp_path / "mkdocs.yml", tmp_path / "site2")
+    assert broken.returncode != 0
+    # both are warnings (a broken anchor is only "info" by mkdocs' default: mkdocs.yml's validation)
+    assert re.search(r"WARNING.*'no-such-page\.md'", broken.stderr), broken.stderr[-3000:]
+    assert re.search(r"WARNING.*'#no-such'", broken.stderr), broken.stderr[-3000:]
