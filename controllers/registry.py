@@ -2,16 +2,18 @@
 
 ``make_controller(id)`` returns a fresh policy (the policy protocol of
 `pneumatic_gym.evaluation.protocol`) with the tuned parameters of the shipped ``tuned_params.json``
-(package data, chosen by ``benchmarks.tune``; docs/tuning.md) for the plant asked for (``plant="linear"`` or
+(package data, chosen by ``pneumatic_gym.studies.tune``; docs/tuning.md) for the plant asked for
+(``plant="linear"`` or
 ``"nonlinear"``); ``make_controller(id, tuned=False)`` with the constructor defaults
 (docs/reproduction-controllers.md).
 ``overrides`` replaces keyword arguments on top of either. The learned agents (``ppo``, ``sac``, ``td3``)
 come from `controllers.rl.load_agent`; where that module, its dependencies or a checkpoint are missing,
 `available_controllers` leaves the id out and says why. ``anfc-pretrained`` is the tuned ANFC with the
-rule weights it learned in `benchmarks.pretrain_anfc` (192 s of random steps on a tuning seed) as its
+rule weights it learned in `pneumatic_gym.studies.pretrain_anfc` (192 s of random steps on a tuning seed)
+as its
 initial weights, tuned by construction (``tuned=False`` does not change it). ``anfc-leaky`` is the ANFC
 with sigma-modification: its defaults are the ANFC's with ``leakage = LEAKY_DEFAULT`` (0.2), and its tuned
-entry (``k_de``, ``eta``, ``leakage`` searched) comes from `benchmarks.tune` like every other.
+entry (``k_de``, ``eta``, ``leakage`` searched) comes from `pneumatic_gym.studies.tune` like every other.
 ``mpc`` (constrained MPC, `controllers.mpc`) needs ``osqp`` (`OPTIONAL_DEPENDENCY`); without it
 `available_controllers` skips the id with the install command.
 
@@ -65,7 +67,8 @@ TUNED_FORMAT = (
 """The ``format`` entry of `TUNED_PARAMS`."""
 
 TUNED_PARAMS = _HERE / "tuned_params.json"
-"""The tuned parameters the leaderboard uses, per plant (package data; written by `benchmarks.tune`)."""
+"""The tuned parameters the leaderboard uses, per plant (package data; written by
+`pneumatic_gym.studies.tune`)."""
 
 PLANTS: tuple[str, ...] = ("linear", "nonlinear")
 """Plant keys of `TUNED_PARAMS`: ``PneumaticPosition-v0`` and ``PneumaticPositionNonlinear-v0``."""
@@ -73,10 +76,10 @@ PLANTS: tuple[str, ...] = ("linear", "nonlinear")
 LEAKY_DEFAULT = 0.2
 """``anfc-leaky``'s default sigma-modification gain (``ANFC(leakage=...)``): the centre of its search box.
 0.2 is what the earlier one-parameter step (``benchmarks.tune_leakage``, now folded into
-``benchmarks.tune``) chose for the linear plant."""
+``pneumatic_gym.studies.tune``) chose for the linear plant."""
 
 PRETRAINED_ANFC = _HERE / "checkpoints" / "anfc_pretrained.npz"
-"""The ``anfc-pretrained`` controller (``ANFC.save``; written by `benchmarks.pretrain_anfc`)."""
+"""The ``anfc-pretrained`` controller (``ANFC.save``; written by `pneumatic_gym.studies.pretrain_anfc`)."""
 
 
 class ZeroPolicy:
@@ -115,9 +118,9 @@ def tuned_params(
     try:
         doc = json.loads(Path(path).read_text())
     except FileNotFoundError:
-        raise FileNotFoundError(f"{path} is missing: run python -m benchmarks.tune") from None
+        raise FileNotFoundError(f"{path} is missing: run pneumatic-gym tune") from None
     if plant not in doc:
-        raise KeyError(f"{path} holds no tuned parameters for the {plant} plant (python -m benchmarks.tune)")
+        raise KeyError(f"{path} holds no tuned parameters for the {plant} plant (pneumatic-gym tune)")
     return {cid: dict(kw) for cid, kw in doc[plant].items()}
 
 
@@ -127,10 +130,11 @@ def _pretrained_anfc(**kwargs: Any) -> Any:
     if kwargs:
         raise ValueError(
             f"anfc-pretrained takes its parameters from {PRETRAINED_ANFC.name} (rerun "
-            f"benchmarks.pretrain_anfc to change them), got overrides {sorted(kwargs)}"
+            f"pneumatic-gym pretrain-anfc --write-package to change them), got overrides {sorted(kwargs)}"
         )
     if not PRETRAINED_ANFC.is_file():
-        raise FileNotFoundError(f"{PRETRAINED_ANFC} is missing: run python -m benchmarks.pretrain_anfc")
+        raise FileNotFoundError(f"{PRETRAINED_ANFC} is missing: run pneumatic-gym pretrain-anfc "
+                                "--write-package")
     return ANFC.load(PRETRAINED_ANFC)
 
 
@@ -308,7 +312,7 @@ def load_overrides(path: str | os.PathLike[str] | None, plant: str = "linear") -
     ``"tuned"`` means the shipped `TUNED_PARAMS` (for ``plant``); ``None`` or ``"defaults"`` means no
     overrides (every controller at its constructor defaults). A file may be flat ``{id: {kw: value}}``,
     keyed by plant as `TUNED_PARAMS` is, or nest each entry as ``{"params": {...}}`` (also under
-    ``"controllers"``, the layout older ``benchmarks.tune`` runs wrote).
+    ``"controllers"``, the layout older ``pneumatic_gym.studies.tune`` runs wrote).
 
     Raises
     ------
@@ -419,7 +423,7 @@ def _check_protocol(obj: Any, spec: str) -> Any:
 def policy_from_spec(
     spec: str, *, name: str | None = None, algo: str | None = None, vecnormalize: str | None = None
 ) -> UserPolicy:
-    """A user's policy for the benchmark (``benchmarks.score --policy``).
+    """A user's policy for the benchmark (``pneumatic_gym.studies.score --policy``).
 
     Parameters
     ----------

@@ -10,7 +10,7 @@
 * `load_agent` turns a shipped checkpoint (``ppo``, ``sac``, ``td3``) or a checkpoint directory into a
   policy object with the harness protocol's ``predict``; it applies the saved observation normalisation
   itself. `LoadedAgent.from_model` makes the same policy from a live model and its ``VecNormalize``
-  (``benchmarks.train_rl`` evaluates with it).
+  (``pneumatic_gym.studies.train_rl`` evaluates with it).
 * `rollout_iae` scores any policy on random steps (per-episode IAE, from `pneumatic_gym.evaluation.metrics`).
 
 Stable-Baselines3 and PyTorch are optional: they are imported lazily, with an error naming the extra
@@ -315,7 +315,7 @@ def _resolve_checkpoint(algo_id_or_path: str | Path) -> tuple[Path, Path]:
             directory, model = path.parent, path
     if not model.is_file():
         raise FileNotFoundError(
-            f"no RL checkpoint at {model} (train one with `python -m benchmarks.train_rl`)"
+            f"no RL checkpoint at {model} (train one with `pneumatic-gym train`)"
         )
     return directory, model
 
@@ -392,7 +392,7 @@ def load_vecnormalize_stats(path: Path) -> dict[str, Any]:
     """Observation normalisation saved by SB3's ``VecNormalize.save`` (a pickle): mean, var, clip, eps.
 
     Only load pickles you trust (pickle can run code); the shipped ones are produced by
-    ``benchmarks.train_rl``.
+    ``pneumatic_gym.studies.train_rl``.
     """
     import_sb3()  # the pickle references SB3 classes
     try:

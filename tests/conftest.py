@@ -10,7 +10,7 @@ import pytest
 @pytest.fixture(scope="session")
 def local_rl_study(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """The small ``rl_study --train`` (tests/studies.py) on the local backend, in this process."""
-    from benchmarks import rl_study
+    from pneumatic_gym.studies import rl_study
     from tests import studies
 
     tmp = tmp_path_factory.mktemp("rl_local")

@@ -7,7 +7,7 @@ import signal
 import time
 from pathlib import Path
 
-from benchmarks.jobs import WithFiles
+from pneumatic_gym.studies.jobs import WithFiles
 
 
 def square(x: int, delay: float = 0.0, marks: str | None = None) -> dict:

@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from benchmarks.jobs import _alive, _descendants, _end_processes
+from pneumatic_gym.studies.jobs import _alive, _descendants, _end_processes
 
 RAY_START = (
     "import sys; import ray._private.services as s; s.resolve_ip_for_localhost = lambda host: host; "

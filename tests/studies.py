@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.jobs import strip_timings
+from pneumatic_gym.studies.jobs import strip_timings
 
 HYPERPARAMS = {
     "ppo": "PneumaticPosition-v0:\n  n_timesteps: 256\n  policy: 'MlpPolicy'\n  n_envs: 2\n  n_steps: 64\n"

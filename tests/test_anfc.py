@@ -258,8 +258,8 @@ def test_leakage_batched_equals_single_and_zero_leakage_is_eq8():
 def test_leaky_anfc_is_the_anfc_with_its_tuned_leakage_and_passes_the_guard():
     import json
 
-    from benchmarks.registry import LEAKY_DEFAULT, TUNED_PARAMS, make_controller
-    from benchmarks.tune import guard_scenario, run_guard
+    from pneumatic_gym.studies.registry import LEAKY_DEFAULT, TUNED_PARAMS, make_controller
+    from pneumatic_gym.studies.tune import guard_scenario, run_guard
 
     doc = json.loads(TUNED_PARAMS.read_text())
     for plant in ("linear", "nonlinear"):

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import jobs
-from benchmarks.jobs import Job, JobsFailed, parse_seeds, run_jobs, strip_timings
+from pneumatic_gym.studies import jobs
+from pneumatic_gym.studies.jobs import Job, JobsFailed, parse_seeds, run_jobs, strip_timings
 from tests import job_functions as jf
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -154,7 +154,7 @@ def test_missing_ray_says_how_to_install_it(tmp_path: Path, monkeypatch) -> None
 _DRIVER = textwrap.dedent(
     """
     import sys
-    from benchmarks.jobs import Job, run_jobs
+    from pneumatic_gym.studies.jobs import Job, run_jobs
     from tests.job_functions import square
     backend, folder, marks, delay = sys.argv[1], sys.argv[2], sys.argv[3], float(sys.argv[4])
     jobs = [Job(f"sq-{x}", square, {"x": x, "delay": delay, "marks": marks}) for x in range(6)]

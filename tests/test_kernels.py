@@ -14,10 +14,10 @@ import pytest
 from numba import njit
 from reference_trajectories import FIXTURE
 
-from benchmarks.startup import MAKE_AND_STEP
 from pneumatic_gym import LoadContext, PneumaticPositionEnv, PneumaticPositionVectorEnv
 from pneumatic_gym.kernels import NOALIAS, PlantModel, env_kernels
 from pneumatic_gym.kernels.linear import LINEAR
+from pneumatic_gym.studies.startup import MAKE_AND_STEP
 
 ROOT = Path(__file__).resolve().parent.parent
 

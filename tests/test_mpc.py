@@ -151,7 +151,7 @@ def test_mpc_beats_the_oracle_and_sits_on_the_lp_bound(spring):
     # one 16 s square-wave period: a 0.05 m move from the start, then a 0.1 m move back; the bound is
     # the least IAE of the two moves under the valve limit (an LP on the exact model)
     mpc, oracle = _square_iae(MPC(), spring), _square_iae(Oracle(), spring)
-    from benchmarks.iae_bound import least_iae
+    from pneumatic_gym.studies.iae_bound import least_iae
 
     p = PlantParams()
     bound = least_iae(p, DT, 0.0, 0.05, spring) + least_iae(p, DT, 0.05, -0.05, spring)
@@ -160,7 +160,7 @@ def test_mpc_beats_the_oracle_and_sits_on_the_lp_bound(spring):
 
 
 def test_missing_osqp_names_the_install_command(monkeypatch):
-    from benchmarks.registry import available_controllers
+    from pneumatic_gym.studies.registry import available_controllers
 
     monkeypatch.setitem(sys.modules, "osqp", None)  # import osqp now raises ImportError
     with pytest.raises(ImportError, match=r"pip install .*pneumatic-gym\[mpc\]"):
@@ -180,8 +180,8 @@ def test_validation():
 def test_tuning_stack_gives_the_mpc_its_spring():
     # benchmarks.tune scores candidates as one CandidateStack: it must pass on the MPC's
     # env_requirements, or the stacked MPCs would run on the default spring instead of the load's
-    from benchmarks import tune
     from pneumatic_gym.evaluation.scenarios import TUNING_SEEDS
+    from pneumatic_gym.studies import tune
 
     s = replace(scenarios.get_scenario("random-steps"), duration=2.0).with_seeds(TUNING_SEEDS[:2])
     stack = tune.CandidateStack([MPC(), MPC(position_weight=1e5)], 2)

@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from benchmarks import reproduce_paper, score
 from pneumatic_gym import NonlinearParams, PneumaticPositionNonlinearEnv
 from pneumatic_gym.evaluation.runner import rollout
 from pneumatic_gym.evaluation.runner import score as score_run
 from pneumatic_gym.evaluation.scenarios import get_scenario
+from pneumatic_gym.studies import reproduce_paper, score
 
 
 class Hold:

@@ -7,11 +7,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from benchmarks import plant_comparison as pc
-from benchmarks.registry import plant_params
 from controllers.registry import make_controller
 from pneumatic_gym.evaluation.runner import rollout, score
 from pneumatic_gym.evaluation.scenarios import get_scenario
+from pneumatic_gym.studies import plant_comparison as pc
+from pneumatic_gym.studies.registry import plant_params
 
 
 @pytest.mark.parametrize("plant", ["linear", "nonlinear"])

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from benchmarks.pretrain_anfc import pretrain
-from benchmarks.registry import PRETRAINED_ANFC, make_controller
+from pneumatic_gym.studies.pretrain_anfc import pretrain
+from pneumatic_gym.studies.registry import PRETRAINED_ANFC, make_controller
 
 
 def test_shipped_pretrained_anfc_is_what_its_command_produces() -> None:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import tune
+from pneumatic_gym.studies import tune
 from tests import studies
 
 ROOT = Path(__file__).resolve().parents[1]

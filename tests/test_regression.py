@@ -49,7 +49,7 @@ WINDOW_FIELDS = ("iae", "overshoot", "settling_time", "recovery_time")
 
 def compute() -> dict[str, Any]:
     """The pinned values, computed now by the benchmark entry points (about 10 s)."""
-    from benchmarks import reproduce_paper, score
+    from pneumatic_gym.studies import reproduce_paper, score
 
     with tempfile.TemporaryDirectory() as tmp:
         assert reproduce_paper.main([*PAPER_ARGS, "--out", f"{tmp}/paper"]) == 0

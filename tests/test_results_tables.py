@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from benchmarks import results_tables as rt
+from pneumatic_gym.studies import results_tables as rt
 
 
 def _rec(controller, scenario, seed, iae, plant="linear", tuned_on="linear", **extra):

@@ -14,7 +14,6 @@ import gymnasium as gym  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize  # noqa: E402
 
 import pneumatic_gym  # noqa: E402, F401
-from benchmarks.train_rl import load_hyperparams, save_agent, split_hyperparams, train  # noqa: E402
 from controllers.rl import (  # noqa: E402
     ALGOS,
     CHECKPOINT_DIR,
@@ -24,6 +23,7 @@ from controllers.rl import (  # noqa: E402
     make_sb3_vec_env,
     rollout_iae,
 )
+from pneumatic_gym.studies.train_rl import load_hyperparams, save_agent, split_hyperparams, train  # noqa: E402
 
 
 class Zero:
@@ -186,7 +186,7 @@ def test_smoke_training_saves_a_loadable_agent(algo: str, tmp_path: Path, monkey
         evaluated.append(policy)
         return rollout_iae(policy, *args, **kwargs)
 
-    monkeypatch.setattr("benchmarks.train_rl.rollout_iae", recording_rollout_iae)
+    monkeypatch.setattr("pneumatic_gym.studies.train_rl.rollout_iae", recording_rollout_iae)
     hp = tmp_path / f"{algo}.yml"
     hp.write_text(
         "PneumaticPosition-v0:\n  n_timesteps: 300\n  policy: 'MlpPolicy'\n"

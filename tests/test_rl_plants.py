@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks.rl_goal import (
+from pneumatic_gym.studies.rl_goal import (
     GOAL_SCENARIOS,
     HAND_WRITTEN_BASELINES,
     goal_rows,
@@ -111,9 +111,9 @@ sb3 = pytest.importorskip("stable_baselines3")
 
 
 def test_train_rl_on_the_nonlinear_plant(tmp_path: Path) -> None:
-    from benchmarks.train_rl import load_hyperparams, train
     from controllers.rl import load_agent
     from pneumatic_gym.envs.nonlinear import PneumaticPositionNonlinearVectorEnv
+    from pneumatic_gym.studies.train_rl import load_hyperparams, train
 
     hp = tmp_path / "ppo.yml"
     hp.write_text(
@@ -164,7 +164,7 @@ def test_agents_of_both_plants_act_on_both_plants(cid: str, plant: str) -> None:
 
 
 def test_candidates_are_chosen_on_tuning_seeds_only(tmp_path: Path, capsys) -> None:
-    from benchmarks.rl_goal import main
+    from pneumatic_gym.studies.rl_goal import main
 
     recs = _records("linear", "monte-carlo", _baselines([1.0, 1.0]))  # seeds 0 and 1: scored seeds
     path = tmp_path / "results.json"
@@ -177,7 +177,7 @@ def test_candidates_are_chosen_on_tuning_seeds_only(tmp_path: Path, capsys) -> N
 
 def test_goal_says_when_the_monte_carlo_is_short(tmp_path: Path, capsys) -> None:
     """A --quick run's verdicts are printed with a note: they are not the goal's 1000 episodes."""
-    from benchmarks.rl_goal import main
+    from pneumatic_gym.studies.rl_goal import main
 
     iae = _baselines([1.0, 1.0, 1.0])
     iae["ppo"] = [0.8, 0.8, 0.8]

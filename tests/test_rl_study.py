@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from benchmarks.rl_study import chatter
 from pneumatic_gym.evaluation.runner import Trajectories
+from pneumatic_gym.studies.rl_study import chatter
 
 
 def _record(setpoint: np.ndarray, voltage: np.ndarray, terminated=None) -> Trajectories:

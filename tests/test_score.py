@@ -23,8 +23,8 @@ if str(ROOT) not in sys.path:  # benchmarks/ is a folder of scripts, not an inst
 pytest.importorskip("controllers")
 pytest.importorskip("matplotlib")
 
-from benchmarks import reproduce_paper, score  # noqa: E402
-from benchmarks.registry import HAND_WRITTEN, TUNED_PARAMS, available_controllers, make_controller  # noqa: E402
+from pneumatic_gym.studies import reproduce_paper, score  # noqa: E402
+from pneumatic_gym.studies.registry import HAND_WRITTEN, TUNED_PARAMS, available_controllers, make_controller  # noqa: E402
 
 
 def test_score_quick_end_to_end(tmp_path, capsys):

@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks import score  # noqa: E402
 from controllers import make_controller  # noqa: E402
 from controllers.registry import TUNED_PARAMS, load_overrides, tuned_params  # noqa: E402
 from pneumatic_gym.evaluation.runner import rollout  # noqa: E402
 from pneumatic_gym.evaluation.runner import score as score_rollout  # noqa: E402
 from pneumatic_gym.evaluation.scenarios import get_scenario  # noqa: E402
+from pneumatic_gym.studies import score  # noqa: E402
 
 TINY = ["--scenarios", "paper-static", "--horizon-scale", "0.01", "--no-plots"]
 
@@ -135,7 +135,7 @@ def test_out_under_a_regular_file_is_a_usage_error_before_any_scenario(tmp_path,
 
 
 def test_reproduce_paper_bad_out_or_params_is_a_usage_error_before_any_run(tmp_path, capsys, monkeypatch):
-    from benchmarks import reproduce_paper
+    from pneumatic_gym.studies import reproduce_paper
 
     blocker = tmp_path / "a-file"
     blocker.write_text("not a folder")

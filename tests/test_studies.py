@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import rl_study, train_rl, tune
+from pneumatic_gym.studies import rl_study, train_rl, tune
 from tests import studies
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -75,7 +75,7 @@ def test_rl_study_on_a_local_ray_instance_equals_local(
     import subprocess
     import sys
 
-    from benchmarks.jobs import _alive, _descendants, _end_processes
+    from pneumatic_gym.studies.jobs import _alive, _descendants, _end_processes
 
     out = tmp_path / "study"
     hp = local_rl_study["hp"]
@@ -100,10 +100,10 @@ def test_rl_study_on_a_local_ray_instance_equals_local(
 
 
 def test_reproduce_paper_jobs_are_the_direct_runs(tmp_path: Path) -> None:
-    from benchmarks import reproduce_paper
-    from benchmarks.registry import load_overrides
     from pneumatic_gym import PlantParams
     from pneumatic_gym.evaluation.scenarios import get_scenario
+    from pneumatic_gym.studies import reproduce_paper
+    from pneumatic_gym.studies.registry import load_overrides
 
     argv = ["--quick", "--horizon-scale", "0.25", "--long-run", "2", "--long-run-springs", "600,1000",
             "--no-plots", "--params", "tuned"]  # fmt: skip
@@ -123,7 +123,7 @@ def test_score_cells_as_jobs_are_the_single_process_run_on_one_blas_thread(tmp_p
     records and leaderboard, bit for bit, when that run has the jobs' one BLAS thread too."""
     from threadpoolctl import threadpool_limits
 
-    from benchmarks import score
+    from pneumatic_gym.studies import score
 
     argv = ["--quick", "--horizon-scale", "0.25", "--controllers", "pid,zero,fuzzy-pd", "--no-plots",
             "--scenarios", "paper-static,random-steps"]  # fmt: skip

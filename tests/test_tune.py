@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks import tune
-from benchmarks.registry import LEAKY_DEFAULT, TUNED_FORMAT, load_overrides, make_controller
 from pneumatic_gym.evaluation.metrics import iae
 from pneumatic_gym.evaluation.runner import rollout
 from pneumatic_gym.evaluation.scenarios import SCENARIOS, TUNING_SEEDS, get_scenario
+from pneumatic_gym.studies import tune
+from pneumatic_gym.studies.registry import LEAKY_DEFAULT, TUNED_FORMAT, load_overrides, make_controller
 
 
 @pytest.fixture(scope="module")
@@ -265,7 +265,7 @@ def test_quick_nonlinear_run_adds_its_plant_to_the_file(quick_run: dict, tmp_pat
 
 def test_quick_without_out_never_writes_the_package_file() -> None:
     # a smoke run (`tune --quick`) must not replace the shipped tuned set with short-episode parameters
-    from benchmarks.registry import TUNED_PARAMS
+    from pneumatic_gym.studies.registry import TUNED_PARAMS
 
     assert Path(tune._parse(["--quick"]).out) == Path(tune.QUICK_OUT)
     assert Path(tune._parse(["--quick"]).out).resolve() != Path(TUNED_PARAMS).resolve()

@@ -31,7 +31,7 @@ name                      duration   seeds       what
 Every scenario runs the default plant at dt = 5 ms. Each episode (seed) starts adaptive controllers
 from their initial parameters (``learn_from_scratch``; ANFC from zero weights) with learning on: the
 paper's setting, online adaptation, and the same for every controller. ``quick=True`` gives the short
-variants used by ``benchmarks.score --quick`` (paper runs of 4 / 6 periods with the load change at
+variants used by ``pneumatic_gym.studies.score --quick`` (paper runs of 4 / 6 periods with the load change at
 52 s, 2 random-step and sine seeds, 64 Monte-Carlo episodes).
 
 Seeds

@@ -1,7 +1,7 @@
 """Throughput of the environments (and the controllers' ``predict``) against peers measured in the same run.
 
-    python -m benchmarks.throughput            # full: 3 interleaved rounds per case
-    python -m benchmarks.throughput --quick    # a smoke run (fewer steps, smaller batches)
+    pneumatic-gym throughput            # full: 3 interleaved rounds per case
+    pneumatic-gym throughput --quick    # a smoke run (fewer steps, smaller batches)
 
 Every case runs interleaved with its peers, round after round, and the table quotes medians over the
 rounds, so the ratios survive a noisy shared machine. The cases are those issue 10 checks:

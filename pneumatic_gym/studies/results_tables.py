@@ -1,11 +1,11 @@
 """The markdown tables of docs/results.md, from the files the benchmark and the paper reproduction write.
 
-    python -m benchmarks.score --out results/linear
-    python -m benchmarks.score --plant nonlinear --out results/nonlinear
-    python -m benchmarks.score --plant nonlinear --tuned-on linear --out results/nonlinear-linear-tuned
-    python -m benchmarks.reproduce_paper --out docs/figures ...
-    python -m benchmarks.reproduce_paper --plant nonlinear --out docs/figures/nonlinear ...
-    python -m benchmarks.results_tables --scores results/linear results/nonlinear \\
+    pneumatic-gym score --out results/linear
+    pneumatic-gym score --plant nonlinear --out results/nonlinear
+    pneumatic-gym score --plant nonlinear --tuned-on linear --out results/nonlinear-linear-tuned
+    pneumatic-gym reproduce --out docs/figures ...
+    pneumatic-gym reproduce --plant nonlinear --out docs/figures/nonlinear ...
+    pneumatic-gym tables --scores results/linear results/nonlinear \\
         --tuning-transfer results/nonlinear-linear-tuned \\
         --paper docs/figures/summary.json docs/figures/nonlinear/summary.json
 
@@ -37,12 +37,12 @@ PHASES = (("iae_during_learning", "during learning"), ("iae_after_learning", "af
 
 
 def load_results(path: str | Path) -> dict[str, Any]:
-    """``results.json`` of `benchmarks.score` (a folder or the file); refuses an incomplete run."""
+    """``results.json`` of `pneumatic_gym.studies.score` (a folder or the file); refuses an incomplete run."""
     path = Path(path)
     if path.is_dir():
         path = path / "results.json"
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: no results.json (run python -m benchmarks.score --out ...)")
+        raise FileNotFoundError(f"{path}: no results.json (run pneumatic-gym score --out ...)")
     try:
         doc = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
@@ -176,7 +176,7 @@ def load_summary(path: str | Path) -> dict[str, Any]:
         path = path / "summary.json"
     if not path.is_file():
         raise FileNotFoundError(
-            f"{path}: no summary.json (run python -m benchmarks.reproduce_paper --out ...)"
+            f"{path}: no summary.json (run pneumatic-gym reproduce --out ...)"
         )
     doc = json.loads(path.read_text())
     for key in ("plant", "controllers", "claims"):

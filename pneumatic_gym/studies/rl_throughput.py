@@ -1,12 +1,13 @@
 """Env-steps/s of SB3 PPO through `SB3VecEnvAdapter` (native vector env) against SB3's ``DummyVecEnv``.
 
-    python -m benchmarks.rl_throughput [--n-envs 16] [--timesteps 65536] [--repeats 2]
+    pneumatic-gym rl-throughput [--n-envs 16] [--timesteps 65536] [--repeats 2]
 
-Both sides train the same PPO (``benchmarks/hyperparams/ppo.yml`` kwargs, ``n_steps`` 256, MLP
+Both sides train the same PPO (``pneumatic_gym/studies/hyperparams/ppo.yml`` kwargs, ``n_steps`` 256, MLP
 [64, 64]) on ``n_envs`` environments with the same seed, wrapped the same way (``VecMonitor``,
 ``VecNormalize``), one torch thread. It also times the bare vector step under random actions (no
 learning), which isolates the env-side cost. Results are printed as a table and, with ``--json``, as
-JSON. The adapter copies no ``info`` keys (``info_keys=()``, as ``benchmarks.train_rl`` trains); the
+JSON. The adapter copies no ``info`` keys (``info_keys=()``, as ``pneumatic_gym.studies.train_rl``
+trains); the
 ``DummyVecEnv`` side carries the single env's info dicts. A benchmark, not a test: numbers depend on
 the machine and its load.
 """
@@ -19,6 +20,8 @@ import time
 from typing import Any
 
 import numpy as np
+
+from pneumatic_gym.studies import prog_name
 
 
 def _dummy(n_envs: int, max_episode_steps: int, seed: int) -> Any:
@@ -58,7 +61,7 @@ def ppo_steps_per_s(make: Any, n_envs: int, timesteps: int, seed: int = 0) -> fl
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from benchmarks.train_rl import load_hyperparams, split_hyperparams
+    from pneumatic_gym.studies.train_rl import load_hyperparams, split_hyperparams
 
     hp = split_hyperparams(load_hyperparams("ppo"))
     env = VecNormalize(VecMonitor(make(n_envs, hp["max_episode_steps"], seed)), gamma=0.98)
@@ -72,7 +75,7 @@ def ppo_steps_per_s(make: Any, n_envs: int, timesteps: int, seed: int = 0) -> fl
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """Run the comparison and print it."""
-    p = argparse.ArgumentParser(prog="python -m benchmarks.rl_throughput", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog=prog_name(), description=__doc__.split("\n")[0])
     p.add_argument("--n-envs", type=int, default=16)
     p.add_argument("--timesteps", type=int, default=65536)
     p.add_argument("--repeats", type=int, default=2)

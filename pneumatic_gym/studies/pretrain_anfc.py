@@ -1,7 +1,7 @@
 """Pre-train the (tuned) ANFC online on random steps and save it as ``anfc-pretrained``.
 
-    python -m benchmarks.pretrain_anfc                       # 192 s on tuning seed 10000 (~1 s)
-    python -m benchmarks.pretrain_anfc --seconds 600 --out /tmp/anfc.npz
+    pneumatic-gym pretrain-anfc                       # 192 s on tuning seed 10000 (~1 s)
+    pneumatic-gym pretrain-anfc --seconds 600 --out /tmp/anfc.npz
 
 The ANFC learns from its experience; scored from zero weights on 10-20 s episodes it has little time
 to. This gives it experience first, on episodes the scoring never sees: one run of ``--seconds`` of the
@@ -27,12 +27,12 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.registry import PRETRAINED_ANFC, load_overrides, make_controller
 from pneumatic_gym.envs.pneumatic_position import PneumaticPositionEnv
 from pneumatic_gym.evaluation.io import write_json_atomic
 from pneumatic_gym.evaluation.metrics import iae
 from pneumatic_gym.evaluation.runner import make_env_kwargs
 from pneumatic_gym.evaluation.scenarios import TUNING_SEEDS, get_scenario
+from pneumatic_gym.studies.registry import PRETRAINED_ANFC, load_overrides, make_controller
 
 
 def pretrain(

@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python -m benchmarks.reproduce_paper --out docs/figures
+    pneumatic-gym reproduce --out docs/figures
 
 One run of the ``paper-load-change`` scenario per controller (the square-wave setpoint, the spring
 1000 N/m stepping to 3000 N/m at t = 196 s, ANFC from zero weights with learning on throughout); up to
@@ -21,7 +21,8 @@ One run of the ``paper-load-change`` scenario per controller (the square-wave se
 * ``long_run.png`` (with ``--long-run``): that per-period IAE, where an adaptation that drifts shows.
 
 PID and the model-based oracle are drawn thinly for scale. ``--params FILE`` takes tuned constructor
-arguments ``{id: {keyword: value}}`` (as ``benchmarks.score``; ``tuned``, the default, is the tuned set of
+arguments ``{id: {keyword: value}}`` (as ``pneumatic_gym.studies.score``; ``tuned``, the default, is the
+tuned set of
 the ``--plant`` run on, from ``controllers/tuned_params.json``); ``--params defaults`` runs every controller
 with its constructor defaults. ``--horizon-scale`` shrinks every time (for tests); ``--quick`` runs the
 6-period variant.
@@ -41,9 +42,6 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.jobs import Job, add_backend_arguments, backend_options, run_jobs
-from benchmarks.registry import load_overrides, make_controller, overrides_plant, plant_params
-from benchmarks.score import BenchmarkError, check_out_dir
 from pneumatic_gym import PlantParams
 from pneumatic_gym.evaluation import report
 from pneumatic_gym.evaluation.io import write_atomic_path
@@ -55,6 +53,10 @@ from pneumatic_gym.evaluation.scenarios import (
     describe_scenario,
     get_scenario,
 )
+from pneumatic_gym.studies import prog_name
+from pneumatic_gym.studies.jobs import Job, add_backend_arguments, backend_options, run_jobs
+from pneumatic_gym.studies.registry import load_overrides, make_controller, overrides_plant, plant_params
+from pneumatic_gym.studies.score import BenchmarkError, check_out_dir
 
 __all__ = ["main", "phase_metrics", "summarize", "sensitivity"]
 
@@ -399,7 +401,7 @@ def _figures(out: Path, trajs: Mapping[str, Trajectories], scenario: Scenario) -
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     """Command-line arguments."""
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.reproduce_paper",
+    parser = argparse.ArgumentParser(prog=prog_name(),
                                      description=__doc__.split("\n\n")[0])  # fmt: skip
     parser.add_argument("--out", default="results/paper", help="output folder (default results/paper)")
     parser.add_argument("--quick", action="store_true", help="the 6-period variant (change at 52 s)")
@@ -435,7 +437,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``python -m benchmarks.reproduce_paper``: 0, or 2 (printed) for an ``--out`` that
+    """Entry point of ``pneumatic-gym reproduce``: 0, or 2 (printed) for an ``--out`` that
     cannot be written or a bad ``--params``, at start-up."""
     args = parse_args(argv)
     wall = time.perf_counter()
@@ -450,7 +452,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         except (OSError, ValueError, KeyError) as exc:
             raise BenchmarkError(f"--params {args.params}: {exc}") from None
     except BenchmarkError as exc:
-        print(f"python -m benchmarks.reproduce_paper: error: {exc}", file=sys.stderr)
+        print(f"{prog_name()}: error: {exc}", file=sys.stderr)
         return 2
     trajs: dict[str, Trajectories] = {}
     metrics: dict[str, dict[str, Any]] = {}

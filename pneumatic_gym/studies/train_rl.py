@@ -1,10 +1,11 @@
 """Train an SB3 agent (PPO, SAC or TD3) on ``PneumaticPosition-v0`` through the native vector env.
 
-    python -m benchmarks.train_rl --algo ppo --seed 0 --timesteps 300000 --out runs/ppo-0
-    python -m benchmarks.train_rl --algo sac --seed 0 --out runs/sac-1 \
+    pneumatic-gym train --algo ppo --seed 0 --timesteps 300000 --out runs/ppo-0
+    pneumatic-gym train --algo sac --seed 0 --out runs/sac-1 \
         --resume runs/sac-0/checkpoints/last.zip
 
-Hyperparameters come from ``benchmarks/hyperparams/<algo>.yml`` in rl-zoo3's format (top-level key the
+Hyperparameters come from ``pneumatic_gym/studies/hyperparams/<algo>.yml`` in rl-zoo3's format (top-level
+key the
 env id; ``n_envs``, ``n_timesteps``, ``policy``, ``normalize``, ``env_wrapper`` (a ``TimeLimit`` only),
 ``noise_type``/``noise_std``, ``frame_stack``, ``policy_kwargs`` as a string, the rest passed to the
 algorithm), plus two keys of ours: ``action_repeat`` and ``env_kwargs`` (the training env's arguments,
@@ -38,9 +39,17 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.jobs import Job, WithFiles, add_backend_arguments, backend_options, parse_seeds, run_jobs
 from controllers.rl import ALGOS, PLANT_ENV_IDS, LoadedAgent, import_sb3, make_sb3_vec_env, rollout_iae
 from pneumatic_gym.evaluation.io import write_atomic_path, write_json_atomic
+from pneumatic_gym.studies import prog_name
+from pneumatic_gym.studies.jobs import (
+    Job,
+    WithFiles,
+    add_backend_arguments,
+    backend_options,
+    parse_seeds,
+    run_jobs,
+)
 
 ENV_ID = PLANT_ENV_IDS["linear"]
 """The env of the default plant; ``--plant nonlinear`` trains on ``PLANT_ENV_IDS["nonlinear"]``."""
@@ -277,7 +286,7 @@ def write_curve(out: Path, rows: list[dict[str, Any]]) -> None:
 # main
 # ------------------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.train_rl", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog=prog_name(), description=__doc__.split("\n")[0])
     p.add_argument("--algo", choices=ALGOS, required=True)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--plant", choices=tuple(PLANT_ENV_IDS), default="linear",
@@ -296,7 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tensorboard", type=Path, default=None, help="TensorBoard log directory")
     p.add_argument("--n-envs", type=int, default=None, help="default: the YAML's n_envs")
     p.add_argument("--hyperparams", type=Path, default=None,
-                   help="default: benchmarks/hyperparams/<algo>.yml")  # fmt: skip
+                   help="default: pneumatic_gym/studies/hyperparams/<algo>.yml")  # fmt: skip
     p.add_argument("--eval-freq", type=int, default=10_000, help="env steps between evaluations (0: none)")
     p.add_argument("--eval-episodes", type=int, default=16)
     p.add_argument("--eval-steps", type=int, default=2000, help="samples per evaluation episode")
@@ -322,7 +331,8 @@ def train_job(algo: str, seed: int, options: list[str], hyperparams_yaml: str | 
     """One training run as a job: `train` into a temporary folder, its files shipped back.
 
     ``options`` are `train`'s command-line options (no ``--out``/``--seed``); ``hyperparams_yaml`` the
-    text of the hyperparameter file (default: ``benchmarks/hyperparams/<algo>.yml`` as it is now), so
+    text of the hyperparameter file (default: ``pneumatic_gym/studies/hyperparams/<algo>.yml`` as it is
+    now), so
     that the job's description holds everything it depends on. The result is meta.json's content
     without its ``timings`` and ``provenance``. SAC/TD3's replay buffer is left out unless
     ``keep_replay_buffer`` (it is large, and only a ``--resume`` needs it).
@@ -367,7 +377,7 @@ def _seed_options(args: argparse.Namespace) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> Any:
-    """``python -m benchmarks.train_rl``: one run (`train`), or with ``--seeds`` one job per seed."""
+    """``pneumatic-gym train``: one run (`train`), or with ``--seeds`` one job per seed."""
     parser = build_parser()
     args = parser.parse_args(argv)
     options = backend_options(args, parser)

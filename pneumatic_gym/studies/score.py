@@ -2,11 +2,11 @@
 
 Run from the repository root::
 
-    python -m benchmarks.score                    # everything (about 135 s of CPU time)
-    python -m benchmarks.score --quick            # the short suite (about 35 s of CPU time)
-    python -m benchmarks.score --quick --plant nonlinear   # the short suite on the nonlinear plant
-    python -m benchmarks.score --plant nonlinear --tuned-on linear   # the transfer of the linear tuning
-    python -m benchmarks.score --controllers anfc,afpdc --scenarios paper-load-change --out results/
+    pneumatic-gym score                    # everything (about 135 s of CPU time)
+    pneumatic-gym score --quick            # the short suite (about 35 s of CPU time)
+    pneumatic-gym score --quick --plant nonlinear   # the short suite on the nonlinear plant
+    pneumatic-gym score --plant nonlinear --tuned-on linear   # the transfer of the linear tuning
+    pneumatic-gym score --controllers anfc,afpdc --scenarios paper-load-change --out results/
 
 Prints a leaderboard per scenario (mean ± std over seeds) and writes into ``--out`` (default
 ``results/``): ``results.json`` (``provenance`` and one record per controller x scenario x seed with
@@ -32,9 +32,9 @@ set, ``--params defaults``, a flat ``--params`` file, the learned agents).
 Your own controller, beside the others in the same tables, plots and files (its records' ``controller``
 is ``--policy-name``, default the file's stem or the callable's name)::
 
-    python -m benchmarks.score --policy path/to/model.zip [--policy-name mine] [--policy-algo ppo]
+    pneumatic-gym score --policy path/to/model.zip [--policy-name mine] [--policy-algo ppo]
         [--policy-vecnormalize path/to/vecnormalize.pkl]        # an SB3 checkpoint (PPO, SAC, TD3, A2C, DDPG)
-    python -m benchmarks.score --policy my_module:MyController  # any object with predict(), or a
+    pneumatic-gym score --policy my_module:MyController  # any object with predict(), or a
                                                                 # callable returning one (one per scenario)
 
 PyTorch inference runs on ``--threads`` threads (default 1: the agents' small batches are slower on
@@ -51,18 +51,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from benchmarks.jobs import add_backend_arguments, backend_options
-from benchmarks.registry import (
-    CONTROLLER_IDS,
-    FILE_BACKED,
-    LEARNED,
-    available_controllers,
-    load_overrides,
-    make_controller,
-    overrides_plant,
-    plant_params,
-    policy_from_spec,
-)
 from pneumatic_gym import PlantParams
 from pneumatic_gym.evaluation import report
 from pneumatic_gym.evaluation.protocol import reset_policy
@@ -73,6 +61,19 @@ from pneumatic_gym.evaluation.scenarios import (
     Scenario,
     describe_scenario,
     get_scenario,
+)
+from pneumatic_gym.studies import prog_name
+from pneumatic_gym.studies.jobs import add_backend_arguments, backend_options
+from pneumatic_gym.studies.registry import (
+    CONTROLLER_IDS,
+    FILE_BACKED,
+    LEARNED,
+    available_controllers,
+    load_overrides,
+    make_controller,
+    overrides_plant,
+    plant_params,
+    policy_from_spec,
 )
 
 __all__ = ["BenchmarkError", "main", "parse_args", "run"]
@@ -129,7 +130,7 @@ def _seeds(text: str, parser: argparse.ArgumentParser) -> int | list[int]:
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     """Command-line arguments (unknown names are an argparse error listing the valid ones)."""
     parser = argparse.ArgumentParser(
-        prog="python -m benchmarks.score", description=__doc__.split("\n\n")[0],
+        prog=prog_name(), description=__doc__.split("\n\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )  # fmt: skip
     parser.add_argument("--controllers", default=None,
@@ -329,7 +330,7 @@ def _run_cells(args: argparse.Namespace, controllers: list[str], own: Any) -> Ce
     """The controller x scenario cells as a job list (``<out>/jobs/``, resumable; docs/scaling.md)."""
     import numpy as np
 
-    from benchmarks.jobs import Job, JobsFailed, run_jobs
+    from pneumatic_gym.studies.jobs import Job, JobsFailed, run_jobs
 
     spec = None if own is None else {"spec": own.spec, "name": own.name, "algo": args.policy_algo,
                                      "vecnormalize": args.policy_vecnormalize}  # fmt: skip
@@ -486,12 +487,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``python -m benchmarks.score``: 0 on success, 2 on a `BenchmarkError` (printed)."""
+    """Entry point of ``pneumatic-gym score``: 0 on success, 2 on a `BenchmarkError` (printed)."""
     args = parse_args(argv)
     try:
         run(args)
     except BenchmarkError as exc:
-        print(f"python -m benchmarks.score: error: {exc}", file=sys.stderr)
+        print(f"{prog_name()}: error: {exc}", file=sys.stderr)
         return 2
     return 0
 

@@ -1,6 +1,6 @@
 """The native vector env's step at N sub-envs between resets, its ``info`` dropped, held unread or read.
 
-    python benchmarks/info_read_out.py 8192 15     # N, rounds
+    pneumatic-gym info-read-out 8192 15     # N, rounds
 
 Prints, per mode, the median over the rounds of each round's median ``env.step`` and ``vector_step``
 call (ns). Each round, for each mode in turn: a reset (not timed), then 60 steps of pre-sampled
@@ -14,15 +14,15 @@ a warm-up. The modes are the three ways a loop treats the ``info``:
 
 To compare versions, run it by its path from a directory outside both checkouts, in alternation, with
 ``PYTHONPATH`` at each checkout (``cd /tmp && PYTHONPATH=/path/to/main python
-/path/to/benchmarks/info_read_out.py 8192 15``): docs/performance.md (issue 10, fourth round, lazy
+/path/to/pneumatic_gym/studies/info_read_out.py 8192 15``): docs/performance.md (issue 10, fourth round, lazy
 info).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import statistics
-import sys
 import time
 from typing import Any
 
@@ -73,7 +73,9 @@ def _round(env: Any, actions: list, mode: str) -> list[int]:
     return times
 
 
-def main(n: int, rounds: int) -> dict[str, dict[str, float]]:
+def measure(n: int, rounds: int) -> dict[str, dict[str, float]]:
+    """Per mode, the median over ``rounds`` rounds of the median step and kernel call (ns), at ``n``
+    sub-envs."""
     env = pneumatic_gym.PneumaticPositionVectorEnv(num_envs=n, max_episode_steps=2000)
     env.reset(seed=0)
     env.action_space.seed(0)
@@ -92,5 +94,16 @@ def main(n: int, rounds: int) -> dict[str, dict[str, float]]:
     return {m: {"step": statistics.median(steps[m]), "kernel": statistics.median(kernels[m])} for m in MODES}
 
 
+def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
+    """Print `measure`'s figures as JSON (arguments: N, rounds)."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("n", type=int, help="sub-envs")
+    parser.add_argument("rounds", type=int, help="timed rounds (after one warm-up round)")
+    args = parser.parse_args(argv)
+    result = measure(args.n, args.rounds)
+    print(json.dumps(result))
+    return result
+
+
 if __name__ == "__main__":
-    print(json.dumps(main(int(sys.argv[1]), int(sys.argv[2]))))
+    main()

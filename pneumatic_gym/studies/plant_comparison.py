@@ -1,7 +1,7 @@
 """The two plants at a glance: one controller, the same steps, on the linear and the nonlinear plant.
 
-    python -m benchmarks.plant_comparison                 # writes docs/figures/two_plants.png
-    python -m benchmarks.plant_comparison --controller afpdc --out /tmp/figs
+    pneumatic-gym plant-comparison                 # writes docs/figures/two_plants.png
+    pneumatic-gym plant-comparison --controller afpdc --out /tmp/figs
 
 The first 16 s of the paper's experiment (`paper-static`: the +-50 mm square wave, k = 1000 N/m, seed
 0) run on ``PneumaticPosition-v0`` and ``PneumaticPositionNonlinear-v0`` with the controller's tuned
@@ -21,11 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.registry import plant_params
 from controllers.registry import CONTROLLER_IDS, make_controller
 from pneumatic_gym.evaluation.metrics import compute_metrics
 from pneumatic_gym.evaluation.runner import rollout
 from pneumatic_gym.evaluation.scenarios import get_scenario
+from pneumatic_gym.studies.registry import plant_params
 
 WINDOW_S = 16.0
 """One period of the paper's square wave: a step up at 0 s and a step down at 8 s."""

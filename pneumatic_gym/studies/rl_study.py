@@ -1,9 +1,10 @@
 """Compare groups of RL training runs on the harness, with a measure of valve chatter per load.
 
-    python -m benchmarks.rl_study --group ppo=/work/runs/study/ppo-[0-9] \
+    pneumatic-gym rl-study --group ppo=/work/runs/study/ppo-[0-9] \
         --group ppo-pressures='/work/runs/study/ppo-pressures-*' --out docs/figures/rl_study
 
-Each run directory (from `benchmarks.train_rl`) contributes its ``best_model.zip`` (the checkpoint the
+Each run directory (from `pneumatic_gym.studies.train_rl`) contributes its ``best_model.zip`` (the
+checkpoint the
 shipping protocol picks: best on the held training-evaluation seeds), loaded with `load_agent`, so an
 agent trained on extra observations gets them (``env_requirements``). Every agent and the best tuned
 hand-written controller (FuzzyPD, `controllers/tuned_params.json`) run the same harness scenarios
@@ -19,11 +20,11 @@ Writes ``<out>.json`` (every number) and ``<out>.png`` (chatter against the spri
 group, and the voltage on the lightest-load episode) when ``--out`` is given.
 
 With ``--train`` it first trains the runs it compares, one job per (algorithm, seed) through
-`benchmarks.jobs` (``--backend local|ray``, ``--jobs N``, ``--address``), each run in
+`pneumatic_gym.studies.jobs` (``--backend local|ray``, ``--jobs N``, ``--address``), each run in
 ``<out>.jobs/<algo>-<seed>/``, one group per algorithm; stopped part-way, the same command trains only
 the runs without a result::
 
-    python -m benchmarks.rl_study --train --algos ppo,sac --seeds 0-4 --timesteps 100000 \
+    pneumatic-gym rl-study --train --algos ppo,sac --seeds 0-4 --timesteps 100000 \
         --out results/rl_study --backend ray
 """
 
@@ -37,10 +38,10 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.jobs import add_backend_arguments, backend_options, parse_seeds, run_jobs
-from benchmarks.registry import load_overrides, make_controller
 from pneumatic_gym.evaluation.runner import Trajectories, rollout, score
 from pneumatic_gym.evaluation.scenarios import get_scenario
+from pneumatic_gym.studies.jobs import add_backend_arguments, backend_options, parse_seeds, run_jobs
+from pneumatic_gym.studies.registry import load_overrides, make_controller
 
 LIGHT = 1000.0
 """Spring constants below this (N/m) count as light loads."""
@@ -105,8 +106,8 @@ def _policies(groups: dict[str, list[Path]], action_repeat: int | None) -> dict[
 def _train(args: argparse.Namespace, backend: dict[str, Any], parser: argparse.ArgumentParser
            ) -> dict[str, list[Path]]:  # fmt: skip
     """Train every (algorithm, seed) as a job into ``<out>.jobs/``; the groups of run folders."""
-    from benchmarks.train_rl import seed_jobs
     from controllers.rl import ALGOS
+    from pneumatic_gym.studies.train_rl import seed_jobs
 
     algos = [a.strip().lower() for a in args.algos.split(",") if a.strip()]
     unknown = [a for a in algos if a not in ALGOS]
@@ -149,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     train.add_argument("--seeds", default="0-4", help="--train: seeds (default 0-4)")
     train.add_argument("--timesteps", type=int, default=None, help="--train: default each YAML's n_timesteps")
     train.add_argument("--hyperparams", type=Path, default=None, metavar="DIR",
-                       help="--train: a folder of <algo>.yml (default benchmarks/hyperparams)")  # fmt: skip
+                       help="--train: a folder of <algo>.yml (default: the package's)")  # fmt: skip
     train.add_argument("--eval-freq", type=int, default=None, help="--train: as train_rl's")
     train.add_argument("--eval-episodes", type=int, default=None, help="--train: as train_rl's")
     add_backend_arguments(parser)

@@ -1,10 +1,10 @@
 """Tune the hand-written controllers by one written protocol (docs/tuning.md) and save the result.
 
-    python -m benchmarks.tune --jobs 2 --sensitivity --docs docs/tuning.md   # the linear set (committed)
-    python -m benchmarks.tune --plant nonlinear --jobs 2 --docs docs/tuning.md   # the nonlinear set
-    python -m benchmarks.tune --controllers anfc,pid --budget 25 --out /tmp/t.json
-    python -m benchmarks.tune --quick --out /tmp/tuned.json   # a smoke run (short episodes, short guard)
-    python -m benchmarks.tune --quick   # the same, written to results/tuned_params.quick.json (QUICK_OUT)
+    pneumatic-gym tune --jobs 2 --sensitivity --docs docs/tuning.md   # the linear set (committed)
+    pneumatic-gym tune --plant nonlinear --jobs 2 --docs docs/tuning.md   # the nonlinear set
+    pneumatic-gym tune --controllers anfc,pid --budget 25 --out /tmp/t.json
+    pneumatic-gym tune --quick --out /tmp/tuned.json   # a smoke run (short episodes, short guard)
+    pneumatic-gym tune --quick   # the same, written to results/tuned_params.quick.json (QUICK_OUT)
 
 The protocol is the same for every controller (ANFC, ANFC with sigma-modification, AFPDC, FuzzyPD, PID,
 MPC) and for each plant (``--plant linear``, the default, or ``nonlinear``):
@@ -58,9 +58,6 @@ from typing import Any
 import numpy as np
 from scipy.stats import qmc
 
-from benchmarks.jobs import Job, add_backend_arguments, backend_options, run_jobs
-from benchmarks.registry import PLANTS, TUNED_FORMAT, TUNED_PARAMS, make_controller, plant_params
-from benchmarks.reproduce_paper import long_square_wave, period_iaes
 from pneumatic_gym import DEFAULT_DT
 from pneumatic_gym.evaluation.io import write_json_atomic
 from pneumatic_gym.evaluation.metrics import iae
@@ -69,6 +66,10 @@ from pneumatic_gym.evaluation.runner import rollout
 from pneumatic_gym.evaluation.scenarios import TUNING_SEEDS, Scenario, describe_scenario, get_scenario
 from pneumatic_gym.loads import LoadContext
 from pneumatic_gym.references import PAPER_SQUARE_WAVE
+from pneumatic_gym.studies import prog_name
+from pneumatic_gym.studies.jobs import Job, add_backend_arguments, backend_options, run_jobs
+from pneumatic_gym.studies.registry import PLANTS, TUNED_FORMAT, TUNED_PARAMS, make_controller, plant_params
+from pneumatic_gym.studies.reproduce_paper import long_square_wave, period_iaes
 
 __all__ = [
     "TUNED_IDS",
@@ -340,7 +341,7 @@ def guard_scenario(quick: bool = False, dt: float = DEFAULT_DT, plant: str = "li
                    periods: int | None = None) -> Scenario:  # fmt: skip
     """The guard episode: the paper's square wave (the ``paper-static`` task, learning on from the initial
     state) for `GUARD_PERIODS` periods at the light spring `GUARD_SPRING`, on the tuning seed
-    `GUARD_SEED`, one scoring window per period (`benchmarks.reproduce_paper.long_square_wave`).
+    `GUARD_SEED`, one scoring window per period (`pneumatic_gym.studies.reproduce_paper.long_square_wave`).
 
     ``quick``: `QUICK_GUARD` (16 periods of 4 s). ``periods`` replaces the number of periods (tests; it
     must exceed `GUARD_REFERENCE_PERIOD`).
@@ -389,7 +390,8 @@ def guard_verdict(iaes: Sequence[float], terminated: bool) -> dict[str, Any]:
 
 def run_guard(factory: Callable[[], Any], scenario: Scenario) -> dict[str, Any]:
     """`guard_verdict` of the policy ``factory`` builds on the guard ``scenario``
-    (`benchmarks.reproduce_paper.period_iaes`: the single env, which on this one long episode is several
+    (`pneumatic_gym.studies.reproduce_paper.period_iaes`: the single env, which on this one long episode
+    is several
     times faster than a batch of candidates through the vector env); the verdict also holds
     ``iae_per_period``."""
     iaes, done = period_iaes(factory(), scenario)
@@ -642,7 +644,8 @@ def sensitivity_variants(tuned: Mapping[str, Mapping[str, Any]] | None = None, q
     """The tuning objective of each of the reproduction notes' variants (Ma sets, learning signal,
     Table I) at dt = 5 ms, at default and (where ``tuned`` has the controller) at tuned parameters.
 
-    One batch, as `run_sensitivity` has always run it (one job of ``benchmarks.tune --sensitivity``).
+    One batch, as `run_sensitivity` has always run it (one job of ``pneumatic_gym.studies.tune
+    --sensitivity``).
     """
     tuned = tuned or {}
     rows: list[dict[str, Any]] = []
@@ -664,7 +667,7 @@ def sensitivity_dt(dt: float, tuned: Mapping[str, Mapping[str, Any]] | None = No
                    verbose: bool = True, plant: str = "linear") -> list[dict[str, Any]]:  # fmt: skip
     """The tuning objective of every tuned controller at sampling time ``dt`` (s), default and tuned.
 
-    One batch per ``dt`` (one job of ``benchmarks.tune --sensitivity``).
+    One batch per ``dt`` (one job of ``pneumatic_gym.studies.tune --sensitivity``).
     """
     tuned = tuned or {}
     rows: list[dict[str, Any]] = []
@@ -829,7 +832,7 @@ def write_tuned(
 
 
 def _parse(argv: Iterable[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.tune", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog=prog_name(), description=__doc__.split("\n\n")[0])
     parser.add_argument("--controllers", default=",".join(TUNED_IDS),
                         help=f"comma-separated ids (default {','.join(TUNED_IDS)})")  # fmt: skip
     parser.add_argument(
@@ -875,7 +878,8 @@ def _parse(argv: Iterable[str] | None) -> argparse.Namespace:
 
 
 def tune_job(controller_id: str, budget: int, quick: bool, plant: str = "linear") -> dict[str, Any]:
-    """One job of ``benchmarks.tune``: `tune_controller`'s entry, its timings left to the job layer."""
+    """One job of ``pneumatic_gym.studies.tune``: `tune_controller`'s entry, its timings left to the job
+    layer."""
     entry = tune_controller(controller_id, budget=budget, quick=quick, verbose=True, plant=plant)
     entry.pop("timings")
     return entry
@@ -903,7 +907,8 @@ def main(argv: Iterable[str] | None = None) -> dict[str, Any]:
     """Command-line entry point; returns the tuning record (written as the file's provenance).
 
     The controllers are tuned as one job each, then (``--sensitivity``) the variants and each sampling
-    time as one job each (`benchmarks.jobs`): a run stopped part-way and started again with the same
+    time as one job each (`pneumatic_gym.studies.jobs`): a run stopped part-way and started again with
+    the same
     command reruns only the jobs without a result in ``<out>.jobs/<plant>/``.
     """
     args = _parse(argv)

@@ -1,8 +1,8 @@
 """The RL goal of issue 12 and the sim-to-sim transfer table, from the benchmark's per-episode records.
 
-    python -m benchmarks.score --plant linear --out results/linear
-    python -m benchmarks.score --plant nonlinear --out results/nonlinear
-    python -m benchmarks.rl_goal results/linear/results.json results/nonlinear/results.json \
+    pneumatic-gym score --plant linear --out results/linear
+    pneumatic-gym score --plant nonlinear --out results/nonlinear
+    pneumatic-gym goal results/linear/results.json results/nonlinear/results.json \
         --out results/rl_goal.json
 
 **The goal** (issue 12, section 3): on the 1000-episode Monte Carlo over training loads
@@ -16,7 +16,7 @@ names what is missing.
 
 The second reading of the goal (the median over an agent's *training* seeds of its median IAE over
 the scenario's episodes, divided by the best hand-written median) needs one scored agent per training
-seed: give them in the records as controllers ``<id>@<seed>`` (``python -m benchmarks.score --policy
+seed: give them in the records as controllers ``<id>@<seed>`` (``pneumatic-gym score --policy
 RUN/best_model.zip --policy-name ppo-nl@3 ...``); `seed_medians_rows` groups them by the part before
 ``@``.
 
@@ -26,15 +26,16 @@ ratio nonlinear / linear, and on each plant its ratio to the best hand-written m
 **Selecting agents on tuning seeds** (`candidate_records`, ``--candidates``): the same goal number for
 training runs on seeds disjoint from the scored ones (the scored Monte Carlo uses seeds 0-999; the
 default tuning seeds are `TUNING_SEEDS`, 1000000-1000199), against the baselines scored on the same
-seeds by ``benchmarks.score --seeds``::
+seeds by ``pneumatic_gym.studies.score --seeds``::
 
-    python -m benchmarks.score --plant nonlinear --scenarios monte-carlo,monte-carlo-heldout \
+    pneumatic-gym score --plant nonlinear --scenarios monte-carlo,monte-carlo-heldout \
         --seeds 1000000-1000199 --controllers anfc,anfc-leaky,anfc-pretrained,afpdc,fuzzy-pd,pid \
         --no-plots --out /work/runs/nl/tune_nl_base
-    python -m benchmarks.rl_goal /work/runs/nl/tune_nl_base/results.json --plant nonlinear \
+    pneumatic-gym goal /work/runs/nl/tune_nl_base/results.json --plant nonlinear \
         --candidates '/work/runs/nl/goal/*'
 
-Both read `results.json` files of `benchmarks.score` (their ``records``: one per controller, scenario
+Both read `results.json` files of `pneumatic_gym.studies.score` (their ``records``: one per controller,
+scenario
 and episode, with ``plant``, ``seed`` and ``iae``); each file may hold one plant, and a (plant,
 scenario, controller, seed) found twice is an error.
 """
@@ -48,6 +49,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from pneumatic_gym.studies import prog_name
 
 HAND_WRITTEN_BASELINES: tuple[str, ...] = (
     "anfc", "anfc-leaky", "anfc-pretrained", "afpdc", "fuzzy-pd", "pid"
@@ -242,7 +245,7 @@ def transfer_rows(records: Iterable[Mapping[str, Any]], agents: Sequence[str] = 
 
 def format_goal(rows: Sequence[Mapping[str, Any]]) -> str:
     """The goal rows as a Markdown table (IAE in mm s)."""
-    from benchmarks.results_tables import markdown_table
+    from pneumatic_gym.studies.results_tables import markdown_table
 
     header = ["plant", "agent", "scenario", "median per-seed ratio", "ratio of medians", "agent IAE (mm s)",
               "best hand-written (mm s)", "<= 0.9"]  # fmt: skip
@@ -256,7 +259,7 @@ def format_goal(rows: Sequence[Mapping[str, Any]]) -> str:
 
 def format_transfer(rows: Sequence[Mapping[str, Any]]) -> str:
     """The transfer rows as a Markdown table (IAE in mm s)."""
-    from benchmarks.results_tables import markdown_table
+    from pneumatic_gym.studies.results_tables import markdown_table
 
     header = ["agent", "scenario", "IAE linear (mm s)", "IAE nonlinear (mm s)", "nonlinear / linear",
               "vs best hand-written, linear", "vs best hand-written, nonlinear"]  # fmt: skip
@@ -274,7 +277,7 @@ GOAL_EPISODES = 1000
 
 def read_records(paths: Sequence[Path]) -> list[dict[str, Any]]:
     """The records of several ``results.json`` files, in order (an incomplete file is an error)."""
-    from benchmarks.results_tables import load_results
+    from pneumatic_gym.studies.results_tables import load_results
 
     records: list[dict[str, Any]] = []
     for path in paths:
@@ -283,7 +286,7 @@ def read_records(paths: Sequence[Path]) -> list[dict[str, Any]]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.rl_goal",
+    parser = argparse.ArgumentParser(prog=prog_name(),
                                      description=__doc__.split("\n")[0])  # fmt: skip
     parser.add_argument("results", nargs="+", type=Path, help="results.json files of benchmarks.score")
     parser.add_argument("--out", type=Path, default=None, help="write the tables as JSON here")
@@ -314,7 +317,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         transfer = transfer_rows(records)
         seeds = seed_medians_rows(records)
     except (OSError, ValueError) as exc:
-        print(f"python -m benchmarks.rl_goal: error: {exc}", file=sys.stderr)
+        print(f"{prog_name()}: error: {exc}", file=sys.stderr)
         return 2
     print(
         "RL goal (median over episode seeds of agent IAE / best hand-written IAE on that seed; goal <= 0.9)"

@@ -1,6 +1,6 @@
 """Figures of docs/nonlinear.md: the nonlinear plant against the linear one and against solve_ivp.
 
-    python -m benchmarks.nonlinear_figures [--out docs/figures]
+    pneumatic-gym nonlinear-figures [--out docs/figures]
 
 Writes nonlinear_steps.png (open-loop valve steps: compiled RK4, solve_ivp, linear model),
 nonlinear_pressures.png (a large move), nonlinear_stick_slip.png (low speed with stiction) and

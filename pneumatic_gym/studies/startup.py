@@ -1,7 +1,7 @@
 """Start-up time of a fresh process: interpreter, imports, the single env and a 16-env vector env, one step.
 
-    python -m benchmarks.startup              # 5 warm-cache runs and one cold-cache run
-    python -m benchmarks.startup --runs 9
+    pneumatic-gym startup              # 5 warm-cache runs and one cold-cache run
+    pneumatic-gym startup --runs 9
 
 Each run is a new interpreter (``sys.executable -c ...``) timed from outside, from before it starts to
 its exit. Warm: numba's cache as the package has it (run once first to fill it). Cold: ``NUMBA_CACHE_DIR``

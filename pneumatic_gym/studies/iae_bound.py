@@ -1,8 +1,8 @@
 """The least IAE any controller can reach on the paper's runs under the valve limit, and how close each
 controller comes to it.
 
-    python -m benchmarks.iae_bound                                  # mpc, oracle, fuzzy-pd, pid (tuned)
-    python -m benchmarks.iae_bound --controllers mpc,oracle --scenarios paper-static
+    pneumatic-gym iae-bound                                  # mpc, oracle, fuzzy-pd, pid (tuned)
+    pneumatic-gym iae-bound --controllers mpc,oracle --scenarios paper-static
 
 On the paper's square wave every move starts from rest at the last setpoint (8 s holds; every
 controller here has settled), and the spring change at 196 s hits a piston at rest too. From such a
@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from pneumatic_gym import PlantParams
+from pneumatic_gym.studies import prog_name
 
 __all__ = ["least_iae", "scenario_events", "main"]
 
@@ -81,9 +82,9 @@ def scenario_events(setpoint: np.ndarray, spring: np.ndarray) -> list[tuple[int,
 
 
 def _bound_table(controllers: Sequence[str], scenarios: Sequence[str]) -> tuple[str, dict[str, Any]]:
-    from benchmarks.registry import load_overrides, make_controller
     from pneumatic_gym.evaluation.runner import rollout, score
     from pneumatic_gym.evaluation.scenarios import get_scenario
+    from pneumatic_gym.studies.registry import load_overrides, make_controller
 
     params, overrides = PlantParams(), load_overrides("tuned")
     lines = ["| scenario (window) | least IAE (LP) | " + " | ".join(controllers) + " |",
@@ -115,7 +116,7 @@ def _bound_table(controllers: Sequence[str], scenarios: Sequence[str]) -> tuple[
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Print the bound table (IAE in mm s; in brackets, how far above the bound)."""
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.iae_bound",
+    parser = argparse.ArgumentParser(prog=prog_name(),
                                      description=__doc__.split("\n\n")[0])  # fmt: skip
     parser.add_argument("--controllers", default="mpc,oracle,fuzzy-pd,pid")
     parser.add_argument("--scenarios", default="paper-static,paper-load-change")

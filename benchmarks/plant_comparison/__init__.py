@@ -1,0 +1,2 @@
+"""``python -m benchmarks.plant_comparison``: the study
+`pneumatic_gym.studies.plant_comparison` (``pneumatic-gym plant-comparison``)."""

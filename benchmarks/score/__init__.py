@@ -1,0 +1,2 @@
+"""``python -m benchmarks.score``: the study
+`pneumatic_gym.studies.score` (``pneumatic-gym score``)."""

@@ -1,0 +1,2 @@
+"""``python -m benchmarks.startup``: the study
+`pneumatic_gym.studies.startup` (``pneumatic-gym startup``)."""

@@ -1,0 +1,2 @@
+"""``python -m benchmarks.tune``: the study
+`pneumatic_gym.studies.tune` (``pneumatic-gym tune``)."""
