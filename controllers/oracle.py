@@ -34,7 +34,7 @@ import numpy as np
 
 from controllers.fuzzy import _positive
 from pneumatic_gym.evaluation.protocol import observation_batch
-from pneumatic_gym.plant import motion_coefficients
+from pneumatic_gym.plants.linear import motion_coefficients
 
 __all__ = [
     "Oracle",

@@ -125,7 +125,7 @@ def tuned_params(
 
 
 def _pretrained_anfc(**kwargs: Any) -> Any:
-    from controllers import ANFC
+    from controllers.anfc import ANFC
 
     if kwargs:
         raise ValueError(
@@ -139,18 +139,24 @@ def _pretrained_anfc(**kwargs: Any) -> Any:
 
 
 def _hand_written(params: PlantParams, dt: float) -> dict[str, Callable[..., Any]]:
-    import controllers
+    # the controller modules, not the `controllers` package (whose __init__ imports this module)
+    from controllers.afpdc import AFPDC
+    from controllers.anfc import ANFC
+    from controllers.fuzzy import FuzzyPD
+    from controllers.mpc import MPC
+    from controllers.oracle import Oracle
+    from controllers.pid import PID
 
     return {
         "zero": lambda **kw: ZeroPolicy(**kw),
-        "anfc": lambda **kw: controllers.ANFC(**kw),
+        "anfc": lambda **kw: ANFC(**kw),
         "anfc-pretrained": _pretrained_anfc,
-        "anfc-leaky": lambda **kw: controllers.ANFC(**{"leakage": LEAKY_DEFAULT, **kw}),
-        "afpdc": lambda **kw: controllers.AFPDC(**kw),
-        "pid": lambda **kw: controllers.PID(**{"dt": dt, **kw}),
-        "fuzzy-pd": lambda **kw: controllers.FuzzyPD(**kw),
-        "oracle": lambda **kw: controllers.Oracle(**{"params": params, "dt": dt, **kw}),
-        "mpc": lambda **kw: controllers.MPC(**{"params": params, "dt": dt, **kw}),
+        "anfc-leaky": lambda **kw: ANFC(**{"leakage": LEAKY_DEFAULT, **kw}),
+        "afpdc": lambda **kw: AFPDC(**kw),
+        "pid": lambda **kw: PID(**{"dt": dt, **kw}),
+        "fuzzy-pd": lambda **kw: FuzzyPD(**kw),
+        "oracle": lambda **kw: Oracle(**{"params": params, "dt": dt, **kw}),
+        "mpc": lambda **kw: MPC(**{"params": params, "dt": dt, **kw}),
     }
 
 

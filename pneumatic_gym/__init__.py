@@ -7,6 +7,7 @@ Importing the package registers ``PneumaticPosition-v0`` (the paper's linearised
 
 from gymnasium.envs.registration import register, registry
 
+from pneumatic_gym import nonlinear, plant  # noqa: F401 - the plants by their first import paths
 from pneumatic_gym.envs import (
     PneumaticPositionEnv,
     PneumaticPositionNonlinearEnv,
@@ -15,8 +16,8 @@ from pneumatic_gym.envs import (
 )
 from pneumatic_gym.envs.core import DEFAULT_DT, DEFAULT_MAX_EPISODE_STEPS
 from pneumatic_gym.loads import LoadContext, SpringSchedule
-from pneumatic_gym.nonlinear import NonlinearParams
-from pneumatic_gym.plant import PlantParams
+from pneumatic_gym.plants.linear import PlantParams
+from pneumatic_gym.plants.nonlinear import NonlinearParams
 
 __version__ = "0.1.0"
 __all__ = [

@@ -169,6 +169,26 @@ def test_missing_osqp_names_the_install_command(monkeypatch):
     assert ok == ["pid"] and "pneumatic-gym[mpc]" in skipped["mpc"]
 
 
+def test_score_skips_the_mpc_without_osqp_unless_asked_for(monkeypatch, tmp_path, capsys):
+    # a core install (no extras) scores every other controller; asked for by name, the MPC is an error
+    import json
+
+    from pneumatic_gym.studies import score
+
+    monkeypatch.setitem(sys.modules, "osqp", None)
+    tiny = ["--scenarios", "paper-static", "--horizon-scale", "0.01", "--no-plots", "--seeds", "1"]
+    assert score.main(["--controllers", "pid,mpc", *tiny, "--out", str(tmp_path / "named")]) == 2
+    assert "controller 'mpc' cannot be built" in capsys.readouterr().err
+    args = score.parse_args([*tiny, "--out", str(tmp_path / "all")])
+    args.controllers = ["pid", "mpc"]
+    args.named_controllers = False
+    score.run(args)
+    assert "note: skipping mpc:" in capsys.readouterr().out
+    doc = json.loads((tmp_path / "all" / "results.json").read_text())
+    assert {r["controller"] for r in doc["records"]} == {"pid"}
+    assert "pneumatic-gym[mpc]" in doc["provenance"]["skipped_controllers"]["mpc"]
+
+
 def test_validation():
     with pytest.raises(ValueError, match="blocks"):
         MPC(blocks=(1, 0))

@@ -270,7 +270,8 @@ def test_quick_without_out_never_writes_the_package_file() -> None:
     assert Path(tune._parse(["--quick"]).out) == Path(tune.QUICK_OUT)
     assert Path(tune._parse(["--quick"]).out).resolve() != Path(TUNED_PARAMS).resolve()
     assert Path(tune._parse(["--quick", "--plant", "nonlinear"]).out) == Path(tune.QUICK_OUT)
-    assert Path(tune._parse([]).out) == Path(TUNED_PARAMS)  # the full protocol: the package's file
+    assert Path(tune._parse([]).out) == Path("tuned_params.json")  # the working directory, not the package
+    assert Path(tune._parse(["--write-package"]).out) == Path(TUNED_PARAMS)  # the package's file, asked for
     assert tune._parse(["--quick", "--out", "/tmp/x.json"]).out == "/tmp/x.json"
 
 

@@ -18,8 +18,8 @@ from gymnasium import spaces
 from pneumatic_gym.kernels.references import change_step as _change_step
 from pneumatic_gym.kernels.references import first_step, first_steps
 from pneumatic_gym.loads import LoadContext, SpringSchedule
-from pneumatic_gym.nonlinear import NonlinearParams
-from pneumatic_gym.plant import PlantParams, motion_from_paper_state, sum_mode_gain
+from pneumatic_gym.plants.linear import PlantParams, motion_from_paper_state, sum_mode_gain
+from pneumatic_gym.plants.nonlinear import NonlinearParams
 from pneumatic_gym.references import Constant, RandomSteps, Reference
 from pneumatic_gym.validation import check_real_dtype, real_number
 

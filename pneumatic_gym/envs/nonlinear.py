@@ -15,7 +15,7 @@ from pneumatic_gym.envs.core import observed_pressure_range
 from pneumatic_gym.envs.pneumatic_position import PneumaticPositionEnv
 from pneumatic_gym.envs.vector import PneumaticPositionVectorEnv
 from pneumatic_gym.kernels.nonlinear import NONLINEAR, Z_PN, Z_PP, Z_SPOOL, Z_V, Z_X
-from pneumatic_gym.nonlinear import NonlinearParams
+from pneumatic_gym.plants.nonlinear import NonlinearParams
 
 
 def _nonlinear_params(params: Any) -> NonlinearParams:

@@ -20,7 +20,7 @@ from pneumatic_gym.kernels import HoldsKernels, env_kernels
 from pneumatic_gym.kernels import env as ke
 from pneumatic_gym.kernels.linear import LINEAR
 from pneumatic_gym.loads import LoadContext
-from pneumatic_gym.plant import (
+from pneumatic_gym.plants.linear import (
     PlantParams,
     chamber_pressure_deviations,
     paper_state_from_motion,

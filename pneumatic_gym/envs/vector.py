@@ -60,7 +60,7 @@ from pneumatic_gym.envs.core import EnvConfig, check_observed_spring, draw_episo
 from pneumatic_gym.kernels import HoldsKernels, env_kernels, table_stride
 from pneumatic_gym.kernels import env as ke
 from pneumatic_gym.kernels.linear import LINEAR
-from pneumatic_gym.plant import PlantParams
+from pneumatic_gym.plants.linear import PlantParams
 from pneumatic_gym.references import RandomSteps, _Deterministic
 from pneumatic_gym.validation import check_real_dtype
 

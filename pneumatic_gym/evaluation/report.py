@@ -27,7 +27,7 @@ import numpy as np
 from pneumatic_gym.evaluation.io import write_atomic, write_json_atomic
 from pneumatic_gym.evaluation.runner import METRIC_KEYS, Trajectories
 from pneumatic_gym.evaluation.scenarios import Scenario
-from pneumatic_gym.plant import PlantParams
+from pneumatic_gym.plants.linear import PlantParams
 
 __all__ = [
     "LEADERBOARD_COLUMNS",

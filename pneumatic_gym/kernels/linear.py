@@ -12,13 +12,13 @@ the NumPy code these kernels replaced, so the numbers are the same bit for bit. 
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 from numba import njit
 
 from pneumatic_gym.kernels import PlantModel
+from pneumatic_gym.plants.linear import motion_update, motion_zoh, pressure_coefficients, sum_mode_gain
 
 # rows of the state table z
 X, V, Q, SIGMA = 0, 1, 2, 3
@@ -31,91 +31,6 @@ N_COEF = 11
 (PS, PQ, NS, NQ, LO_P, HI_P, LO_N, HI_N, P_P0, P_N0, P_ATM, P_SUPPLY, MASS, SUM_GAIN_DT, KP, BETA, GAMMA,
  DT, AREA, AP_INV, AN_INV) = range(21)  # fmt: skip
 N_CONST = 21
-
-
-@njit(cache=True)
-def motion_zoh(alpha: float, beta: float, gamma: float, h: float) -> tuple[float, ...]:
-    """Exact ZOH of the motion model in closed form, one member, in the `plant.MOTION_COEFFICIENTS` layout.
-
-    The model ``dx' = dxdot``, ``dxdot' = -beta dxdot + q``, ``q' = -alpha dxdot + gamma u`` has the
-    poles ``0`` and ``-beta/2 +- sqrt(beta^2/4 - alpha)``. With ``s = beta/2`` and ``w^2 = alpha - s^2``,
-    the ``(dxdot, q)`` block of ``expm(A h)`` is ``e^{-sh} [[C - sS, S], [-alpha S, C + sS]]`` where
-    ``C = cos(wh)``, ``S = sin(wh)/w`` (``cosh``, ``sinh`` when overdamped, ``S = h`` at ``w = 0``). The
-    integrals this block gives the position row and ``Bd`` follow from ``int_0^h Phi = M^-1 (Phi - I)``:
-    ``a01 = a12``, ``a02 = (1 - a22)/alpha``, ``b0 = gamma (h - a12 - beta a02)/alpha``, ``b1 = gamma a02``,
-    ``b2 = gamma (a12 + beta a02)``. Where the step is short against the plant (``(beta + sqrt(alpha)) h
-    <= 1``) those differences cancel, so ``a02`` and ``b0`` come from the Taylor series of the impulse
-    response instead (``y'' + beta y' + alpha y = 0``, ``y(0) = 0``, ``y'(0) = 1``; ``a02`` is its
-    integral, ``b0 / gamma`` its double integral). Elementwise relative error against a 40-digit matrix
-    exponential (tests/test_plant.py): below 1e-12 for under- and critically damped plants (damping ratio
-    up to 1, the pneumatic range), below 1e-8 up to a damping ratio of about 100, where ``b0``'s
-    difference cancels. Scalar arithmetic, so a member's coefficients never depend on the batch it was
-    computed in.
-    """
-    s = 0.5 * beta
-    w2 = alpha - s * s
-    if w2 >= 0.0:  # a complex (or double) pole pair
-        w = math.sqrt(w2)
-        e = math.exp(-s * h)
-        half = math.sin(0.5 * w * h)
-        ec = e * (1.0 - 2.0 * half * half)  # e^{-sh} cos(wh), accurate where cos(wh) is near 1
-        es = e * (math.sin(w * h) / w if w > 0.0 else h)
-    else:  # overdamped: two real poles
-        w = math.sqrt(-w2)
-        if w * h <= 1.0:
-            e = math.exp(-s * h)
-            ec = e * math.cosh(w * h)
-            es = e * math.sinh(w * h) / w
-        else:  # e^{-sh} cosh(wh) and e^{-sh} sinh(wh)/w as two decaying exponentials (no overflow)
-            fast, slow = math.exp(-(s + w) * h), math.exp(-(s - w) * h)
-            ec, es = 0.5 * (slow + fast), (slow - fast) / (2.0 * w)
-    a22 = ec + s * es
-    bh, ah2 = beta * h, alpha * h * h
-    if bh + math.sqrt(ah2) <= 1.0:
-        # scaled Taylor coefficients d_n = y^(n)(0) h^n / n!; a02 = h sum d_n/(n+1), b0 = gamma h^2 sum
-        # d_n/((n+1)(n+2)); |d_n| falls like rho^n/n!, so some 20 terms reach double precision
-        d0, d1 = 0.0, h
-        i1 = i2 = 0.0
-        n = 0
-        while True:
-            i1 += d0 / (n + 1)
-            i2 += d0 / ((n + 1) * (n + 2))
-            d0, d1 = d1, -(bh * (n + 1) * d1 + ah2 * d0) / ((n + 2) * (n + 1))
-            n += 1
-            if n > 3 and abs(d0) + abs(d1) <= 1e-18 * h:
-                break
-        a02 = h * i1
-        b0 = gamma * h * h * i2
-    else:
-        a02 = (1.0 - a22) / alpha
-        b0 = gamma * (h - es - beta * a02) / alpha
-    return (es, a02, ec - s * es, es, -alpha * es, a22, b0, gamma * a02, gamma * (es + beta * a02))
-
-
-@njit(cache=True)
-def motion_zoh_batch(springs, kp, mass, beta, gamma, h, out):  # type: ignore[no-untyped-def]
-    """`motion_zoh` for each spring constant into ``out`` (shape ``(9, m)``): ``alpha = (k + kp) / mass``."""
-    for j in range(springs.shape[0]):
-        r = motion_zoh((springs[j] + kp) / mass, beta, gamma, h)
-        for row in range(9):
-            out[row, j] = r[row]
-
-
-@njit(cache=True)
-def motion_update(c0, c1, c2, c3, c4, c5, c6, c7, c8, x, v, q, u):  # type: ignore[no-untyped-def]
-    """One ZOH step ``z[k+1] = Ad z[k] + Bd u[k]`` of ``z = [dx, dxdot, q]`` (`plant.motion_step`)."""
-    return (x + c0 * v + c1 * q + c6 * u,
-            c2 * v + c3 * q + c7 * u,
-            c4 * v + c5 * q + c8 * u)  # fmt: skip
-
-
-@njit(cache=True)
-def motion_update_batch(c, x, v, q, u, out):  # type: ignore[no-untyped-def]
-    """`motion_update` for a batch: ``c`` of shape ``(9, N)``, the new state into ``out[:3]``."""
-    for i in range(x.shape[0]):
-        r = motion_update(c[i, 0], c[i, 1], c[i, 2], c[i, 3], c[i, 4], c[i, 5], c[i, 6], c[i, 7], c[i, 8],
-                          x[i], v[i], q[i], u[i])  # fmt: skip
-        out[0, i], out[1, i], out[2, i] = r
 
 
 # -- the plant functions of the env kernels (see pneumatic_gym.kernels) ------------------------------
@@ -177,8 +92,6 @@ def plant_reset(z, c, pc, i, spring_before, spring_after, init):  # type: ignore
 
 def constants(config: Any) -> np.ndarray:
     """The plant constants ``pc`` of an `EnvConfig` (same Python float operations as `plant.py`)."""
-    from pneumatic_gym.plant import pressure_coefficients, sum_mode_gain
-
     p = config.params
     ps, pq, _, ns, nq, _ = pressure_coefficients(p, 0.0)
     ap, an = p._alpha

@@ -28,9 +28,9 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from pneumatic_gym import nonlinear as _nonlinear
 from pneumatic_gym.kernels import PlantModel
-from pneumatic_gym.nonlinear import (
+from pneumatic_gym.plants import nonlinear as _nonlinear
+from pneumatic_gym.plants.nonlinear import (
     AREA,
     COULOMB_FRICTION,
     DAMPING,

@@ -91,7 +91,7 @@ class Job:
 
     def __post_init__(self) -> None:
         if getattr(self.function, "__module__", None) == "__main__":
-            # an entry point run as ``python -m benchmarks.x``: name (and pickle) its function by the
+            # a study run as ``python -m pneumatic_gym.studies.<name>``: name (and pickle) its function by the
             # module's real name, as every worker imports it, so results match however it was started
             object.__setattr__(self, "function", _importable(self.function))
         if not _KEY.match(self.key):

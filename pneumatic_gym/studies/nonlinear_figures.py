@@ -1,6 +1,6 @@
 """Figures of docs/nonlinear.md: the nonlinear plant against the linear one and against solve_ivp.
 
-    pneumatic-gym nonlinear-figures [--out docs/figures]
+    pneumatic-gym nonlinear-figures [--out docs/figures]   # default figures/
 
 Writes nonlinear_steps.png (open-loop valve steps: compiled RK4, solve_ivp, linear model),
 nonlinear_pressures.png (a large move), nonlinear_stick_slip.png (low speed with stiction) and
@@ -16,8 +16,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from pneumatic_gym.kernels.nonlinear import integrate, rest_states, substeps_for
-from pneumatic_gym.nonlinear import NonlinearParams, derivative
-from pneumatic_gym.plant import PlantParams, discretize
+from pneumatic_gym.plants.linear import PlantParams, discretize
+from pneumatic_gym.plants.nonlinear import NonlinearParams, derivative
 
 DT = 0.005
 
@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> None:
     import matplotlib.pyplot as plt
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="docs/figures", help="folder of the PNGs")
+    parser.add_argument("--out", default="figures", help="folder of the PNGs (default figures/)")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

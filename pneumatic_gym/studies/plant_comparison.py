@@ -1,6 +1,6 @@
 """The two plants at a glance: one controller, the same steps, on the linear and the nonlinear plant.
 
-    pneumatic-gym plant-comparison                 # writes docs/figures/two_plants.png
+    pneumatic-gym plant-comparison --out docs/figures   # writes docs/figures/two_plants.png
     pneumatic-gym plant-comparison --controller afpdc --out /tmp/figs
 
 The first 16 s of the paper's experiment (`paper-static`: the +-50 mm square wave, k = 1000 N/m, seed
@@ -99,7 +99,8 @@ def figure(controller_id: str, traces: dict[str, dict[str, np.ndarray]], path: P
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--controller", default="fuzzy-pd", choices=CONTROLLER_IDS)
-    parser.add_argument("--out", type=Path, default=Path("docs/figures"), help="folder of the PNG")
+    parser.add_argument("--out", type=Path, default=Path("figures"),
+                        help="folder of the PNG (default: figures)")
     args = parser.parse_args(argv)
     traces = {plant: run(args.controller, plant) for plant in ("linear", "nonlinear")}
     result = {plant: summary(trace) for plant, trace in traces.items()}

@@ -1,6 +1,7 @@
 """Pre-train the (tuned) ANFC online on random steps and save it as ``anfc-pretrained``.
 
-    pneumatic-gym pretrain-anfc                       # 192 s on tuning seed 10000 (~1 s)
+    pneumatic-gym pretrain-anfc                       # 192 s on tuning seed 10000 (~1 s): anfc_pretrained.npz
+    pneumatic-gym pretrain-anfc --write-package       # the same, as the package's anfc-pretrained weights
     pneumatic-gym pretrain-anfc --seconds 600 --out /tmp/anfc.npz
 
 The ANFC learns from its experience; scored from zero weights on 10-20 s episodes it has little time
@@ -85,8 +86,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=192.0, help="pre-training time (s), default 192")
     parser.add_argument("--seed", type=int, default=TUNING_SEEDS[0], help="a tuning seed (default 10000)")
     parser.add_argument("--params", default="tuned", help="tuned (default), defaults, or a JSON file")
-    parser.add_argument("--out", type=Path, default=PRETRAINED_ANFC, help=f"default {PRETRAINED_ANFC}")
+    parser.add_argument("--out", type=Path, default=None,
+                        help=f"weights file (default: {PRETRAINED_ANFC.name} in the working directory)")
+    parser.add_argument("--write-package", action="store_true",
+                        help="write the package's own anfc-pretrained weights (what the benchmark scores)")
     args = parser.parse_args(argv)
+    if args.write_package and args.out is not None:
+        parser.error("--write-package writes the package's weights: give it or --out, not both")
+    args.out = PRETRAINED_ANFC if args.write_package else args.out or Path(PRETRAINED_ANFC.name)
     if not (np.isfinite(args.seconds) and args.seconds > 0.0):
         parser.error(f"--seconds must be a positive duration, got {args.seconds}")
     if args.seed not in TUNING_SEEDS:

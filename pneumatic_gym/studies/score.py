@@ -20,8 +20,9 @@ Every controller is built before the first scenario runs: one that cannot be bui
 value, a corrupt checkpoint) stops the run with the reason and exit status 2, as do an unknown id in a
 ``--params`` file and an ``--out`` that cannot be written. Only a learned agent (``ppo``, ``sac``,
 ``td3`` trained on the linear plant, ``ppo-nl``, ``sac-nl``, ``td3-nl`` on the nonlinear one; each runs
-on the plant of ``--plant``) that was not asked for by name and whose checkpoint is missing is
-skipped, with a line on stdout saying so, recorded in ``results.json`` (``provenance.skipped_controllers``).
+on the plant of ``--plant``) that was not asked for by name and whose checkpoint (or SB3) is missing is
+skipped, as is ``mpc`` without its optional ``osqp`` (``pip install "pneumatic-gym[mpc]"``), with a line
+on stdout saying so, recorded in ``results.json`` (``provenance.skipped_controllers``).
 
 The hand-written controllers take the tuned set of the plant they run on (``--params tuned``,
 ``controllers/tuned_params.json``); ``--tuned-on PLANT`` takes another plant's set instead (the transfer
@@ -68,6 +69,7 @@ from pneumatic_gym.studies.registry import (
     CONTROLLER_IDS,
     FILE_BACKED,
     LEARNED,
+    OPTIONAL_DEPENDENCY,
     available_controllers,
     load_overrides,
     make_controller,
@@ -273,12 +275,13 @@ def _build_controllers(
 ) -> tuple[list[str], dict[str, Any]]:
     """Check every controller builds (before any scenario runs); returns the ids and one policy of each.
 
-    A learned agent not asked for by name and whose checkpoint is missing is skipped (``skipped``);
-    every other failure is a `BenchmarkError` naming the controller and the reason.
+    A learned agent whose checkpoint (or SB3) is missing, or a hand-written controller whose optional
+    package is not installed (``mpc`` without ``osqp``), is skipped when not asked for by name
+    (``skipped``); every other failure is a `BenchmarkError` naming the controller and the reason.
     """
     controllers, missing = available_controllers(args.controllers)
     for cid, reason in missing.items():
-        if args.named_controllers or cid not in LEARNED:
+        if args.named_controllers or (cid not in LEARNED and cid not in OPTIONAL_DEPENDENCY):
             raise BenchmarkError(f"controller {cid!r} cannot be built: {reason}")
         skipped[cid] = reason
     if not overrides:  # the constructor defaults: the tuned-by-construction variants do not belong

@@ -207,7 +207,7 @@ def _nonlinear_vector_cases(n: int, steps: int, warmup: int) -> dict[str, Callab
     included, ``action_space.sample()`` actions) and the bare compiled integration kernel of the same
     substeps over the same batch (no env bookkeeping)."""
     from pneumatic_gym.kernels.nonlinear import PC_SUBSTEPS, integrate, rest_states
-    from pneumatic_gym.nonlinear import SPRING
+    from pneumatic_gym.plants.nonlinear import SPRING
 
     env = gym.make_vec("PneumaticPositionNonlinear-v0", num_envs=n, vectorization_mode="vector_entry_point")
     env.reset(seed=0)

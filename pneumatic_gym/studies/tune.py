@@ -1,7 +1,7 @@
 """Tune the hand-written controllers by one written protocol (docs/tuning.md) and save the result.
 
-    pneumatic-gym tune --jobs 2 --sensitivity --docs docs/tuning.md   # the linear set (committed)
-    pneumatic-gym tune --plant nonlinear --jobs 2 --docs docs/tuning.md   # the nonlinear set
+    pneumatic-gym tune --jobs 2 --sensitivity --docs docs/tuning.md --write-package   # linear (shipped)
+    pneumatic-gym tune --plant nonlinear --jobs 2 --docs docs/tuning.md --write-package   # the nonlinear set
     pneumatic-gym tune --controllers anfc,pid --budget 25 --out /tmp/t.json
     pneumatic-gym tune --quick --out /tmp/tuned.json   # a smoke run (short episodes, short guard)
     pneumatic-gym tune --quick   # the same, written to results/tuned_params.quick.json (QUICK_OUT)
@@ -34,7 +34,8 @@ MPC) and for each plant (``--plant linear``, the default, or ``nonlinear``):
 All candidates of a stage run as one batch through the native vector env (`CandidateStack`, one block of
 rows per candidate) with the harness's `rollout`, so the search costs about one rollout per stage; the
 guard runs its long episode one candidate at a time on the single env (faster for one long episode).
-The output goes into ``controllers/tuned_params.json`` (package data, `controllers.registry.TUNED_PARAMS`):
+The output goes into ``tuned_params.json`` in the working directory (``--out``), or with ``--write-package``
+into ``controllers/tuned_params.json`` (package data, `controllers.registry.TUNED_PARAMS`):
 the chosen keywords under the plant's key (``{id: {keyword: value}}``, what ``make_controller(id,
 plant=...)`` and the benchmarks' ``--params tuned`` apply), the whole record (protocol with the guard's
 settings, every candidate with its guard verdict, sensitivity) under ``"provenance"`` / plant /
@@ -120,6 +121,10 @@ GUARD_SEED = TUNING_SEEDS[-1]
 """The guard episode's seed (a tuning seed; the episode draws nothing: fixed spring, square wave)."""
 QUICK_GUARD = {"periods": 16, "horizon_scale": 0.25}
 """``--quick``: 16 periods of the quarter-scale square wave (4 s each, 64 s); the reference: period 12."""
+
+FULL_OUT = "tuned_params.json"
+"""Where the full protocol writes without ``--out`` (the working directory); ``--write-package`` updates
+the package's own set, `TUNED_PARAMS`, which ``--params tuned`` reads."""
 
 QUICK_OUT = "results/tuned_params.quick.json"
 """Where ``--quick`` writes without ``--out`` (relative to the working directory, as score's
@@ -847,8 +852,11 @@ def _parse(argv: Iterable[str] | None) -> argparse.Namespace:
                         help="the plant tuned on: 'linear' (PneumaticPosition-v0, default) or 'nonlinear' "
                         "(PneumaticPositionNonlinear-v0); the result goes under that key of --out")
     parser.add_argument("--out", default=None,
-                        help="tuned-parameters file to update (default: controllers/tuned_params.json; with "
-                        f"--quick: {QUICK_OUT}, a smoke run never rewrites the package's file unasked)")
+                        help=f"tuned-parameters file to update (default: {FULL_OUT} in the working folder; "
+                        f"with --quick: {QUICK_OUT}); the package's own set only with --write-package")
+    parser.add_argument("--write-package", action="store_true",
+                        help="update the installed package's tuned set (controllers/tuned_params.json, what "
+                        "--params tuned reads) instead of --out")
     parser.add_argument(
         "--sensitivity",
         action="store_true",
@@ -870,8 +878,12 @@ def _parse(argv: Iterable[str] | None) -> argparse.Namespace:
     if unknown:
         parser.error(f"unknown controller(s) {unknown}; tuned controllers are {', '.join(TUNED_IDS)}")
     args.controllers = ids
-    if args.out is None:
-        args.out = QUICK_OUT if args.quick else str(TUNED_PARAMS)
+    if args.write_package and args.out is not None:
+        parser.error("--write-package writes the package's tuned set: give it or --out, not both")
+    if args.write_package:
+        args.out = str(TUNED_PARAMS)
+    elif args.out is None:
+        args.out = QUICK_OUT if args.quick else FULL_OUT
     if args.budget < 1:
         parser.error("--budget must be at least 1 (the default point)")
     return args

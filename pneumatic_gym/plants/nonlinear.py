@@ -41,7 +41,7 @@ import numpy as np
 from numba import njit
 
 from pneumatic_gym.params_file import load_params, save_params
-from pneumatic_gym.plant import PlantParams
+from pneumatic_gym.plants.linear import PlantParams
 from pneumatic_gym.validation import real_number
 
 __all__ = [
