@@ -185,6 +185,11 @@ CONTROLLER_IDS: tuple[str, ...] = HAND_WRITTEN + LEARNED
 
 def _learned_status(controller_id: str) -> str | None:
     """None if the learned agent can be loaded, else the reason it cannot."""
+    import importlib.util
+
+    for package in ("stable_baselines3", "torch"):  # the core install has neither (the rl extra)
+        if importlib.util.find_spec(package) is None:
+            return f'{package} is not installed (the RL baselines: pip install "pneumatic-gym[rl]")'
     try:
         from controllers import rl
     except Exception as exc:  # the module or its dependencies are missing

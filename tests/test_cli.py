@@ -116,3 +116,28 @@ def test_python_m_benchmarks_runs_the_study_from_a_checkout() -> None:
     proc = subprocess.run([sys.executable, "-m", "benchmarks.score", "--controllers", "hal9000"], cwd=ROOT,
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert proc.returncode == 2 and "python -m benchmarks.score: error" in proc.stderr, proc.stderr
+
+
+def test_score_on_a_core_install_skips_the_learned_agents(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # no SB3 (the rl extra): the learned agents are listed as skipped, the hand-written ones scored
+    import importlib.util
+    import json
+
+    from pneumatic_gym.studies import score
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "stable_baselines3" else real(name, *a))  # fmt: skip
+    args = score.parse_args(["--scenarios", "paper-static", "--horizon-scale", "0.01", "--no-plots",
+                             "--seeds", "1", "--out", str(tmp_path)])  # fmt: skip
+    args.controllers = ["pid", "ppo", "sac-nl"]
+    args.named_controllers = False
+    score.run(args)
+    out = capsys.readouterr().out
+    doc = json.loads((tmp_path / "results.json").read_text())
+    assert {r["controller"] for r in doc["records"]} == {"pid"}
+    for cid in ("ppo", "sac-nl"):
+        assert f"note: skipping {cid}: stable_baselines3 is not installed" in out
+        assert "pneumatic-gym[rl]" in doc["provenance"]["skipped_controllers"][cid]
