@@ -9,6 +9,7 @@ names ``a.b.c`` where that is a module, else ``a.b``. A parent package's ``__ini
 from __future__ import annotations
 
 import ast
+from functools import cache
 from pathlib import Path
 
 import pytest
@@ -29,6 +30,7 @@ def _modules(root: Path = ROOT) -> dict[str, Path]:
     return found
 
 
+@cache
 def import_graph(root: Path = ROOT) -> dict[str, set[str]]:
     """Module -> the project modules it imports anywhere in its source (functions and classes too)."""
     modules = _modules(root)
