@@ -22,7 +22,12 @@ def test_ci_runs_the_readme_install_and_test_commands_verbatim() -> None:
 
 
 def test_readme_main_job_module_exists() -> None:
+    from pneumatic_gym.studies.cli import available_subcommands
+
     for command in readme_commands():
-        match = re.match(r"python -m (benchmarks\.\w+)", command)
-        if match:
-            assert (ROOT / (match.group(1).replace(".", "/") + ".py")).exists(), command
+        match = re.match(r"python -m benchmarks\.(\w+)", command)
+        if match:  # a checkout's entry point: benchmarks/<name>/__main__.py
+            assert (ROOT / "benchmarks" / match.group(1) / "__main__.py").exists(), command
+        match = re.match(r"pneumatic-gym ([a-z-]+)", command)
+        if match:  # the console script's subcommand
+            assert match.group(1) in available_subcommands(), command
