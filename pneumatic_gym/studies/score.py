@@ -21,7 +21,7 @@ value, a corrupt checkpoint) stops the run with the reason and exit status 2, as
 ``--params`` file and an ``--out`` that cannot be written. Only a learned agent (``ppo``, ``sac``,
 ``td3`` trained on the linear plant, ``ppo-nl``, ``sac-nl``, ``td3-nl`` on the nonlinear one; each runs
 on the plant of ``--plant``) that was not asked for by name and whose checkpoint (or SB3) is missing is
-skipped, as is ``mpc`` without its optional ``osqp`` (``pip install "pneumatic-gym[mpc]"``), with a line
+skipped, as is ``mpc`` should ``osqp`` (a core dependency) be missing, with a line
 on stdout saying so, recorded in ``results.json`` (``provenance.skipped_controllers``).
 
 The hand-written controllers take the tuned set of the plant they run on (``--params tuned``,
