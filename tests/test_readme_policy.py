@@ -4,7 +4,10 @@ The section is in docs/guide/controllers.md (the README links to it).
 
 The fenced blocks of that section run in order: a Python block starting with ``# <file>.py`` is written
 to that file, other Python blocks run as scripts, bash blocks run in bash, all with the repository on
-``PYTHONPATH``. One substitution keeps the suite short: the example's ``.learn(20_000)`` trains 512
+``PYTHONPATH``. The bash blocks call the ``pneumatic-gym`` console script: where this interpreter's
+environment has none (an editable install made before the script existed), a stand-in on ``PATH``
+runs the script's own entry point, ``python -m pneumatic_gym.studies.cli``. One substitution keeps the
+suite short: the example's ``.learn(20_000)`` trains 512
 steps here (the number of training steps changes nothing the benchmark does with the model).
 """
 
@@ -13,6 +16,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -37,8 +41,14 @@ def section_blocks() -> list[tuple[str, str]]:
 def test_readme_policy_examples_run_as_printed(tmp_path):
     blocks = section_blocks()
     assert [lang for lang, _ in blocks].count("bash") == 2
-    env = {**os.environ, "PYTHONPATH": str(ROOT),
-           "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}  # fmt: skip
+    path = [str(Path(sys.executable).parent), os.environ.get("PATH", "")]
+    if shutil.which("pneumatic-gym", path=os.pathsep.join(path)) is None:
+        shim = tmp_path / "bin" / "pneumatic-gym"
+        shim.parent.mkdir()
+        shim.write_text(f'#!/bin/sh\nexec "{sys.executable}" -m pneumatic_gym.studies.cli "$@"\n')
+        shim.chmod(0o755)
+        path.insert(0, str(shim.parent))
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "PATH": os.pathsep.join(path)}
     scored: list[str] = []
     for i, (lang, code) in enumerate(blocks):
         first = code.splitlines()[0]
@@ -52,6 +62,7 @@ def test_readme_policy_examples_run_as_printed(tmp_path):
             cmd = [sys.executable, str(script)]
         else:
             cmd = ["bash", "-euo", "pipefail", "-c", code]
+            assert code.startswith("pneumatic-gym score "), code
             scored.append(re.search(r"--policy-name (\S+)", code).group(1))
         done = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
         output = f"{done.stdout[-2000:]}\n{done.stderr[-3000:]}"
