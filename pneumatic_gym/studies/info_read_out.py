@@ -13,9 +13,9 @@ a warm-up. The modes are the three ways a loop treats the ``info``:
 * ``read``: the same, and ``info["position"]`` read inside the timed step.
 
 To compare versions, run it by its path from a directory outside both checkouts, in alternation, with
-``PYTHONPATH`` at each checkout (``cd /tmp && PYTHONPATH=/path/to/main python
-/path/to/pneumatic_gym/studies/info_read_out.py 8192 15``): docs/performance.md (issue 10, fourth round, lazy
-info).
+``PYTHONPATH`` at each checkout (``cd OUTSIDE && PYTHONPATH=MAIN python
+CHECKOUT/pneumatic_gym/studies/info_read_out.py 8192 15``, with ``OUTSIDE``, ``MAIN`` and ``CHECKOUT``
+your folders): docs/performance.md, the lazy ``info``.
 """
 
 from __future__ import annotations

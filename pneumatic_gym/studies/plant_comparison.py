@@ -1,7 +1,7 @@
 """The two plants at a glance: one controller, the same steps, on the linear and the nonlinear plant.
 
     pneumatic-gym plant-comparison --out docs/figures   # writes docs/figures/two_plants.png
-    pneumatic-gym plant-comparison --controller afpdc --out /tmp/figs
+    pneumatic-gym plant-comparison --controller afpdc --out figures
 
 The first 16 s of the paper's experiment (`paper-static`: the +-50 mm square wave, k = 1000 N/m, seed
 0) run on ``PneumaticPosition-v0`` and ``PneumaticPositionNonlinear-v0`` with the controller's tuned

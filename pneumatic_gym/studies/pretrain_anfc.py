@@ -2,7 +2,7 @@
 
     pneumatic-gym pretrain-anfc                       # 192 s on tuning seed 10000 (~1 s): anfc_pretrained.npz
     pneumatic-gym pretrain-anfc --write-package       # the same, as the package's anfc-pretrained weights
-    pneumatic-gym pretrain-anfc --seconds 600 --out /tmp/anfc.npz
+    pneumatic-gym pretrain-anfc --seconds 600 --out anfc_600s.npz
 
 The ANFC learns from its experience; scored from zero weights on 10-20 s episodes it has little time
 to. This gives it experience first, on episodes the scoring never sees: one run of ``--seconds`` of the

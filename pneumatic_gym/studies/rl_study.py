@@ -1,7 +1,7 @@
 """Compare groups of RL training runs on the harness, with a measure of valve chatter per load.
 
-    pneumatic-gym rl-study --group ppo=/work/runs/study/ppo-[0-9] \
-        --group ppo-pressures='/work/runs/study/ppo-pressures-*' --out docs/figures/rl_study
+    pneumatic-gym rl-study --group ppo='runs/study/ppo-[0-9]' \
+        --group ppo-pressures='runs/study/ppo-pressures-*' --out docs/figures/rl_study
 
 Each run directory (from `pneumatic_gym.studies.train_rl`) contributes its ``best_model.zip`` (the
 checkpoint the

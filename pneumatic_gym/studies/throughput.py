@@ -4,7 +4,7 @@
     pneumatic-gym throughput --quick    # a smoke run (fewer steps, smaller batches)
 
 Every case runs interleaved with its peers, round after round, and the table quotes medians over the
-rounds, so the ratios survive a noisy shared machine. The cases are those issue 10 checks:
+rounds, so the ratios survive a noisy shared machine. The cases are those the speed targets name:
 
 * single env: each env through ``gym.make`` (its wrappers included), 30,000 steps of pre-sampled
   ``action_space.sample()`` actions, resetting when an episode ends; peers CartPole-v1 and
@@ -13,8 +13,8 @@ rounds, so the ratios survive a noisy shared machine. The cases are those issue 
   ``reset(seed=0)``, 2,500 warm-up steps, then 2,000 timed steps (a whole time limit: its wave of
   truncations included) of pre-sampled ``action_space.sample()`` actions, against CartPoleVectorEnv the
   same way (the same timed loop: only ``step(a)``); the episodes ended per step are counted over the
-  next 2,000 steps, untimed (until issue 10's third round they were counted inside our timed loop, a
-  cost the peer's loop did not have);
+  next 2,000 steps, untimed (counting them inside the timed loop would add a cost the peer's loop does
+  not have);
 * between resets: the same env, reset (not timed) before each round, then 60 timed steps (only
   ``step(a)``; before any setpoint switch, load change or time limit: the episodes ended in the same
   steps are counted on a second, untimed pass), against the bare compiled
@@ -243,8 +243,8 @@ def _nonlinear_vector_cases(n: int, steps: int, warmup: int) -> dict[str, Callab
 
 
 def _nonlinear_report(single_steps: int, n: int, vector_steps: int, warmup: int, rounds: int) -> dict:
-    """Issue 11's speed figures, measured in one run: single env / CartPole-v1, vector env / bare kernel,
-    vector env / single env."""
+    """The nonlinear plant's speed figures, measured in one run: single env / CartPole-v1, vector env /
+    bare kernel, vector env / single env."""
     print(f"\nnonlinear plant: single env through gym.make, steps/s (median of {rounds} interleaved rounds)")
     single = _rounds(_nonlinear_single_cases(single_steps), rounds)
     cart = single["CartPole-v1"]
@@ -410,7 +410,7 @@ def main(argv: list[str] | None = None) -> int:
         for name, rate in vec.items():
             print(f"  {name:44s} {rate:14,.0f}   ours / this = {mine / rate:5.2f}")
         bare = vec[f"bare compiled plant update[{n}]"]
-        print(f"  {'between resets: bare update / ours':44s} {bare / mine:14.2f}   (issue 10's target: "
+        print(f"  {'between resets: bare update / ours':44s} {bare / mine:14.2f}   (target: "
               f"at most 1.5; {ends[f'between resets[{n}]']:.2f} episodes ended per step)")  # fmt: skip
         results["vector"].update(vec)
         results.setdefault("between_resets_bare_over_ours", {})[str(n)] = bare / mine

@@ -2,8 +2,8 @@
 
     pneumatic-gym tune --jobs 2 --sensitivity --docs docs/tuning.md --write-package   # linear (shipped)
     pneumatic-gym tune --plant nonlinear --jobs 2 --docs docs/tuning.md --write-package   # the nonlinear set
-    pneumatic-gym tune --controllers anfc,pid --budget 25 --out /tmp/t.json
-    pneumatic-gym tune --quick --out /tmp/tuned.json   # a smoke run (short episodes, short guard)
+    pneumatic-gym tune --controllers anfc,pid --budget 25 --out results/t.json
+    pneumatic-gym tune --quick --out results/tuned.json   # a smoke run (short episodes, short guard)
     pneumatic-gym tune --quick   # the same, written to results/tuned_params.quick.json (QUICK_OUT)
 
 The protocol is the same for every controller (ANFC, ANFC with sigma-modification, AFPDC, FuzzyPD, PID,
