@@ -124,3 +124,21 @@ def test_site_builds_strictly_and_a_broken_link_fails_it(tmp_path: Path) -> None
     # both are warnings (a broken anchor is only "info" by mkdocs' default: mkdocs.yml's validation)
     assert re.search(r"WARNING.*'no-such-page\.md'", broken.stderr), broken.stderr[-3000:]
     assert re.search(r"WARNING.*'#no-such'", broken.stderr), broken.stderr[-3000:]
+
+
+def test_readme_links_resolve() -> None:
+    """The README is not a page of the site, so the strict build does not check its links: here, every
+    relative link names a file of the repository, and an anchor a heading of that page (GitHub's and the
+    site's slugs, mkdocs.yml's toc slugify)."""
+    slugs = pytest.importorskip("pymdownx.slugs")
+    slugify = slugs.slugify(case="lower")
+    links = re.findall(r"\]\(([^)\s]+)\)", (ROOT / "README.md").read_text())
+    relative = [link for link in links if not re.match(r"[a-z]+://", link)]
+    assert relative, "the README links into the docs"
+    for link in relative:
+        path, _, anchor = link.partition("#")
+        target = ROOT / path
+        assert target.exists(), f"README links to {link}: no {path}"
+        if anchor:
+            headings = re.findall(r"(?m)^#+ (.+)$", target.read_text())
+            assert anchor in {slugify(h, "-") for h in headings}, f"README links to {link}: no such heading"
