@@ -79,6 +79,7 @@ nav:
       - references: api/references.md
       - evaluation: api/evaluation.md
       - controllers: api/controllers.md
+      - studies: api/studies.md
   - Reports:
       - Results: results.md
       - Paper reproduction: reproduction.md
