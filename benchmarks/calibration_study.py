@@ -300,6 +300,44 @@ def part_verdicts() -> bool:
     return ok
 
 
+FRICTION_DATA = Path(__file__).resolve().parent.parent / "docs" / "data" / "zillen-friction"
+
+
+def sliding_friction(path: Path, bore: float = 0.025) -> tuple[float, float]:
+    """``(gauge pressure in bar, sliding friction in N)`` of one friction file of the Zillen data set.
+
+    Friction is ``force - p A`` (the source's definition); the sliding friction is half the gap between
+    its retracting and extending levels, each the median over the moving half of the samples.
+    """
+    d = np.loadtxt(path)[15:]  # the source drops the first 15 samples too
+    t, x, p, force = d[:, 0] / 1e3, d[:, 4], d[:, 5], d[:, 6]
+    friction = force - p * 1e5 * math.pi * (bore / 2) ** 2
+    v = np.gradient(x, t)
+    moving = np.abs(v) > np.median(np.abs(v))
+    mid = friction.mean()
+    upper = np.median(friction[moving & (friction > mid)])
+    lower = np.median(friction[moving & (friction < mid)])
+    return float(np.median(p)), float(0.5 * (upper - lower))
+
+
+def part_friction_data() -> bool:
+    """The defaults' friction against the measured 25 mm seal friction (docs/data/zillen-friction)."""
+    print("\n== Measured seal friction (Zillen et al., CC0; O-ring, 25 mm bore) ==")
+    rows = [sliding_friction(FRICTION_DATA / f"O-ring_{b}bar.csv") for b in (1, 3, 5, 7)]
+    for p, f in rows:
+        print(f"{p:5.2f} bar gauge: sliding friction {f:5.2f} N")
+    ps, fs = np.array(rows).T
+    slope, offset = np.polyfit(ps, fs, 1)
+    default = NonlinearParams()
+    p_rest = (default.rest_pressure - default.p_atm) / 1e5
+    at_rest = offset + slope * p_rest
+    print(f"linear fit: {offset:.2f} N + {slope:.2f} N/bar x gauge pressure; at the default rest pressure "
+          f"({p_rest:.2f} bar gauge) {at_rest:.2f} N")
+    print(f"defaults: coulomb_friction {default.coulomb_friction} N, "
+          f"static_friction {default.static_friction} N")
+    return bool(fs.min() <= default.static_friction and slope > 0)
+
+
 PARTS = {
     "recovery": part_recovery,
     "position-only": lambda: part_recovery(position_only=True),
@@ -307,6 +345,7 @@ PARTS = {
     "bad-logs": part_bad_logs,
     "speed": part_speed,
     "verdicts": part_verdicts,
+    "friction-data": part_friction_data,
 }
 
 

@@ -227,7 +227,7 @@ class ExperimentLog:
             row = _first_bad(dts <= 0.0) + 1
             raise ValueError(
                 f"ExperimentLog column 'time' is not strictly increasing at row {row} "
-                f"({t[row - 1]!r} s then {t[row]!r} s)"
+                f"({float(t[row - 1])!r} s then {float(t[row])!r} s)"
             )
         median = float(np.median(dts))
         uneven = np.abs(dts - median) > INTERVAL_TOLERANCE * median
@@ -236,8 +236,8 @@ class ExperimentLog:
             row = _first_bad(uneven) + 1
             if not resample:
                 raise ValueError(
-                    f"ExperimentLog column 'time': the interval ending at row {row} is {dts[row - 1]!r} s, "
-                    f"more than 1 % from the median interval {median!r} s (pass resample=True to resample "
+                    f"ExperimentLog column 'time': the interval ending at row {row} is {float(dts[row - 1]):.6g} s, "
+                    f"more than 1 % from the median interval {median:.6g} s (pass resample=True to resample "
                     "onto an even grid)"
                 )
             grid = t[0] + median * np.arange(int(math.floor((t[-1] - t[0]) / median + 1e-9)) + 1)
@@ -543,14 +543,14 @@ def check_log(log: ExperimentLog, params: NonlinearParams | PlantParams, index: 
     if bad.any():
         k = _first_bad(bad)
         raise ValueError(
-            f"{where}: column 'position' at row {k} is {log.position[k]!r} m, outside the stroke "
+            f"{where}: column 'position' at row {k} is {float(log.position[k])!r} m, outside the stroke "
             f"(+-{half!r} m)"
         )
     bad = np.abs(log.voltage) > params.max_voltage * (1.0 + 1e-12)
     if bad.any():
         k = _first_bad(bad)
         raise ValueError(
-            f"{where}: column 'voltage' at row {k} is {log.voltage[k]!r} V, beyond max_voltage "
+            f"{where}: column 'voltage' at row {k} is {float(log.voltage[k])!r} V, beyond max_voltage "
             f"({params.max_voltage!r} V)"
         )
     if log.has_pressures:
@@ -560,7 +560,7 @@ def check_log(log: ExperimentLog, params: NonlinearParams | PlantParams, index: 
             if bad.any():
                 k = _first_bad(bad)
                 raise ValueError(
-                    f"{where}: column {name!r} at row {k} is {p[k]!r} Pa, outside 0 .. 2 p_supply "
+                    f"{where}: column {name!r} at row {k} is {float(p[k])!r} Pa, outside 0 .. 2 p_supply "
                     f"(0 .. {2.0 * params.p_supply!r} Pa absolute)"
                 )
 
@@ -799,7 +799,11 @@ def record(
     else:
         lin = params
         p_coef = None
-        x0 = np.zeros(4) if initial_state is None else np.asarray(initial_state, float)[:4]
+        x0 = (
+            np.array([lin.p_p0, lin.p_n0, 0.0, 0.0])
+            if initial_state is None
+            else np.asarray(initial_state, float)
+        )
         x, v = float(x0[2]), float(x0[3])
         dpp, dpn = float(x0[0]) - lin.p_p0, float(x0[1]) - lin.p_n0
         q = (lin.area * (dpp - dpn) - springs[0] * x) / lin.mass
@@ -1504,6 +1508,12 @@ def calibrate(
     g = _param_jacobian(sol.x[:n_p], vars_, initial)
     cov = g @ cov_theta @ g.T
     se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    # a direction the logs do not see (J'J singular there) has an unbounded variance, which pinv reports as 0
+    lam, vec = np.linalg.eigh(jac.T @ jac)
+    blind = lam <= 1e-10 * max(float(lam.max()), 1e-300)
+    if blind.any():
+        seen = np.abs(vec[:n_p][:, blind]).max(axis=1) > 1e-3
+        se = np.where(seen, np.inf, se)
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(se, se)
     corr[~np.isfinite(corr)] = 0.0

@@ -313,12 +313,12 @@ def test_calibrate_recovers_hidden_fields(hidden_logs, tmp_path):
     assert doc["standard_errors"]["mass"] == res.standard_errors["mass"]
 
 
-def test_calibrate_position_only_and_friction_ratio(hidden_logs):
+def test_calibrate_position_only(hidden_logs):
     hidden, logs = hidden_logs
-    res = calibrate(logs, ["mass", "coulomb_friction"], horizon=1.0, use_pressures=False, max_nfev=60)
+    res = calibrate(logs, ["mass", "sonic_conductance"], horizon=1.0, use_pressures=False)
     assert set(res.fit_percent[0]) == {"position"}
-    assert res.params.coulomb_friction <= res.params.static_friction  # the ratio keeps every iterate valid
-    assert abs(res.params.mass / hidden.mass - 1.0) < 0.05
+    for f in ("mass", "sonic_conductance"):
+        assert abs(getattr(res.params, f) / getattr(hidden, f) - 1.0) < 0.05, f
 
 
 def test_unidentifiable_field_is_warned():
@@ -347,11 +347,16 @@ def test_command_writes_params_report_and_plots(hidden_logs, tmp_path, capsys):
     _, logs = hidden_logs
     paths = [str(log.to_csv(tmp_path / f"run{i}.csv")) for i, log in enumerate(logs)]
     out = tmp_path / "out"
-    rc = cli.main([paths[0], "--heldout", paths[1], "--fit", "mass", "--out", str(out), "--horizon", "1"])
+    rc = cli.main([paths[0], "--heldout", paths[1], "--fit", "mass,sonic_conductance", "--out", str(out)])
     assert rc == 0
     assert NonlinearParams.load(out / "params.json").mass == pytest.approx(1.4, rel=0.03)
     report = (out / "report.md").read_text()
-    assert "| mass |" in report and "run1 (held out)" in report and "## Warnings" in report
+    assert (
+        "| mass |" in report
+        and "| sonic_conductance |" in report
+        and "run1 (held out)" in report
+        and "## Warnings" in report
+    )
     assert (out / "fit_run0.png").stat().st_size > 0 and (out / "fit_run1.png").stat().st_size > 0
     assert cli.main([paths[0], "--fit", "mas", "--out", str(out)]) == 2
     assert "not a NonlinearParams field" in capsys.readouterr().err
