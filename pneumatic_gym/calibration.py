@@ -65,6 +65,7 @@ from typing import Any
 
 import numpy as np
 
+from pneumatic_gym.envs.core import DEFAULT_DT
 from pneumatic_gym.files import write_atomic, write_json_atomic
 from pneumatic_gym.loads import SpringSchedule
 from pneumatic_gym.nonlinear import _BOUNDS, SPRING, NonlinearParams
@@ -236,8 +237,8 @@ class ExperimentLog:
             row = _first_bad(uneven) + 1
             if not resample:
                 raise ValueError(
-                    f"ExperimentLog column 'time': the interval ending at row {row} is {float(dts[row - 1]):.6g} s, "
-                    f"more than 1 % from the median interval {median:.6g} s (pass resample=True to resample "
+                    f"ExperimentLog column 'time': the interval ending at row {row} is "
+                    f"{float(dts[row - 1]):.6g} s, more than 1 % from the median interval {median:.6g} s (pass resample=True to resample "
                     "onto an even grid)"
                 )
             grid = t[0] + median * np.arange(int(math.floor((t[-1] - t[0]) / median + 1e-9)) + 1)
@@ -716,7 +717,7 @@ def record(
     voltage: Any = None,
     controller: Any = None,
     setpoint: Any = None,
-    dt: float = 0.005,
+    dt: float = DEFAULT_DT,
     spring: float | SpringSchedule | None = None,
     position_noise: float = 0.0,
     quantisation: float = 0.0,
