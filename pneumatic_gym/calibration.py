@@ -238,8 +238,8 @@ class ExperimentLog:
             if not resample:
                 raise ValueError(
                     f"ExperimentLog column 'time': the interval ending at row {row} is "
-                    f"{float(dts[row - 1]):.6g} s, more than 1 % from the median interval {median:.6g} s (pass resample=True to resample "
-                    "onto an even grid)"
+                    f"{float(dts[row - 1]):.6g} s, more than 1 % from the median interval {median:.6g} s "
+                    "(pass resample=True to resample onto an even grid)"
                 )
             grid = t[0] + median * np.arange(int(math.floor((t[-1] - t[0]) / median + 1e-9)) + 1)
             held = np.searchsorted(t, grid, side="right") - 1
