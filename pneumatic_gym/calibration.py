@@ -1583,6 +1583,9 @@ def simulate_log(
 
     Returns ``{"position": ..., "p_p": ..., "p_n": ...}`` (the simulated values at every sample; a
     segment's first sample is its estimated start). ``horizon=None``: one free run from the first sample.
+    Position and velocity start from a local fit of the logged position; the pressures from the logged
+    ones or, for a position-only log, from the end of the previous segment's simulation (the first
+    segment: the force balance about the rest pressure), since the position says little about them.
     """
     check_log(log, params)
     segs = _Segments.cut([log], horizon, min_intervals=1)
@@ -1591,7 +1594,15 @@ def simulate_log(
     substeps = substeps_for(params, log.dt, float(log.springs().max()))
     est = np.array([_estimate_start(log, int(k), params) for k in segs.start])
     rows = np.repeat(np.array(params.row)[None, :], len(segs.start), axis=0)
-    traj = segs.simulate(rows, est, substeps)
+    if log.has_pressures:
+        traj = segs.simulate(rows, est, substeps)
+    else:
+        traj = np.empty((len(segs.start), segs.L + 1, 5))
+        for s in range(len(segs.start)):
+            if s > 0:
+                est[s, 0:2] = traj[s - 1, int(segs.length[s - 1]), 0:2]
+            one = dataclasses.replace(segs, voltage=segs.voltage[s : s + 1], spring=segs.spring[s : s + 1])
+            traj[s] = one.simulate(rows[s : s + 1], est[s : s + 1], substeps)[0]
     out = {c: np.empty(log.n) for c in ("position", "p_p", "p_n")}
     for s in range(len(segs.start)):
         k, m = int(segs.start[s]), int(segs.length[s])
