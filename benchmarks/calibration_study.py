@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import resource
 import statistics
 import subprocess
 import sys
@@ -212,15 +213,18 @@ def part_speed(runs: int = 3) -> bool:
         times = []
         for i in range(runs):
             t0 = time.perf_counter()
+            cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             out = subprocess.run(
                 [sys.executable, "-c", code, *paths], capture_output=True, text=True, check=True
             )
             wall = time.perf_counter() - t0
+            cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
             inner, success = out.stdout.split()
             times.append(wall)
             print(
                 f"run {i}: {wall:.1f} s wall (process start to exit; "
-                f"{float(inner):.1f} s from the first import), "
+                f"{float(inner):.1f} s from the first import; {cpu:.1f} s of CPU), "
                 f"converged {success}"
             )
     med = statistics.median(times)
