@@ -1,0 +1,536 @@
+"""The paper's experiment, reproduced: Fig. 6 (learning), Fig. 7 (the load change at 196 s).
+
+Run from the repository root::
+
+    pneumatic-gym reproduce --out docs/figures
+
+One run of the ``paper-load-change`` scenario per controller (the square-wave setpoint, the spring
+1000 N/m stepping to 3000 N/m at t = 196 s, ANFC from zero weights with learning on throughout); up to
+196 s it is the ``paper-static`` run. Writes into ``--out``:
+
+* ``fig6a.png``: ANFC vs AFPDC during learning (the first two periods, with zooms on the first steps);
+* ``fig6b.png``: after learning (the last period before the change);
+* ``fig7a.png``: around the load change (the period holding t = 196 s, with a zoom on the change);
+* ``fig7b.png``: after it (the last period);
+* ``summary.json``: per controller ``iae_during_learning``, ``iae_after_learning``, ``iae_around_change``,
+  ``iae_after_change`` (m s), overshoot (%) and settling time (s, mean over the window's two steps) in
+  each phase, the recovery time after the change (s), the IAE of every period; the paper's claims
+  checked; (unless ``--no-sensitivity``) the sensitivity of the ANFC/AFPDC comparison to the
+  choices in docs/reproduction-controllers.md; and with ``--long-run N`` the IAE of every period of
+  the paper's square wave (no load change) run for N periods (``long_run``);
+* ``long_run.png`` (with ``--long-run``): that per-period IAE, where an adaptation that drifts shows.
+
+PID and the model-based oracle are drawn thinly for scale. ``--params FILE`` takes tuned constructor
+arguments ``{id: {keyword: value}}`` (as ``pneumatic_gym.studies.score``; ``tuned``, the default, is the
+tuned set of
+the ``--plant`` run on, from ``controllers/tuned_params.json``); ``--params defaults`` runs every controller
+with its constructor defaults. ``--horizon-scale`` shrinks every time (for tests); ``--quick`` runs the
+6-period variant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pneumatic_gym import PlantParams
+from pneumatic_gym.evaluation import report
+from pneumatic_gym.evaluation.io import write_atomic_path
+from pneumatic_gym.evaluation.runner import Trajectories, rollout, score
+from pneumatic_gym.evaluation.scenarios import (
+    PLANTS,
+    Scenario,
+    ScoringWindow,
+    describe_scenario,
+    get_scenario,
+)
+from pneumatic_gym.studies import prog_name
+from pneumatic_gym.studies.jobs import Job, add_backend_arguments, backend_options, run_jobs
+from pneumatic_gym.studies.registry import load_overrides, make_controller, overrides_plant, plant_params
+from pneumatic_gym.studies.score import BenchmarkError, check_out_dir
+
+__all__ = ["main", "phase_metrics", "summarize", "sensitivity"]
+
+CONTROLLERS: tuple[str, ...] = ("anfc", "afpdc", "pid", "oracle", "fuzzy-pd")
+"""Controllers run (the figures show the first four)."""
+
+FIGURE_CONTROLLERS: tuple[str, ...] = ("anfc", "afpdc", "pid", "oracle")
+
+OVERSHOOT_FREE = 1.0
+"""Overshoot (%) below which a response counts as "without overshoot" in the claim checks."""
+
+MARGIN = 0.02
+"""A comparison "holds" only when the better value is at least 2 % better; closer is a tie, which does
+not support a claim that one controller is better."""
+
+
+_PHASE_NAMES = {"before_change": "after_learning"}
+"""Scenario window names that the paper's phases call otherwise."""
+
+_PHASE_KEYS: tuple[str, ...] = ("iae", "overshoot", "settling_time", "rise_time", "steady_state_error")
+"""The window metrics reported per phase (``iae_after_learning``, ...)."""
+
+
+def _period(scenario: Scenario) -> float:
+    return scenario.env_kwargs["reference"].period
+
+
+def _phases(scenario: Scenario) -> tuple[ScoringWindow, ...]:
+    """The phases as scoring windows: ``during_learning`` (the first period), then the scenario's windows
+    (``before_change`` renamed ``after_learning``)."""
+    renamed = (replace(w, name=_PHASE_NAMES.get(w.name, w.name)) for w in scenario.windows)
+    return (ScoringWindow("during_learning", 0.0, _period(scenario)), *renamed)
+
+
+def _periods(scenario: Scenario) -> tuple[ScoringWindow, ...]:
+    """One scoring window per setpoint period, ``period k`` over ``[k T, (k + 1) T)``."""
+    period = _period(scenario)
+    n = int(round(scenario.duration / period))
+    return tuple(ScoringWindow(f"period {k}", k * period, (k + 1) * period) for k in range(n))
+
+
+def phase_metrics(traj: Trajectories, scenario: Scenario) -> dict[str, Any]:
+    """Metrics of one paper run, per phase, flattened (``iae_after_learning``, ...) plus per-period IAE.
+
+    Every window is scored by the harness (`runner.score` on ``scenario`` with the phases and periods as
+    its windows); only the first episode (row) of ``traj`` is reported.
+    """
+    phases, periods = _phases(scenario), _periods(scenario)
+    windows = score(traj, replace(scenario, windows=(*phases, *periods)), segments=True)[0]["windows"]
+    out: dict[str, Any] = {}
+    for w in phases:
+        m = windows[w.name]
+        for key in _PHASE_KEYS:
+            out[f"{key}_{w.name}"] = m[key]
+        out[f"max_overshoot_{w.name}"] = max((s["overshoot"] for s in m["segments"]), default=None)
+        if w.load_change_time is not None:
+            out["recovery_time"] = m["recovery_time"]
+            # the largest deviation after the change, before the next setpoint jump (m)
+            after = traj.window(w.load_change_time, w.load_change_time + 0.25 * _period(scenario))
+            out["peak_error_after_change"] = float(np.abs(after.setpoint[0] - after.position[0]).max())
+    out["iae_per_period"] = [windows[w.name]["iae"] for w in periods]
+    return out
+
+
+def _s(seconds: float | None) -> str:
+    return "never (n/a)" if seconds is None else f"{seconds:.3f} s"
+
+
+def _pct(percent: float | None) -> str:
+    return "n/a (no step)" if percent is None else f"{percent:.2f} %"
+
+
+def _claim(holds: bool | None, text: str, evidence: str) -> dict[str, Any]:
+    return {"claim": text, "holds": holds, "evidence": evidence, "margin": MARGIN}
+
+
+def summarize(metrics: Mapping[str, Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The paper's claims, checked on the phase metrics of ``anfc`` and ``afpdc``."""
+    a, b = metrics["anfc"], metrics["afpdc"]
+
+    def ratio(key: str) -> str:
+        return (
+            f"ANFC {a[key] * 1e3:.1f} vs AFPDC {b[key] * 1e3:.1f} mm s ({100 * (a[key] / b[key] - 1):+.0f} %)"
+        )
+
+    def lt(x: float | None, y: float | None) -> bool | None:
+        return None if x is None or y is None else bool(x < (1.0 - MARGIN) * y)
+
+    claims = [
+        _claim(lt(a["iae_after_learning"], b["iae_after_learning"]),
+               "after learning ANFC tracks better than AFPDC (lower IAE)", ratio("iae_after_learning")),
+        _claim(lt(a["iae_after_change"], b["iae_after_change"]),
+               "after the load change ANFC tracks better than AFPDC (lower IAE)", ratio("iae_after_change")),
+        _claim(lt(a["recovery_time"], b["recovery_time"]),
+               "at the load change ANFC returns to the setpoint faster (recovery time)",
+               f"ANFC {_s(a['recovery_time'])} vs AFPDC {_s(b['recovery_time'])} (2 % band of the step)"),
+        _claim(lt(a["settling_time_after_change"], b["settling_time_after_change"]),
+               "after the change ANFC reaches the setpoint faster (settling time of the steps)",
+               f"ANFC {_s(a['settling_time_after_change'])} vs AFPDC {_s(b['settling_time_after_change'])}"),
+        _claim(None if a["max_overshoot_after_change"] is None
+               else bool(a["max_overshoot_after_change"] < OVERSHOOT_FREE),
+               f"after the change ANFC tracks without overshoot (< {OVERSHOOT_FREE:g} % on every step)",
+               f"max overshoot ANFC {_pct(a['max_overshoot_after_change'])}, "
+               f"AFPDC {_pct(b['max_overshoot_after_change'])}"),
+        _claim(lt(b["iae_during_learning"], a["iae_during_learning"]),
+               "(context, not a paper claim) in the first period, still learning, ANFC is worse than AFPDC",
+               ratio("iae_during_learning")),
+    ]  # fmt: skip
+    if "anfc-leaky" in metrics:  # the ANFC with sigma-modification (tuned by benchmarks.tune), where scored
+        c = metrics["anfc-leaky"]
+        learned, changed = c["iae_after_learning"], c["iae_after_change"]
+        evidence = (f"after learning {learned * 1e3:.1f} vs AFPDC {b['iae_after_learning'] * 1e3:.1f} mm s, "
+                    f"after the change {changed * 1e3:.1f} vs {b['iae_after_change'] * 1e3:.1f}")  # fmt: skip
+        both = lt(learned, b["iae_after_learning"]), lt(changed, b["iae_after_change"])
+        text = ("(context, not a paper claim) with sigma-modification (anfc-leaky) ANFC tracks better "
+                "than AFPDC after learning and after the change")  # fmt: skip
+        claims.append(_claim(None if None in both else all(both), text, evidence))
+    return claims
+
+
+def _variants() -> list[tuple[str, str, dict[str, Any], dict[str, Any]]]:
+    """(name, controller, constructor overrides, env overrides) of the sensitivity runs."""
+    from controllers.fuzzy import RULES_CORRECTED
+
+    corrected = [list(r) for r in RULES_CORRECTED]
+    return [
+        ("anfc: learning_signal=feedback", "anfc", {"learning_signal": "feedback"}, {}),
+        ("anfc: eta=0.05", "anfc", {"eta": 0.05}, {}),
+        ("anfc: eta=0.2", "anfc", {"eta": 0.2}, {}),
+        ("afpdc: Table I corrected", "afpdc", {"rules": corrected}, {}),
+        ("afpdc: ma_mode=state", "afpdc", {"ma_mode": "state"}, {}),
+        ("afpdc: ma_max=1/2", "afpdc", {"ma_max": 0.5}, {}),
+        (
+            "afpdc: Fig. 5 uniform (MaS at 0)",
+            "afpdc",
+            {"ma_singletons": {"MaS": 0.0, "MaM": 0.5, "MaB": 1.0}},
+            {},
+        ),  # fmt: skip
+        ("fuzzy-pd: Table I corrected", "fuzzy-pd", {"rules": corrected}, {}),
+        ("anfc: dt=2 ms", "anfc", {}, {"dt": 0.002}),
+        ("afpdc: dt=2 ms", "afpdc", {}, {"dt": 0.002}),
+    ]
+
+
+def sensitivity_variant(
+    name: str, scenario: Scenario, params: PlantParams, overrides: Mapping[str, Mapping[str, Any]]
+) -> dict[str, Any]:
+    """One sensitivity variant (by its name in `_variants`): its phase IAEs, overshoot and recovery."""
+    variants = {v[0]: v for v in _variants()}
+    if name not in variants:
+        raise KeyError(f"no sensitivity variant {name!r}; variants: {', '.join(variants)}")
+    _, cid, kwargs, env = variants[name]
+    s = replace(scenario, env_kwargs={**scenario.env_kwargs, **env}) if env else scenario
+    merged = {cid: {**dict(overrides.get(cid, {})), **kwargs}}
+    policy = make_controller(cid, params=params, dt=s.dt, overrides=merged, tuned=False)
+    m = phase_metrics(rollout(policy, s), s)
+    return {
+        "variant": name, "controller": cid,
+        "iae_after_learning": m["iae_after_learning"], "iae_after_change": m["iae_after_change"],
+        "max_overshoot_after_change": m["max_overshoot_after_change"],
+        "recovery_time": m["recovery_time"],
+    }  # fmt: skip
+
+
+def sensitivity(
+    scenario: Scenario, params: PlantParams, overrides: Mapping[str, Mapping[str, Any]]
+) -> list[dict[str, Any]]:
+    """Each variant's ``iae_after_learning`` and ``iae_after_change`` on ``scenario``."""
+    return [sensitivity_variant(name, scenario, params, overrides) for name, *_ in _variants()]
+
+
+LONG_RUN_CONTROLLERS: tuple[str, ...] = ("anfc", "afpdc", "fuzzy-pd", "pid")
+"""The controllers of the long run (``--long-run``); with overrides (a tuned run), the ANFC at its
+defaults and ``anfc-leaky`` (the tuned ANFC with sigma-modification) as well."""
+
+TUNED_ONLY: tuple[str, ...] = ("anfc-leaky",)
+"""Controllers that exist only as tuned variants: scored in a run with overrides, left out at the defaults."""
+
+
+def long_square_wave(
+    periods: int, spring: float | None = None, horizon_scale: float = 1.0, seed: int | None = None
+) -> Scenario:
+    """The ``paper-static`` task run for ``periods`` periods, one scoring window per period.
+
+    The spring is fixed (``spring``, default the paper's 1000 N/m); ``seed`` replaces the scenario's
+    (the run is deterministic: a fixed spring and the square wave draw nothing).
+    """
+    base = get_scenario("paper-static", horizon_scale=horizon_scale)
+    options = dict(base.reset_options)
+    if spring is not None:
+        options["spring_constant"] = float(spring)
+    k = options.get("spring_constant", 1000.0)
+    scenario = replace(base, duration=periods * _period(base), reset_options=options, windows=(),
+                       seeds=base.seeds if seed is None else (int(seed),),
+                       description=f"paper square wave, k = {k:g} N/m, learning from zero weights "
+                       f"({periods} periods)")  # fmt: skip
+    return replace(scenario, windows=_periods(scenario))
+
+
+def period_iaes(policy: Any, scenario: Scenario) -> tuple[list[float], bool]:
+    """IAE (m s) of each window of ``scenario`` (`long_square_wave`) for ``policy``, and whether its
+    first episode ended at an end stop."""
+    traj = rollout(policy, scenario)
+    windows = score(traj, scenario)[0]["windows"]
+    return [windows[w.name]["iae"] for w in scenario.windows], bool(traj.terminated[0])
+
+
+def long_run_cases(overrides: Mapping[str, Any]) -> list[str]:
+    """The names of `long_run`'s runs: `LONG_RUN_CONTROLLERS`, and with overrides tuning the ANFC
+    ``anfc (defaults)``, and with any overrides `TUNED_ONLY`."""
+    cases = list(LONG_RUN_CONTROLLERS)
+    if overrides.get("anfc"):
+        cases.append("anfc (defaults)")
+    if overrides:
+        cases += TUNED_ONLY
+    return cases
+
+
+def long_run_case(case: str, periods: int, params: PlantParams, overrides: Mapping[str, Any],
+                  horizon_scale: float = 1.0, spring: float | None = None, plant: str = "linear"
+                  ) -> list[float]:  # fmt: skip
+    """The IAE (m s) of every period of one of `long_run`'s runs (``case``, from `long_run_cases`)."""
+    scenario = long_square_wave(periods, spring, horizon_scale).with_plant(plant)
+    if case == "anfc (defaults)":
+        policy = make_controller("anfc", params=params, dt=scenario.dt, tuned=False)
+    else:
+        policy = make_controller(case, params=params, dt=scenario.dt, overrides=overrides, tuned=False)
+    return period_iaes(policy, scenario)[0]
+
+
+def long_run(
+    periods: int,
+    params: PlantParams,
+    overrides: Mapping[str, Any],
+    horizon_scale: float = 1.0,
+    spring: float | None = None,
+    plant: str = "linear",
+) -> dict[str, list[float]]:
+    """IAE (m s) of every period of the paper's square wave run for ``periods`` periods, per controller.
+
+    The ``paper-static`` task (spring fixed, 1000 N/m unless ``spring`` is given; learning on from the
+    initial state) made longer: the paper stops at 12 periods (192 s). A controller whose adaptation
+    drifts shows a per-period IAE that grows after its learning phase. Where ``overrides`` tune the
+    ANFC, ``anfc (defaults)`` (its constructor defaults) is run too.
+    """
+    return {case: long_run_case(case, periods, params, overrides, horizon_scale, spring, plant)
+            for case in long_run_cases(overrides)}  # fmt: skip
+
+
+# -- the job lists (benchmarks.jobs): one job per sensitivity variant and per long run ------------
+
+
+def sensitivity_job(variant: str, quick: bool, horizon_scale: float, overrides: dict[str, Any],
+                    plant: str = "linear") -> dict[str, Any]:  # fmt: skip
+    """`sensitivity_variant` on the run's ``paper-load-change`` scenario, on ``plant``."""
+    scenario = get_scenario("paper-load-change", quick=quick, horizon_scale=horizon_scale).with_plant(plant)
+    return sensitivity_variant(variant, scenario, plant_params(plant)[1], overrides)
+
+
+def long_run_job(case: str, periods: int, spring: float, horizon_scale: float, overrides: dict[str, Any],
+                 plant: str = "linear") -> list[float]:  # fmt: skip
+    """`long_run_case` on ``plant``."""
+    return long_run_case(case, periods, plant_params(plant)[1], overrides, horizon_scale, spring, plant)
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9.=+-]+", "_", text).strip("_")
+
+
+def study_jobs(args: argparse.Namespace, overrides: Mapping[str, Any]) -> tuple[list[Job], list[Job]]:
+    """The sensitivity and long-run jobs of a command line (either list may be empty)."""
+    common = {"horizon_scale": args.horizon_scale, "overrides": dict(overrides), "plant": args.plant}
+    sens = [] if args.no_sensitivity else [
+        Job(f"sensitivity-{k:02d}-{_slug(name)}", sensitivity_job,
+            {"variant": name, "quick": args.quick, **common})
+        for k, (name, *_) in enumerate(_variants())
+    ]  # fmt: skip
+    longs = [
+        Job(f"long-run-k{spring:g}-{_slug(case)}", long_run_job,
+            {"case": case, "periods": args.long_run, "spring": spring, **common})
+        for spring in (args.long_run_springs if args.long_run else [])
+        for case in long_run_cases(overrides)
+    ]  # fmt: skip
+    return sens, longs
+
+
+def _long_run_figure(out: Path, runs: Mapping[str, Mapping[str, Sequence[float]]], period: float) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(runs), 1, figsize=(9, 2.6 + 2.2 * len(runs)), sharex=True, squeeze=False)
+    for ax, (spring, by_controller) in zip(axes[:, 0], runs.items(), strict=True):
+        for name, iaes in by_controller.items():
+            k = np.arange(1, len(iaes) + 1)
+            ax.plot(k, 1e3 * np.asarray(iaes), lw=1.6 if name.startswith("anfc") else 1.0,
+                    ls="--" if "defaults" in name else "-", label=name)  # fmt: skip
+        ax.axvline(12, color="0.5", lw=0.8, ls=":")
+        ax.set_yscale("log")
+        ax.set_ylabel("IAE per period (mm s)")
+        ax.set_title(f"k = {spring} N/m", fontsize=9, loc="left")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0, 0].legend(fontsize=8, ncol=3)
+    axes[-1, 0].set_xlabel(f"period ({period:g} s each); dotted: the paper's run ends (192 s)")
+    fig.suptitle("The paper's square wave run on, learning on from the initial state", fontsize=10)
+    fig.tight_layout()
+    path = out / "long_run.png"
+    write_atomic_path(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+    return path
+
+
+def _figures(out: Path, trajs: Mapping[str, Trajectories], scenario: Scenario) -> list[Path]:
+    period = _period(scenario)
+    phases = {w.name: (w.start, w.stop, w.load_change_time) for w in _phases(scenario)}
+    shown = {c: trajs[c] for c in FIGURE_CONTROLLERS if c in trajs}
+    half = 0.5 * period
+
+    def zoom(t: float) -> tuple[float, float]:  # from just before a step to its settling
+        return (max(0.0, t - period / 32), min(scenario.duration, t + period / 8))
+
+    s0, s1, _ = phases["after_learning"]
+    c0, c1, change = phases["around_change"]
+    a0, a1, _ = phases["after_change"]
+    specs = [
+        ("fig6a.png", "Fig. 6(a): during learning (ANFC from zero weights)",
+         [("first two periods", 0.0, 2 * period), ("first step, 0 -> +50 mm", *zoom(0.0)),
+          ("first full move, +50 -> -50 mm", *zoom(half))]),
+        ("fig6b.png", f"Fig. 6(b): after learning ({s0:g}-{s1:g} s, k = 1000 N/m)",
+         [("one period", s0, s1), ("step up", *zoom(s0)), ("step down", *zoom(s0 + half))]),
+        ("fig7a.png", f"Fig. 7(a): around the load change at {change:g} s (k = 1000 -> 3000 N/m)",
+         [("the period holding the change", c0, c1),
+          ("the change", max(c0, change - period / 32), change + period / 8),
+          ("next step", *zoom(c0 + half))]),
+        ("fig7b.png", f"Fig. 7(b): after the load change ({a0:g}-{a1:g} s, k = 3000 N/m)",
+         [("one period", a0, a1), ("step up", *zoom(a0)), ("step down", *zoom(a0 + half))]),
+    ]  # fmt: skip
+    return [report.plot_trajectories(out / name, shown, scenario, spans=spans, title=title)
+            for name, title, spans in specs]  # fmt: skip
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """Command-line arguments."""
+    parser = argparse.ArgumentParser(prog=prog_name(),
+                                     description=__doc__.split("\n\n")[0])  # fmt: skip
+    parser.add_argument("--out", default="results/paper", help="output folder (default results/paper)")
+    parser.add_argument("--quick", action="store_true", help="the 6-period variant (change at 52 s)")
+    parser.add_argument("--horizon-scale", type=float, default=1.0,
+                        help="multiply every time by this factor (tests)")  # fmt: skip
+    parser.add_argument("--params", default="tuned",
+                        help="'tuned' (default: controllers/tuned_params.json), 'defaults', or a JSON file "
+                        "of controller keyword overrides")  # fmt: skip
+    parser.add_argument("--plant", choices=PLANTS, default="linear",
+                        help="'linear' (PneumaticPosition-v0, default) or 'nonlinear' "
+                        "(PneumaticPositionNonlinear-v0)")  # fmt: skip
+    parser.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity runs")
+    parser.add_argument("--no-plots", action="store_true", help="skip the figures")
+    parser.add_argument("--long-run", type=int, default=0, metavar="PERIODS",
+                        help="also run the paper's square wave for PERIODS periods (long_run.png, "
+                             "summary['long_run']); 0 (default) skips it")  # fmt: skip
+    parser.add_argument("--long-run-springs", default="1000", metavar="K,K,...",
+                        help="spring constants (N/m) of the long runs (default 1000: the paper's)")
+    add_backend_arguments(parser)
+    args = parser.parse_args(argv)
+    args.backend_options = backend_options(args, parser)
+    if not (args.horizon_scale > 0 and math.isfinite(args.horizon_scale)):
+        parser.error(f"--horizon-scale must be positive, got {args.horizon_scale}")
+    if args.long_run < 0:
+        parser.error(f"--long-run must be a number of periods >= 0, got {args.long_run}")
+    try:
+        args.long_run_springs = [float(k) for k in args.long_run_springs.split(",")]
+    except ValueError:
+        parser.error(f"--long-run-springs must be comma-separated numbers, got {args.long_run_springs!r}")
+    if not all(math.isfinite(k) and k >= 0.0 for k in args.long_run_springs):
+        parser.error(f"--long-run-springs must be non-negative N/m, got {args.long_run_springs}")
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``pneumatic-gym reproduce``: 0, or 2 (printed) for an ``--out`` that
+    cannot be written or a bad ``--params``, at start-up."""
+    args = parse_args(argv)
+    wall = time.perf_counter()
+    out = Path(args.out)
+    scenario = get_scenario("paper-load-change", quick=args.quick, horizon_scale=args.horizon_scale)
+    scenario = scenario.with_plant(args.plant)
+    plant, params = plant_params(args.plant)  # the plant, and the linear model controllers are given
+    try:
+        check_out_dir(out)
+        try:
+            overrides = load_overrides(args.params, plant=args.plant)  # the plant's own tuned set
+        except (OSError, ValueError, KeyError) as exc:
+            raise BenchmarkError(f"--params {args.params}: {exc}") from None
+    except BenchmarkError as exc:
+        print(f"{prog_name()}: error: {exc}", file=sys.stderr)
+        return 2
+    trajs: dict[str, Trajectories] = {}
+    metrics: dict[str, dict[str, Any]] = {}
+    timings: dict[str, Any] = {"rollout_s": {}}  # machine-dependent, apart from the numbers
+    controllers = (*CONTROLLERS, *TUNED_ONLY) if overrides else CONTROLLERS
+    for cid in controllers:
+        policy = make_controller(cid, params=params, dt=scenario.dt, overrides=overrides, tuned=False)
+        trajs[cid] = rollout(policy, scenario)
+        metrics[cid] = phase_metrics(trajs[cid], scenario)
+        metrics[cid]["config"] = policy.config() if hasattr(policy, "config") else {}
+        timings["rollout_s"][cid] = round(trajs[cid].wall_time, 3)
+        metrics[cid]["plant"] = args.plant
+    claims = summarize(metrics)
+    parameters = f"overrides from --params {args.params}" if overrides else "constructor defaults (not tuned)"
+    summary: dict[str, Any] = {
+        "plant": args.plant,
+        "scenario": describe_scenario(scenario),
+        "parameters": parameters,
+        "controller_overrides": overrides,
+        "controller_params_plant": overrides_plant(args.params, args.plant),
+        "controllers": metrics,
+        "claims": claims,
+    }
+    sens_jobs, long_jobs = study_jobs(args, overrides)
+    if sens_jobs or long_jobs:
+        study = run_jobs([*sens_jobs, *long_jobs], out / "jobs", name="reproduce_paper",
+                         **args.backend_options).exit_on_failure()  # fmt: skip
+        timings["jobs"] = study.timings
+        results = dict(zip([j.key for j in study.jobs], study.results, strict=True))
+        if sens_jobs:
+            summary["sensitivity"] = [results[j.key] for j in sens_jobs]
+        if long_jobs:
+            per_spring: dict[str, dict[str, list[float]]] = {}
+            for j in long_jobs:
+                spring, case = f"{j.description['spring']:g}", j.description["case"]
+                per_spring.setdefault(spring, {})[case] = results[j.key]
+            summary["long_run"] = {"periods": args.long_run, "iae_per_period": per_spring}
+    summary["timings"] = timings
+    summary["provenance"] = report.provenance(
+        params=plant, dt=scenario.dt, extra={"plant": args.plant},
+        command_line=["python", "-m", "benchmarks.reproduce_paper", *sys.argv[1:]] if argv is None
+        else ["python", "-m", "benchmarks.reproduce_paper", *argv],
+    )  # fmt: skip
+    report.write_json_atomic(out / "summary.json", summary)
+    figures = [] if args.no_plots else _figures(out, trajs, scenario)
+    if args.long_run and not args.no_plots:
+        figures.append(_long_run_figure(out, summary["long_run"]["iae_per_period"], _period(scenario)))
+
+    rows = []
+    for cid in controllers:
+        m = metrics[cid]
+        rows.append(f"{cid:10s} " + "  ".join(
+            f"{m['iae_' + p] * 1e3:7.1f}" for p in ("during_learning", "after_learning", "around_change",
+                                                     "after_change")
+        ) + f"  {_pct(m['max_overshoot_after_change']):>8s}  {_s(m['recovery_time'])}")  # fmt: skip
+    print("IAE [mm s] per phase: during learning, after learning, around change, after change;"
+          " max overshoot after change; recovery time [s]")  # fmt: skip
+    print("\n".join(rows))
+    for c in claims:
+        verdict = {True: "holds", False: "does NOT hold", None: "undecided"}[c["holds"]]
+        print(f"- {c['claim']}: {verdict} ({c['evidence']})")
+    if "sensitivity" in summary:
+        print("sensitivity (IAE after learning / after change, mm s):")
+        for v in summary["sensitivity"]:
+            after = v["iae_after_learning"] * 1e3
+            print(f"  {v['variant']:36s} {after:6.1f} / {v['iae_after_change'] * 1e3:6.1f}")
+    if "long_run" in summary:
+        print(f"long run ({args.long_run} periods), IAE per period [mm s] at periods 1, 12, then every "
+              f"{max(1, args.long_run // 8)}:")  # fmt: skip
+        picks = sorted({0, min(11, args.long_run - 1), *range(0, args.long_run, max(1, args.long_run // 8)),
+                        args.long_run - 1})  # fmt: skip
+        for spring, by_controller in summary["long_run"]["iae_per_period"].items():
+            for name, iaes in by_controller.items():
+                cells = "  ".join(f"{k + 1}:{iaes[k] * 1e3:.1f}" for k in picks)
+                print(f"  k={spring:>5s} {name:16s} {cells}")
+    print(f"wrote {out / 'summary.json'} and {len(figures)} figure(s) in {time.perf_counter() - wall:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
