@@ -342,7 +342,7 @@ def test_calibrate_linear_recovers_k1_k2():
 
 
 def test_command_writes_params_report_and_plots(hidden_logs, tmp_path, capsys):
-    from benchmarks import calibrate as cli
+    from pneumatic_gym.studies import calibrate as cli
 
     _, logs = hidden_logs
     paths = [str(log.to_csv(tmp_path / f"run{i}.csv")) for i, log in enumerate(logs)]

@@ -27,6 +27,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "tune": ("tune", "tune the hand-written controllers by the written protocol"),
     "train": ("train_rl", "train an SB3 agent (PPO, SAC, TD3) on either plant"),
     "calibrate": ("calibrate", "fit a plant's parameters to experiment logs"),
+    "calibration-study": ("calibration_study", "the calibration's figures (recovery, speed, bad logs)"),
     "goal": ("rl_goal", "the RL goal and transfer tables from benchmark results"),
     "tables": ("results_tables", "the Markdown tables of the results report"),
     "throughput": ("throughput", "env and kernel throughput (steps per second)"),

@@ -41,6 +41,7 @@ from pneumatic_gym.calibration import (
 )
 from pneumatic_gym.files import write_atomic, write_atomic_path
 from pneumatic_gym.nonlinear import NonlinearParams
+from pneumatic_gym.studies import prog_name
 
 DEMO_HIDDEN = NonlinearParams(
     static_friction=9.0, coulomb_friction=6.3, sonic_conductance=3.9e-9, dead_volume_p=8.0e-6, mass=1.5
@@ -256,7 +257,7 @@ def plot_log(path: Path, log: ExperimentLog, params: NonlinearParams, horizon: f
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.calibrate", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog=prog_name(), description=__doc__.split("\n")[0])
     ap.add_argument("logs", nargs="*", metavar="LOG", help="log files (CSV or .npz)")
     ap.add_argument("--fit", help="comma-separated NonlinearParams fields to fit")
     ap.add_argument("--out", required=True, help="output folder")
@@ -316,7 +317,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             logs = [read_log(p, columns, units, args.spring) for p in log_paths]
             held = [read_log(p, columns, units, args.spring) for p in held_paths]
     except (ValueError, FileNotFoundError) as exc:
-        print(f"python -m benchmarks.calibrate: error: {exc}", file=sys.stderr)
+        print(f"{prog_name()}: error: {exc}", file=sys.stderr)
         return 2
     bar = _Progress(args.max_nfev)
     try:
@@ -333,7 +334,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     except ValueError as exc:
         bar.close()
-        print(f"python -m benchmarks.calibrate: error: {exc}", file=sys.stderr)
+        print(f"{prog_name()}: error: {exc}", file=sys.stderr)
         return 2
     bar.close()
     names = [Path(p).stem for p in log_paths]
@@ -353,7 +354,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"wrote {out / 'params.json'}, {out / 'report.md'}" + ("" if args.no_plots else " and the plots"))
     if not res.success:
         print(
-            f"python -m benchmarks.calibrate: the fit did not converge: {res.message} (status {res.status}, "
+            f"{prog_name()}: the fit did not converge: {res.message} (status {res.status}, "
             f"{res.evaluations} evaluations; raise --max-nfev, narrow --bounds or fit fewer fields)",
             file=sys.stderr,
         )

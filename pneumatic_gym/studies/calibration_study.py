@@ -10,7 +10,7 @@ Run from the repository root (each part prints its figures and PASS/FAIL against
     python -m benchmarks.calibration_study --part verdicts  # the quick benchmark on the hidden and the
                                                             # calibrated plant (score --plant-params)
 
-The hidden cylinder is `benchmarks.calibrate.DEMO_HIDDEN`: ``NonlinearParams(static_friction=9.0,
+The hidden cylinder is `pneumatic_gym.studies.calibrate.DEMO_HIDDEN`: ``NonlinearParams(static_friction=9.0,
 coulomb_friction=6.3, sonic_conductance=3.9e-9, dead_volume_p=8.0e-6, mass=1.5)``; three 20 s closed-loop
 logs (PID on `setpoint_profile`) with 10 um position noise, 1 um quantisation and pressure noise of 0.5 %
 of the reading are fitted from the defaults, a fourth is held out.
@@ -32,7 +32,6 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.calibrate import DEMO_FIT, DEMO_HIDDEN, demo_logs
 from pneumatic_gym.calibration import (
     ExperimentLog,
     calibrate,
@@ -45,6 +44,8 @@ from pneumatic_gym.calibration import (
 )
 from pneumatic_gym.nonlinear import NonlinearParams
 from pneumatic_gym.plant import PlantParams
+from pneumatic_gym.studies import prog_name
+from pneumatic_gym.studies.calibrate import DEMO_FIT, DEMO_HIDDEN, demo_logs
 
 TOLERANCE = {
     "static_friction": 0.10,
@@ -249,7 +250,7 @@ def _mean_iae(results: Path) -> dict[str, float]:
 def part_verdicts() -> bool:
     """The quick benchmark on the hidden and on the calibrated plant: IAE within 3 %, order kept."""
     print("\n== Same verdicts ==")
-    from benchmarks import score
+    from pneumatic_gym.studies import score
 
     ctrls = "fuzzy-pd,pid,afpdc,anfc"
     with tempfile.TemporaryDirectory() as d:
@@ -304,7 +305,8 @@ def part_verdicts() -> bool:
     return ok
 
 
-FRICTION_DATA = Path(__file__).resolve().parent.parent / "docs" / "data" / "zillen-friction"
+FRICTION_DATA = Path(__file__).resolve().parents[2] / "docs" / "data" / "zillen-friction"
+"""The measured friction subset of a checkout (not installed with the package)."""
 
 
 def sliding_friction(path: Path, bore: float = 0.025) -> tuple[float, float]:
@@ -335,10 +337,14 @@ def part_friction_data() -> bool:
     default = NonlinearParams()
     p_rest = (default.rest_pressure - default.p_atm) / 1e5
     at_rest = offset + slope * p_rest
-    print(f"linear fit: {offset:.2f} N + {slope:.2f} N/bar x gauge pressure; at the default rest pressure "
-          f"({p_rest:.2f} bar gauge) {at_rest:.2f} N")
-    print(f"defaults: coulomb_friction {default.coulomb_friction} N, "
-          f"static_friction {default.static_friction} N")
+    print(
+        f"linear fit: {offset:.2f} N + {slope:.2f} N/bar x gauge pressure; at the default rest pressure "
+        f"({p_rest:.2f} bar gauge) {at_rest:.2f} N"
+    )
+    print(
+        f"defaults: coulomb_friction {default.coulomb_friction} N, "
+        f"static_friction {default.static_friction} N"
+    )
     return bool(fs.min() <= default.static_friction and slope > 0)
 
 
@@ -354,9 +360,7 @@ PARTS = {
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="python -m benchmarks.calibration_study", description=__doc__.split("\n")[0]
-    )
+    ap = argparse.ArgumentParser(prog=prog_name(), description=__doc__.split("\n")[0])
     ap.add_argument(
         "--part",
         action="append",

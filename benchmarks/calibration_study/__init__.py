@@ -1,0 +1,2 @@
+"""``python -m benchmarks.calibration_study``: the study
+`pneumatic_gym.studies.calibration_study` (``pneumatic-gym calibration-study``)."""
