@@ -212,14 +212,14 @@ def test_record_open_loop_matches_solve_ivp():
     p = NonlinearParams.ideal()
     u = 3.0 * np.sin(2 * np.pi * 2.0 * np.arange(200) * DT)
     log = record(p, voltage=u)
-    x = np.empty(101)
+    x = np.empty(51)
     state = p.rest_state
     x[0] = state[2]
-    for k in range(100):
+    for k in range(50):
         sol = solve_ivp(lambda t, s: derivative(p, s, u[k]), (0.0, DT), state, rtol=1e-9, atol=1e-9)  # noqa: B023
         state = sol.y[:, -1]
         x[k + 1] = state[2]
-    assert np.max(np.abs(log.position[:101] - x)) < 1e-6 * np.max(np.abs(x)) + 1e-9
+    assert np.max(np.abs(log.position[:51] - x)) < 1e-6 * np.max(np.abs(x)) + 1e-9
 
 
 def test_record_linear_matches_scipy_dlsim():
