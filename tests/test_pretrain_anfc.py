@@ -9,14 +9,16 @@ import pytest
 
 from benchmarks.pretrain_anfc import pretrain
 from benchmarks.registry import PRETRAINED_ANFC, make_controller
+from tests import pins
 
 
+@pytest.mark.pinned
 def test_shipped_pretrained_anfc_is_what_its_command_produces() -> None:
     meta = json.loads(PRETRAINED_ANFC.with_suffix(".json").read_text())
     assert meta["command"].startswith("python -m benchmarks.pretrain_anfc")
     learned, summary = pretrain(meta["seconds"], meta["seed"])
     shipped = make_controller("anfc-pretrained")
-    np.testing.assert_array_equal(shipped.weights, learned.weights)
+    pins.assert_pinned(learned.weights, shipped.weights)  # the shipped file was written on some machine
     assert shipped.config() == learned.config()
     assert shipped.k_e == meta["params"]["k_e"] and shipped.eta == meta["params"]["eta"]
     assert summary["weights_abs_max"] > 0.5  # it learned something: zero weights do nothing

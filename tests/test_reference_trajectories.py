@@ -1,8 +1,9 @@
 """Both envs reproduce the reference trajectories recorded from main before the compiled kernels.
 
 The fixture (tests/data/reference_trajectories.npz) was made by ``python tests/reference_trajectories.py``
-at main d67e415 (the NumPy envs); every observation, reward, flag and ``info`` value must come out
-bit for bit (`numpy.testing.assert_array_equal`, dtypes included). Never re-record it to pass this test.
+at main d67e415 (the NumPy envs). On the machine that recorded it, every observation, reward, flag and
+``info`` value comes out bit for bit; on any machine, every flag exactly and every value within the
+tolerance of `tests.pins` (dtypes and shapes exactly). Never re-record it to pass this test.
 """
 
 from __future__ import annotations
@@ -10,6 +11,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from reference_trajectories import FIXTURE, configurations
+
+from tests import pins
+
+pytestmark = pytest.mark.pinned
 
 RUNS = dict(configurations())
 
@@ -26,10 +31,8 @@ def test_fixture_holds_every_configuration(fixture) -> None:
 
 
 @pytest.mark.parametrize("name", sorted(RUNS))
-def test_trajectory_is_bit_identical_to_the_fixture(name: str, fixture) -> None:
+def test_trajectory_reproduces_the_fixture(name: str, fixture) -> None:
     got = RUNS[name]()
     want = {key.split("/", 1)[1]: value for key, value in fixture.items() if key.startswith(name + "/")}
     assert set(got) == set(want)
-    for key, value in want.items():
-        assert got[key].dtype == value.dtype, key
-        np.testing.assert_array_equal(got[key], value, err_msg=f"{name}: {key}", strict=True)
+    pins.assert_pinned(got, want, where=name)

@@ -15,7 +15,8 @@ Layout
 
 Every kernel is ``@njit(cache=True)`` without ``fastmath`` (the env kernels with numpy's error model:
 no zero-division branch before each division; their divisors are validated positive; the numbers are
-those of the NumPy code they replaced, bit for bit: tests/test_reference_trajectories.py), takes plain
+those of the NumPy code they replaced, bit for bit on one machine: tests/test_reference_trajectories.py
+compares with trajectories recorded on one, within a stated tolerance on others), takes plain
 arrays and scalars, and runs as
 plain Python under ``NUMBA_DISABLE_JIT=1`` (tests/test_kernels.py runs both ways in subprocesses).
 

@@ -6,8 +6,8 @@ its coefficients are the column ``c[:, i]``: the 9 ZOH coefficients (`plant.MOTI
 for the spring in force and the spring-dependent pressure coefficients ``px``, ``nx``
 (`plant.pressure_coefficients`); a load change computes the new spring's (a reset does not compute
 them in advance: the table a step reads stays small). The operations and their order are those of
-the NumPy code these kernels replaced, so the numbers are the same bit for bit. `LINEAR` is the
-`PlantModel` the envs step (see `pneumatic_gym.kernels`).
+the NumPy code these kernels replaced, so the numbers are the same bit for bit on one machine.
+`LINEAR` is the `PlantModel` the envs step (see `pneumatic_gym.kernels`).
 """
 
 from __future__ import annotations
