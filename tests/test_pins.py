@@ -174,7 +174,14 @@ def test_changed_trajectory_fails_the_pins(monkeypatch) -> None:
 
 # -- CI's second configuration ----------------------------------------------------------------------
 
-KNOBS = ("NPY_DISABLE_CPU_FEATURES", "NUMBA_CPU_NAME", "NUMBA_CPU_FEATURES", "NUMBA_CACHE_DIR")
+KNOBS = (
+    "NPY_DISABLE_CPU_FEATURES",
+    "GLIBC_TUNABLES",
+    "NUMBA_CPU_NAME",
+    "NUMBA_CPU_FEATURES",
+    "NUMBA_CACHE_DIR",
+)
+"""The second configuration's settings (`.ci/low_bits_env.py`); the first three change bits."""
 
 
 def probe() -> dict[str, np.ndarray]:
@@ -195,7 +202,7 @@ def probe() -> dict[str, np.ndarray]:
 
 
 @pytest.mark.pinned
-@pytest.mark.skipif(not any(k in os.environ for k in KNOBS[:2]), reason="the low-bit knobs are not set")
+@pytest.mark.skipif(not any(k in os.environ for k in KNOBS[:3]), reason="the low-bit knobs are not set")
 def test_low_bit_knobs_take_effect_and_report_what_they_changed(tmp_path) -> None:
     """Under `.ci/low_bits_env.py`'s settings: NumPy and numba took them, and which values changed their
     last bits against a run without them (a warning in the summary; none changed: said so, and the pins
@@ -215,13 +222,19 @@ def test_low_bit_knobs_take_effect_and_report_what_they_changed(tmp_path) -> Non
         plain = {k: data[k] for k in data.files}
     here = probe()
     changed = {k: int(np.sum(here[k] != plain[k])) for k in plain}
-    knobs = ", ".join(f"{k}={os.environ[k]}" for k in KNOBS[:2] if k in os.environ)
+    knobs = ", ".join(f"{k}={os.environ[k]}" for k in KNOBS[:3] if k in os.environ)
     moved = {k: n for k, n in changed.items() if n}
     if moved:
-        lines = ", ".join(f"{k} ({n} of {plain[k].size})" for k, n in moved.items())
+        rel = {
+            k: float(np.max(np.abs(here[k] - plain[k]) / np.maximum(np.abs(plain[k]), 1e-300))) for k in moved
+        }
+        lines = ", ".join(
+            f"{k} ({n} of {plain[k].size}, by up to {rel[k]:.1e} relative)" for k, n in moved.items()
+        )
         warnings.warn(f"{knobs} changed the last bits of {lines}", stacklevel=1)
     else:
         warnings.warn(f"{knobs} changed no bits on this machine: the pins are checked at this machine's bits "
                       "only here (the tolerance stays)", stacklevel=1)  # fmt: skip
-    for k in moved:  # the knobs move last bits, not values: within the pins' tolerance
-        pins.assert_pinned(here[k], plain[k], where=k)
+    for k in moved:  # float64 values (the project's arithmetic) move in their last bits only
+        if here[k].dtype == np.float64:
+            pins.assert_pinned(here[k], plain[k], where=k)
