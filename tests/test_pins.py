@@ -226,7 +226,10 @@ def test_low_bit_knobs_take_effect_and_report_what_they_changed(tmp_path) -> Non
     moved = {k: n for k, n in changed.items() if n}
     if moved:
         rel = {
-            k: float(np.max(np.abs(here[k] - plain[k]) / np.maximum(np.abs(plain[k]), 1e-300))) for k in moved
+            k: float(
+                np.max(np.abs(here[k] - plain[k]) / np.maximum(np.abs(plain[k].astype(np.float64)), 1e-300))
+            )
+            for k in moved
         }
         lines = ", ".join(
             f"{k} ({n} of {plain[k].size}, by up to {rel[k]:.1e} relative)" for k, n in moved.items()
