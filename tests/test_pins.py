@@ -42,6 +42,9 @@ def test_continuous_values_follow_the_allclose_formula() -> None:
         ratios = [r for _, r in pins.deviations(got.tolist(), want.tolist())]
         np.testing.assert_array_equal(np.array(ratios) <= 1.0, ok)
         assert (pins.worst(got, want)[0] <= 1.0) == (scale < 1)  # the array form: its largest element
+    # the stated rule: relative 1e-9, an absolute floor of 1e-12
+    assert pins.worst(1.0 + 1e-8, 1.0)[0] > 1.0 > pins.worst(1.0 + 1e-10, 1.0)[0]
+    assert pins.worst(-3e-12, 0.0)[0] > 1.0 > pins.worst(-3e-13, 0.0)[0]
     # the tolerance passes the last-bit differences seen between instruction sets (1e-15 relative)
     pins.assert_pinned(0.02903035950575236, 0.02903035950575234)
     pins.assert_pinned(0.0, 1e-17)  # near zero: the absolute floor
