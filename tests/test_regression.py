@@ -148,8 +148,9 @@ def test_reference_records_its_machine(reference: dict[str, Any]) -> None:
 if __name__ == "__main__":
     if sys.argv[1:] != ["--write"]:
         raise SystemExit(f"usage: PYTHONPATH=. python {sys.argv[0]} --write")
+    from pneumatic_gym.files import write_atomic
+
     REFERENCE.parent.mkdir(parents=True, exist_ok=True)
-    REFERENCE.write_text(
-        json.dumps({**compute(), "machine": pins.machine()}, indent=1, sort_keys=True) + "\n"
-    )
+    text = json.dumps({**compute(), "machine": pins.machine()}, indent=1, sort_keys=True) + "\n"
+    write_atomic(REFERENCE, lambda f: f.write(text))  # whole or not at all
     print(f"wrote {REFERENCE}")
