@@ -4,7 +4,8 @@
 
 The fixture was recorded from main at d67e415 (the NumPy envs, before the numba kernels of issue 10)
 and must not be re-recorded to make a test pass: `tests/test_reference_trajectories.py` compares
-every observation, reward, flag and ``info`` value against it bit for bit. 14 option sets x 3 time
+every observation, reward, flag and ``info`` value against it (bit for bit on the machine that recorded
+it; elsewhere flags exactly and values within the tolerance of `tests.pins`). 14 option sets x 3 time
 limits (1, 300, none) x 2 envs (the single env stepped in a Gymnasium loop that resets when an
 episode ends, and the native vector env of 4 sub-envs with its NEXT_STEP autoreset) are the 84
 configurations of docs/performance.md; 3 more run the vector env with SAME_STEP autoresets. No run
