@@ -111,7 +111,7 @@ def reference() -> dict[str, Any]:
 @pytest.mark.pinned
 def test_flipped_claim_margin_fails_the_pins(reference: dict[str, Any], monkeypatch) -> None:
     """``MARGIN`` negated: the tie on the recovery time (equal times) counts as a win; a verdict flips."""
-    from benchmarks import reproduce_paper
+    from pneumatic_gym.studies import reproduce_paper
     from tests.test_regression import CLAIM_FIELDS
 
     def claims() -> list[dict[str, Any]]:
@@ -130,8 +130,8 @@ def test_moved_after_learning_window_fails_the_pins(reference: dict[str, Any], t
     """The quick ``paper-static`` ``after_learning`` window moved one period earlier, scored by
     ``benchmarks.score`` as the pinned run does: the still-learning ANFCs' IAEs move far outside the
     tolerance (a converged controller's periods are alike to about 1e-14: those pins alone would not)."""
-    from benchmarks import score
     from pneumatic_gym.evaluation import scenarios
+    from pneumatic_gym.studies import score
     from tests.test_regression import TIME_FIELDS, assert_records_pinned, record_entry, record_key, time_step
 
     quick = scenarios._QUICK["paper-static"]

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from benchmarks.pretrain_anfc import pretrain
-from benchmarks.registry import PRETRAINED_ANFC, make_controller
+from pneumatic_gym.studies.pretrain_anfc import pretrain
+from pneumatic_gym.studies.registry import PRETRAINED_ANFC, make_controller
 from tests import pins
 
 

@@ -86,7 +86,7 @@ def assert_records_pinned(current: dict[str, Any], reference: dict[str, Any]) ->
 
 def compute() -> dict[str, Any]:
     """The pinned values, computed now by the benchmark entry points (about 10 s)."""
-    from benchmarks import reproduce_paper, score
+    from pneumatic_gym.studies import reproduce_paper, score
 
     with tempfile.TemporaryDirectory() as tmp:
         assert reproduce_paper.main([*PAPER_ARGS, "--out", f"{tmp}/paper"]) == 0
