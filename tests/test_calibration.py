@@ -153,17 +153,12 @@ def test_csv_other_names_and_units(tmp_path):
                 log.p_n[k] / 1e3,
             )
             fh.write(";".join(repr(float(v)) for v in row) + "\n")
+    columns = {"time": "t [ms]", "voltage": "u", "position": "x [mm]", "p_p": "pA [bar g]", "p_n": "pB [kPa]"}
     back = ExperimentLog.from_csv(
         f,
         delimiter=";",
         spring=1000.0,
-        columns={
-            "time": "t [ms]",
-            "voltage": "u",
-            "position": "x [mm]",
-            "p_p": "pA [bar g]",
-            "p_n": "pB [kPa]",
-        },
+        columns=columns,
         units={"time": "ms", "position": "mm", "p_p": "bar gauge", "p_n": "kPa"},
     )
     assert np.allclose(back.time, log.time, rtol=1e-14)
@@ -171,18 +166,7 @@ def test_csv_other_names_and_units(tmp_path):
     assert np.allclose(back.p_p, log.p_p, rtol=1e-13)
     assert np.allclose(back.p_n, log.p_n, rtol=1e-14)
     with pytest.raises(ValueError, match="unit 'psi'"):
-        ExperimentLog.from_csv(
-            f,
-            delimiter=";",
-            columns={
-                "time": "t [ms]",
-                "voltage": "u",
-                "position": "x [mm]",
-                "p_p": "pA [bar g]",
-                "p_n": "pB [kPa]",
-            },
-            units={"p_p": "psi"},
-        )
+        ExperimentLog.from_csv(f, delimiter=";", columns=columns, units={"p_p": "psi"})
     with pytest.raises(ValueError, match="no column 'time_s'"):
         ExperimentLog.from_csv(f, delimiter=";")
 
