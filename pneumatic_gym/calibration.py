@@ -17,16 +17,16 @@ The workflow of MATLAB's ``idnlgrey`` / ``nlgreyest`` / ``compare``, on this pac
 
 Multiple shooting: each log is cut into segments of ``horizon`` seconds; each segment is simulated from
 its own start state with the logged voltage replayed, so neither a closed loop (a real cylinder is
-driven closed loop) nor the free integrator of the piston can drift away over a long log. The start
-position is the log's (smoothed); the start velocity and the start pressure difference are free
-variables of the fit, one set per segment (with position-only logs the pressure sum too), because they
-cannot be read off the log accurately enough: 10 um position noise at 5 ms is 3 mm/s of noise on a
-finite-difference velocity against a 10 mm/s Stribeck velocity, and 0.5 % pressure noise (2.5 kPa at 5
-bar) is 1.7 N of noise on the piston force ``A (p_p - p_n)`` against a 6 N breakaway force; a few
-hundred samples per segment determine them much better. Each segment's free variables touch only that
-segment's residuals: the Jacobian's sparsity (``jac_sparsity``) lets ``least_squares`` perturb every
-segment's variables at once, so a finite-difference Jacobian costs about ``len(fit) + 3`` simulations
-whatever the number of segments.
+driven closed loop) nor the free integrator of the piston can drift away over a long log. Each
+segment's start state is four free variables of the fit (an offset of the position from the log's
+smoothed one, the velocity, the pressure difference and the pressure sum, started from estimates from
+the log), because the log does not give them accurately enough: 10 um position noise at 5 ms is
+3 mm/s of noise on a finite-difference velocity against a 10 mm/s Stribeck velocity, and 0.5 % pressure
+noise (2.5 kPa at 5 bar) is 1.7 N of noise on the piston force ``A (p_p - p_n)`` against a 6 N
+breakaway force; a few hundred samples per segment determine them much better. Each segment's free
+variables touch only that segment's residuals: the Jacobian's sparsity (``jac_sparsity``) lets
+``least_squares`` perturb every segment's variables at once, so a finite-difference Jacobian costs
+about ``len(fit) + 4`` simulations whatever the number of segments.
 
 Stiction: the breakaway force decides whether a stuck piston moves in a substep or not, so the
 simulated trajectory is a staircase in ``static_friction`` at the scale of one substep's force rise
