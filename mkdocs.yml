@@ -78,6 +78,7 @@ nav:
       - loads: api/loads.md
       - references: api/references.md
       - evaluation: api/evaluation.md
+      - calibration: api/calibration.md
       - controllers: api/controllers.md
       - studies: api/studies.md
   - Reports:
@@ -90,3 +91,5 @@ nav:
       - The nonlinear model: nonlinear.md
       - MPC: mpc.md
       - Scaling: scaling.md
+      - Calibration: calibration.md
+      - Friction data (Zillen et al.): data/zillen-friction/README.md
