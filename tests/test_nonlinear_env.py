@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import pickle
+import re
 import subprocess
 import sys
 import warnings
@@ -78,18 +79,46 @@ def test_reset_at_rest_at_the_balanced_null_pressure() -> None:
         assert isinstance(env.params, NonlinearParams)
 
 
-def test_initial_state_option_keeps_v0s_meaning() -> None:
+def test_initial_state_option_is_the_absolute_state_it_reads() -> None:
     env = PneumaticPositionNonlinearEnv()
-    dev = [2.0e4, -1.0e4, 0.01, 0.05]
-    env.reset(seed=0, options={"initial_state": dev})
-    p0 = env.params.rest_pressure
-    np.testing.assert_allclose(env.state, [p0 + 2.0e4, p0 - 1.0e4, 0.01, 0.05], rtol=0, atol=1e-9)
-    with pytest.raises(ValueError, match="at or below 0 Pa"):
-        env.reset(options={"initial_state": [-p0, 0.0, 0.0, 0.0]})
+    start = [3.1e5, 5.2e5, 0.01, 0.05]
+    env.reset(seed=0, options={"initial_state": start})
+    np.testing.assert_array_equal(env.state, start)  # as given, bit for bit (no rest pressure added)
+    assert env.chamber_pressures == (3.1e5, 5.2e5)
     with pytest.raises(ValueError, match="end stop"):
-        env.reset(options={"initial_state": [0.0, 0.0, 0.1, 0.0]})
+        env.reset(options={"initial_state": [4e5, 4e5, 0.1, 0.0]})
     with pytest.raises(ValueError, match="substeps"):
         env.reset(options={"spring_constant": 1e5})
+
+
+@pytest.mark.parametrize("state, entry", [
+    ([1.05e7, 4e5, 0.0, 0.0], "p_p = 10500000.0 Pa"),  # 105 bar: accepted before as a deviation
+    ([4e5, 1.2e6 * (1 + 1e-12), 0.0, 0.0], "p_n = 1200000.0000012 Pa"),  # just past 2 p_supply
+    ([0.0, 4e5, 0.0, 0.0], "p_p = 0.0 Pa"),
+    ([2.0e4, -1.0e4, 0.01, 0.05], "p_n = -10000.0 Pa"),  # an old-style deviation: refused, not shifted
+])  # fmt: skip
+def test_start_pressures_outside_0_to_2_p_supply_are_refused(state, entry) -> None:
+    env = PneumaticPositionNonlinearEnv()
+    with pytest.raises(ValueError, match=re.escape(f"{entry} (absolute), outside (0, 2 p_supply]")) as err:
+        env.reset(seed=0, options={"initial_state": state})
+    assert "absolute state [p_p, p_n, x, v]" in str(err.value)
+    vec = PneumaticPositionNonlinearVectorEnv(num_envs=2)
+    with pytest.raises(ValueError, match=re.escape(entry)):
+        vec.reset(seed=0, options={"initial_state": [state, [4e5, 4e5, 0.0, 0.0]]})
+    top = 2.0 * env.params.p_supply  # the bounds themselves: 2 p_supply is in, as the observation box is
+    env.reset(seed=0, options={"initial_state": [top, 1.0, 0.0, 0.0]})
+    np.testing.assert_array_equal(env.state, [top, 1.0, 0.0, 0.0])
+
+
+def test_wrong_shape_describes_the_absolute_convention() -> None:
+    for bad in ([4e5, 4e5, 0.0], [4e5, 4e5, 0.0, 0.0, 0.0]):  # 5 entries only with a spool lag
+        with pytest.raises(ValueError, match=r"the absolute state \[p_p, p_n, x, v\] \(Pa abs"):
+            PneumaticPositionNonlinearEnv().reset(options={"initial_state": bad})
+    spool = PneumaticPositionNonlinearEnv(params=NonlinearParams(spool_time_constant=0.002))
+    with pytest.raises(ValueError, match="plus the spool's command"):
+        spool.reset(options={"initial_state": [4e5, 4e5, 0.0]})
+    with pytest.raises(ValueError, match=r"shape \(3, k\)"):
+        PneumaticPositionNonlinearVectorEnv(num_envs=3).reset(options={"initial_state": np.full((2, 4), 4e5)})
 
 
 def test_params_must_be_nonlinear() -> None:

@@ -19,7 +19,7 @@ from pneumatic_gym.kernels.references import change_step as _change_step
 from pneumatic_gym.kernels.references import first_step, first_steps
 from pneumatic_gym.loads import LoadContext, SpringSchedule
 from pneumatic_gym.nonlinear import NonlinearParams
-from pneumatic_gym.plant import PlantParams, motion_from_paper_state, sum_mode_gain
+from pneumatic_gym.plant import PlantParams, motion_from_paper_state, paper_state_from_motion, sum_mode_gain
 from pneumatic_gym.references import Constant, RandomSteps, Reference
 from pneumatic_gym.validation import check_real_dtype, real_number
 
@@ -187,7 +187,7 @@ class Episode:
     steps: tuple[np.ndarray, np.ndarray] | None  # (switch step indices, levels) if piecewise constant
     change_step: float  # first sample index that uses schedule.after (inf if none)
     motion: tuple[float, float, float, float]  # (dx, dxdot, q, sigma) at t = 0 (the linear plant)
-    deviation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # the initial_state option
+    start: tuple[float, ...] | None = None  # the initial_state option, validated (`check_initial_state`)
 
 
 def check_options(options: Any) -> dict[str, Any]:
@@ -227,25 +227,109 @@ def draw_episode(config: EnvConfig, rng: np.random.Generator, options: dict[str,
     steps = profile.as_steps(duration)
     if steps is not None:
         steps = (first_step_at(steps[0], config.dt), np.asarray(steps[1], dtype=float))
-    motion = deviation = (0.0, 0.0, 0.0, 0.0)
+    motion = (0.0, 0.0, 0.0, 0.0)
+    start = None
     if "initial_state" in options:
-        state = check_real_dtype("reset option initial_state", np.asarray(options["initial_state"]))
-        state = state.astype(float)
-        if state.shape != (4,) or not np.all(np.isfinite(state)):
-            raise ValueError(
-                "reset option initial_state must be 4 finite deviations [dPp, dPn, dx, dxdot] "
-                f"(Pa, Pa, m, m/s), got {options['initial_state']!r}"
-            )
-        if abs(state[2]) >= 0.5 * config.params.stroke:
-            raise ValueError("reset option initial_state puts the piston at or past an end stop")
-        deviation = tuple(float(v) for v in state)
+        start = check_initial_state(config.params, options["initial_state"])
         if isinstance(config.params, PlantParams):
-            start = config.params.replace(spring=schedule.before)
-            motion = tuple(float(v) for v in motion_from_paper_state(start, state))
+            at_start = config.params.replace(spring=schedule.before)
+            motion = tuple(float(v) for v in motion_from_paper_state(at_start, np.array(start)))
     if config.observe_spring:
         check_observed_spring(config, max(schedule.before, schedule.after))
     change = change_step(schedule.before, schedule.after, schedule.change_time, config.dt)
-    return Episode(schedule, profile, steps, change, motion, deviation)
+    return Episode(schedule, profile, steps, change, motion, start)
+
+
+def state_convention(params: PlantParams | NonlinearParams) -> str:
+    """How a plant's state reads (``env.unwrapped.state``) and is set (the ``initial_state`` option)."""
+    if isinstance(params, NonlinearParams):
+        spool = ", plus the spool's command (V) with a spool lag" if params.has_spool_state else ""
+        return f"the absolute state [p_p, p_n, x, v] (Pa abs, Pa abs, m, m/s){spool}"
+    return "4 deviations [dPp, dPn, dx, dxdot] (Pa, Pa, m, m/s) from the linearisation point"
+
+
+def check_initial_state(params: PlantParams | NonlinearParams, value: Any) -> tuple[float, ...]:
+    """The ``initial_state`` reset option, validated, in the convention of ``env.unwrapped.state``.
+
+    The linear plant (``PneumaticPosition-v0``): 4 deviations ``[dPp, dPn, dx, dxdot]`` from the
+    linearisation point. The nonlinear plant: the absolute state ``[p_p, p_n, x, v]`` (Pa abs, Pa abs,
+    m, m/s; plus the spool's command in V with a spool lag: 4 entries start the spool at 0 V), each
+    chamber pressure inside ``(0, 2 p_supply]`` (the range of the plant's pressure observation). Either
+    way the piston inside the stroke. So ``reset(options={"initial_state": env.unwrapped.state})``
+    chains episodes.
+
+    Raises
+    ------
+    ValueError
+        A wrong shape, a value that is not a finite real number, a pressure out of range, a piston at an
+        end stop: the message names the convention and the offending entry.
+    """
+    state = check_real_dtype("reset option initial_state", np.asarray(value)).astype(float)
+    nonlinear = isinstance(params, NonlinearParams)
+    sizes = (4, 5) if nonlinear and params.has_spool_state else (4,)
+    if state.ndim != 1 or state.shape[0] not in sizes or not np.all(np.isfinite(state)):
+        raise ValueError(
+            f"reset option initial_state must be {state_convention(params)}, finite, as env.unwrapped.state "
+            f"gives it; got {value!r}"
+        )
+    if nonlinear:
+        top = 2.0 * params.p_supply
+        for k, name in enumerate(("p_p", "p_n")):
+            if not (0.0 < state[k] <= top):
+                raise ValueError(
+                    f"reset option initial_state gives the chamber pressure {name} = {float(state[k])!r} Pa "
+                    f"(absolute), outside (0, 2 p_supply] = (0, {top:.6g}] Pa: the nonlinear env's "
+                    f"initial_state is {state_convention(params)} (at rest: {params.rest_pressure:.6g} Pa "
+                    "in both chambers)"
+                )
+        if len(state) == 5 and abs(state[4]) > params.max_voltage:
+            raise ValueError(f"reset option initial_state gives the spool's command {state[4]!r} V, beyond "
+                             f"max_voltage = {params.max_voltage} V")  # fmt: skip
+    if abs(state[2]) >= 0.5 * params.stroke:
+        raise ValueError("reset option initial_state puts the piston at or past an end stop")
+    return tuple(float(v) for v in state)
+
+
+def exact_motion(
+    params: PlantParams, state: tuple[float, ...], read: tuple[tuple[float, ...], tuple[float, ...], float]
+) -> tuple[float, float, float, float] | None:
+    """The linear plant's motion coordinates that give back ``state`` bit for bit, for a state the env read.
+
+    The linear env holds ``(dx, dxdot, q, sigma)`` and reads out the paper's ``[dPp, dPn, dx, dxdot]``
+    (`pneumatic_gym.plant.paper_state_from_motion`); the way back (`motion_from_paper_state`) can be an
+    ulp off, so ``reset(options={"initial_state": env.unwrapped.state})`` would not restore the state
+    exactly. ``read`` is ``(state, motion, spring)`` of the last read-out: if ``state`` is that state,
+    bit for bit, the motion coordinates come from it (``q`` for the start spring ``params.spring``
+    when the spring changed, nudged by up to 16 ulps to read back exactly). None: not the state read.
+    """
+    read_state, motion, spring = read
+    if [v.hex() for v in state] != [v.hex() for v in read_state]:  # (bit for bit: -0.0 is not 0.0)
+        return None
+    if spring == params.spring:
+        return motion  # type: ignore[return-value]
+    x, v, q_read, sigma = motion
+    # the read-out's ``q m + k x`` (`paper_state_from_motion`), made again with the start spring
+    q = (q_read * params.mass + spring * x - params.spring * x) / params.mass
+    target = tuple(state)
+    qs, sigmas = _ulps_around(q, NUDGE_ULPS), _ulps_around(sigma, NUDGE_ULPS)
+    for cand_q in qs:  # nearest first: the first pair that reads back exactly
+        for cand_s in sigmas:
+            if paper_state_from_motion(params, x, v, cand_q, cand_s) == target:
+                return x, v, cand_q, cand_s
+    return x, v, q, sigma
+
+
+NUDGE_ULPS = 8
+"""How far (ulps each way) `exact_motion` looks for motion coordinates that read back exactly."""
+
+
+def _ulps_around(value: float, n: int) -> list[float]:
+    """``value``, then the floats 1, 2, ... ``n`` ulps above and below it, nearest first."""
+    out, up, down = [value], value, value
+    for _ in range(n):
+        up, down = math.nextafter(up, math.inf), math.nextafter(down, -math.inf)
+        out += [up, down]
+    return out
 
 
 def check_observed_spring(config: EnvConfig, spring: float) -> None:

@@ -77,7 +77,15 @@ class PneumaticPositionNonlinearEnv(PneumaticPositionEnv):
     At rest at mid-stroke, both chambers at the rest pressure (`NonlinearParams.rest_pressure`, by
     default the balanced null pressure, 4.54 bar), i.e. ``[lin.p_p0, lin.p_n0, 0, 0]`` with ``lin =
     params.linear_equivalent()``; for `NonlinearParams.ideal` parameters exactly the linearisation point.
-    The ``initial_state`` reset option keeps v0's meaning: deviations ``[dPp, dPn, dx, dxdot]`` from it.
+
+    The ``initial_state`` reset option takes the state in the convention ``env.unwrapped.state`` reads:
+    absolute ``[p_p, p_n, x, v]`` (Pa abs, Pa abs, m, m/s; with a spool lag a fifth entry, the spool's
+    command in V, may follow: without it the spool starts at 0 V), each pressure inside
+    ``(0, 2 p_supply]`` (else a ``ValueError`` saying so), the piston inside the stroke. So
+    ``reset(options={"initial_state": env.unwrapped.state})`` chains episodes, restoring the state bit
+    for bit; the vector env takes one such row per sub-env (its ``state``, shape ``(num_envs, 4)``).
+    This differs from v0, whose option and ``state`` are both the paper's deviations ``[dPp, dPn, dx,
+    dxdot]``.
 
     ## Episode End
 
@@ -100,6 +108,13 @@ class PneumaticPositionNonlinearEnv(PneumaticPositionEnv):
     ## Version History
 
     * v0: initial version.
+    * v0, since the parameter files and calibration: the ``initial_state`` reset option is absolute
+      ``[p_p, p_n, x, v]``, the convention of ``env.unwrapped.state`` (before, it took deviations
+      ``[dPp, dPn, dx, dxdot]`` from rest, so the chaining idiom above put some 4.5 bar too much in each
+      chamber, silently). A deviation passed today is an absolute pressure: near 0 (a small deviation)
+      it is outside ``(0, 2 p_supply]`` and refused with a message naming the convention; a deviation
+      of 1 bar or more reads as that absolute pressure. Add ``env.unwrapped.params.rest_pressure`` to
+      the pressure entries of an old deviation.
     """
 
     _plant = NONLINEAR
@@ -157,3 +172,12 @@ class PneumaticPositionNonlinearVectorEnv(PneumaticPositionVectorEnv):
     def chamber_pressures(self) -> np.ndarray:
         """Absolute chamber pressures of every sub-env, shape ``(2, num_envs)`` (Pa)."""
         return self._z[[Z_PP, Z_PN], : self.num_envs]  # (a new array)
+
+    @property
+    def state(self) -> np.ndarray:
+        """The plant state of every sub-env, shape ``(num_envs, 4)`` (``(num_envs, 5)`` with a spool lag):
+        row ``i`` is sub-env ``i``'s absolute ``[p_p, p_n, x, v]`` (Pa abs, Pa abs, m, m/s; plus the
+        spool's command, V), as the single env's ``state``; ``reset(options={"initial_state": env.state})``
+        restores it bit for bit."""
+        rows = [Z_PP, Z_PN, Z_X, Z_V] + ([Z_SPOOL] if self.config.params.has_spool_state else [])
+        return self._z[rows, : self.num_envs].T.copy()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -15,6 +16,7 @@ from pneumatic_gym.envs.core import (
     EnvConfig,
     Episode,
     draw_episode,
+    exact_motion,
 )
 from pneumatic_gym.kernels import HoldsKernels, env_kernels
 from pneumatic_gym.kernels import env as ke
@@ -118,7 +120,12 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
 
     ``reset(options=...)`` accepts ``spring_constant``, ``spring_after``, ``change_time`` (N/m, N/m, s;
     a fixed ``spring_constant`` alone means no change), ``reference`` (a generator or profile, or a
-    number for a constant setpoint), ``initial_state`` (``[dPp, dPn, dx, dxdot]`` deviations).
+    number for a constant setpoint), ``initial_state`` (``[dPp, dPn, dx, dxdot]`` deviations, the
+    convention of ``env.unwrapped.state``: ``reset(options={"initial_state": env.unwrapped.state})``
+    chains episodes, restoring the state bit for bit while the spring in force is kept
+    (``spring_constant``, or a ``LoadContext(randomize=False)``; with a spring drawn anew the pressures
+    are the nearest the model's spring-dependent coordinates hold: mostly the same floats, else one ulp
+    off)).
 
     ``info`` of every ``reset`` and ``step`` holds ``time`` (s), ``position`` (m, true), ``setpoint``
     (m), ``voltage`` (V, after clipping and dead band), ``spring_constant`` (N/m) and ``pressure_valid``
@@ -187,6 +194,7 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
         self._terminated = False  # the last step ended the episode (the next is a step past the end)
         self._warned_after_end = False
         self._params_now = (self.config.params.spring, self.config.params)
+        self._state_read: tuple[Any, ...] | None = None  # (state, motion, spring) of the last `state` read
 
     _plant = LINEAR
 
@@ -219,9 +227,14 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
 
     @property
     def state(self) -> np.ndarray:
-        """The plant state in the paper's variables ``[dPp, dPn, dx, dxdot]`` (Pa, Pa, m, m/s)."""
+        """The plant state in the paper's variables ``[dPp, dPn, dx, dxdot]`` (Pa, Pa, m, m/s): what the
+        ``initial_state`` reset option takes (``reset(options={"initial_state": env.unwrapped.state})``
+        restores it bit for bit while the spring in force is kept: see the class docstring)."""
         x, v, q, sigma = self._tables()[0][:, 0].tolist()
-        return np.array(paper_state_from_motion(self.params, x, v, q, sigma))
+        params = self.params
+        state = paper_state_from_motion(params, x, v, q, sigma)
+        self._state_read = (tuple(state), (x, v, q, sigma), params.spring)
+        return np.array(state)
 
     def _tables(self) -> tuple[np.ndarray, ...]:
         """Views ``(z, c, pc, fs, prm, switch, levels)`` of the kernel tables (see `kernels.env`)."""
@@ -235,6 +248,11 @@ class PneumaticPositionEnv(HoldsKernels, gym.Env[np.ndarray, np.ndarray]):
         c = self.config
         plant = self._plant
         ep = draw_episode(c, self.np_random, options)
+        if ep.start is not None and self._state_read is not None and isinstance(c.params, PlantParams):
+            # the state this env handed out: its motion coordinates exactly (`core.exact_motion`)
+            exact = exact_motion(c.params.replace(spring=ep.schedule.before), ep.start, self._state_read)
+            if exact is not None:
+                ep = replace(ep, motion=exact)
         self._episode = ep
         noise = np.zeros(1)
         if self._noise_std:

@@ -48,6 +48,7 @@ again once the step has returned it.
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -56,11 +57,18 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from pneumatic_gym.envs.core import EnvConfig, check_observed_spring, draw_episode, first_step_at
+from pneumatic_gym.envs.core import (
+    EnvConfig,
+    check_observed_spring,
+    draw_episode,
+    exact_motion,
+    first_step_at,
+    state_convention,
+)
 from pneumatic_gym.kernels import HoldsKernels, env_kernels, table_stride
 from pneumatic_gym.kernels import env as ke
 from pneumatic_gym.kernels.linear import LINEAR
-from pneumatic_gym.plant import PlantParams
+from pneumatic_gym.plant import PlantParams, paper_state_from_motion
 from pneumatic_gym.references import RandomSteps, _Deterministic
 from pneumatic_gym.validation import check_real_dtype
 
@@ -224,8 +232,10 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
     shape ``(num_envs, d)``, actions ``(num_envs, 1)``; ``info`` holds the single env's keys as arrays,
     each with its ``_key`` mask, as ``SyncVectorEnv`` stacks them (a `LazyInfo`: a ``dict`` whose
     arrays are made when first read). Reset options apply to every
-    sub-env. The plant parameters in force per sub-env are in `spring_constants` (only the spring
-    differs between sub-envs).
+    sub-env; ``initial_state`` may also give one row per sub-env (shape ``(num_envs, k)``, the layout of
+    `state`), so ``reset(options={"initial_state": env.state})`` chains every sub-env's episode. The
+    plant parameters in force per sub-env are in `spring_constants` (only the spring differs between
+    sub-envs).
     """
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -302,12 +312,14 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         self._started = False
         self._last_outputs: tuple[np.ndarray, ...] | None = None  # reused by _outputs once unheld
         self._last_info: tuple[LazyInfo] | None = None  # the last info (`_last_info_store`)
+        self._state_read: list[tuple[Any, ...]] | None = None  # per sub-env (state, motion, spring) read
         self._no_capture = np.zeros((ke.N_INFO, 0))  # vector_step's block when no info is to be stored
         self._voltage = np.zeros(n)  # the valve voltage of the last step (written by the kernels)
         # inputs of reset_rows that stay the same between autoresets (read only)
         self._fast = self._fast_reset_draws()
         self._zeros = np.zeros(n)
-        self._zero_init = np.zeros((n, plant.n_state))
+        rest = np.zeros(plant.n_state) if plant.rest_state is None else np.array(plant.rest_state(c), float)
+        self._rest_init = np.tile(rest, (n, 1))  # the init rows of a reset without initial_state
         self._zero_segs = np.zeros((n, 2), dtype=np.int64)
         self._no_draws = np.zeros((0, 0))
         self._no_steps = np.zeros(0)
@@ -356,6 +368,23 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
     def spring_constants(self) -> np.ndarray:
         """Spring constant in force in each sub-env (N/m)."""
         return self._fs[ke.SPRING, : self.num_envs].copy()
+
+    @property
+    def state(self) -> np.ndarray:
+        """The plant state of every sub-env, shape ``(num_envs, 4)``: row ``i`` is sub-env ``i``'s
+        ``env.unwrapped.state`` of the single env (the paper's ``[dPp, dPn, dx, dxdot]``, Pa, Pa, m,
+        m/s), what the ``initial_state`` reset option takes: ``reset(options={"initial_state":
+        env.state})`` restores every sub-env's state (bit for bit while the springs in force are kept, as
+        for the single env)."""
+        n = self.num_envs
+        x, v, q, sigma = (self._z[r, :n].copy() for r in range(4))
+        springs = self._fs[ke.SPRING, :n].copy()
+        cols = paper_state_from_motion(self.config.params, x, v, q, sigma, spring=springs)
+        state = np.column_stack([np.broadcast_to(c, (n,)) for c in cols]).astype(float)
+        rows = [tuple(float(a) for a in row) for row in state]
+        self._state_read = [(rows[i], (float(x[i]), float(v[i]), float(q[i]), float(sigma[i])),
+                             float(springs[i])) for i in range(n)]  # fmt: skip
+        return state
 
     @property
     def observation_fields(self) -> tuple[str, ...]:
@@ -597,7 +626,7 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
         m = len(rows)
         index = rows.tolist()
         rngs = self._rngs
-        init, setpoint0, noise, segs = self._zero_init, self._zeros, self._zeros, self._zero_segs
+        init, setpoint0, noise, segs = self._rest_init, self._zeros, self._zeros, self._zero_segs
         bitgens = ke.NO_BITGENS
         draws, steps, levels = self._no_draws, self._no_steps, self._no_steps
         fast = self._fast if options is None else None
@@ -644,7 +673,15 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
                 if c.observe_spring:
                     check_observed_spring(c, float(sched[:, :2].max()))
         else:
-            episodes = [draw_episode(c, rngs[i], options) for i in index]
+            episodes = [draw_episode(c, rngs[i], o) for i, o in zip(index, self._row_options(options, index),
+                                                                   strict=True)]  # fmt: skip
+            read = getattr(self, "_state_read", None)
+            if read is not None and isinstance(c.params, PlantParams):  # states this env handed out
+                for j, (i, ep) in enumerate(zip(index, episodes, strict=True)):
+                    if ep.start is not None:
+                        exact = exact_motion(c.params.replace(spring=ep.schedule.before), ep.start, read[i])
+                        if exact is not None:
+                            episodes[j] = replace(ep, motion=exact)
             sched = np.array([(ep.schedule.before, ep.schedule.after, ep.schedule.change_time)
                               for ep in episodes], dtype=float)  # fmt: skip
             init = np.array([plant.initial_state(c, ep) for ep in episodes], dtype=float)
@@ -680,6 +717,22 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
             noise, self._z, self._c, self._pc, self._fs, self._ks, self._switch, self._levels, self._prm,
             obs, rewards, terminated, truncated, self._voltage, valid,
         )  # fmt: skip
+
+    def _row_options(self, options: dict[str, Any] | None, index: list[int]) -> list[Any]:
+        """The reset options of each of the sub-envs ``index``: an ``initial_state`` of shape
+        ``(num_envs, k)`` gives each sub-env its row (shape ``(k,)``: the same state for every one)."""
+        if not options or "initial_state" not in options:
+            return [options] * len(index)
+        state = np.asarray(options["initial_state"])
+        if state.ndim != 2:
+            return [options] * len(index)
+        if state.shape[0] != self.num_envs:
+            raise ValueError(
+                f"reset option initial_state of the vector env is one state for every sub-env, or one row "
+                f"per sub-env (shape ({self.num_envs}, k)), each {state_convention(self.config.params)}; "
+                f"got shape {state.shape}"
+            )
+        return [{**options, "initial_state": state[i]} for i in index]
 
     def _ensure_width(self, width: int) -> None:
         """Widen the setpoint tables to at least ``width`` entries (inf switches, the last level)."""

@@ -52,7 +52,9 @@ own name). A plant is a `PlantModel`:
   writes only column ``i`` of ``z`` and ``c`` (the vectorised loop steps several sub-envs at once).
 * ``constants(config) -> np.ndarray`` (Python): ``pc`` from the env's `EnvConfig`;
   ``initial_state(config, episode) -> tuple`` (Python): the ``init`` row of a reset from the drawn
-  `core.Episode` (the ``initial_state`` reset option);
+  `core.Episode` (the ``initial_state`` reset option); ``rest_state(config) -> tuple`` (Python,
+  optional): the ``init`` row of a reset without that option (default zeros), what the vector env's
+  autoresets use;
 * ``name`` and ``sources``: the cache name and the files whose text is hashed into it (a plant file
   that changes gets newly compiled env kernels; numba itself only watches the file of the kernel).
 
@@ -119,6 +121,7 @@ class PlantModel:
     constants: Callable[[Any], Any]
     initial_state: Callable[[Any, Any], tuple[float, ...]]
     sources: tuple[str, ...] = field(default=())
+    rest_state: Callable[[Any], tuple[float, ...]] | None = None
 
     def __post_init__(self) -> None:
         missing = sorted(set(PLANT_FUNCTIONS) - set(self.functions))

@@ -214,16 +214,15 @@ def plant_load_change(z, c, pc, i, spring_before, spring_after):  # noqa: ANN001
 
 @njit(inline="always")
 def plant_reset(z, c, pc, i, spring_before, spring_after, init):  # noqa: ANN001, ANN201
-    """The base parameter row with the episode's first spring; the state ``rest + init`` (deviations
-    ``[dx, dxdot, dPp, dPn, spool]`` from rest at mid-stroke at the rest pressure)."""
+    """The base parameter row with the episode's first spring; the state ``init``, absolute
+    ``[x, v, p_p, p_n, spool]`` (`initial_state`, `rest_state`)."""
     for r in range(N_COEF):
         c[r, i] = pc[PC_ROW + r]
     c[SPRING, i] = spring_before
-    p0 = pc[PC_P0]
     z[Z_X, i] = init[0]
     z[Z_V, i] = init[1]
-    z[Z_PP, i] = p0 + init[2]
-    z[Z_PN, i] = p0 + init[3]
+    z[Z_PP, i] = init[2]
+    z[Z_PN, i] = init[3]
     z[Z_SPOOL, i] = init[4]
 
 
@@ -248,17 +247,22 @@ def constants(config: Any) -> np.ndarray:
     return pc
 
 
+def rest_state(config: Any) -> tuple[float, ...]:
+    """``init`` of a reset without the ``initial_state`` option: at rest at mid-stroke, both chambers at
+    the rest pressure, the spool at 0 V (``[0, 0, p0, p0, 0]``)."""
+    p0 = float(config.params.rest_pressure)
+    return (0.0, 0.0, p0, p0, 0.0)
+
+
 def initial_state(config: Any, episode: Any) -> tuple[float, ...]:
-    """``init`` of a reset: the ``initial_state`` option's deviations ``[dPp, dPn, dx, dxdot]`` from rest,
-    reordered position first (``[dx, dxdot, dPp, dPn, 0]``, the spool at 0 V)."""
-    dpp, dpn, dx, dv = episode.deviation
-    p = config.params
-    p0 = p.rest_pressure
-    if not (p0 + dpp > 0.0 and p0 + dpn > 0.0):
-        raise ValueError(
-            "reset option initial_state gives a chamber pressure at or below 0 Pa "
-            f"(rest pressure {p0:.6g} Pa)"
-        )
+    """``init`` of a reset: the ``initial_state`` option's absolute state ``[p_p, p_n, x, v(, spool)]``
+    (validated by `core.check_initial_state`), reordered position first (``[x, v, p_p, p_n, spool]``, the
+    spool at 0 V unless given), or `rest_state` without the option."""
+    if episode.start is None:
+        init = rest_state(config)
+    else:
+        pp, pn, x, v, *spool = episode.start
+        init = (x, v, pp, pn, spool[0] if spool else 0.0)
     top = design_spring(config)
     spring = max(episode.schedule.before, episode.schedule.after)
     if spring > top:
@@ -266,7 +270,7 @@ def initial_state(config: Any, episode: Any) -> tuple[float, ...]:
             f"reset option spring constant {spring} N/m exceeds the {top} N/m the nonlinear env's substeps "
             "are chosen for (twice the LoadContext's largest spring): widen the LoadContext"
         )
-    return (dx, dv, dpp, dpn, 0.0)
+    return init
 
 
 NONLINEAR = PlantModel(
@@ -277,6 +281,7 @@ NONLINEAR = PlantModel(
                "plant_load_change": plant_load_change, "plant_reset": plant_reset},  # fmt: skip
     constants=constants,
     initial_state=initial_state,
+    rest_state=rest_state,
     sources=(__file__, _nonlinear.__file__),
 )
 """The nonlinear plant (`PneumaticPositionNonlinear-v0`): z = [x, v, p_p, p_n, spool], c = parameter rows."""
