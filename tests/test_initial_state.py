@@ -35,15 +35,16 @@ def _run_to_a_state(env, seed: int, steps: int, shape: tuple[int, ...]) -> None:
 def test_chained_reset_restores_the_single_env_state_bit_for_bit(env_id, kwargs) -> None:
     env = gym.make(env_id, **kwargs)
     moved = 0
-    for seed in range(12):
-        _run_to_a_state(env, seed, 20 + 13 * seed, (1,))
+    seeds = (*range(10), 62, 119, 179)  # the last three: states whose way back from the paper's variables
+    for seed in seeds:  # (motion_from_paper_state) misses by an ulp on the linear plant
+        _run_to_a_state(env, seed, 20 + 7 * seed % 300, (1,))
         before = env.unwrapped.state.copy()
         env.reset(options={"initial_state": env.unwrapped.state})
         after = env.unwrapped.state
         assert after.shape == before.shape
         np.testing.assert_array_equal(after, before)
         moved += int(before[2] != 0.0)  # (states away from rest: the test has something to restore)
-    assert moved == 12
+    assert moved == len(seeds)
 
 
 @pytest.mark.parametrize("cls, kwargs", [(PneumaticPositionVectorEnv, {"load": FIXED}),
