@@ -15,13 +15,26 @@ from pneumatic_gym import NonlinearParams, PlantParams
 __all__ = [*_registry.__all__, "plant_params"]
 
 
-def plant_params(plant: str) -> tuple[PlantParams | NonlinearParams, PlantParams]:
+def plant_params(
+    plant: str, params: PlantParams | NonlinearParams | None = None
+) -> tuple[PlantParams | NonlinearParams, PlantParams]:
     """The plant's parameters, and the linear model the model-based controllers are given.
 
-    On the nonlinear plant that model is ``NonlinearParams().linear_equivalent()``: what a designer
-    would identify at mid-stroke rest (docs/nonlinear.md).
+    ``params``: a user's cylinder (``--plant-params``, `benchmarks.plant_file`), of the plant's class;
+    None for the package's defaults. On the nonlinear plant the model is ``params.linear_equivalent()``:
+    what a designer would identify at mid-stroke rest (docs/nonlinear.md); on the linear plant the
+    parameters themselves.
+
+    Raises
+    ------
+    ValueError
+        If ``params`` is not of the plant's class (a `PlantParams` for the nonlinear plant).
     """
-    if plant == "nonlinear":
-        params = NonlinearParams()
+    cls = NonlinearParams if plant == "nonlinear" else PlantParams
+    if params is None:
+        params = cls()
+    elif not isinstance(params, cls):
+        raise ValueError(f"the {plant} plant takes {cls.__name__}, got {type(params).__name__}")
+    if isinstance(params, NonlinearParams):
         return params, params.linear_equivalent()
-    return PlantParams(), PlantParams()
+    return params, params

@@ -24,7 +24,9 @@ PID and the model-based oracle are drawn thinly for scale. ``--params FILE`` tak
 arguments ``{id: {keyword: value}}`` (as ``benchmarks.score``; ``tuned``, the default, is the tuned set of
 the ``--plant`` run on, from ``controllers/tuned_params.json``); ``--params defaults`` runs every controller
 with its constructor defaults. ``--horizon-scale`` shrinks every time (for tests); ``--quick`` runs the
-6-period variant.
+6-period variant. ``--plant-params FILE`` runs it all on your own cylinder (`benchmarks.plant_file`:
+a NonlinearParams file implies ``--plant nonlinear``; the summary, each controller's metrics and the
+provenance carry the file's name and content hash, the jobs its content).
 """
 
 from __future__ import annotations
@@ -42,7 +44,14 @@ from typing import Any
 import numpy as np
 
 from benchmarks.jobs import Job, add_backend_arguments, backend_options, run_jobs
-from benchmarks.registry import load_overrides, make_controller, overrides_plant, plant_params
+from benchmarks.plant_file import (
+    add_plant_params_argument,
+    check_tuned_for,
+    job_plant_params,
+    resolve_plant_params,
+)
+from benchmarks.registry import load_overrides, make_controller, overrides_plant
+from benchmarks.registry import plant_params as plant_params_of
 from benchmarks.score import BenchmarkError, check_out_dir
 from pneumatic_gym import PlantParams
 from pneumatic_gym.evaluation import report
@@ -274,10 +283,12 @@ def long_run_cases(overrides: Mapping[str, Any]) -> list[str]:
 
 
 def long_run_case(case: str, periods: int, params: PlantParams, overrides: Mapping[str, Any],
-                  horizon_scale: float = 1.0, spring: float | None = None, plant: str = "linear"
-                  ) -> list[float]:  # fmt: skip
-    """The IAE (m s) of every period of one of `long_run`'s runs (``case``, from `long_run_cases`)."""
-    scenario = long_square_wave(periods, spring, horizon_scale).with_plant(plant)
+                  horizon_scale: float = 1.0, spring: float | None = None, plant: str = "linear",
+                  plant_params: Any = None) -> list[float]:  # fmt: skip
+    """The IAE (m s) of every period of one of `long_run`'s runs (``case``, from `long_run_cases`).
+    ``params``: the model-based controllers' model; ``plant_params``: the plant's parameters (None: the
+    package's)."""
+    scenario = long_square_wave(periods, spring, horizon_scale).with_plant(plant, plant_params)
     if case == "anfc (defaults)":
         policy = make_controller("anfc", params=params, dt=scenario.dt, tuned=False)
     else:
@@ -292,6 +303,7 @@ def long_run(
     horizon_scale: float = 1.0,
     spring: float | None = None,
     plant: str = "linear",
+    plant_params: Any = None,
 ) -> dict[str, list[float]]:
     """IAE (m s) of every period of the paper's square wave run for ``periods`` periods, per controller.
 
@@ -300,7 +312,7 @@ def long_run(
     drifts shows a per-period IAE that grows after its learning phase. Where ``overrides`` tune the
     ANFC, ``anfc (defaults)`` (its constructor defaults) is run too.
     """
-    return {case: long_run_case(case, periods, params, overrides, horizon_scale, spring, plant)
+    return {case: long_run_case(case, periods, params, overrides, horizon_scale, spring, plant, plant_params)
             for case in long_run_cases(overrides)}  # fmt: skip
 
 
@@ -308,16 +320,23 @@ def long_run(
 
 
 def sensitivity_job(variant: str, quick: bool, horizon_scale: float, overrides: dict[str, Any],
-                    plant: str = "linear") -> dict[str, Any]:  # fmt: skip
-    """`sensitivity_variant` on the run's ``paper-load-change`` scenario, on ``plant``."""
-    scenario = get_scenario("paper-load-change", quick=quick, horizon_scale=horizon_scale).with_plant(plant)
-    return sensitivity_variant(variant, scenario, plant_params(plant)[1], overrides)
+                    plant: str = "linear", plant_params: dict[str, Any] | None = None
+                    ) -> dict[str, Any]:  # fmt: skip
+    """`sensitivity_variant` on the run's ``paper-load-change`` scenario, on ``plant`` (``plant_params``:
+    the ``--plant-params`` file's content, None: the package's plant)."""
+    own = job_plant_params(plant_params)
+    scenario = get_scenario("paper-load-change", quick=quick, horizon_scale=horizon_scale)
+    scenario = scenario.with_plant(plant, own)
+    return sensitivity_variant(variant, scenario, plant_params_of(plant, own)[1], overrides)
 
 
 def long_run_job(case: str, periods: int, spring: float, horizon_scale: float, overrides: dict[str, Any],
-                 plant: str = "linear") -> list[float]:  # fmt: skip
-    """`long_run_case` on ``plant``."""
-    return long_run_case(case, periods, plant_params(plant)[1], overrides, horizon_scale, spring, plant)
+                 plant: str = "linear", plant_params: dict[str, Any] | None = None
+                 ) -> list[float]:  # fmt: skip
+    """`long_run_case` on ``plant`` (``plant_params`` as in `sensitivity_job`)."""
+    own = job_plant_params(plant_params)
+    return long_run_case(case, periods, plant_params_of(plant, own)[1], overrides, horizon_scale, spring,
+                         plant, own)  # fmt: skip
 
 
 def _slug(text: str) -> str:
@@ -327,6 +346,8 @@ def _slug(text: str) -> str:
 def study_jobs(args: argparse.Namespace, overrides: Mapping[str, Any]) -> tuple[list[Job], list[Job]]:
     """The sensitivity and long-run jobs of a command line (either list may be empty)."""
     common = {"horizon_scale": args.horizon_scale, "overrides": dict(overrides), "plant": args.plant}
+    if getattr(args, "plant_file", None) is not None:  # its content, never its path
+        common["plant_params"] = args.plant_file.document()
     sens = [] if args.no_sensitivity else [
         Job(f"sensitivity-{k:02d}-{_slug(name)}", sensitivity_job,
             {"variant": name, "quick": args.quick, **common})
@@ -408,9 +429,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--params", default="tuned",
                         help="'tuned' (default: controllers/tuned_params.json), 'defaults', or a JSON file "
                         "of controller keyword overrides")  # fmt: skip
-    parser.add_argument("--plant", choices=PLANTS, default="linear",
+    parser.add_argument("--plant", choices=PLANTS, default=None,
                         help="'linear' (PneumaticPosition-v0, default) or 'nonlinear' "
                         "(PneumaticPositionNonlinear-v0)")  # fmt: skip
+    add_plant_params_argument(parser)
     parser.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity runs")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument("--long-run", type=int, default=0, metavar="PERIODS",
@@ -420,6 +442,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                         help="spring constants (N/m) of the long runs (default 1000: the paper's)")
     add_backend_arguments(parser)
     args = parser.parse_args(argv)
+    resolve_plant_params(args, parser)
+    try:
+        check_tuned_for(args.params, args.plant_file)
+    except ValueError as exc:
+        parser.error(str(exc))
     args.backend_options = backend_options(args, parser)
     if not (args.horizon_scale > 0 and math.isfinite(args.horizon_scale)):
         parser.error(f"--horizon-scale must be positive, got {args.horizon_scale}")
@@ -441,8 +468,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     wall = time.perf_counter()
     out = Path(args.out)
     scenario = get_scenario("paper-load-change", quick=args.quick, horizon_scale=args.horizon_scale)
-    scenario = scenario.with_plant(args.plant)
-    plant, params = plant_params(args.plant)  # the plant, and the linear model controllers are given
+    file = args.plant_file
+    own = None if file is None else file.params
+    scenario = scenario.with_plant(args.plant, own)
+    plant, params = plant_params_of(args.plant, own)  # the plant, and the linear model controllers are given
     try:
         check_out_dir(out)
         try:
@@ -463,10 +492,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         metrics[cid]["config"] = policy.config() if hasattr(policy, "config") else {}
         timings["rollout_s"][cid] = round(trajs[cid].wall_time, 3)
         metrics[cid]["plant"] = args.plant
+        if file is not None:
+            metrics[cid].update(file.record_fields())
     claims = summarize(metrics)
     parameters = f"overrides from --params {args.params}" if overrides else "constructor defaults (not tuned)"
     summary: dict[str, Any] = {
         "plant": args.plant,
+        # --plant-params: the cylinder's name, content hash, class and fields (None: the package's plant)
+        "plant_params_file": None if file is None else file.describe(),
         "scenario": describe_scenario(scenario),
         "parameters": parameters,
         "controller_overrides": overrides,
@@ -490,7 +523,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             summary["long_run"] = {"periods": args.long_run, "iae_per_period": per_spring}
     summary["timings"] = timings
     summary["provenance"] = report.provenance(
-        params=plant, dt=scenario.dt, extra={"plant": args.plant},
+        params=plant, dt=scenario.dt,
+        extra={"plant": args.plant, "plant_params_file": None if file is None else file.describe()},
         command_line=["python", "-m", "benchmarks.reproduce_paper", *sys.argv[1:]] if argv is None
         else ["python", "-m", "benchmarks.reproduce_paper", *argv],
     )  # fmt: skip

@@ -29,6 +29,16 @@ of a tuning: the linear-tuned parameters on the nonlinear plant). Every record c
 plant whose set gave that controller its parameters, or null where none did (no entry for it in the
 set, ``--params defaults``, a flat ``--params`` file, the learned agents).
 
+Your own cylinder (docs/calibration.md): ``--plant-params FILE`` runs every scenario on the plant of a
+parameter file (`NonlinearParams.save`, `PlantParams.save` or a calibration result; a NonlinearParams
+file implies ``--plant nonlinear``; `benchmarks.plant_file`), and gives the oracle and MPC that plant's
+linear model. Every record carries ``plant_params_file`` and ``plant_params_sha256``, the provenance the
+whole file (``plant_params_file``). The controllers take ``--params`` as ever: the package's tuned set
+by default, or the set ``benchmarks.tune --plant-params FILE --out TUNED.json`` wrote for that cylinder
+with ``--params TUNED.json`` (such a file records the cylinder's hash, and is refused with another)::
+
+    python -m benchmarks.score --quick --plant-params my_cylinder.json --params my_cylinder_tuned.json
+
 Your own controller, beside the others in the same tables, plots and files (its records' ``controller``
 is ``--policy-name``, default the file's stem or the callable's name)::
 
@@ -52,6 +62,13 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.jobs import add_backend_arguments, backend_options
+from benchmarks.plant_file import (
+    PlantFile,
+    add_plant_params_argument,
+    check_tuned_for,
+    plant_file_from_document,
+    resolve_plant_params,
+)
 from benchmarks.registry import (
     CONTROLLER_IDS,
     FILE_BACKED,
@@ -60,9 +77,9 @@ from benchmarks.registry import (
     load_overrides,
     make_controller,
     overrides_plant,
-    plant_params,
     policy_from_spec,
 )
+from benchmarks.registry import plant_params as plant_params_of
 from pneumatic_gym import PlantParams
 from pneumatic_gym.evaluation import report
 from pneumatic_gym.evaluation.protocol import reset_policy
@@ -139,9 +156,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seeds", default=None,
                         help="N (first N seeds of each scenario) or a list 0,1,2 / range 0-9")  # fmt: skip
     parser.add_argument("--quick", action="store_true", help="the short suite (smoke runs, CI)")
-    parser.add_argument("--plant", choices=PLANTS, default="linear",
+    parser.add_argument("--plant", choices=PLANTS, default=None,
                         help="the plant: 'linear' (PneumaticPosition-v0, default) or 'nonlinear' "
                         "(PneumaticPositionNonlinear-v0); every record carries it")  # fmt: skip
+    add_plant_params_argument(parser)
     parser.add_argument("--tuned-on", choices=PLANTS, default=None,
                         help="whose tuned set the controllers take (default: the --plant's own); "
                         "--plant nonlinear --tuned-on linear scores the transfer of the linear tuning")
@@ -169,6 +187,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     add_backend_arguments(parser, jobs_help="run the controller x scenario cells as jobs on N local "
                           "processes (default: one process, as ever); ray: docs/scaling.md")  # fmt: skip
     args = parser.parse_args(argv)
+    resolve_plant_params(args, parser)
     args.named_controllers = args.controllers is not None  # asked for by name: must be built
     if args.controllers is None:
         args.controllers = ",".join(CONTROLLER_IDS)
@@ -189,6 +208,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     ):  # a flat file has one set for every plant: --tuned-on would be silently ignored
         parser.error(f"--tuned-on {args.tuned_on} chooses the {args.tuned_on!r} set of a file keyed by "
                      f"plant; --params {args.params} has none")  # fmt: skip
+    try:
+        check_tuned_for(args.params, args.plant_file)
+    except ValueError as exc:
+        parser.error(str(exc))
     args.scenarios = _names(args.scenarios, SCENARIO_NAMES, "scenarios", parser)
     args.seeds = None if args.seeds is None else _seeds(args.seeds, parser)
     if not (args.horizon_scale > 0):
@@ -296,15 +319,21 @@ def _build_controllers(
 
 def score_cell(controller_id: str, scenario: str, quick: bool, horizon_scale: float, seeds: Any,
                params: str, threads: int, policy: dict[str, Any] | None = None, plant: str = "linear",
-               tuned_on: str | None = None) -> dict[str, Any]:  # fmt: skip
+               tuned_on: str | None = None, plant_params: dict[str, Any] | None = None
+               ) -> dict[str, Any]:  # fmt: skip
     """One controller on one scenario (a job of ``--backend ray`` / ``--jobs N``): its records, and its
-    first episode (for the trajectory plots). ``tuned_on``: whose tuned set (default ``plant``'s)."""
+    first episode (for the trajectory plots). ``tuned_on``: whose tuned set (default ``plant``'s);
+    ``plant_params``: the ``--plant-params`` file's content (`PlantFile.document`), None for the
+    package's plant."""
     tuned_on = plant if tuned_on is None else tuned_on
     set_plant = None
+    file = plant_file_from_document(plant_params)
+    own_params = None if file is None else file.params
+    extra = {} if file is None else file.record_fields()
     s = get_scenario(scenario, quick=quick, horizon_scale=horizon_scale)
     if seeds is not None:
         s = s.with_seeds(seeds)
-    s = s.with_plant(plant)
+    s = s.with_plant(plant, own_params)
     _set_threads(threads, needed=controller_id in LEARNED or policy is not None)
     if policy is not None:
         built = policy_from_spec(policy["spec"], name=policy["name"], algo=policy["algo"],
@@ -312,13 +341,13 @@ def score_cell(controller_id: str, scenario: str, quick: bool, horizon_scale: fl
     else:
         overrides = load_overrides(params, plant=tuned_on)
         set_plant = overrides_plant(params, tuned_on) if controller_id in overrides else None
-        built = make_controller(controller_id, params=plant_params(plant)[1], dt=s.dt, overrides=overrides,
-                                tuned=False)  # fmt: skip
+        built = make_controller(controller_id, params=plant_params_of(plant, own_params)[1], dt=s.dt,
+                                overrides=overrides, tuned=False)  # fmt: skip
     traj = rollout(built, s)
     fields = ("position", "setpoint", "voltage", "spring", "terminated")
     first = {f: getattr(traj, f)[:1].tolist() for f in fields}
-    return {"records": [{"controller": controller_id, "scenario": s.name, "tuned_on": set_plant, **rec}
-                        for rec in score(traj, s)],
+    return {"records": [{"controller": controller_id, "scenario": s.name, "tuned_on": set_plant, **rec,
+                         **extra} for rec in score(traj, s)],
             "first_episode": {"time": traj.time.tolist(), "seed": traj.seeds[0], **first}}  # fmt: skip
 
 
@@ -336,6 +365,8 @@ def _run_cells(args: argparse.Namespace, controllers: list[str], own: Any) -> Ce
     common = {"quick": bool(args.quick), "horizon_scale": args.horizon_scale, "seeds": args.seeds,
               "params": str(args.params), "threads": args.threads, "plant": args.plant,
               "tuned_on": args.tuned_on}  # fmt: skip
+    if args.plant_file is not None:  # the content, not the path (read on this machine, not the workers)
+        common["plant_params"] = args.plant_file.document()
     jobs = [Job(f"{name}--{cid}", score_cell,
                 {"controller_id": cid, "scenario": name, **common,
                  "policy": spec if own is not None and cid == own.name else None})
@@ -374,15 +405,18 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     except (OSError, ValueError, KeyError) as exc:
         raise BenchmarkError(f"--params {args.params}: {exc}") from None
     set_plant = overrides_plant(args.params, args.tuned_on)  # the plant whose tuned set `overrides` is
+    file: PlantFile | None = getattr(args, "plant_file", None)
+    own_params = None if file is None else file.params
+    extra = {} if file is None else file.record_fields()  # every record names the cylinder
     scenarios: list[Scenario] = []
     for name in args.scenarios:
         s = get_scenario(name, quick=args.quick, horizon_scale=args.horizon_scale)
         if args.seeds is not None:
             s = s.with_seeds(args.seeds)
-        scenarios.append(s.with_plant(args.plant))
+        scenarios.append(s.with_plant(args.plant, own_params))
     skipped: dict[str, str] = {}
     _set_threads(args.threads, needed=any(c in LEARNED for c in args.controllers) or args.policy is not None)
-    plant, params = plant_params(args.plant)  # the plant, and the model controllers are given
+    plant, params = plant_params_of(args.plant, own_params)  # the plant, and the model controllers are given
     controllers, built = _build_controllers(args, overrides, skipped, scenarios[0].dt, params)
     own: Any = None
     if args.policy is not None:
@@ -395,12 +429,22 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             raise BenchmarkError(f"--policy-name {own.name!r} is a controller id already; choose another")
         controllers.append(own.name)
         _set_threads(args.threads, needed=False)  # a user's policy may have imported torch just now
+    trained_on = None if own is None or own.kind != "sb3" else getattr(own.policy(), "trained_on", None)
+    if trained_on is not None and (trained_on["plant"], trained_on["plant_params_sha256"]) != (
+        args.plant, None if file is None else file.sha256
+    ):  # (a transfer may be what is asked: said, not refused)
+        print(f"note: --policy {own.name} was trained on the {trained_on['plant']} plant "
+              f"({trained_on['plant_params_file'] or 'the package parameters'}), scored on the {args.plant} "
+              f"plant ({'the package parameters' if file is None else file.name})", flush=True)  # fmt: skip
     for cid, reason in skipped.items():
         print(f"note: skipping {cid}: {reason}", flush=True)
     prov = report.provenance(
         params=plant, dt=scenarios[0].dt, command_line=["python", "-m", "benchmarks.score", *sys.argv[1:]],
         extra={
             "plant": args.plant,
+            # --plant-params: the cylinder's file name, content hash, class and every field (None: the
+            # package's parameters of the plant)
+            "plant_params_file": None if file is None else file.describe(),
             # whose tuned set the controllers took (--tuned-on; default the plant's own), None if none
             "controller_params_plant": set_plant,
             "quick": bool(args.quick),
@@ -408,7 +452,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "controllers": controllers,
             "skipped_controllers": skipped,
             "controller_overrides": overrides,
-            "policy": None if own is None else {"name": own.name, "spec": own.spec, "kind": own.kind},
+            "policy": None if own is None else {"name": own.name, "spec": own.spec, "kind": own.kind,
+                                                "trained_on": trained_on},
             "torch_threads": args.threads,
             "scenarios": [describe_scenario(s) for s in scenarios],
         },
@@ -449,7 +494,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 traj = rollout(policy, s, progress=progress.update)
                 tuned_on = set_plant if cid in overrides else None
                 for rec in score(traj, s):
-                    records.append({"controller": cid, "scenario": s.name, "tuned_on": tuned_on, **rec})
+                    records.append({"controller": cid, "scenario": s.name, "tuned_on": tuned_on, **rec,
+                                    **extra})
                 trajectories[s.name][cid] = traj
                 timings[s.name][cid] = round(traj.wall_time, 4)
                 progress.finished(f"{cid} on {s.name}: {traj.wall_time:.2f} s")

@@ -16,7 +16,10 @@ Loads are drawn from `LoadContext`'s training range. The run directory gets:
 * ``best_model.zip`` + ``best_model_vecnormalize.pkl``: the agent with the lowest evaluation IAE;
 * ``checkpoints/last.zip`` (+ ``last_vecnormalize.pkl``): periodic checkpoints, written atomically;
 * ``learning_curve.csv`` / ``learning_curve.png``: evaluation IAE over training;
-* ``meta.json``: the command, seed, wall time, timesteps, hyperparameters, final and best eval IAE.
+* ``meta.json``: the command, seed, wall time, timesteps, hyperparameters, final and best eval IAE,
+  the plant (``plant``) and, with ``--plant-params FILE`` (your own cylinder, `benchmarks.plant_file`;
+  a NonlinearParams file implies ``--plant nonlinear``), ``plant_params_file``: its name, content hash,
+  class and fields (None without it). `controllers.rl.LoadedAgent.trained_on` reads them back.
 
 Evaluation runs every ``--eval-freq`` steps on a fixed held set of seeds (``--eval-episodes`` 10 s
 random-step episodes, deterministic actions) and reports the IAE (m s) of
@@ -39,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.jobs import Job, WithFiles, add_backend_arguments, backend_options, parse_seeds, run_jobs
+from benchmarks.plant_file import add_plant_params_argument, resolve_plant_params
 from controllers.rl import ALGOS, PLANT_ENV_IDS, LoadedAgent, import_sb3, make_sb3_vec_env, rollout_iae
 from pneumatic_gym.evaluation.io import write_atomic_path, write_json_atomic
 
@@ -198,7 +202,7 @@ def _callbacks(
                 env_requirements=env_requirements,
             )  # fmt: skip
             seeds = range(EVAL_SEED_BASE, EVAL_SEED_BASE + args.eval_episodes)
-            scores = rollout_iae(policy, seeds, n_steps=args.eval_steps, plant=args.plant)
+            scores = rollout_iae(policy, seeds, n_steps=args.eval_steps, plant=args.plant, **_own_env(args))
             ep_rew = [e["r"] for e in self.model.ep_info_buffer] if self.model.ep_info_buffer else []
             wall = round(time.time() - t0, 2)
             self.wall_times.append(wall)  # machine-dependent: meta.json's "timings", not the curve
@@ -280,10 +284,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m benchmarks.train_rl", description=__doc__.split("\n")[0])
     p.add_argument("--algo", choices=ALGOS, required=True)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--plant", choices=tuple(PLANT_ENV_IDS), default="linear",
+    p.add_argument("--plant", choices=tuple(PLANT_ENV_IDS), default=None,
                    help="train (and evaluate) on PneumaticPosition-v0 (linear, default) or "
                    "PneumaticPositionNonlinear-v0 (nonlinear); the YAML entry of that env id is "
                    "used")  # fmt: skip
+    add_plant_params_argument(p)
     p.add_argument("--timesteps", type=int, default=None, help="default: the YAML's n_timesteps")
     p.add_argument("--out", type=Path, required=True, help="run directory")
     p.add_argument("--resume", type=Path, default=None, help="model zip to continue from")
@@ -317,17 +322,35 @@ SEED_RUN_OPTIONS = ("plant", "timesteps", "n_envs", "eval_freq", "eval_episodes"
 """`train` options a job of ``--seeds`` passes on (the others name places, or depend on the machine)."""
 
 
+def _parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
+    """Parse, then settle ``--plant`` and ``--plant-params`` (`benchmarks.plant_file`)."""
+    args = parser.parse_args(argv)
+    resolve_plant_params(args, parser)
+    return args
+
+
+def _own_env(args: argparse.Namespace) -> dict[str, Any]:
+    """The env keyword of ``--plant-params``: ``{"params": <its parameters>}``, or nothing."""
+    return {} if args.plant_file is None else {"params": args.plant_file.params}
+
+
 def train_job(algo: str, seed: int, options: list[str], hyperparams_yaml: str | None = None,
-              keep_replay_buffer: bool = False) -> WithFiles:  # fmt: skip
+              keep_replay_buffer: bool = False, plant_params: dict[str, Any] | None = None
+              ) -> WithFiles:  # fmt: skip
     """One training run as a job: `train` into a temporary folder, its files shipped back.
 
     ``options`` are `train`'s command-line options (no ``--out``/``--seed``); ``hyperparams_yaml`` the
     text of the hyperparameter file (default: ``benchmarks/hyperparams/<algo>.yml`` as it is now), so
     that the job's description holds everything it depends on. The result is meta.json's content
     without its ``timings`` and ``provenance``. SAC/TD3's replay buffer is left out unless
-    ``keep_replay_buffer`` (it is large, and only a ``--resume`` needs it).
+    ``keep_replay_buffer`` (it is large, and only a ``--resume`` needs it). ``plant_params``: the
+    ``--plant-params`` file's content (`benchmarks.plant_file.PlantFile.document`), written to a file of
+    the same name in the temporary folder for `train` (never the study machine's path).
     """
     import tempfile
+
+    from benchmarks.plant_file import plant_file_from_document
+    from pneumatic_gym.params_file import save_params
 
     with tempfile.TemporaryDirectory(prefix=f"train-{algo}-{seed}-") as tmp:
         out = Path(tmp) / "run"
@@ -336,6 +359,11 @@ def train_job(algo: str, seed: int, options: list[str], hyperparams_yaml: str | 
             hp = Path(tmp) / f"{algo}.yml"
             hp.write_text(hyperparams_yaml)
             argv += ["--hyperparams", str(hp)]
+        file = plant_file_from_document(plant_params)
+        if file is not None:
+            folder = Path(tmp) / "plant"
+            folder.mkdir()
+            argv += ["--plant-params", str(save_params(file.params, folder / file.name))]
         meta = train(argv)
         files = {
             p.relative_to(out).as_posix(): p.read_bytes()
@@ -345,12 +373,16 @@ def train_job(algo: str, seed: int, options: list[str], hyperparams_yaml: str | 
     return WithFiles({k: v for k, v in meta.items() if k not in ("timings", "provenance")}, files)
 
 
-def seed_jobs(algo: str, seeds: list[int], options: list[str], hyperparams: Path | None = None) -> list[Job]:
-    """The jobs of one training run per seed (keys ``<algo>-<seed>``), hyperparameters read now."""
+def seed_jobs(algo: str, seeds: list[int], options: list[str], hyperparams: Path | None = None,
+              plant_params: dict[str, Any] | None = None) -> list[Job]:  # fmt: skip
+    """The jobs of one training run per seed (keys ``<algo>-<seed>``), hyperparameters read now;
+    ``plant_params`` the ``--plant-params`` file's content (`PlantFile.document`), carried by each job."""
     path = HYPERPARAMS_DIR / f"{algo}.yml" if hyperparams is None else Path(hyperparams)
     text = path.read_text()
-    return [Job(f"{algo}-{seed}", train_job, {"algo": algo, "seed": seed, "options": list(options),
-                                              "hyperparams_yaml": text}) for seed in seeds]  # fmt: skip
+    own = {} if plant_params is None else {"plant_params": plant_params}
+    return [Job(f"{algo}-{seed}", train_job,
+                {"algo": algo, "seed": seed, "options": list(options), "hyperparams_yaml": text, **own})
+            for seed in seeds]  # fmt: skip
 
 
 def _seed_options(args: argparse.Namespace) -> list[str]:
@@ -369,7 +401,7 @@ def _seed_options(args: argparse.Namespace) -> list[str]:
 def main(argv: list[str] | None = None) -> Any:
     """``python -m benchmarks.train_rl``: one run (`train`), or with ``--seeds`` one job per seed."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = _parse(parser, argv)
     options = backend_options(args, parser)
     if args.seeds is None:
         if args.backend != "local" or args.jobs is not None:
@@ -383,7 +415,8 @@ def main(argv: list[str] | None = None) -> Any:
         seeds = parse_seeds(args.seeds)
     except ValueError as exc:
         parser.error(str(exc))
-    jobs = seed_jobs(args.algo, seeds, _seed_options(args), args.hyperparams)
+    document = None if args.plant_file is None else args.plant_file.document()
+    jobs = seed_jobs(args.algo, seeds, _seed_options(args), args.hyperparams, document)
     study = run_jobs(jobs, args.out, name=f"train_rl {args.algo}", **options).exit_on_failure()
     for job, meta in zip(jobs, study.results, strict=True):
         print(f"{job.key}: best eval IAE {meta['best_eval_iae_median']} m s, run in {args.out / job.key}")
@@ -392,7 +425,7 @@ def main(argv: list[str] | None = None) -> Any:
 
 def train(argv: list[str] | None = None) -> dict[str, Any]:
     """Run a training from command-line arguments; returns the run's metadata (also in meta.json)."""
-    args = build_parser().parse_args(argv)
+    args = _parse(build_parser(), argv)
     import_sb3()
     import torch
     from stable_baselines3.common.utils import set_random_seed
@@ -412,7 +445,7 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
     set_random_seed(args.seed)
     adapter = make_sb3_vec_env(n_envs, max_episode_steps=hp["max_episode_steps"], seed=args.seed,
                                info_keys=(), action_repeat=hp["action_repeat"], plant=args.plant,
-                               **hp["env_kwargs"])  # fmt: skip
+                               **hp["env_kwargs"], **_own_env(args))  # fmt: skip
     env = VecMonitor(adapter)
     if hp["frame_stack"] > 1:
         # stack before normalising: SB3's off-policy buffers store VecNormalize's original observations,
@@ -449,7 +482,10 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
     )
     # a first meta.json now, so that checkpoints written during training load with the right
     # action repeat and frame stack (the final one below replaces it)
-    early = {"algo": args.algo, "env_id": env_id, "plant": args.plant, "provenance": {"command": command},
+    # --plant-params: the cylinder trained on (name, content hash, class, fields); None: the package's plant
+    plant_file = None if args.plant_file is None else args.plant_file.describe()
+    early = {"algo": args.algo, "env_id": env_id, "plant": args.plant, "plant_params_file": plant_file,
+             "provenance": {"command": command},
              "seed": args.seed, "frame_stack": hp["frame_stack"], "action_repeat": hp["action_repeat"],
              "env_requirements": requirements, "complete": False}  # fmt: skip
     write_json_atomic(out / "meta.json", early)
@@ -482,6 +518,7 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
         "algo": args.algo,
         "env_id": env_id,
         "plant": args.plant,
+        "plant_params_file": plant_file,
         "seed": args.seed,
         "timesteps": int(model.num_timesteps),
         "env_steps": int(model.num_timesteps) * hp["action_repeat"],

@@ -39,6 +39,17 @@ the chosen keywords under the plant's key (``{id: {keyword: value}}``, what ``ma
 plant=...)`` and the benchmarks' ``--params tuned`` apply), the whole record (protocol with the guard's
 settings, every candidate with its guard verdict, sensitivity) under ``"provenance"`` / plant /
 ``"benchmarks.tune"``; the other plant's set is kept. `write_tuned` does the update.
+
+Your own cylinder: ``--plant-params FILE`` (a `NonlinearParams` or `PlantParams` file,
+`benchmarks.plant_file`; a NonlinearParams file implies ``--plant nonlinear``) tunes on that plant, the
+oracle and MPC given its linear model, and writes to ``--out`` (default `PLANT_OUT`,
+``results/tuned_params.<FILE stem>.json``; never the package's file) the same layout plus
+``"plant_params_file"``: the cylinder's name, content hash, class and fields. ``benchmarks.score
+--plant-params FILE --params THAT.json`` then scores with that set (and refuses it with another
+cylinder)::
+
+    python -m benchmarks.tune --plant-params my_cylinder.json --jobs 2
+    python -m benchmarks.score --plant-params my_cylinder.json --params results/tuned_params.my_cylinder.json
 """
 
 from __future__ import annotations
@@ -59,6 +70,12 @@ import numpy as np
 from scipy.stats import qmc
 
 from benchmarks.jobs import Job, add_backend_arguments, backend_options, run_jobs
+from benchmarks.plant_file import (
+    PlantFile,
+    add_plant_params_argument,
+    job_plant_params,
+    resolve_plant_params,
+)
 from benchmarks.registry import PLANTS, TUNED_FORMAT, TUNED_PARAMS, make_controller, plant_params
 from benchmarks.reproduce_paper import long_square_wave, period_iaes
 from pneumatic_gym import DEFAULT_DT
@@ -123,6 +140,40 @@ QUICK_GUARD = {"periods": 16, "horizon_scale": 0.25}
 QUICK_OUT = "results/tuned_params.quick.json"
 """Where ``--quick`` writes without ``--out`` (relative to the working directory, as score's
 ``results/``): a smoke run's short-episode parameters never replace the package's tuned set unasked."""
+
+PLANT_OUT = "results/tuned_params.{stem}{quick}.json"
+"""Where ``--plant-params FILE`` writes without ``--out`` (``{stem}``: FILE's stem; ``{quick}``: ``.quick``
+with ``--quick``): a set tuned on a user's cylinder never replaces the package's."""
+
+
+def check_out_for(out: str | os.PathLike[str], file: PlantFile) -> None:
+    """A set tuned on a cylinder (``--plant-params``) goes to a file of that cylinder only.
+
+    Raises
+    ------
+    ValueError
+        If ``out`` is the package's `TUNED_PARAMS`, or a tuned file recording another cylinder (or none:
+        the sets of the package's plants).
+    """
+    path = Path(out)
+    if path.resolve() == TUNED_PARAMS.resolve():
+        raise ValueError(f"--out {out} is the package's tuned set; a set tuned on --plant-params "
+                         f"{file.name} goes to a file of its own (default {PLANT_OUT})")  # fmt: skip
+    if not path.is_file():
+        return
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return  # write_tuned starts afresh
+    if not (isinstance(doc, dict) and doc.get("format") == TUNED_FORMAT):
+        return
+    recorded = doc.get("plant_params_file")
+    sha = recorded.get("sha256") if isinstance(recorded, dict) else None
+    if sha != file.sha256:
+        what = "the package's plants" if sha is None else f"the cylinder {recorded.get('name')!r} ({sha})"
+        raise ValueError(f"--out {out} holds sets tuned on {what}, not on --plant-params {file.name} "
+                         f"({file.sha256}): choose another --out")  # fmt: skip
+
 
 RETIRED_WRITERS: tuple[str, ...] = ("benchmarks.tune_leakage",)
 """Writers of the tuned file that this protocol replaced (their records are dropped when it writes):
@@ -295,7 +346,8 @@ class CandidateStack:
         return out, state
 
 
-def tuning_scenarios(quick: bool = False, dt: float = DEFAULT_DT, plant: str = "linear") -> list[Scenario]:
+def tuning_scenarios(quick: bool = False, dt: float = DEFAULT_DT, plant: str = "linear",
+                     plant_params: Any = None) -> list[Scenario]:  # fmt: skip
     """The tuning set: episodes on `TUNING_SEEDS`, loads from the training range.
 
     * ``tune-square-load-change``: the paper's square wave (+-50 mm, 16 s period) for 64 s, the spring
@@ -305,7 +357,8 @@ def tuning_scenarios(quick: bool = False, dt: float = DEFAULT_DT, plant: str = "
       probability 0.5) on 12 further tuning seeds.
 
     ``quick``: a 16 s square wave (4 s period) and 5 s of random steps, two seeds each. ``plant``: the
-    plant they run on (``"linear"`` or ``"nonlinear"``).
+    plant they run on (``"linear"`` or ``"nonlinear"``); ``plant_params`` its parameters (a user's
+    cylinder, ``--plant-params``; None: the package's).
     """
     square = Scenario(
         name="tune-square-load-change",
@@ -324,7 +377,7 @@ def tuning_scenarios(quick: bool = False, dt: float = DEFAULT_DT, plant: str = "
     out = [square, steps]
     if dt != DEFAULT_DT:
         out = [replace(s, env_kwargs={**s.env_kwargs, "dt": float(dt)}) for s in out]
-    return [s.with_plant(_check_plant(plant)) for s in out]
+    return [s.with_plant(_check_plant(plant), plant_params) for s in out]
 
 
 def _check_plant(plant: str) -> str:
@@ -337,13 +390,13 @@ def _check_plant(plant: str) -> str:
 
 
 def guard_scenario(quick: bool = False, dt: float = DEFAULT_DT, plant: str = "linear",
-                   periods: int | None = None) -> Scenario:  # fmt: skip
+                   periods: int | None = None, plant_params: Any = None) -> Scenario:  # fmt: skip
     """The guard episode: the paper's square wave (the ``paper-static`` task, learning on from the initial
     state) for `GUARD_PERIODS` periods at the light spring `GUARD_SPRING`, on the tuning seed
     `GUARD_SEED`, one scoring window per period (`benchmarks.reproduce_paper.long_square_wave`).
 
     ``quick``: `QUICK_GUARD` (16 periods of 4 s). ``periods`` replaces the number of periods (tests; it
-    must exceed `GUARD_REFERENCE_PERIOD`).
+    must exceed `GUARD_REFERENCE_PERIOD`). ``plant_params``: the plant's parameters (None: the package's).
     """
     n, scale = (QUICK_GUARD["periods"], QUICK_GUARD["horizon_scale"]) if quick else (GUARD_PERIODS, 1.0)
     periods = n if periods is None else periods
@@ -352,7 +405,7 @@ def guard_scenario(quick: bool = False, dt: float = DEFAULT_DT, plant: str = "li
     s = long_square_wave(int(periods), GUARD_SPRING, float(scale), seed=GUARD_SEED)
     if dt != DEFAULT_DT:
         s = replace(s, env_kwargs={**s.env_kwargs, "dt": float(dt)})
-    return s.with_plant(_check_plant(plant))
+    return s.with_plant(_check_plant(plant), plant_params)
 
 
 def guard_verdict(iaes: Sequence[float], terminated: bool) -> dict[str, Any]:
@@ -474,10 +527,10 @@ def evaluate_candidates(
 # -- the search ------------------------------------------------------------------------------------
 
 
-def _factory(controller_id: str, params: Mapping[str, Any], dt: float, plant: str = "linear"
-             ) -> Callable[[], Any]:  # fmt: skip
+def _factory(controller_id: str, params: Mapping[str, Any], dt: float, plant: str = "linear",
+             own: Any = None) -> Callable[[], Any]:  # fmt: skip
     kwargs = dict(params)
-    model = plant_params(plant)[1]  # the model-based controllers' model of the plant
+    model = plant_params(plant, own)[1]  # the model-based controllers' model of the plant
     return lambda: make_controller(controller_id, params=model, dt=dt, overrides={controller_id: kwargs},
                                    tuned=False)  # fmt: skip
 
@@ -499,11 +552,13 @@ def tune_controller(
     dt: float = DEFAULT_DT,
     verbose: bool = True,
     plant: str = "linear",
+    plant_params: Any = None,
 ) -> dict[str, Any]:
-    """Run the protocol for one controller on ``plant``; returns its entry of ``tuned_params.json``."""
+    """Run the protocol for one controller on ``plant`` (its parameters ``plant_params``, None: the
+    package's); returns its entry of ``tuned_params.json``."""
     wall, cpu = time.perf_counter(), time.process_time()
     space = search_space(controller_id, box_factor, dt)
-    scenarios = tuning_scenarios(quick, dt, plant)
+    scenarios = tuning_scenarios(quick, dt, plant, plant_params)
     n_global, n_local = split_budget(budget)
     lo, hi = space.log_bounds()
 
@@ -517,7 +572,8 @@ def tune_controller(
         if not points:
             return
         say(f"stage {stage}: {len(points)} candidates")
-        results = evaluate_candidates([_factory(controller_id, p, dt, plant) for p in points], scenarios, say)
+        results = evaluate_candidates([_factory(controller_id, p, dt, plant, plant_params) for p in points],
+                                      scenarios, say)  # fmt: skip
         for p, r in zip(points, results, strict=True):
             candidates.append({"stage": stage, "params": p, **r})
 
@@ -533,8 +589,8 @@ def tune_controller(
 
     # the long-horizon guard, best candidates first, until one passes
     best, guard = _guarded_choice(
-        candidates, lambda i: _factory(controller_id, candidates[i]["params"], dt, plant),
-        guard_scenario(quick, dt, plant), say,
+        candidates, lambda i: _factory(controller_id, candidates[i]["params"], dt, plant, plant_params),
+        guard_scenario(quick, dt, plant, plant_params=plant_params), say,
     )  # fmt: skip
     default_objective = candidates[0]["objective"]
     chosen = candidates[best]
@@ -566,9 +622,10 @@ def tune_controller(
     }
 
 
-def guard_settings(quick: bool = False, dt: float = DEFAULT_DT, plant: str = "linear") -> dict[str, Any]:
+def guard_settings(quick: bool = False, dt: float = DEFAULT_DT, plant: str = "linear",
+                   plant_params: Any = None) -> dict[str, Any]:  # fmt: skip
     """The guard's settings, as the tuned file's provenance records them."""
-    s = guard_scenario(quick, dt, plant)
+    s = guard_scenario(quick, dt, plant, plant_params=plant_params)
     return {
         "rule": f"fails if any period after period {GUARD_REFERENCE_PERIOD} is more than "
         f"{100 * GUARD_TOLERANCE:g} % worse than the best of periods 2-{GUARD_REFERENCE_PERIOD} (so also "
@@ -587,10 +644,10 @@ def guard_settings(quick: bool = False, dt: float = DEFAULT_DT, plant: str = "li
     }
 
 
-def _protocol(budget: int, quick: bool, box_factor: float, dt: float, plant: str = "linear"
-              ) -> dict[str, Any]:  # fmt: skip
+def _protocol(budget: int, quick: bool, box_factor: float, dt: float, plant: str = "linear",
+              plant_params: Any = None) -> dict[str, Any]:  # fmt: skip
     n_global, n_local = split_budget(budget)
-    scenarios = tuning_scenarios(quick, dt, plant)
+    scenarios = tuning_scenarios(quick, dt, plant, plant_params)
     return {
         "document": "docs/tuning.md",
         "search": "log-uniform box around the default; default point + scrambled Sobol (global) "
@@ -605,7 +662,7 @@ def _protocol(budget: int, quick: bool, box_factor: float, dt: float, plant: str
         "initial state (ANFC from zero weights)",
         "failure": f"any end-stop termination -> objective {FAILURE_PENALTY}",
         "failure_penalty": FAILURE_PENALTY,
-        "guard": guard_settings(quick, dt, plant),
+        "guard": guard_settings(quick, dt, plant, plant_params),
         "plant": plant,
         "quick": quick,
         "dt": dt,
@@ -638,7 +695,8 @@ def _sensitivity_variants() -> list[tuple[str, str, str, dict[str, Any]]]:
 
 
 def sensitivity_variants(tuned: Mapping[str, Mapping[str, Any]] | None = None, quick: bool = False,
-                         verbose: bool = True, plant: str = "linear") -> list[dict[str, Any]]:  # fmt: skip
+                         verbose: bool = True, plant: str = "linear", plant_params: Any = None
+                         ) -> list[dict[str, Any]]:  # fmt: skip
     """The tuning objective of each of the reproduction notes' variants (Ma sets, learning signal,
     Table I) at dt = 5 ms, at default and (where ``tuned`` has the controller) at tuned parameters.
 
@@ -650,10 +708,12 @@ def sensitivity_variants(tuned: Mapping[str, Mapping[str, Any]] | None = None, q
     for group, cid, variant, overrides in _sensitivity_variants():
         row = {"group": group, "controller": cid, "variant": variant}
         rows.append(row)
-        jobs.append((row, "default", _factory(cid, overrides, DEFAULT_DT, plant)))
+        jobs.append((row, "default", _factory(cid, overrides, DEFAULT_DT, plant, plant_params)))
         if cid in tuned:
-            jobs.append((row, "tuned", _factory(cid, {**tuned[cid], **overrides}, DEFAULT_DT, plant)))
-    results = evaluate_candidates([f for _, _, f in jobs], tuning_scenarios(quick, plant=plant),
+            jobs.append((row, "tuned", _factory(cid, {**tuned[cid], **overrides}, DEFAULT_DT, plant,
+                                                plant_params)))  # fmt: skip
+    results = evaluate_candidates([f for _, _, f in jobs],
+                                  tuning_scenarios(quick, plant=plant, plant_params=plant_params),
                                   _sayer(verbose))  # fmt: skip
     for (row, which, _), r in zip(jobs, results, strict=True):
         row[which] = r["objective"]
@@ -661,7 +721,8 @@ def sensitivity_variants(tuned: Mapping[str, Mapping[str, Any]] | None = None, q
 
 
 def sensitivity_dt(dt: float, tuned: Mapping[str, Mapping[str, Any]] | None = None, quick: bool = False,
-                   verbose: bool = True, plant: str = "linear") -> list[dict[str, Any]]:  # fmt: skip
+                   verbose: bool = True, plant: str = "linear", plant_params: Any = None
+                   ) -> list[dict[str, Any]]:  # fmt: skip
     """The tuning objective of every tuned controller at sampling time ``dt`` (s), default and tuned.
 
     One batch per ``dt`` (one job of ``benchmarks.tune --sensitivity``).
@@ -672,11 +733,11 @@ def sensitivity_dt(dt: float, tuned: Mapping[str, Mapping[str, Any]] | None = No
     for cid in TUNED_IDS:
         row = {"controller": cid, "dt": float(dt)}
         rows.append(row)
-        jobs.append((row, "default", _factory(cid, {}, dt, plant)))
+        jobs.append((row, "default", _factory(cid, {}, dt, plant, plant_params)))
         if cid in tuned:
-            jobs.append((row, "tuned", _factory(cid, tuned[cid], dt, plant)))
+            jobs.append((row, "tuned", _factory(cid, tuned[cid], dt, plant, plant_params)))
     _sayer(verbose)(f"dt = {dt * 1e3:g} ms")
-    results = evaluate_candidates([f for _, _, f in jobs], tuning_scenarios(quick, dt, plant),
+    results = evaluate_candidates([f for _, _, f in jobs], tuning_scenarios(quick, dt, plant, plant_params),
                                   _sayer(verbose))  # fmt: skip
     for (row, which, _), r in zip(jobs, results, strict=True):
         row[which] = r["objective"]
@@ -798,13 +859,16 @@ def update_doc(path: str | os.PathLike[str], section: str, text: str) -> bool:
 def write_tuned(
     path: str | os.PathLike[str], params: Mapping[str, Mapping[str, Any]], writer: str,
     record: Mapping[str, Any], plant: str = "linear", retires: Sequence[str] = (),
+    plant_file: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Update a tuned-parameters file (the layout of `TUNED_PARAMS`) atomically; returns the document.
 
     ``params`` (``{id: {keyword: value}}``) replaces those ids' entries under ``plant``; ``record`` becomes
     ``provenance[plant][writer]``; the records of the writers in ``retires`` (whose entries this writer
     now owns) are removed from ``provenance[plant]``. Other ids, plants and writers' records in the file are
-    kept; a missing file, or one in another layout, starts afresh.
+    kept; a missing file, or one in another layout, starts afresh. ``plant_file``: the cylinder the set
+    was tuned on (`benchmarks.plant_file.PlantFile.describe`), recorded as the file's
+    ``plant_params_file`` (``benchmarks.score`` takes the file only with that cylinder).
     """
     p = Path(path)
     doc: dict[str, Any] = {}
@@ -816,6 +880,8 @@ def write_tuned(
         if not (isinstance(doc, dict) and doc.get("format") == TUNED_FORMAT):
             doc = {}
     doc["format"] = TUNED_FORMAT
+    if plant_file is not None:
+        doc["plant_params_file"] = dict(plant_file)
     doc.setdefault(plant, {}).update({cid: dict(kw) for cid, kw in params.items()})
     records = doc.setdefault("provenance", {}).setdefault(plant, {})
     for old in retires:
@@ -840,12 +906,15 @@ def _parse(argv: Iterable[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--quick", action="store_true",
                         help="short tuning episodes and a short guard episode (smoke runs, tests)")
-    parser.add_argument("--plant", choices=PLANTS, default="linear",
+    parser.add_argument("--plant", choices=PLANTS, default=None,
                         help="the plant tuned on: 'linear' (PneumaticPosition-v0, default) or 'nonlinear' "
                         "(PneumaticPositionNonlinear-v0); the result goes under that key of --out")
+    add_plant_params_argument(parser)
     parser.add_argument("--out", default=None,
                         help="tuned-parameters file to update (default: controllers/tuned_params.json; with "
-                        f"--quick: {QUICK_OUT}, a smoke run never rewrites the package's file unasked)")
+                        f"--quick: {QUICK_OUT}, a smoke run never rewrites the package's file unasked; with "
+                        f"--plant-params FILE: {PLANT_OUT.format(stem='<FILE stem>', quick='')}, never the "
+                        "package's file)")
     parser.add_argument(
         "--sensitivity",
         action="store_true",
@@ -859,6 +928,7 @@ def _parse(argv: Iterable[str] | None) -> argparse.Namespace:
     add_backend_arguments(parser, jobs_help="local: controllers tuned in N processes (default 1); ray "
                           "without an address: the local instance's CPUs")  # fmt: skip
     args = parser.parse_args(None if argv is None else list(argv))
+    file = resolve_plant_params(args, parser)
     args.backend_options = backend_options(args, parser)
     ids = [s.strip() for s in args.controllers.split(",") if s.strip()]
     unknown = [s for s in ids if s not in TUNED_IDS]
@@ -867,30 +937,40 @@ def _parse(argv: Iterable[str] | None) -> argparse.Namespace:
     if unknown:
         parser.error(f"unknown controller(s) {unknown}; tuned controllers are {', '.join(TUNED_IDS)}")
     args.controllers = ids
+    if args.out is None and file is not None:
+        args.out = PLANT_OUT.format(stem=Path(args.plant_params).stem, quick=".quick" if args.quick else "")
     if args.out is None:
         args.out = QUICK_OUT if args.quick else str(TUNED_PARAMS)
+    if file is not None:
+        try:
+            check_out_for(args.out, file)
+        except ValueError as exc:
+            parser.error(str(exc))
     if args.budget < 1:
         parser.error("--budget must be at least 1 (the default point)")
     return args
 
 
-def tune_job(controller_id: str, budget: int, quick: bool, plant: str = "linear") -> dict[str, Any]:
-    """One job of ``benchmarks.tune``: `tune_controller`'s entry, its timings left to the job layer."""
-    entry = tune_controller(controller_id, budget=budget, quick=quick, verbose=True, plant=plant)
+def tune_job(controller_id: str, budget: int, quick: bool, plant: str = "linear",
+             plant_params: dict[str, Any] | None = None) -> dict[str, Any]:  # fmt: skip
+    """One job of ``benchmarks.tune``: `tune_controller`'s entry, its timings left to the job layer.
+    ``plant_params``: the ``--plant-params`` file's content (None: the package's plant)."""
+    entry = tune_controller(controller_id, budget=budget, quick=quick, verbose=True, plant=plant,
+                            plant_params=job_plant_params(plant_params))  # fmt: skip
     entry.pop("timings")
     return entry
 
 
-def sensitivity_variants_job(tuned: dict[str, dict[str, float]], quick: bool, plant: str = "linear"
-                             ) -> list[dict[str, Any]]:  # fmt: skip
+def sensitivity_variants_job(tuned: dict[str, dict[str, float]], quick: bool, plant: str = "linear",
+                             plant_params: dict[str, Any] | None = None) -> list[dict[str, Any]]:  # fmt: skip
     """The job of `sensitivity_variants`."""
-    return sensitivity_variants(tuned, quick, plant=plant)
+    return sensitivity_variants(tuned, quick, plant=plant, plant_params=job_plant_params(plant_params))
 
 
-def sensitivity_dt_job(dt: float, tuned: dict[str, dict[str, float]], quick: bool, plant: str = "linear"
-                       ) -> list[dict[str, Any]]:  # fmt: skip
+def sensitivity_dt_job(dt: float, tuned: dict[str, dict[str, float]], quick: bool, plant: str = "linear",
+                       plant_params: dict[str, Any] | None = None) -> list[dict[str, Any]]:  # fmt: skip
     """The job of `sensitivity_dt`."""
-    return sensitivity_dt(dt, tuned, quick, plant=plant)
+    return sensitivity_dt(dt, tuned, quick, plant=plant, plant_params=job_plant_params(plant_params))
 
 
 def jobs_dir(out: str | os.PathLike[str], plant: str = "linear") -> Path:
@@ -910,19 +990,25 @@ def main(argv: Iterable[str] | None = None) -> dict[str, Any]:
     wall = time.perf_counter()
     folder = jobs_dir(args.out, args.plant)
     options = {**args.backend_options, "progress": not args.quiet}
+    file = args.plant_file
+    # the file's content travels in each job (never its path); a run without one keeps its old descriptions
+    own = {} if file is None else {"plant_params": file.document()}
     jobs = [Job(cid, tune_job, {"controller_id": cid, "budget": args.budget, "quick": args.quick,
-                                "plant": args.plant})
+                                "plant": args.plant, **own})
             for cid in args.controllers]  # fmt: skip
     study = run_jobs(jobs, folder, name="tune", **options).exit_on_failure()
     controllers = dict(zip(args.controllers, study.results, strict=True))
     timings: dict[str, Any] = {"tuning": study.timings}
     doc: dict[str, Any] = {
-        "protocol": _protocol(args.budget, args.quick, BOX_FACTOR, DEFAULT_DT, args.plant),
+        "protocol": _protocol(args.budget, args.quick, BOX_FACTOR, DEFAULT_DT, args.plant,
+                              None if file is None else file.params),
         "controllers": controllers,
     }
+    if file is not None:
+        doc["plant_params_file"] = file.describe()
     if args.sensitivity:
         tuned = {c: r["params"] for c, r in controllers.items()}
-        same = {"tuned": tuned, "quick": args.quick, "plant": args.plant}
+        same = {"tuned": tuned, "quick": args.quick, "plant": args.plant, **own}
         sens_jobs = [Job("sensitivity-variants", sensitivity_variants_job, same)]
         sens_jobs += [Job(f"sensitivity-dt-{dt * 1e3:g}ms", sensitivity_dt_job, {"dt": dt, **same})
                       for dt in SENSITIVITY_DTS]  # fmt: skip
@@ -933,7 +1019,8 @@ def main(argv: Iterable[str] | None = None) -> dict[str, Any]:
     timings["wall_s"] = time.perf_counter() - wall
     doc["timings"] = timings
     write_tuned(args.out, {c: r["params"] for c, r in controllers.items()}, "benchmarks.tune", doc,
-                args.plant, retires=RETIRED_WRITERS)
+                args.plant, retires=RETIRED_WRITERS,
+                plant_file=None if file is None else file.describe())  # fmt: skip
     cpu = {c: study.timings["per_job"].get(c, {}).get("cpu_s") for c in args.controllers}
     table = results_table(controllers, {c: v for c, v in cpu.items() if v is not None})
     if not args.quiet:

@@ -526,6 +526,16 @@ class LoadedAgent:
             policy.set_training_mode(False)
             self._torch = torch
 
+    @property
+    def trained_on(self) -> dict[str, Any]:
+        """The plant the agent was trained on, from its ``meta.json``: ``{"plant", "plant_params_file",
+        "plant_params_sha256"}`` (``"linear"`` for a checkpoint that does not say; the file's name and
+        content hash with ``train_rl --plant-params``, else None: the package's parameters)."""
+        file = self.meta.get("plant_params_file")
+        file = file if isinstance(file, dict) else {}
+        return {"plant": str(self.meta.get("plant", "linear")), "plant_params_file": file.get("name"),
+                "plant_params_sha256": file.get("sha256")}  # fmt: skip
+
     def __repr__(self) -> str:
         return f"LoadedAgent(algo={self.algo!r}, timesteps={self.meta.get('timesteps')})"
 

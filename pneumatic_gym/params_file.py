@@ -14,6 +14,7 @@ block holds the fitted parameters and ``"params_format"`` names their class.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -40,6 +41,23 @@ def params_document(params: Any) -> dict[str, Any]:
         "version": VERSION,
         "params": {f.name: getattr(params, f.name) for f in dataclasses.fields(params)},
     }
+
+
+def params_sha256(params: Any) -> str:
+    """The content hash of a parameter set: sha256 (hex) of its canonical JSON document.
+
+    The document is `params_document` (every field, defaults filled in), dumped with sorted keys, no
+    spaces and floats by ``repr``: the hash names the parameters, not the file's layout, so a partial
+    file, the full file `save_params` writes and a calibration result of the same values hash alike.
+
+    Examples
+    --------
+    >>> from pneumatic_gym import NonlinearParams
+    >>> params_sha256(NonlinearParams()) == params_sha256(NonlinearParams(mass=1.0))
+    True
+    """
+    text = json.dumps(params_document(params), sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def save_params(params: Any, path: str | os.PathLike) -> Path:
@@ -88,21 +106,36 @@ def load_params(cls: type[T], path: str | os.PathLike) -> T:
         `NonlinearParams`), another version, an unknown field; and the class's own validation
         errors, which name the field.
     """
-    doc = _read_document(path)
+    return params_from_document(cls, _read_document(path), f"parameter file {str(path)!r}")
+
+
+def params_from_document(cls: type[T], doc: dict[str, Any], source: str = "parameter document") -> T:
+    """The parameters of a parsed document (what `params_document` gives, or a calibration result).
+
+    `load_params` reads a file through it; a job that carries a file's content (not its path) rebuilds
+    the parameters with it. ``source`` names the document in the errors.
+
+    Raises
+    ------
+    ValueError
+        Naming ``source``: another format or version, no ``"params"`` object, an unknown field; and the
+        class's own validation errors, which name the field.
+    """
+    if not isinstance(doc, dict) or doc.get("version") != VERSION:
+        version = doc.get("version") if isinstance(doc, dict) else None
+        raise ValueError(f"{source} has \"version\": {version!r}; this pneumatic-gym reads version {VERSION}")
     expected = params_format(cls)
-    found = doc.get("params_format") if doc["format"] == CALIBRATION_FORMAT else doc["format"]
+    found = doc.get("params_format") if doc.get("format") == CALIBRATION_FORMAT else doc.get("format")
     if found != expected:
-        raise ValueError(f"parameter file {str(path)!r} holds {found!r}, not {expected!r}")
+        raise ValueError(f"{source} holds {found!r}, not {expected!r}")
     values = doc.get("params")
     if not isinstance(values, dict):
-        raise ValueError(f"parameter file {str(path)!r} has no \"params\" object")
+        raise ValueError(f"{source} has no \"params\" object")
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(values) - names)
     if unknown:
-        raise ValueError(
-            f"parameter file {str(path)!r}: unknown field(s) of {cls.__name__}: {', '.join(unknown)}"
-        )
+        raise ValueError(f"{source}: unknown field(s) of {cls.__name__}: {', '.join(unknown)}")
     try:
         return cls(**values)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"parameter file {str(path)!r}: {exc}") from exc
+        raise ValueError(f"{source}: {exc}") from exc

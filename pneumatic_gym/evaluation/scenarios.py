@@ -49,6 +49,8 @@ from typing import Any
 
 from pneumatic_gym.envs.core import DEFAULT_DT
 from pneumatic_gym.loads import PAPER_CHANGE_TIME, LoadContext
+from pneumatic_gym.nonlinear import NonlinearParams
+from pneumatic_gym.plant import PlantParams
 from pneumatic_gym.references import PAPER_SQUARE_WAVE, RandomSteps, Sine
 
 __all__ = [
@@ -170,9 +172,25 @@ class Scenario:
         """Number of env steps (the trajectory has one sample more)."""
         return int(round(self.duration / self.dt))
 
-    def with_plant(self, plant: str) -> Scenario:
-        """The same scenario on another plant (``"linear"`` or ``"nonlinear"``)."""
-        return replace(self, plant=plant)
+    def with_plant(self, plant: str, params: Any = None) -> Scenario:
+        """The same scenario on another plant (``"linear"`` or ``"nonlinear"``).
+
+        ``params``: that plant's parameters (a `PlantParams` for ``"linear"``, a `NonlinearParams` for
+        ``"nonlinear"``), put in `env_kwargs`; None keeps the scenario's (by default the package's).
+
+        Raises
+        ------
+        ValueError
+            If ``params`` is not of the plant's class.
+        """
+        if params is None:
+            return replace(self, plant=plant)
+        cls = NonlinearParams if plant == "nonlinear" else PlantParams
+        if not isinstance(params, cls):
+            raise ValueError(
+                f"scenario {self.name!r}: the {plant} plant takes {cls.__name__}, got {type(params).__name__}"
+            )
+        return replace(self, plant=plant, env_kwargs={**self.env_kwargs, "params": params})
 
     def with_seeds(self, seeds: Any) -> Scenario:
         """The same scenario on other seeds (an int ``n`` means the first ``n`` seeds)."""
