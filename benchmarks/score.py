@@ -365,8 +365,9 @@ def _run_cells(args: argparse.Namespace, controllers: list[str], own: Any) -> Ce
     common = {"quick": bool(args.quick), "horizon_scale": args.horizon_scale, "seeds": args.seeds,
               "params": str(args.params), "threads": args.threads, "plant": args.plant,
               "tuned_on": args.tuned_on}  # fmt: skip
-    if args.plant_file is not None:  # the content, not the path (read on this machine, not the workers)
-        common["plant_params"] = args.plant_file.document()
+    file = getattr(args, "plant_file", None)
+    if file is not None:  # the content, not the path (read on this machine, not on the workers)
+        common["plant_params"] = file.document()
     jobs = [Job(f"{name}--{cid}", score_cell,
                 {"controller_id": cid, "scenario": name, **common,
                  "policy": spec if own is not None and cid == own.name else None})
