@@ -67,6 +67,12 @@ def test_content_hash_is_the_sha256_of_the_canonical_json(tmp_path: Path) -> Non
     full = NonlinearParams(mass=1.5, static_friction=9.0).save(tmp_path / "full.json")
     assert read_plant_file(partial).sha256 == read_plant_file(full).sha256
     assert params_sha256(HIDDEN) != params_sha256(HIDDEN.replace(mass=1.5000000000000002))  # one ulp
+    result = tmp_path / "calibration.json"  # a calibration result names the same cylinder
+    result.write_text(json.dumps({"format": "pneumatic-gym.CalibrationResult", "version": 1,
+                                  "params_format": "pneumatic-gym.NonlinearParams",
+                                  "params": {"mass": 1.5, "static_friction": 9.0}, "fit_percent": [{}]}))
+    assert read_plant_file(result).sha256 == read_plant_file(full).sha256
+    assert read_plant_file(result).plant == "nonlinear"
 
 
 def test_the_file_decides_the_plant_and_a_mismatch_is_an_error(cylinder: Path, tmp_path: Path, capsys):
