@@ -60,6 +60,7 @@ from gymnasium.vector.utils import batch_space
 from pneumatic_gym.envs.core import (
     EnvConfig,
     check_observed_spring,
+    check_options,
     draw_episode,
     exact_motion,
     first_step_at,
@@ -721,7 +722,8 @@ class PneumaticPositionVectorEnv(HoldsKernels, VectorEnv):
     def _row_options(self, options: dict[str, Any] | None, index: list[int]) -> list[Any]:
         """The reset options of each of the sub-envs ``index``: an ``initial_state`` of shape
         ``(num_envs, k)`` gives each sub-env its row (shape ``(k,)``: the same state for every one)."""
-        if not options or "initial_state" not in options:
+        options = check_options(options)  # (a mapping, or the error that says it must be one)
+        if "initial_state" not in options:
             return [options] * len(index)
         state = np.asarray(options["initial_state"])
         if state.ndim != 2:
