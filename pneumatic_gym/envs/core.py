@@ -300,7 +300,8 @@ def exact_motion(
     ulp off, so ``reset(options={"initial_state": env.unwrapped.state})`` would not restore the state
     exactly. ``read`` is ``(state, motion, spring)`` of the last read-out: if ``state`` is that state,
     bit for bit, the motion coordinates come from it (``q`` for the start spring ``params.spring``
-    when the spring changed, nudged by up to 16 ulps to read back exactly). None: not the state read.
+    when the spring changed, nudged by up to `NUDGE_ULPS` to read back exactly, which the floats do not
+    always allow). None: not the state read.
     """
     read_state, motion, spring = read
     if [v.hex() for v in state] != [v.hex() for v in read_state]:  # (bit for bit: -0.0 is not 0.0)
@@ -311,15 +312,13 @@ def exact_motion(
     # the read-out's ``q m + k x`` (`paper_state_from_motion`), made again with the start spring
     q = (q_read * params.mass + spring * x - params.spring * x) / params.mass
     target = tuple(state)
-    qs, sigmas = _ulps_around(q, NUDGE_ULPS), _ulps_around(sigma, NUDGE_ULPS)
-    for cand_q in qs:  # nearest first: the first pair that reads back exactly
-        for cand_s in sigmas:
-            if paper_state_from_motion(params, x, v, cand_q, cand_s) == target:
-                return x, v, cand_q, cand_s
-    return x, v, q, sigma
+    for cand in _ulps_around(q, NUDGE_ULPS):  # nearest first (sigma does not depend on the spring)
+        if paper_state_from_motion(params, x, v, cand, sigma) == target:
+            return x, v, cand, sigma
+    return x, v, q, sigma  # (no float q reads back exactly: the pressures one ulp off)
 
 
-NUDGE_ULPS = 8
+NUDGE_ULPS = 16
 """How far (ulps each way) `exact_motion` looks for motion coordinates that read back exactly."""
 
 
