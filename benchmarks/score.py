@@ -454,7 +454,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "skipped_controllers": skipped,
             "controller_overrides": overrides,
             "policy": None if own is None else {"name": own.name, "spec": own.spec, "kind": own.kind,
-                                                "trained_on": trained_on},
+                                                # an SB3 checkpoint: the plant its meta.json names
+                                                **({} if trained_on is None else {"trained_on": trained_on})},
             "torch_threads": args.threads,
             "scenarios": [describe_scenario(s) for s in scenarios],
         },
