@@ -11,15 +11,15 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from benchmarks import plant_file, reproduce_paper, score, tune
-from benchmarks.plant_file import read_plant_file
-from benchmarks.registry import make_controller, plant_params
 from controllers.registry import TUNED_PARAMS
 from pneumatic_gym import NonlinearParams, PlantParams
 from pneumatic_gym.evaluation.runner import rollout
 from pneumatic_gym.evaluation.runner import score as score_rollout
 from pneumatic_gym.evaluation.scenarios import get_scenario
 from pneumatic_gym.params_file import params_sha256
+from pneumatic_gym.studies import plant_file, reproduce_paper, score, tune
+from pneumatic_gym.studies.plant_file import read_plant_file
+from pneumatic_gym.studies.registry import make_controller, plant_params
 from tests.test_jobs import needs_ray, ray_env  # noqa: F401  (the fixture: Ray's folders in the test's)
 
 HIDDEN = NonlinearParams(static_friction=9.0, coulomb_friction=6.3, sonic_conductance=3.9e-9,
@@ -81,7 +81,7 @@ def test_the_file_decides_the_plant_and_a_mismatch_is_an_error(cylinder: Path, t
     assert score.parse_args(["--plant-params", str(linear)]).plant == "linear"
     assert tune._parse(["--plant-params", str(cylinder), "--quick"]).plant == "nonlinear"
     assert reproduce_paper.parse_args(["--plant-params", str(cylinder)]).plant == "nonlinear"
-    from benchmarks import train_rl
+    from pneumatic_gym.studies import train_rl
 
     assert train_rl._parse(train_rl.build_parser(), ["--algo", "ppo", "--out", "x", "--plant-params",
                                                      str(cylinder)]).plant == "nonlinear"  # fmt: skip
@@ -217,8 +217,8 @@ def test_plant_params_rejects_the_other_class() -> None:
 def test_train_rl_records_the_cylinder_and_seed_jobs_carry_its_content(cylinder: Path, tmp_path: Path,
                                                                        monkeypatch) -> None:  # fmt: skip
     pytest.importorskip("stable_baselines3")
-    from benchmarks import train_rl
     from controllers.rl import load_agent
+    from pneumatic_gym.studies import train_rl
 
     made, evaluated = [], []
     real_env, real_eval = train_rl.make_sb3_vec_env, train_rl.rollout_iae
