@@ -49,8 +49,8 @@ from typing import Any
 
 from pneumatic_gym.envs.core import DEFAULT_DT
 from pneumatic_gym.loads import PAPER_CHANGE_TIME, LoadContext
-from pneumatic_gym.nonlinear import NonlinearParams
-from pneumatic_gym.plant import PlantParams
+from pneumatic_gym.plants.linear import PlantParams
+from pneumatic_gym.plants.nonlinear import NonlinearParams
 from pneumatic_gym.references import PAPER_SQUARE_WAVE, RandomSteps, Sine
 
 __all__ = [
