@@ -28,6 +28,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import sys
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -416,6 +417,10 @@ def _import_attr(spec: str) -> Any:
         module = importlib.util.module_from_spec(mod_spec)
         mod_spec.loader.exec_module(module)
     else:
+        # a module of the working directory is found as `python -m` finds it: the pneumatic-gym console
+        # script's sys.path starts at its own folder, not the working one (kept: pool workers inherit it)
+        if "" not in sys.path and os.getcwd() not in sys.path:
+            sys.path.insert(0, os.getcwd())
         module = importlib.import_module(module_name)
     obj: Any = module
     for part in attr.split("."):
