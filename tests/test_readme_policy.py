@@ -1,8 +1,13 @@
-"""The README's "Score your own controller" examples, run as printed (from a scratch folder).
+"""The user guide's "Score your own controller" examples, run as printed (from a scratch folder).
+
+The section is in docs/guide/controllers.md (the README links to it).
 
 The fenced blocks of that section run in order: a Python block starting with ``# <file>.py`` is written
 to that file, other Python blocks run as scripts, bash blocks run in bash, all with the repository on
-``PYTHONPATH``. One substitution keeps the suite short: the example's ``.learn(20_000)`` trains 512
+``PYTHONPATH``. The bash blocks call the ``pneumatic-gym`` console script: where this interpreter's
+environment has none (an editable install made before the script existed), a stand-in on ``PATH``
+runs the script's own entry point, ``python -m pneumatic_gym.studies.cli``. One substitution keeps the
+suite short: the example's ``.learn(20_000)`` trains 512
 steps here (the number of training steps changes nothing the benchmark does with the model).
 """
 
@@ -11,6 +16,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -21,21 +27,28 @@ pytest.importorskip("stable_baselines3")
 pytest.importorskip("matplotlib")
 
 ROOT = Path(__file__).resolve().parents[1]
+PAGE = ROOT / "docs" / "guide" / "controllers.md"
 SECTION = "## Score your own controller"
 
 
-def readme_blocks() -> list[tuple[str, str]]:
-    text = (ROOT / "README.md").read_text()
-    assert SECTION in text, f"README.md has no {SECTION!r} section"
+def section_blocks() -> list[tuple[str, str]]:
+    text = PAGE.read_text()
+    assert SECTION in text, f"{PAGE.relative_to(ROOT)} has no {SECTION!r} section"
     section = text.split(SECTION, 1)[1].split("\n## ", 1)[0]
     return re.findall(r"```(python|bash)\n(.*?)```", section, flags=re.S)
 
 
 def test_readme_policy_examples_run_as_printed(tmp_path):
-    blocks = readme_blocks()
+    blocks = section_blocks()
     assert [lang for lang, _ in blocks].count("bash") == 2
-    env = {**os.environ, "PYTHONPATH": str(ROOT),
-           "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}  # fmt: skip
+    path = [str(Path(sys.executable).parent), os.environ.get("PATH", "")]
+    if shutil.which("pneumatic-gym", path=os.pathsep.join(path)) is None:
+        shim = tmp_path / "bin" / "pneumatic-gym"
+        shim.parent.mkdir()
+        shim.write_text(f'#!/bin/sh\nexec "{sys.executable}" -m pneumatic_gym.studies.cli "$@"\n')
+        shim.chmod(0o755)
+        path.insert(0, str(shim.parent))
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "PATH": os.pathsep.join(path)}
     scored: list[str] = []
     for i, (lang, code) in enumerate(blocks):
         first = code.splitlines()[0]
@@ -49,10 +62,11 @@ def test_readme_policy_examples_run_as_printed(tmp_path):
             cmd = [sys.executable, str(script)]
         else:
             cmd = ["bash", "-euo", "pipefail", "-c", code]
+            assert code.startswith("pneumatic-gym score "), code
             scored.append(re.search(r"--policy-name (\S+)", code).group(1))
         done = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
         output = f"{done.stdout[-2000:]}\n{done.stderr[-3000:]}"
-        assert done.returncode == 0, f"README block {i} failed:\n{code}\n{output}"
+        assert done.returncode == 0, f"block {i} of {PAGE.name} failed:\n{code}\n{output}"
         if lang == "bash":
             data = json.loads((tmp_path / "results" / "results.json").read_text())
             assert data["complete"] is True
