@@ -1,4 +1,4 @@
-"""The evaluation harness: the policy protocol, metrics, scenarios, the runner, reports.
+"""The evaluation harness: the policy protocol, metrics, scenarios, the runner, paired statistics, reports.
 
 It knows controllers only through the protocol (`pneumatic_gym.evaluation.protocol`); it never imports
 the ``controllers`` package.
@@ -14,6 +14,15 @@ from pneumatic_gym.evaluation.scenarios import (
     Scenario,
     ScoringWindow,
     get_scenario,
+)
+from pneumatic_gym.evaluation.statistics import (
+    Comparison,
+    compare,
+    compare_to_best,
+    holm,
+    iqm_interval,
+    paired_comparison,
+    share_interval,
 )
 
 __all__ = [
@@ -33,4 +42,11 @@ __all__ = [
     "Scenario",
     "ScoringWindow",
     "get_scenario",
+    "Comparison",
+    "compare",
+    "compare_to_best",
+    "holm",
+    "iqm_interval",
+    "paired_comparison",
+    "share_interval",
 ]
