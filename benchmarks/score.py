@@ -53,6 +53,7 @@ from typing import Any
 
 from benchmarks.jobs import add_backend_arguments, backend_options
 from benchmarks.registry import (
+    BASELINES,
     CONTROLLER_IDS,
     FILE_BACKED,
     LEARNED,
@@ -62,6 +63,10 @@ from benchmarks.registry import (
     overrides_plant,
     plant_params,
     policy_from_spec,
+    seed_ids,
+    shipped_seed,
+    split_seed_id,
+    training_seeds,
 )
 from pneumatic_gym import PlantParams
 from pneumatic_gym.evaluation import report
@@ -74,6 +79,7 @@ from pneumatic_gym.evaluation.scenarios import (
     describe_scenario,
     get_scenario,
 )
+from pneumatic_gym.evaluation.statistics import leaderboard_statistics
 
 __all__ = ["BenchmarkError", "main", "parse_args", "run"]
 
@@ -164,6 +170,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                         help="the SB3 algorithm of --policy (ppo, sac, td3, a2c, ddpg; default: inferred)")
     parser.add_argument("--policy-vecnormalize", default=None, metavar="PATH",
                         help="VecNormalize statistics of --policy (default: a vecnormalize.pkl beside it)")
+    parser.add_argument("--all-seeds", action="store_true",
+                        help="score every training seed of each learned agent (controllers/checkpoints/<id>/"
+                        "seeds/<seed>/, as <id>@<seed>; <id> itself is the shipped seed); default: the "
+                        "shipped seed only")  # fmt: skip
+    parser.add_argument("--resamples", type=int, default=9999,
+                        help="bootstrap resamples of the paired statistics (default 9999)")
     parser.add_argument("--threads", type=int, default=1,
                         help="PyTorch threads for the learned agents' inference (default 1)")
     add_backend_arguments(parser, jobs_help="run the controller x scenario cells as jobs on N local "
@@ -173,6 +185,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     if args.controllers is None:
         args.controllers = ",".join(CONTROLLER_IDS)
     args.controllers = _names(args.controllers, CONTROLLER_IDS, "controllers", parser)
+    if args.all_seeds:
+        args.controllers = [x for c in args.controllers for x in (c, *(seed_ids(c) if c in LEARNED else ()))]
+    if args.resamples < 1:
+        parser.error(f"--resamples must be a positive integer, got {args.resamples}")
     if args.threads < 1:
         parser.error(f"--threads must be a positive integer, got {args.threads}")
     args.backend_options = backend_options(args, parser)
@@ -233,12 +249,13 @@ def _checkpoint_key(controller_id: str) -> Path | None:
 
     None too where the checkpoint does not resolve: `make_controller` then fails with the reason.
     """
-    if controller_id not in LEARNED:
+    setting, seed = split_seed_id(controller_id)
+    if setting not in LEARNED:
         return None
     try:
         from controllers.rl import checkpoint_file
 
-        return checkpoint_file(controller_id)
+        return checkpoint_file(controller_id if seed is None else training_seeds(setting)[seed])
     except Exception:
         return None
 
@@ -277,7 +294,7 @@ def _build_controllers(
     """
     controllers, missing = available_controllers(args.controllers)
     for cid, reason in missing.items():
-        if args.named_controllers or cid not in LEARNED:
+        if args.named_controllers or split_seed_id(cid)[0] not in LEARNED:
             raise BenchmarkError(f"controller {cid!r} cannot be built: {reason}")
         skipped[cid] = reason
     if not overrides:  # the constructor defaults: the tuned-by-construction variants do not belong
@@ -294,6 +311,21 @@ def _build_controllers(
     return controllers, built
 
 
+def _training_seeds_info(controllers: Sequence[str], all_seeds: bool) -> dict[str, Any]:
+    """Per learned setting in the run: its shipped seed, the training seeds shipped and those scored."""
+    out: dict[str, Any] = {}
+    for cid in controllers:
+        setting, seed = split_seed_id(cid)
+        if setting not in LEARNED:
+            continue
+        info = out.setdefault(setting, {"shipped": shipped_seed(setting),
+                                        "available": sorted({*training_seeds(setting), shipped_seed(setting)}
+                                                            - {None}),
+                                        "scored": {}})  # fmt: skip
+        info["scored"][cid] = info["shipped"] if seed is None else seed
+    return out
+
+
 def score_cell(controller_id: str, scenario: str, quick: bool, horizon_scale: float, seeds: Any,
                params: str, threads: int, policy: dict[str, Any] | None = None, plant: str = "linear",
                tuned_on: str | None = None) -> dict[str, Any]:  # fmt: skip
@@ -305,7 +337,7 @@ def score_cell(controller_id: str, scenario: str, quick: bool, horizon_scale: fl
     if seeds is not None:
         s = s.with_seeds(seeds)
     s = s.with_plant(plant)
-    _set_threads(threads, needed=controller_id in LEARNED or policy is not None)
+    _set_threads(threads, needed=split_seed_id(controller_id)[0] in LEARNED or policy is not None)
     if policy is not None:
         built = policy_from_spec(policy["spec"], name=policy["name"], algo=policy["algo"],
                                  vecnormalize=policy["vecnormalize"]).policy()  # fmt: skip
@@ -397,6 +429,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         _set_threads(args.threads, needed=False)  # a user's policy may have imported torch just now
     for cid, reason in skipped.items():
         print(f"note: skipping {cid}: {reason}", flush=True)
+    seeds_info = _training_seeds_info(controllers, args.all_seeds)
+    if seeds_info and not args.all_seeds:
+        print("note: each learned agent is scored at its shipped training seed only ("
+              + ", ".join(f"{c}: seed {v['shipped']} of {len(v['available'])}" for c, v in seeds_info.items())
+              + "); --all-seeds scores every training seed", flush=True)  # fmt: skip
     prov = report.provenance(
         params=plant, dt=scenarios[0].dt, command_line=["python", "-m", "benchmarks.score", *sys.argv[1:]],
         extra={
@@ -410,6 +447,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "controller_overrides": overrides,
             "policy": None if own is None else {"name": own.name, "spec": own.spec, "kind": own.kind},
             "torch_threads": args.threads,
+            "all_seeds": bool(args.all_seeds),
+            "training_seeds": seeds_info,
             "scenarios": [describe_scenario(s) for s in scenarios],
         },
     )  # fmt: skip
@@ -457,12 +496,17 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             report.write_results(out, prov, records, complete=False)
     finally:
         progress.close()
+    tic = time.perf_counter()
+    stats_doc = leaderboard_statistics(records, [s.name for s in scenarios], BASELINES,
+                                       n_resamples=args.resamples)  # fmt: skip
+    prov["statistics_s"] = round(time.perf_counter() - tic, 2)
+    report.write_statistics(out, stats_doc)
     prov["wall_time_s"] = round(time.perf_counter() - wall, 2)
     report.write_results(out, prov, records, complete=True)
 
     for s in scenarios:
         print()
-        print(report.format_leaderboard(records, s.name))
+        print(report.format_leaderboard(records, s.name, ratios=stats_doc["scenarios"].get(s.name)))
         if s.windows:
             print()
             print(report.format_window_table(records, s))
@@ -479,9 +523,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         except ImportError as exc:
             print(f"note: no plots: {exc}", file=sys.stderr)
     elapsed = time.perf_counter() - wall
-    print(
-        f"\nwrote {out / 'results.json'}, {out / 'results.csv'} and {len(plots)} plot(s) in {elapsed:.1f} s"
-    )
+    n_comp = sum(len(t["comparisons"]) for t in stats_doc["scenarios"].values())
+    print(f"\npaired statistics: {n_comp} comparisons ({stats_doc['method']}, {args.resamples} resamples, "
+          f"Holm over each scenario) in {prov['statistics_s']:.2f} s")  # fmt: skip
+    print(f"wrote {out / 'results.json'}, {out / 'results.csv'}, {out / 'statistics.json'}, "
+          f"{out / 'leaderboard.csv'} and {len(plots)} plot(s) in {elapsed:.1f} s")  # fmt: skip
     return {"records": records, "trajectories": trajectories, "provenance": prov, "plots": plots}
 
 

@@ -36,6 +36,7 @@ import numpy as np
 from pneumatic_gym import DEFAULT_DT, PlantParams
 
 __all__ = [
+    "BASELINES",
     "CONTROLLER_IDS",
     "FILE_BACKED",
     "HAND_WRITTEN",
@@ -53,6 +54,10 @@ __all__ = [
     "make_controller",
     "overrides_plant",
     "policy_from_spec",
+    "seed_ids",
+    "shipped_seed",
+    "split_seed_id",
+    "training_seeds",
     "tuned_params",
 ]
 
@@ -172,15 +177,64 @@ plant of the scenario, whichever it was trained on."""
 CONTROLLER_IDS: tuple[str, ...] = HAND_WRITTEN + LEARNED
 """Every id the benchmark knows, in leaderboard order."""
 
+BASELINES: tuple[str, ...] = ("anfc", "anfc-leaky", "anfc-pretrained", "afpdc", "fuzzy-pd", "pid")
+"""The hand-written contenders: every controller of `HAND_WRITTEN` but the do-nothing floor (``zero``) and
+the model-based references (``oracle`` and ``mpc``, which are given the plant's model and the load). The
+"best hand-written controller" of a scenario, the reference of every ratio in the tables, is the one of
+these with the lowest median IAE there."""
+
+SEEDS_DIR = "seeds"
+"""Every training seed of a learned setting: ``checkpoints/<id>/seeds/<seed>/`` (model, normalisation,
+meta.json); ``checkpoints/<id>/`` itself is the shipped seed (its meta.json's ``seed``)."""
+
+
+def split_seed_id(controller_id: str) -> tuple[str, int | None]:
+    """``"ppo@2"`` -> ``("ppo", 2)`` (a learned setting's training seed); any other id -> ``(id, None)``."""
+    base, sep, seed = controller_id.partition("@")
+    if sep and base in LEARNED and seed.isdigit():
+        return base, int(seed)
+    return controller_id, None
+
+
+def training_seeds(setting: str) -> dict[int, Path]:
+    """``{seed: checkpoint directory}`` of every training seed of a learned setting (``checkpoints/<id>/
+    seeds/<seed>/`` holding a ``model.zip``), sorted; empty if none is shipped."""
+    root = _HERE / "checkpoints" / setting / SEEDS_DIR
+    if not root.is_dir():
+        return {}
+    found = {int(d.name): d for d in root.iterdir() if d.name.isdigit() and (d / "model.zip").is_file()}
+    return dict(sorted(found.items()))
+
+
+def shipped_seed(setting: str) -> int | None:
+    """The training seed of the shipped (default) agent of a learned setting (its meta.json's ``seed``)."""
+    meta = _HERE / "checkpoints" / setting / "meta.json"
+    try:
+        seed = json.loads(meta.read_text()).get("seed")
+    except (OSError, ValueError):
+        return None
+    return None if seed is None else int(seed)
+
+
+def seed_ids(setting: str) -> list[str]:
+    """The ids of a learned setting's training seeds besides the shipped one: ``<id>@<seed>``."""
+    shipped = shipped_seed(setting)
+    return [f"{setting}@{k}" for k in training_seeds(setting) if k != shipped]
+
 
 def _learned_status(controller_id: str) -> str | None:
-    """None if the learned agent can be loaded, else the reason it cannot."""
+    """None if the learned agent (or one of its training seeds, ``<id>@<seed>``) can be loaded, else the
+    reason it cannot."""
     try:
         from controllers import rl
     except Exception as exc:  # the module or its dependencies are missing
         return f"controllers.rl is not importable ({exc.__class__.__name__}: {exc})"
+    setting, seed = split_seed_id(controller_id)
     try:
-        rl.checkpoint_file(controller_id)
+        if seed is None:
+            rl.checkpoint_file(controller_id)
+        else:
+            rl.checkpoint_file(_HERE / "checkpoints" / setting / SEEDS_DIR / str(seed))
     except Exception as exc:
         return str(exc)
     return None
@@ -225,10 +279,11 @@ def available_controllers(ids: Iterable[str] = CONTROLLER_IDS) -> tuple[list[str
     ok: list[str] = []
     skipped: dict[str, str] = {}
     for cid in ids:
-        if cid not in CONTROLLER_IDS:
+        if split_seed_id(cid)[0] not in CONTROLLER_IDS:
             raise _unknown(cid)
+        learned = split_seed_id(cid)[0] in LEARNED
         reason = _file_backed_status(cid) if cid in FILE_BACKED else (
-            _learned_status(cid) if cid in LEARNED else _dependency_status(cid))  # fmt: skip
+            _learned_status(cid) if learned else _dependency_status(cid))  # fmt: skip
         if reason is None:
             ok.append(cid)
         else:
@@ -250,7 +305,8 @@ def make_controller(
     Parameters
     ----------
     controller_id : str
-        One of `CONTROLLER_IDS`.
+        One of `CONTROLLER_IDS`, or ``<learned id>@<seed>`` for a training seed of a learned setting
+        (`training_seeds`).
     params : PlantParams, optional
         The plant (for the model-based oracle and MPC); default plant if omitted.
     dt : float
@@ -284,7 +340,8 @@ def make_controller(
     >>> make_controller("fuzzy-pd").config()["k_o"] > make_controller("fuzzy-pd", tuned=False).config()["k_o"]
     True
     """
-    if controller_id not in CONTROLLER_IDS:
+    setting, seed = split_seed_id(controller_id)
+    if setting not in CONTROLLER_IDS:
         raise _unknown(controller_id)
     _check_plant(plant)
     params = PlantParams() if params is None else params
@@ -299,6 +356,8 @@ def make_controller(
         raise RuntimeError(f"learned agent {controller_id!r} unavailable: {reason}")
     from controllers import rl
 
+    if seed is not None:
+        return rl.load_agent(_HERE / "checkpoints" / setting / SEEDS_DIR / str(seed))
     return rl.load_agent(controller_id)
 
 

@@ -33,13 +33,16 @@ __all__ = [
     "LEADERBOARD_COLUMNS",
     "aggregate",
     "format_leaderboard",
+    "format_ratio",
     "format_window_table",
     "provenance",
     "pyplot",
     "plot_metric_comparison",
     "plot_trajectories",
     "records_to_csv",
+    "statistics_to_csv",
     "write_results",
+    "write_statistics",
 ]
 
 LEADERBOARD_COLUMNS: tuple[tuple[str, str, float], ...] = (
@@ -191,11 +194,15 @@ def format_leaderboard(
     *,
     window: str | None = None,
     columns: Sequence[tuple[str, str, float]] = LEADERBOARD_COLUMNS,
+    ratios: Mapping[str, Any] | None = None,
 ) -> str:
     """The leaderboard of one scenario: a row per controller, sorted by mean IAE (best first).
 
     Cells are ``mean ± std`` over seeds in the units of the header; ``-`` where the metric does not
-    apply (or never does for any seed), ``(k n/a)`` where it does not for ``k`` seeds.
+    apply (or never does for any seed), ``(k n/a)`` where it does not for ``k`` seeds. With ``ratios``
+    (the scenario's `statistics.compare_to_best`), two more columns: each controller's median per-episode
+    IAE ratio to the best hand-written controller with its interval, and the probability that it is
+    better on an episode (`format_ratio`).
     """
     stats = aggregate(records, scenario, window=window, keys=[c[0] for c in columns])
     order = sorted(
@@ -203,8 +210,28 @@ def format_leaderboard(
     )
     n_seeds = max((s["iae"]["n"] + s["iae"]["missing"] for s in stats.values()), default=0)
     rows = [[c] + [_cell(stats[c][key], f, True) for key, _, f in columns] for c in order]
+    header = ["controller"] + [c[1] for c in columns]
     title = f"{scenario}" + (f" [{window}]" if window else "") + f"  ({n_seeds} seed(s), mean ± std)"
-    return title + "\n" + _table(["controller"] + [c[1] for c in columns], rows)
+    if ratios is not None and window is None:
+        comps = ratios["comparisons"]
+        pct = round(100 * float(ratios.get("confidence", 0.95)))
+        header += [f"IAE / {ratios['reference']} [{pct} % CI]", "P(better) [CI]"]
+        for row, c in zip(rows, order, strict=True):
+            comp = comps.get(c)
+            row += ["-", "-"] if comp is None else [format_ratio(comp), format_ratio(comp, "p_better")]
+        title += f"; ratios: median per-episode IAE ratio to the best hand-written ({ratios['reference']})"
+    return title + "\n" + _table(header, rows)
+
+
+def format_ratio(comparison: Mapping[str, Any], key: str = "median_ratio", digits: int = 3) -> str:
+    """``value [low, high]`` of a comparison's statistic (``median_ratio``, ``ratio_of_means``,
+    ``p_better``); the value alone where there is no interval (one episode)."""
+    value, ci = comparison.get(key), comparison.get(f"{key}_ci")
+    if value is None:
+        return "-"
+    if ci is None:
+        return f"{value:.{digits}f}"
+    return f"{value:.{digits}f} [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]"
 
 
 def format_window_table(
@@ -277,6 +304,41 @@ def write_results(
     json_path = write_json_atomic(out / "results.json", payload)
     text = records_to_csv(records)
     csv_path = write_atomic(out / "results.csv", lambda f: f.write(text))
+    return json_path, csv_path
+
+
+STATISTICS_COLUMNS: tuple[str, ...] = (
+    "scenario", "controller", "reference", "n_pairs", "median_ratio", "median_ratio_low", "median_ratio_high",
+    "ratio_of_means", "ratio_of_means_low", "ratio_of_means_high", "p_better", "p_better_low",
+    "p_better_high", "wilcoxon_p", "wilcoxon_p_holm",
+)  # fmt: skip
+"""Columns of ``leaderboard.csv`` (`statistics_to_csv`)."""
+
+
+def statistics_to_csv(doc: Mapping[str, Any]) -> str:
+    """CSV text of `statistics.leaderboard_statistics`: a row per scenario and controller (empty cells
+    where there is no interval)."""
+    buf = _io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(STATISTICS_COLUMNS)
+    for name, table in doc["scenarios"].items():
+        for cid, c in table["comparisons"].items():
+            row: list[Any] = [name, cid, table["reference"], c["n_pairs"]]
+            for key in ("median_ratio", "ratio_of_means", "p_better"):
+                ci = c.get(f"{key}_ci")
+                row += [c.get(key), *(ci if ci is not None else (None, None))]
+            row += [c.get("wilcoxon_p"), c.get("wilcoxon_p_holm")]
+            writer.writerow(["" if v is None else repr(v) if isinstance(v, float) else v for v in row])
+    return buf.getvalue()
+
+
+def write_statistics(out_dir: str | os.PathLike[str], doc: Mapping[str, Any]) -> tuple[Path, Path]:
+    """Write ``statistics.json`` (the document) and ``leaderboard.csv`` (`statistics_to_csv`) into
+    ``out_dir``, each whole or not at all; neither holds a timing, so one command gives the same bytes."""
+    out = Path(out_dir)
+    json_path = write_json_atomic(out / "statistics.json", dict(doc))
+    text = statistics_to_csv(doc)
+    csv_path = write_atomic(out / "leaderboard.csv", lambda f: f.write(text))
     return json_path, csv_path
 
 

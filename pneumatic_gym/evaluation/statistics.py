@@ -49,6 +49,7 @@ __all__ = [
     "holm",
     "iqm",
     "iqm_interval",
+    "leaderboard_statistics",
     "paired_comparison",
     "paired_values",
     "share_interval",
@@ -511,6 +512,38 @@ def compare_to_best(
     adjusted = dict(zip(family, holm([comps[c].wilcoxon_p for c in family]), strict=True))
     for cid in names:
         out["comparisons"][cid] = {**comps[cid].to_dict(), "wilcoxon_p_holm": adjusted.get(cid, 1.0)}
+    return out
+
+
+def leaderboard_statistics(
+    records: Sequence[Mapping[str, Any]],
+    scenarios: Sequence[str],
+    candidates: Sequence[str],
+    *,
+    metric: str = "iae",
+    confidence: float = 0.95,
+    n_resamples: int = 9999,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """`compare_to_best` on each scenario: the statistics of a benchmark's leaderboards.
+
+    Returns
+    -------
+    dict
+        ``{"method", "metric", "confidence", "n_resamples", "seed", "candidates", "scenarios": {name:
+        compare_to_best(...)}, "skipped": {name: reason}}`` (a scenario none of ``candidates`` was scored
+        on is skipped, with the reason). JSON-ready; the same records give the same document, bit for bit.
+    """
+    out: dict[str, Any] = {"method": INTERVAL_METHOD, "metric": metric, "confidence": confidence,
+                           "n_resamples": int(n_resamples), "seed": int(seed), "candidates": list(candidates),
+                           "scenarios": {}, "skipped": {}}  # fmt: skip
+    for name in scenarios:
+        try:
+            out["scenarios"][name] = compare_to_best(records, name, candidates, metric=metric,
+                                                     confidence=confidence, n_resamples=n_resamples,
+                                                     seed=seed)  # fmt: skip
+        except ValueError as exc:
+            out["skipped"][name] = str(exc)
     return out
 
 
