@@ -100,23 +100,38 @@ def phase_metrics(traj: Trajectories, scenario: Scenario) -> dict[str, Any]:
     """Metrics of one paper run, per phase, flattened (``iae_after_learning``, ...) plus per-period IAE.
 
     Every window is scored by the harness (`runner.score` on ``scenario`` with the phases and periods as
-    its windows); only the first episode (row) of ``traj`` is reported.
+    its windows); only the first episode (row) of ``traj`` is reported (`phase_metrics_rows`: all).
     """
+    return phase_metrics_rows(traj, scenario, rows=1)[0]
+
+
+def phase_metrics_rows(
+    traj: Trajectories, scenario: Scenario, rows: int | None = None
+) -> list[dict[str, Any]]:
+    """`phase_metrics` of each of the first ``rows`` episodes of ``traj`` (default all)."""
     phases, periods = _phases(scenario), _periods(scenario)
-    windows = score(traj, replace(scenario, windows=(*phases, *periods)), segments=True)[0]["windows"]
-    out: dict[str, Any] = {}
-    for w in phases:
-        m = windows[w.name]
-        for key in _PHASE_KEYS:
-            out[f"{key}_{w.name}"] = m[key]
-        out[f"max_overshoot_{w.name}"] = max((s["overshoot"] for s in m["segments"]), default=None)
-        if w.load_change_time is not None:
-            out["recovery_time"] = m["recovery_time"]
-            # the largest deviation after the change, before the next setpoint jump (m)
-            after = traj.window(w.load_change_time, w.load_change_time + 0.25 * _period(scenario))
-            out["peak_error_after_change"] = float(np.abs(after.setpoint[0] - after.position[0]).max())
-    out["iae_per_period"] = [windows[w.name]["iae"] for w in periods]
-    return out
+    n = traj.num_episodes if rows is None else rows
+    part = traj if n == traj.num_episodes else Trajectories(
+        traj.time, traj.position[:n], traj.setpoint[:n], traj.voltage[:n], traj.spring[:n], traj.seeds[:n],
+        traj.terminated[:n], traj.wall_time)  # fmt: skip
+    scored = score(part, replace(scenario, windows=(*phases, *periods)), segments=True)
+    outs = []
+    for i, rec in enumerate(scored):
+        windows = rec["windows"]
+        out: dict[str, Any] = {}
+        for w in phases:
+            m = windows[w.name]
+            for key in _PHASE_KEYS:
+                out[f"{key}_{w.name}"] = m[key]
+            out[f"max_overshoot_{w.name}"] = max((s["overshoot"] for s in m["segments"]), default=None)
+            if w.load_change_time is not None:
+                out["recovery_time"] = m["recovery_time"]
+                # the largest deviation after the change, before the next setpoint jump (m)
+                after = part.window(w.load_change_time, w.load_change_time + 0.25 * _period(scenario))
+                out["peak_error_after_change"] = float(np.abs(after.setpoint[i] - after.position[i]).max())
+        out["iae_per_period"] = [windows[w.name]["iae"] for w in periods]
+        outs.append(out)
+    return outs
 
 
 def _s(seconds: float | None) -> str:
@@ -173,6 +188,154 @@ def summarize(metrics: Mapping[str, Mapping[str, Any]]) -> list[dict[str, Any]]:
                 "than AFPDC after learning and after the change")  # fmt: skip
         claims.append(_claim(None if None in both else all(both), text, evidence))
     return claims
+
+
+# -- the claims over a set of conditions ---------------------------------------------------------------
+
+CONDITIONS = 32
+"""Conditions (episodes) the claims are judged on by default (``--conditions``)."""
+
+CONDITION_AMPLITUDES: tuple[float, float] = (0.04, 0.06)
+"""Square-wave amplitudes (m) of the conditions: uniform about the paper's 50 mm."""
+
+CLAIM_CONTROLLERS: tuple[str, ...] = ("anfc", "afpdc", "anfc-leaky")
+"""The controllers the claims name (``anfc-leaky`` where the run has tuned parameters)."""
+
+BOUND_SHARE = 0.8
+"""A bound claim (no overshoot above 1 %) holds when, at the confidence level, it holds in at least this
+share of the conditions (the lower end of the share's Clopper-Pearson interval at or above it), does not
+hold when the upper end is below it, and is undecided otherwise."""
+
+CONFIDENCE = 0.95
+"""Two-sided confidence level of the claims' intervals."""
+
+
+def condition_scenario(scenario: Scenario, n: int = CONDITIONS) -> Scenario:
+    """The paper's experiment (``paper-load-change``, any length) over ``n`` conditions, one per seed 0..n-1.
+
+    Each condition draws, from its seed, a spring constant before and one after the change, both uniform
+    over the training range of `LoadContext` (500-3000 N/m; the change at the scenario's time, 196 s at
+    full length), then the square wave's amplitude, uniform over `CONDITION_AMPLITUDES` (the period is the
+    paper's). Everything else (windows, learning from zero weights) is the paper's run. Every controller
+    sees the same conditions: the comparisons are paired per condition.
+    """
+    from pneumatic_gym.loads import LoadContext
+    from pneumatic_gym.references import RandomSquareWave
+
+    change = scenario.load_change_time
+    lo, hi = CONDITION_AMPLITUDES
+    load = LoadContext(change_probability=1.0, change_time_range=(change, change))
+    env_kwargs = {**scenario.env_kwargs, "load": load,
+                  "reference": RandomSquareWave(CONDITION_AMPLITUDES, _period(scenario))}  # fmt: skip
+    return replace(scenario, seeds=tuple(range(n)), env_kwargs=env_kwargs, reset_options={},
+                   description=f"{scenario.description}, over {n} conditions: springs before and after the "
+                   f"change uniform over 500-3000 N/m, amplitude uniform over {1e3 * lo:g}-{1e3 * hi:g} mm")
+
+
+def _hold(scenario: Scenario) -> float:
+    """Half a period: what a never-settled step or never-recovered change counts as (s)."""
+    return 0.5 * _period(scenario)
+
+
+def _verdict(holds: bool | None) -> str:
+    return {True: "holds", False: "does not hold", None: "undecided"}[holds]
+
+
+def _ratio_verdict(ci: Sequence[float]) -> bool | None:
+    """Holds when the paired ratio's interval lies below 1 - MARGIN, does not when above, else undecided."""
+    if ci[1] < 1.0 - MARGIN:
+        return True
+    if ci[0] > 1.0 - MARGIN:
+        return False
+    return None
+
+
+def claims_over_conditions(
+    per_condition: Mapping[str, Sequence[Mapping[str, Any]]],
+    hold: float,
+    *,
+    confidence: float = CONFIDENCE,
+    n_resamples: int = 9999,
+    seed: int = 0,
+) -> list[dict[str, Any]]:
+    """The paper's claims (those of `summarize`, in its order) judged over paired conditions.
+
+    ``per_condition[cid][i]`` is `phase_metrics` of controller ``cid`` on condition ``i``. A ratio claim
+    "A is better than B" compares the per-condition ratio A / B (`statistics.paired_comparison`): it holds
+    when the interval of the median ratio lies below ``1 - MARGIN``, does not hold when it lies above,
+    and is undecided when it contains ``1 - MARGIN``. A time that does not exist (a step that never
+    settles, a change never recovered from) counts as ``hold`` seconds (the rest of the hold). The bound
+    claim (no overshoot above `OVERSHOOT_FREE` % on any step after the change) is judged by the share of
+    conditions where it holds and its Clopper-Pearson interval against `BOUND_SHARE`. The Wilcoxon
+    p-values of the claims (a binomial test against `BOUND_SHARE` for the bound) form one family,
+    Holm-adjusted (``wilcoxon_p_holm``).
+    """
+    from scipy import stats as _stats
+
+    from pneumatic_gym.evaluation.statistics import holm, paired_comparison, share_interval
+
+    def values(cid: str, key: str) -> np.ndarray:
+        return np.array([hold if m[key] is None else float(m[key]) for m in per_condition[cid]])
+
+    def ratio_claim(text: str, a: str, b: str, keys: Sequence[str]) -> dict[str, Any]:
+        comps = [paired_comparison(values(a, k), values(b, k), a=a, b=b, metric=k, confidence=confidence,
+                                   n_resamples=n_resamples, seed=seed) for k in keys]  # fmt: skip
+        verdicts = [_ratio_verdict(c.median_ratio_ci) for c in comps]
+        holds = False if False in verdicts else (None if None in verdicts else True)
+        evidence = "; ".join(
+            f"{c.metric}: median ratio {a}/{b} {c.median_ratio:.3f} [{c.median_ratio_ci[0]:.3f}, "
+            f"{c.median_ratio_ci[1]:.3f}], P({a} better) {c.p_better:.2f}" for c in comps)  # fmt: skip
+        return {"claim": text, "kind": "ratio", "holds": holds, "verdict": _verdict(holds),
+                "evidence": f"{evidence} (n = {comps[0].n_pairs} conditions)", "margin": MARGIN,
+                "n_conditions": comps[0].n_pairs, "comparisons": [c.to_dict() for c in comps],
+                "p_value": max(c.wilcoxon_p for c in comps)}  # fmt: skip
+
+    texts = [c["claim"] for c in summarize({cid: _PLACEHOLDER for cid in ("anfc", "afpdc")})]
+    claims = [
+        ratio_claim(texts[0], "anfc", "afpdc", ["iae_after_learning"]),
+        ratio_claim(texts[1], "anfc", "afpdc", ["iae_after_change"]),
+        ratio_claim(texts[2], "anfc", "afpdc", ["recovery_time"]),
+        ratio_claim(texts[3], "anfc", "afpdc", ["settling_time_after_change"]),
+    ]
+    over = np.array([0.0 if m["max_overshoot_after_change"] is None else m["max_overshoot_after_change"]
+                     for m in per_condition["anfc"]])  # fmt: skip
+    k, n = int(np.sum(over < OVERSHOOT_FREE)), int(over.size)
+    lo, hi = share_interval(k, n, confidence)
+    holds = True if lo >= BOUND_SHARE else (False if hi < BOUND_SHARE else None)
+    claims.append({
+        "claim": texts[4], "kind": "bound", "holds": holds, "verdict": _verdict(holds),
+        "evidence": f"holds in {k} of {n} conditions, share {k / n:.2f} [{lo:.2f}, {hi:.2f}] against "
+                    f"{BOUND_SHARE:g}; max overshoot ANFC median {np.median(over):.2f} %, "
+                    f"max {over.max():.2f} %",
+        "margin": MARGIN, "n_conditions": n, "share": k / n, "share_ci": [lo, hi],
+        "bound_share": BOUND_SHARE,
+        "p_value": float(_stats.binomtest(k, n, BOUND_SHARE, alternative="greater").pvalue),
+    })  # fmt: skip
+    claims.append(ratio_claim(texts[5], "afpdc", "anfc", ["iae_during_learning"]))
+    if "anfc-leaky" in per_condition:
+        text = summarize({c: _PLACEHOLDER for c in ("anfc", "afpdc", "anfc-leaky")})[6]["claim"]
+        claims.append(ratio_claim(text, "anfc-leaky", "afpdc", ["iae_after_learning", "iae_after_change"]))
+    for claim, p in zip(claims, holm([c["p_value"] for c in claims]), strict=True):
+        claim["p_value_holm"] = p
+    return claims
+
+
+_PLACEHOLDER: dict[str, Any] = {key: 1.0 for key in (
+    "iae_after_learning", "iae_after_change", "recovery_time", "settling_time_after_change",
+    "max_overshoot_after_change", "iae_during_learning")}  # fmt: skip
+"""Phase metrics that let `summarize` be called for its claim texts alone."""
+
+
+def conditions_job(controller: str, conditions: int, quick: bool, horizon_scale: float,
+                   overrides: dict[str, Any], plant: str = "linear") -> list[dict[str, Any]]:  # fmt: skip
+    """One controller on the run's `condition_scenario`, batched through the vector env: its
+    `phase_metrics` per condition (without the per-period IAEs)."""
+    base = get_scenario("paper-load-change", quick=quick, horizon_scale=horizon_scale).with_plant(plant)
+    scenario = condition_scenario(base, conditions)
+    policy = make_controller(controller, params=plant_params(plant)[1], dt=scenario.dt, overrides=overrides,
+                             tuned=False)  # fmt: skip
+    rows = phase_metrics_rows(rollout(policy, scenario), scenario)
+    return [{k: v for k, v in m.items() if k != "iae_per_period"} for m in rows]
 
 
 def _variants() -> list[tuple[str, str, dict[str, Any], dict[str, Any]]]:
@@ -324,6 +487,16 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9.=+-]+", "_", text).strip("_")
 
 
+def condition_jobs(args: argparse.Namespace, overrides: Mapping[str, Any]) -> list[Job]:
+    """The claims' controllers on the conditions (`conditions_job`), one job each; none for
+    ``--conditions 0``."""
+    cids = [c for c in CLAIM_CONTROLLERS if c not in TUNED_ONLY or overrides]
+    return [Job(f"conditions-{args.conditions}-{cid}", conditions_job,
+                {"controller": cid, "conditions": args.conditions, "quick": args.quick,
+                 "horizon_scale": args.horizon_scale, "overrides": dict(overrides), "plant": args.plant})
+            for cid in (cids if args.conditions else [])]  # fmt: skip
+
+
 def study_jobs(args: argparse.Namespace, overrides: Mapping[str, Any]) -> tuple[list[Job], list[Job]]:
     """The sensitivity and long-run jobs of a command line (either list may be empty)."""
     common = {"horizon_scale": args.horizon_scale, "overrides": dict(overrides), "plant": args.plant}
@@ -411,6 +584,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--plant", choices=PLANTS, default="linear",
                         help="'linear' (PneumaticPosition-v0, default) or 'nonlinear' "
                         "(PneumaticPositionNonlinear-v0)")  # fmt: skip
+    parser.add_argument("--conditions", type=int, default=CONDITIONS, metavar="N",
+                        help=f"judge the claims over N conditions (default {CONDITIONS}: seeds 0..N-1 of "
+                        "springs before/after the change from the training range and amplitudes 40-60 mm); "
+                        "0 judges them on the single run at the paper's conditions")  # fmt: skip
+    parser.add_argument("--resamples", type=int, default=9999,
+                        help="bootstrap resamples of the claims' intervals (default 9999)")
     parser.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity runs")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument("--long-run", type=int, default=0, metavar="PERIODS",
@@ -423,6 +602,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args.backend_options = backend_options(args, parser)
     if not (args.horizon_scale > 0 and math.isfinite(args.horizon_scale)):
         parser.error(f"--horizon-scale must be positive, got {args.horizon_scale}")
+    if args.conditions < 0 or args.conditions == 1:
+        parser.error(f"--conditions must be 0 (the single run) or at least 2, got {args.conditions}")
+    if args.resamples < 1:
+        parser.error(f"--resamples must be a positive integer, got {args.resamples}")
     if args.long_run < 0:
         parser.error(f"--long-run must be a number of periods >= 0, got {args.long_run}")
     try:
@@ -463,7 +646,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         metrics[cid]["config"] = policy.config() if hasattr(policy, "config") else {}
         timings["rollout_s"][cid] = round(trajs[cid].wall_time, 3)
         metrics[cid]["plant"] = args.plant
-    claims = summarize(metrics)
+    single = summarize(metrics)
     parameters = f"overrides from --params {args.params}" if overrides else "constructor defaults (not tuned)"
     summary: dict[str, Any] = {
         "plant": args.plant,
@@ -472,14 +655,34 @@ def main(argv: Sequence[str] | None = None) -> int:
         "controller_overrides": overrides,
         "controller_params_plant": overrides_plant(args.params, args.plant),
         "controllers": metrics,
-        "claims": claims,
     }
+    cond_jobs = condition_jobs(args, overrides)
     sens_jobs, long_jobs = study_jobs(args, overrides)
-    if sens_jobs or long_jobs:
-        study = run_jobs([*sens_jobs, *long_jobs], out / "jobs", name="reproduce_paper",
+    results: dict[str, Any] = {}
+    if cond_jobs or sens_jobs or long_jobs:
+        study = run_jobs([*cond_jobs, *sens_jobs, *long_jobs], out / "jobs", name="reproduce_paper",
                          **args.backend_options).exit_on_failure()  # fmt: skip
         timings["jobs"] = study.timings
         results = dict(zip([j.key for j in study.jobs], study.results, strict=True))
+    if cond_jobs:
+        per = {j.description["controller"]: results[j.key] for j in cond_jobs}
+        cscenario = condition_scenario(scenario, args.conditions)
+        tic = time.perf_counter()
+        claims = claims_over_conditions(per, _hold(scenario), n_resamples=args.resamples)
+        timings["claims_statistics_s"] = round(time.perf_counter() - tic, 3)
+        for claim, one in zip(claims, single, strict=True):
+            claim["single_run"] = {"holds": one["holds"], "verdict": _verdict(one["holds"]),
+                                   "evidence": one["evidence"]}  # fmt: skip
+        summary["conditions"] = {
+            "n": args.conditions, "seeds": list(cscenario.seeds), "scenario": describe_scenario(cscenario),
+            "confidence": CONFIDENCE, "n_resamples": args.resamples, "bound_share": BOUND_SHARE,
+            "never_counts_as_s": _hold(scenario),
+            "metrics": {cid: {k: [m[k] for m in rows] for k in rows[0]} for cid, rows in per.items()},
+        }  # fmt: skip
+    else:
+        claims = [{**c, "verdict": _verdict(c["holds"]), "n_conditions": 1} for c in single]
+    summary["claims"] = claims
+    if sens_jobs or long_jobs:
         if sens_jobs:
             summary["sensitivity"] = [results[j.key] for j in sens_jobs]
         if long_jobs:
@@ -509,9 +712,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     print("IAE [mm s] per phase: during learning, after learning, around change, after change;"
           " max overshoot after change; recovery time [s]")  # fmt: skip
     print("\n".join(rows))
+    where = f"over {args.conditions} conditions" if cond_jobs else "on the single run"
+    print(f"the paper's claims, {where}:")
     for c in claims:
         verdict = {True: "holds", False: "does NOT hold", None: "undecided"}[c["holds"]]
         print(f"- {c['claim']}: {verdict} ({c['evidence']})")
+        if "single_run" in c:
+            print(f"    single run at the paper's conditions: {c['single_run']['verdict']} "
+                  f"({c['single_run']['evidence']})")  # fmt: skip
     if "sensitivity" in summary:
         print("sensitivity (IAE after learning / after change, mm s):")
         for v in summary["sensitivity"]:

@@ -24,6 +24,7 @@ __all__ = [
     "PiecewiseConstant",
     "SquareWave",
     "RandomSteps",
+    "RandomSquareWave",
     "Ramp",
     "Sine",
     "PointToPoint",
@@ -161,6 +162,41 @@ class SquareWave(_Deterministic):
 
 PAPER_SQUARE_WAVE = SquareWave()
 """The square-wave setpoint of our Fig. 6 reading (see `SquareWave`)."""
+
+
+@dataclass(frozen=True)
+class RandomSquareWave:
+    """A square wave ``+-a`` about mid-stroke whose amplitude ``a`` (m) is drawn per episode, uniform in
+    ``amplitude_range``; ``period`` (s) as `SquareWave`. ``sample`` takes one uniform from the env's
+    generator (after the load's draws), so equal seeds give equal waves.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> wave = RandomSquareWave((0.04, 0.06)).sample(np.random.default_rng(0), 192.0)
+    >>> round(wave.high, 4), wave.low == -wave.high, wave.period
+    (0.0527, True, 16.0)
+    """
+
+    amplitude_range: tuple[float, float] = (0.04, 0.06)
+    period: float = 16.0
+
+    def __post_init__(self) -> None:
+        lo, hi = (_positive("RandomSquareWave.amplitude_range", v) for v in self.amplitude_range)
+        if hi < lo:
+            raise ValueError("RandomSquareWave.amplitude_range must be (low, high) with low <= high")
+        object.__setattr__(self, "amplitude_range", (lo, hi))
+        object.__setattr__(self, "period", _positive("RandomSquareWave.period", self.period))
+
+    def sample(self, rng: np.random.Generator, duration: float) -> SquareWave:
+        a = float(rng.uniform(*self.amplitude_range))
+        return SquareWave(low=-a, high=a, period=self.period)
+
+    def __call__(self, t: Any) -> Any:
+        raise TypeError("RandomSquareWave is a generator: call .sample(rng, duration) for a profile")
+
+    def extent(self) -> float:
+        return self.amplitude_range[1]
 
 
 @dataclass(frozen=True)

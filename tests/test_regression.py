@@ -24,8 +24,9 @@ import pytest
 
 REFERENCE = Path(__file__).with_name("data") / "regression_reference.json"
 
-PAPER_ARGS = ["--no-sensitivity", "--no-plots"]
-"""``benchmarks.reproduce_paper`` as pinned: the full paper-load-change run, tuned parameters."""
+PAPER_ARGS = ["--no-sensitivity", "--no-plots", "--conditions", "0"]
+"""``benchmarks.reproduce_paper`` as pinned: the full paper-load-change run, tuned parameters, the claims on
+that single run (``--conditions 0``)."""
 
 SCORE_RUNS: tuple[tuple[str, ...], ...] = (
     ("--quick", "--controllers", "zero,anfc,anfc-leaky,anfc-pretrained,afpdc,fuzzy-pd,pid,oracle",
