@@ -1,0 +1,57 @@
+"""Every training seed of the learned settings shipped and loadable (controllers/checkpoints/<id>/seeds/)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from controllers.registry import (
+    LEARNED,
+    make_controller,
+    seed_ids,
+    shipped_seed,
+    split_seed_id,
+    training_seeds,
+)
+from controllers.rl import CHECKPOINT_DIR
+
+pytest.importorskip("stable_baselines3")
+
+COMPLETE = [s for s in LEARNED if len(training_seeds(s)) >= 5]
+
+
+def test_seed_ids():
+    assert split_seed_id("ppo@3") == ("ppo", 3) and split_seed_id("ppo") == ("ppo", None)
+    assert split_seed_id("pid@3") == ("pid@3", None)
+
+
+@pytest.mark.parametrize("setting", COMPLETE)
+def test_every_seed_is_shipped_with_the_default_marked(setting):
+    seeds = training_seeds(setting)
+    shipped = shipped_seed(setting)
+    assert len(seeds) >= 5 and shipped in seeds
+    assert seed_ids(setting) == [f"{setting}@{k}" for k in seeds if k != shipped]
+    top = json.loads((CHECKPOINT_DIR / setting / "meta.json").read_text())
+    assert top["shipped"] is True and top["seed"] == shipped
+    for k, folder in seeds.items():
+        meta = json.loads((folder / "meta.json").read_text())
+        assert meta["seed"] == k and meta["shipped"] == (k == shipped)
+        text = json.dumps(meta)
+        assert "/work/" not in text and "/tmp/" not in text  # commands recorded with relative paths
+        assert meta.get("deploy_action_repeat") == top.get("deploy_action_repeat")
+
+
+@pytest.mark.parametrize("setting", COMPLETE)
+def test_the_shipped_seeds_compact_copy_acts_as_the_shipped_agent(setting):
+    from controllers.rl import rollout_iae
+
+    plant = "nonlinear" if setting.endswith("-nl") else "linear"
+
+    def iaes(cid: str) -> np.ndarray:
+        return rollout_iae(make_controller(cid), range(3), n_steps=400, plant=plant)
+
+    shipped = iaes(setting)
+    np.testing.assert_array_equal(iaes(f"{setting}@{shipped_seed(setting)}"), shipped)
+    assert all(not np.array_equal(iaes(cid), shipped) for cid in seed_ids(setting))
