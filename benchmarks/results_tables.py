@@ -9,7 +9,9 @@
         --tuning-transfer results/nonlinear-linear-tuned \\
         --paper docs/figures/summary.json docs/figures/nonlinear/summary.json
 
-Prints, in this order: the leaderboard of each plant (mean IAE per scenario and controller), the
+Prints, in this order: the leaderboard of each plant (each controller's median per-episode IAE ratio to
+the best hand-written controller of each scenario, with its BCa interval; then mean IAE per scenario and
+controller), the learned settings over their training seeds (from a ``score --all-seeds`` run), the
 Monte-Carlo metrics of each plant, the transfer of a tuning (the linear plant's tuned parameters on the
 nonlinear plant, records with ``"tuned_on": "linear"``, against the nonlinear plant's own set), the
 paper's per-phase IAEs and its claims on both plants side by side. Every number is computed here from
@@ -27,11 +29,19 @@ from typing import Any
 
 import numpy as np
 
+from controllers.registry import BASELINES, LEARNED, shipped_seed
+from pneumatic_gym.evaluation.report import format_ratio
+from pneumatic_gym.evaluation.statistics import leaderboard_statistics, seed_summary
+
 SCENARIO_ORDER = ("paper-static", "paper-load-change", "random-steps", "sine-tracking", "monte-carlo",
                   "monte-carlo-heldout")  # fmt: skip
 REFERENCES = ("oracle", "mpc", "zero")
 """Not contenders: the model-based references (they know the model and the load) and doing nothing."""
-HAND_WRITTEN = ("anfc", "anfc-leaky", "anfc-pretrained", "afpdc", "fuzzy-pd", "pid")
+HAND_WRITTEN = BASELINES
+"""The hand-written contenders (`controllers.registry.BASELINES`): the best of them on a scenario (lowest
+median IAE) is the reference of every ratio."""
+RL_SCENARIOS = ("monte-carlo", "monte-carlo-heldout")
+"""The scenarios of the learned settings' table over training seeds."""
 PHASES = (("iae_during_learning", "during learning"), ("iae_after_learning", "after learning"),
           ("iae_around_change", "around change"), ("iae_after_change", "after change"))  # fmt: skip
 
@@ -114,6 +124,87 @@ def leaderboard(groups: Mapping[tuple[str, str, str], list[Mapping[str, Any]]], 
             cells[cols.index(best)] = f"**{cells[cols.index(best)]}**"
         rows.append([f"{s} ({n})", *cells])
     return markdown_table(["scenario", *cols], rows)
+
+
+def plant_statistics(records: Sequence[Mapping[str, Any]], plant: str) -> dict[str, Any]:
+    """`statistics.leaderboard_statistics` of one plant's records (every scenario of `SCENARIO_ORDER`
+    scored), against the best of `HAND_WRITTEN`; the same numbers as the run's ``statistics.json``."""
+    mine = [r for r in records if r["plant"] == plant]
+    names = [s for s in SCENARIO_ORDER if any(r["scenario"] == s for r in mine)]
+    return leaderboard_statistics(mine, names, HAND_WRITTEN)
+
+
+def _shown(name: str) -> bool:
+    """A controller of the leaderboards: not a training seed besides the shipped one (``<id>@<seed>``)."""
+    return "@" not in name
+
+
+def ratio_leaderboard(stats: Mapping[str, Any], groups: Groups, plant: str) -> str:
+    """Each controller's median per-episode IAE ratio to the best hand-written controller, per scenario
+    (columns: the scenario, its number of paired episodes and its reference), with the BCa interval;
+    bold where the interval lies below 1. The learned agents at their shipped seed."""
+    cols = [c for c in controller_order(groups, plant) if _shown(c)]
+    tables = stats["scenarios"]
+    header = ["controller", *(f"{name} ({t['n_pairs']}; vs {t['reference']})" for name, t in tables.items())]
+    rows = []
+    for c in cols:
+        cells = []
+        for t in tables.values():
+            comp = t["comparisons"].get(c)
+            if comp is None:
+                cells.append("-")
+                continue
+            text = format_ratio(comp)
+            ci = comp.get("median_ratio_ci")
+            cells.append(f"**{text}**" if ci is not None and ci[1] < 1.0 else text)
+        rows.append([c, *cells])
+    return markdown_table(header, rows)
+
+
+def rl_seed_rows(stats: Mapping[str, Any], plant: str, scenarios: Sequence[str] = RL_SCENARIOS
+                 ) -> list[dict[str, Any]]:  # fmt: skip
+    """Per learned setting and scenario: `statistics.seed_summary` of its per-seed median ratios to the
+    best hand-written controller (``<id>`` is the shipped seed, ``<id>@<seed>`` the others)."""
+    out = []
+    for name in scenarios:
+        table = stats["scenarios"].get(name)
+        if table is None:
+            continue
+        settings = [c for c in LEARNED if c in table["comparisons"]]
+        for setting in settings:
+            shipped = shipped_seed(setting)
+            per = {shipped if shipped is not None else -1: table["comparisons"][setting]["median_ratio"]}
+            for cid, comp in table["comparisons"].items():
+                base, _, seed = cid.partition("@")
+                if base == setting and seed.isdigit():
+                    per[int(seed)] = comp["median_ratio"]
+            out.append({"plant": plant, "setting": setting, "scenario": name, "n_pairs": table["n_pairs"],
+                        "reference": table["reference"], **seed_summary(per, shipped)})  # fmt: skip
+    return out
+
+
+def seed_cells(summary: Mapping[str, Any]) -> list[str]:
+    """Cells of a `statistics.seed_summary`: ``min / median / max``, ``IQM [low, high]``, the per-seed values
+    (``*`` the shipped default)."""
+    per = ", ".join(f"{k}{'*' if int(k) == summary['shipped'] else ''} {v:.3f}"
+                    for k, v in summary["per_seed"].items())  # fmt: skip
+    lo, hi = summary["iqm_ci"]
+    return [f"{summary['min']:.3f} / {summary['median']:.3f} / {summary['max']:.3f}",
+            f"{summary['iqm']:.3f} [{lo:.3f}, {hi:.3f}]", per]  # fmt: skip
+
+
+def rl_seeds_table(rows: Sequence[Mapping[str, Any]]) -> str:
+    """`rl_seed_rows` as a table: per-seed median ratios (min / median / max), their IQM with its
+    stratified bootstrap interval, the shipped seed's ratio, each seed's."""
+    header = ["plant", "setting", "scenario (episodes; vs)", "seeds", "per-seed ratio min / median / max",
+              "IQM over seeds [95 % CI]", "shipped seed (default)", "per seed (* shipped)"]  # fmt: skip
+    lines = []
+    for r in rows:
+        shipped = "-" if r["shipped_value"] is None else f"seed {r['shipped']}: {r['shipped_value']:.3f}"
+        range_, iqm_, per = seed_cells(r)
+        lines.append([r["plant"], r["setting"], f"{r['scenario']} ({r['n_pairs']}; {r['reference']})",
+                      str(r["n_seeds"]), range_, iqm_, shipped, per])  # fmt: skip
+    return markdown_table(header, lines)
 
 
 def metrics_table(groups: Mapping[tuple[str, str, str], list[Mapping[str, Any]]], plant: str,
@@ -206,8 +297,14 @@ def claims_table(summaries: Sequence[Mapping[str, Any]]) -> str:
             other = s["claims"][k]
             if other["claim"] != claim["claim"]:
                 raise ValueError(f"the summaries list different claims at {k}: {claim['claim']!r}")
-            verdict = "holds" if other["holds"] else "**does not hold**"
-            cells.append(f"{verdict} ({other['evidence']})")
+            verdict = {True: "holds", False: "**does not hold**", None: "undecided"}[other["holds"]]
+            text = f"{verdict} ({other['evidence']})"
+            if "p_value_holm" in other:
+                text += f"; Holm p {other['p_value_holm']:.2g}"
+            if "single_run" in other:
+                one = other["single_run"]
+                text += f"; single run at the paper's conditions: {one['verdict']} ({one['evidence']})"
+            cells.append(text)
         rows.append([claim["claim"], *cells])
     return markdown_table(["claim", *plants], rows)
 
@@ -274,11 +371,22 @@ def main(argv: list[str] | None = None) -> str:
             parser.error(f"--scores {path}: {twice[0]} is also in an earlier --scores folder")
         groups.update(new)
     plants = sorted({p for (p, _, _) in groups})
+    all_records = [r for recs in groups.values() for r in recs]
+    stats = {plant: plant_statistics(all_records, plant) for plant in plants}
+    groups = {k: v for k, v in groups.items() if _shown(k[2])}  # the training seeds: their own table
     for plant in plants:
         parts += [
+            f"### Leaderboard: {plant} plant (median per-episode IAE ratio to the best hand-written "
+            "controller [95 % BCa interval]; columns: scenario (paired episodes; the reference))",
+            ratio_leaderboard(stats[plant], groups, plant),
             f"### Leaderboard: {plant} plant (mean IAE, mm s ± std over seeds)",
             leaderboard(groups, plant),
         ]
+    seed_rows = [r for plant in plants for r in rl_seed_rows(stats[plant], plant)]
+    if seed_rows:
+        parts += ["### Learned settings over their training seeds (median per-episode IAE ratio to the best "
+                  "hand-written controller, per training seed; * the shipped default)",
+                  rl_seeds_table(seed_rows)]  # fmt: skip
     for plant in plants:
         n = len(groups.get((plant, "monte-carlo", "zero"), next(iter(groups.values()))))
         parts += [f"### Monte Carlo, {plant} plant (means over {n} episodes)", metrics_table(groups, plant)]

@@ -49,10 +49,12 @@ from typing import Any
 
 import numpy as np
 
-HAND_WRITTEN_BASELINES: tuple[str, ...] = (
-    "anfc", "anfc-leaky", "anfc-pretrained", "afpdc", "fuzzy-pd", "pid"
-)  # fmt: skip
-"""The hand-written controllers the goal compares with (issue 12): not ``oracle``, ``mpc`` or ``zero``."""
+from controllers.registry import BASELINES, shipped_seed
+from pneumatic_gym.evaluation.statistics import seed_summary
+
+HAND_WRITTEN_BASELINES: tuple[str, ...] = BASELINES
+"""The hand-written controllers the goal compares with (`controllers.registry.BASELINES`): not ``oracle``,
+``mpc`` or ``zero``."""
 
 GOAL_SCENARIOS: tuple[str, ...] = ("monte-carlo", "monte-carlo-heldout")
 """The scenarios of the goal: 1000 episodes each, training loads and held-out loads."""
@@ -194,8 +196,9 @@ def seed_medians_rows(records: Iterable[Mapping[str, Any]],
     median over the group's seeds of (its median IAE / the best baseline's median IAE)."""
     table = index_iae(records)
     groups: dict[tuple[str, str, str], list[float]] = {}
-    for (plant, scenario, name), values in table.items():
-        if "@" not in name or scenario not in GOAL_SCENARIOS:
+    seeded = {name.split("@")[0] for (_, _, name) in table if "@" in name}
+    for (plant, scenario, name), values in table.items():  # <id>@<seed>, and <id> itself: the shipped seed
+        if not ("@" in name or name in seeded) or scenario not in GOAL_SCENARIOS:
             continue
         medians = []
         for b in baselines:
@@ -207,6 +210,23 @@ def seed_medians_rows(records: Iterable[Mapping[str, Any]],
         )
     return [{"plant": p, "agent": g, "scenario": s, "seeds": len(v), "median_over_seeds": float(np.median(v)),
              "per_seed": v} for (p, g, s), v in sorted(groups.items())]  # fmt: skip
+
+
+def goal_over_seeds(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The goal's number over training seeds: `goal_rows` of ``<id>`` (the shipped seed) and ``<id>@<seed>``
+    grouped per (plant, setting, scenario), summarised by `statistics.seed_summary` (min / median / max,
+    IQM with a stratified bootstrap interval over the seeds, the shipped seed's number)."""
+    groups: dict[tuple[str, str, str], dict[int, float]] = {}
+    for r in rows:
+        base, _, seed = str(r["agent"]).partition("@")
+        if seed and not seed.isdigit():
+            continue
+        shipped = shipped_seed(base)
+        key = (r["plant"], base, r["scenario"])
+        k = int(seed) if seed else (shipped if shipped is not None else -1)
+        groups.setdefault(key, {})[k] = float(r["median_ratio"])
+    return [{"plant": p, "agent": a, "scenario": s, **seed_summary(v, shipped_seed(a))}
+            for (p, a, s), v in sorted(groups.items()) if len(v) > 1]  # fmt: skip
 
 
 def transfer_rows(records: Iterable[Mapping[str, Any]], agents: Sequence[str] = AGENTS,
@@ -250,6 +270,19 @@ def format_goal(rows: Sequence[Mapping[str, Any]]) -> str:
         [r["plant"], r["agent"], r["scenario"], f"{r['median_ratio']:.3f}", f"{r['ratio_of_medians']:.3f}",
          f"{1e3 * r['agent_median_iae']:.1f}",
          f"{r['best_baseline']} {1e3 * r['best_baseline_median_iae']:.1f}", "yes" if r["met"] else "no"]
+        for r in rows
+    ])  # fmt: skip
+
+
+def format_over_seeds(rows: Sequence[Mapping[str, Any]]) -> str:
+    """`goal_over_seeds` as a Markdown table."""
+    from benchmarks.results_tables import markdown_table, seed_cells
+
+    header = ["plant", "agent", "scenario", "seeds", "min / median / max", "IQM [95 % CI]",
+              "per seed (* shipped)", f"IQM <= {GOAL}"]  # fmt: skip
+    return markdown_table(header, [
+        [r["plant"], r["agent"], r["scenario"], str(r["n_seeds"]), *seed_cells(r),
+         "yes" if r["iqm_ci"][1] <= GOAL else ("no" if r["iqm_ci"][0] > GOAL else "undecided")]
         for r in rows
     ])  # fmt: skip
 
@@ -313,6 +346,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         verdict = goal_verdict(goal)
         transfer = transfer_rows(records)
         seeds = seed_medians_rows(records)
+        over_seeds = goal_over_seeds(goal)
     except (OSError, ValueError) as exc:
         print(f"python -m benchmarks.rl_goal: error: {exc}", file=sys.stderr)
         return 2
@@ -335,10 +369,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         for r in seeds:
             print(f"  {r['plant']:9s} {r['agent']:10s} {r['scenario']:20s} {r['median_over_seeds']:.3f} "
                   f"over {r['seeds']} seeds ({', '.join(f'{v:.3f}' for v in r['per_seed'])})")  # fmt: skip
+    if over_seeds:
+        print("\nThe goal over training seeds (the median per-episode ratio of each training seed; IQM over "
+              "seeds with a stratified bootstrap 95 % interval; * the shipped default)")
+        print(format_over_seeds(over_seeds))
     if args.out is not None:
         from pneumatic_gym.evaluation.io import write_json_atomic
 
         doc = {"goal": goal, "verdict": verdict, "transfer": transfer, "seed_medians": seeds,
+               "goal_over_seeds": over_seeds,
                "inputs": [str(p) for p in args.results]}  # fmt: skip
         write_json_atomic(args.out, doc)
         print(f"\nwrote {args.out}")

@@ -119,3 +119,36 @@ def test_markdown_table_is_markdown():
     text = rt.markdown_table(["a", "b c"], [["1", "x"], ["2", ""]])
     assert text == "| a | b c |\n|---|---|\n| 1 | x |\n| 2 |  |"
     assert rt.markdown_table(["only"], []) == "| only |\n|---|"
+
+
+def test_ratio_leaderboard_and_the_seeds_table(monkeypatch):
+    """Ratios to the best hand-written controller (lowest median IAE) with intervals; the learned setting over
+    its training seeds, the shipped one marked."""
+    monkeypatch.setattr(rt, "shipped_seed", lambda setting: 3)
+    base = [0.01 * (1 + (i % 7)) for i in range(40)]
+    recs = [_rec(c, "monte-carlo", i, f * v) for c, f in (("pid", 1.1), ("fuzzy-pd", 1.0), ("zero", 9.0))
+            for i, v in enumerate(base)]  # fmt: skip
+    for cid, f in (("ppo", 0.95), ("ppo@0", 1.2), ("ppo@1", 1.0), ("ppo@2", 0.9), ("ppo@4", 1.5)):
+        recs += [_rec(cid, "monte-carlo", i, f * v) for i, v in enumerate(base)]
+    stats = rt.plant_statistics(recs, "linear")
+    groups = rt.group(recs)
+    table = rt.ratio_leaderboard(stats, {k: v for k, v in groups.items() if "@" not in k[2]}, "linear")
+    assert "| monte-carlo (40; vs fuzzy-pd) |" in table.splitlines()[0] + " |"
+    lines = {line.split(" | ")[0][2:]: line for line in table.splitlines()[2:]}
+    assert lines["pid"] == "| pid | 1.100 [1.100, 1.100] |" and "ppo@0" not in lines
+    assert lines["ppo"] == "| ppo | **0.950 [0.950, 0.950]** |"
+    (row,) = rt.rl_seed_rows(stats, "linear")
+    assert row["n_seeds"] == 5 and row["shipped"] == 3 and row["shipped_value"] == pytest.approx(0.95)
+    assert (row["min"], row["median"], row["max"]) == pytest.approx((0.9, 1.0, 1.5))
+    assert row["iqm"] == pytest.approx((0.95 + 1.0 + 1.2) / 3)  # the middle three of five
+    text = rt.rl_seeds_table([row])
+    assert "3* 0.950" in text and "seed 3: 0.950" in text
+
+
+def test_claims_over_conditions_with_the_single_run():
+    claim = {"claim": "c1", "holds": None, "evidence": "median ratio 0.99 [0.97, 1.01]", "p_value_holm": 0.5,
+             "single_run": {"verdict": "holds", "evidence": "e"}}  # fmt: skip
+    summary = {"plant": "linear", "controllers": {}, "claims": [claim]}
+    row = rt.claims_table([summary]).splitlines()[-1]
+    assert row == ("| c1 | undecided (median ratio 0.99 [0.97, 1.01]); Holm p 0.5; single run at the paper's "
+                   "conditions: holds (e) |")  # fmt: skip

@@ -52,6 +52,7 @@ __all__ = [
     "leaderboard_statistics",
     "paired_comparison",
     "paired_values",
+    "seed_summary",
     "share_interval",
 ]
 
@@ -599,6 +600,28 @@ def iqm_interval(
     alpha = 0.5 * (1.0 - confidence)
     lo, hi = np.quantile(boot, [alpha, 1.0 - alpha])
     return iqm(x), (float(lo), float(hi))
+
+
+def seed_summary(
+    per_seed: Mapping[int, float],
+    shipped: int | None = None,
+    *,
+    confidence: float = 0.95,
+    n_resamples: int = 9999,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """One learned setting's score over its training seeds (one value per seed, e.g. its median ratio to
+    the best hand-written controller): ``n_seeds``, ``min``, ``median``, ``max``, ``iqm`` and ``iqm_ci``
+    (`iqm_interval`), ``per_seed`` (``{seed: value}``, sorted), ``shipped`` and ``shipped_value``."""
+    items = dict(sorted((int(k), float(v)) for k, v in per_seed.items()))
+    if not items:
+        raise ValueError("seed_summary needs at least one training seed")
+    values = np.array(list(items.values()))
+    value, ci = iqm_interval(values, confidence=confidence, n_resamples=n_resamples, seed=seed)
+    return {"n_seeds": len(items), "min": float(values.min()), "median": float(np.median(values)),
+            "max": float(values.max()), "iqm": value, "iqm_ci": list(ci),
+            "per_seed": {str(k): v for k, v in items.items()}, "shipped": shipped,
+            "shipped_value": items.get(shipped) if shipped is not None else None}  # fmt: skip
 
 
 def share_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
