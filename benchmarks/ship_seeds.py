@@ -68,12 +68,13 @@ def _copy(src: Path, dest: Path) -> None:
     write_atomic_path(dest, lambda path: shutil.copyfile(src, path))
 
 
-def _clean_meta(meta: dict[str, Any]) -> dict[str, Any]:
-    meta = json.loads(json.dumps(meta))
-    for holder in (meta, meta.get("provenance", {})):
-        if isinstance(holder.get("command"), str):
-            holder["command"] = relative_command(holder["command"])
-    return meta
+def _clean_meta(meta: Any) -> Any:
+    """``meta`` with every absolute path in its strings made relative (`relative_command`)."""
+    if isinstance(meta, dict):
+        return {k: _clean_meta(v) for k, v in meta.items()}
+    if isinstance(meta, list):
+        return [_clean_meta(v) for v in meta]
+    return relative_command(meta) if isinstance(meta, str) and "/" in meta else meta
 
 
 def ship_seed(setting: str, run: Path | None, seed: int, deploy_action_repeat: int | None,
@@ -111,8 +112,6 @@ def _mark_top(setting: str, shipped: int, seeds: Sequence[int]) -> None:
     """The top-level meta.json: marked the shipped default, pointing at the seeds, paths relative."""
     path = CHECKPOINT_DIR / setting / "meta.json"
     meta = _clean_meta(json.loads(path.read_text()))
-    if isinstance(meta.get("selection"), str):
-        meta["selection"] = relative_command(meta["selection"])
     meta["shipped"] = True
     meta["training_seeds"] = (f"{SEEDS_DIR}/<seed>/ holds every training seed of this setting "
                               f"({', '.join(map(str, seeds))}); this folder is seed {shipped}, the shipped "
