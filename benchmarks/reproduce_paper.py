@@ -20,6 +20,13 @@ One run of the ``paper-load-change`` scenario per controller (the square-wave se
   the paper's square wave (no load change) run for N periods (``long_run``);
 * ``long_run.png`` (with ``--long-run``): that per-period IAE, where an adaptation that drifts shows.
 
+The claims (``summary.json``'s ``claims``) are judged over ``--conditions`` (default 32) repetitions of
+the experiment, one per seed, each drawing the springs before and after the change from the training
+range and the square wave's amplitude from 40-60 mm (`condition_scenario`), paired per condition
+(`claims_over_conditions`: holds / does not hold / undecided by the interval of the paired ratio against
+``1 - MARGIN``; the overshoot bound by its share of conditions); each claim keeps the verdict of the
+single run at the paper's exact conditions as ``single_run`` (``--conditions 0``: that run alone).
+
 PID and the model-based oracle are drawn thinly for scale. ``--params FILE`` takes tuned constructor
 arguments ``{id: {keyword: value}}`` (as ``benchmarks.score``; ``tuned``, the default, is the tuned set of
 the ``--plant`` run on, from ``controllers/tuned_params.json``); ``--params defaults`` runs every controller
@@ -56,7 +63,8 @@ from pneumatic_gym.evaluation.scenarios import (
     get_scenario,
 )
 
-__all__ = ["main", "phase_metrics", "summarize", "sensitivity"]
+__all__ = ["claims_over_conditions", "condition_scenario", "main", "phase_metrics", "phase_metrics_rows",
+           "summarize", "sensitivity"]
 
 CONTROLLERS: tuple[str, ...] = ("anfc", "afpdc", "pid", "oracle", "fuzzy-pd")
 """Controllers run (the figures show the first four)."""

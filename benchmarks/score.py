@@ -8,10 +8,14 @@ Run from the repository root::
     python -m benchmarks.score --plant nonlinear --tuned-on linear   # the transfer of the linear tuning
     python -m benchmarks.score --controllers anfc,afpdc --scenarios paper-load-change --out results/
 
-Prints a leaderboard per scenario (mean ± std over seeds) and writes into ``--out`` (default
-``results/``): ``results.json`` (``provenance`` and one record per controller x scenario x seed with
-every metric, null where it does not apply), ``results.csv`` (the same records, windows flattened to
-``window.metric`` columns) and PNG plots: ``trajectories_<scenario>.png`` (the first seed of every
+Prints a leaderboard per scenario (mean ± std over seeds, and each controller's median per-episode IAE
+ratio to the best hand-written controller of the scenario, `controllers.registry.BASELINES` by median
+IAE, with its 95 % BCa interval and P(better): `pneumatic_gym.evaluation.statistics`) and writes into
+``--out`` (default ``results/``): ``results.json`` (``provenance``, with the seconds the statistics took
+in ``statistics_s``, and one record per controller x scenario x seed with every metric, null where it
+does not apply), ``results.csv`` (the same records, windows flattened to ``window.metric`` columns),
+``statistics.json`` and ``leaderboard.csv`` (the paired comparisons, Holm-adjusted per scenario; no
+timing in them: the same command writes the same bytes) and PNG plots: ``trajectories_<scenario>.png`` (the first seed of every
 controller overlaid) and ``metrics.png`` (IAE per scenario relative to the do-nothing policy).
 Results files are rewritten after every scenario, each whole or not at all, so an interrupted run
 keeps what finished (``"complete": false``).
@@ -36,6 +40,11 @@ is ``--policy-name``, default the file's stem or the callable's name)::
         [--policy-vecnormalize path/to/vecnormalize.pkl]        # an SB3 checkpoint (PPO, SAC, TD3, A2C, DDPG)
     python -m benchmarks.score --policy my_module:MyController  # any object with predict(), or a
                                                                 # callable returning one (one per scenario)
+
+The learned agents are scored at their shipped training seed (the default benchmark says so);
+``--all-seeds`` also scores every other training seed of each (``controllers/checkpoints/<id>/seeds/
+<seed>/``) as ``<id>@<seed>``: ``python -m benchmarks.score --all-seeds`` is the run docs/results.md's
+tables over training seeds are built from.
 
 PyTorch inference runs on ``--threads`` threads (default 1: the agents' small batches are slower on
 more, and a benchmark on a shared machine should not take every core).
