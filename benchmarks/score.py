@@ -15,8 +15,9 @@ IAE, with its 95 % BCa interval and P(better): `pneumatic_gym.evaluation.statist
 in ``statistics_s``, and one record per controller x scenario x seed with every metric, null where it
 does not apply), ``results.csv`` (the same records, windows flattened to ``window.metric`` columns),
 ``statistics.json`` and ``leaderboard.csv`` (the paired comparisons, Holm-adjusted per scenario; no
-timing in them: the same command writes the same bytes) and PNG plots: ``trajectories_<scenario>.png`` (the first seed of every
-controller overlaid) and ``metrics.png`` (IAE per scenario relative to the do-nothing policy).
+timing in them: the same command writes the same bytes) and PNG plots: ``trajectories_<scenario>.png``
+(the first seed of every controller overlaid) and ``metrics.png`` (IAE per scenario relative to the
+do-nothing policy).
 Results files are rewritten after every scenario, each whole or not at all, so an interrupted run
 keeps what finished (``"complete": false``).
 
@@ -43,8 +44,10 @@ is ``--policy-name``, default the file's stem or the callable's name)::
 
 The learned agents are scored at their shipped training seed (the default benchmark says so);
 ``--all-seeds`` also scores every other training seed of each (``controllers/checkpoints/<id>/seeds/
-<seed>/``) as ``<id>@<seed>``: ``python -m benchmarks.score --all-seeds`` is the run docs/results.md's
-tables over training seeds are built from.
+<seed>/``) as ``<id>@<seed>``, on the scenarios of `SEED_SCENARIOS` (the two 1000-episode Monte Carlo
+runs, where the tables over training seeds and the RL goal are read; the one-episode paper runs would
+add minutes of single-env inference and nothing to a spread over seeds): ``python -m benchmarks.score
+--all-seeds`` is the run docs/results.md is built from.
 
 PyTorch inference runs on ``--threads`` threads (default 1: the agents' small batches are slower on
 more, and a benchmark on a shared machine should not take every core).
@@ -90,7 +93,10 @@ from pneumatic_gym.evaluation.scenarios import (
 )
 from pneumatic_gym.evaluation.statistics import leaderboard_statistics
 
-__all__ = ["BenchmarkError", "main", "parse_args", "run"]
+__all__ = ["BenchmarkError", "SEED_SCENARIOS", "main", "parse_args", "run"]
+
+SEED_SCENARIOS: tuple[str, ...] = ("monte-carlo", "monte-carlo-heldout")
+"""The scenarios ``--all-seeds`` scores the learned agents' other training seeds on."""
 
 
 class BenchmarkError(Exception):
@@ -380,7 +386,8 @@ def _run_cells(args: argparse.Namespace, controllers: list[str], own: Any) -> Ce
     jobs = [Job(f"{name}--{cid}", score_cell,
                 {"controller_id": cid, "scenario": name, **common,
                  "policy": spec if own is not None and cid == own.name else None})
-            for name in args.scenarios for cid in controllers]  # fmt: skip
+            for name in args.scenarios for cid in controllers
+            if split_seed_id(cid)[1] is None or name in SEED_SCENARIOS]  # fmt: skip
     study = run_jobs(jobs, Path(args.out) / "jobs", name="score", **args.backend_options)
     if study.failures:
         raise BenchmarkError(str(JobsFailed(study.failures)))
@@ -461,7 +468,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "scenarios": [describe_scenario(s) for s in scenarios],
         },
     )  # fmt: skip
-    total = sum(s.num_steps * len(s.seeds) for s in scenarios) * len(controllers)
+    total = sum(s.num_steps * len(s.seeds) * sum(split_seed_id(c)[1] is None or s.name in SEED_SCENARIOS
+                                                for c in controllers) for s in scenarios)  # fmt: skip
     progress = _Progress(total)
     records: list[dict[str, Any]] = []
     trajectories: dict[str, dict[str, Trajectories]] = {}
@@ -479,6 +487,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             trajectories[s.name] = {}
             timings[s.name] = {}
             for cid in controllers:
+                if split_seed_id(cid)[1] is not None and s.name not in SEED_SCENARIOS:
+                    continue  # another training seed: scored on the Monte Carlo scenarios
                 progress.job(f"{cid} on {s.name}")
                 key = _checkpoint_key(cid)
                 if own is not None and cid == own.name:

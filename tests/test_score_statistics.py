@@ -38,3 +38,17 @@ def test_all_seeds_adds_every_training_seed():
     args = score.parse_args(["--controllers", "pid,ppo", "--all-seeds"])
     assert args.controllers == ["pid", "ppo", *seed_ids("ppo")] and len(seed_ids("ppo")) >= 4
     assert score.parse_args(["--controllers", "pid,ppo"]).controllers == ["pid", "ppo"]
+
+
+def test_all_seeds_scores_the_other_seeds_on_the_monte_carlo_only(tmp_path):
+    out = tmp_path / "seeds"
+    argv = ["--quick", "--controllers", "fuzzy-pd,ppo", "--scenarios", "random-steps,monte-carlo",
+            "--seeds", "16", "--no-plots", "--resamples", "99", "--all-seeds", "--out", str(out)]  # fmt: skip
+    assert score.main(argv) == 0
+    doc = json.loads((out / "results.json").read_text())
+    where = {(r["controller"], r["scenario"]) for r in doc["records"]}
+    others = [c for c in doc["provenance"]["controllers"] if "@" in c]
+    assert len(others) >= 4 and ("ppo", "random-steps") in where
+    assert all((c, "monte-carlo") in where and (c, "random-steps") not in where for c in others)
+    info = doc["provenance"]["training_seeds"]["ppo"]
+    assert info["scored"]["ppo"] == info["shipped"] and len(info["available"]) >= 5
