@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from benchmarks import reproduce_paper as rp
 from controllers import ZeroPolicy
 from pneumatic_gym.evaluation import get_scenario, rollout
+from pneumatic_gym.studies import reproduce_paper as rp
 
 KEYS = ("iae_after_learning", "iae_after_change", "recovery_time", "settling_time_after_change",
         "iae_during_learning", "max_overshoot_after_change")  # fmt: skip

@@ -5,8 +5,8 @@ from __future__ import annotations
 import csv
 import json
 
-from benchmarks import score
 from pneumatic_gym.evaluation.report import STATISTICS_COLUMNS
+from pneumatic_gym.studies import score
 
 ARGS = ["--quick", "--controllers", "zero,pid,fuzzy-pd", "--scenarios", "random-steps,monte-carlo",
         "--seeds", "24", "--no-plots", "--resamples", "999"]  # fmt: skip
