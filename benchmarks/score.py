@@ -199,7 +199,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args.named_controllers = args.controllers is not None  # asked for by name: must be built
     if args.controllers is None:
         args.controllers = ",".join(CONTROLLER_IDS)
-    args.controllers = _names(args.controllers, CONTROLLER_IDS, "controllers", parser)
+    seeds = [i for c in LEARNED for i in seed_ids(c)]  # the other training seeds, by name (<id>@<seed>)
+    args.controllers = _names(args.controllers, [*CONTROLLER_IDS, *seeds], "controllers", parser)
     if args.all_seeds:
         args.controllers = [x for c in args.controllers for x in (c, *(seed_ids(c) if c in LEARNED else ()))]
     if args.resamples < 1:
