@@ -37,6 +37,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "plant-comparison": ("plant_comparison", "one controller on the linear and the nonlinear plant (figure)"),
     "nonlinear-figures": ("nonlinear_figures", "figures of the nonlinear plant against the linear one"),
     "iae-bound": ("iae_bound", "the least IAE a controller can reach (an LP bound), beside the controllers'"),
+    "ship-seeds": ("ship_seeds", "ship every training seed of a learned setting (checkpoints/<id>/seeds/)"),
     "pretrain-anfc": ("pretrain_anfc", "pre-train the ANFC's rule weights (the anfc-pretrained controller)"),
     "info-read-out": ("info_read_out", "the vector env's step time with its info dropped, held or read"),
 }

@@ -8,11 +8,16 @@ Run from the repository root::
     pneumatic-gym score --plant nonlinear --tuned-on linear   # the transfer of the linear tuning
     pneumatic-gym score --controllers anfc,afpdc --scenarios paper-load-change --out results/
 
-Prints a leaderboard per scenario (mean ± std over seeds) and writes into ``--out`` (default
-``results/``): ``results.json`` (``provenance`` and one record per controller x scenario x seed with
-every metric, null where it does not apply), ``results.csv`` (the same records, windows flattened to
-``window.metric`` columns) and PNG plots: ``trajectories_<scenario>.png`` (the first seed of every
-controller overlaid) and ``metrics.png`` (IAE per scenario relative to the do-nothing policy).
+Prints a leaderboard per scenario (mean ± std over seeds, and each controller's median per-episode IAE
+ratio to the best hand-written controller of the scenario, `controllers.registry.BASELINES` by median
+IAE, with its 95 % BCa interval and P(better): `pneumatic_gym.evaluation.statistics`) and writes into
+``--out`` (default ``results/``): ``results.json`` (``provenance``, with the seconds the statistics took
+in ``statistics_s``, and one record per controller x scenario x seed with every metric, null where it
+does not apply), ``results.csv`` (the same records, windows flattened to ``window.metric`` columns),
+``statistics.json`` and ``leaderboard.csv`` (the paired comparisons, Holm-adjusted per scenario; no
+timing in them: the same command writes the same bytes) and PNG plots: ``trajectories_<scenario>.png``
+(the first seed of every controller overlaid) and ``metrics.png`` (IAE per scenario relative to the
+do-nothing policy).
 Results files are rewritten after every scenario, each whole or not at all, so an interrupted run
 keeps what finished (``"complete": false``).
 
@@ -48,6 +53,13 @@ is ``--policy-name``, default the file's stem or the callable's name)::
     pneumatic-gym score --policy my_module:MyController  # any object with predict(), or a
                                                                 # callable returning one (one per scenario)
 
+The learned agents are scored at their shipped training seed (the default benchmark says so);
+``--all-seeds`` also scores every other training seed of each (``controllers/checkpoints/<id>/seeds/
+<seed>/``) as ``<id>@<seed>``, on the scenarios of `SEED_SCENARIOS` (the two 1000-episode Monte Carlo
+runs, where the tables over training seeds and the RL goal are read; the one-episode paper runs would
+add minutes of single-env inference and nothing to a spread over seeds): ``python -m benchmarks.score
+--all-seeds`` is the run docs/results.md is built from.
+
 PyTorch inference runs on ``--threads`` threads (default 1: the agents' small batches are slower on
 more, and a benchmark on a shared machine should not take every core).
 """
@@ -73,6 +85,7 @@ from pneumatic_gym.evaluation.scenarios import (
     describe_scenario,
     get_scenario,
 )
+from pneumatic_gym.evaluation.statistics import leaderboard_statistics
 from pneumatic_gym.studies import prog_name
 from pneumatic_gym.studies.jobs import add_backend_arguments, backend_options
 from pneumatic_gym.studies.plant_file import (
@@ -83,6 +96,7 @@ from pneumatic_gym.studies.plant_file import (
     resolve_plant_params,
 )
 from pneumatic_gym.studies.registry import (
+    BASELINES,
     CONTROLLER_IDS,
     FILE_BACKED,
     LEARNED,
@@ -92,10 +106,17 @@ from pneumatic_gym.studies.registry import (
     make_controller,
     overrides_plant,
     policy_from_spec,
+    seed_ids,
+    shipped_seed,
+    split_seed_id,
+    training_seeds,
 )
 from pneumatic_gym.studies.registry import plant_params as plant_params_of
 
-__all__ = ["BenchmarkError", "main", "parse_args", "run"]
+__all__ = ["BenchmarkError", "SEED_SCENARIOS", "main", "parse_args", "run"]
+
+SEED_SCENARIOS: tuple[str, ...] = ("monte-carlo", "monte-carlo-heldout")
+"""The scenarios ``--all-seeds`` scores the learned agents' other training seeds on."""
 
 
 class BenchmarkError(Exception):
@@ -185,6 +206,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                         help="the SB3 algorithm of --policy (ppo, sac, td3, a2c, ddpg; default: inferred)")
     parser.add_argument("--policy-vecnormalize", default=None, metavar="PATH",
                         help="VecNormalize statistics of --policy (default: a vecnormalize.pkl beside it)")
+    parser.add_argument("--all-seeds", action="store_true",
+                        help="score every training seed of each learned agent (controllers/checkpoints/<id>/"
+                        "seeds/<seed>/, as <id>@<seed>; <id> itself is the shipped seed); default: the "
+                        "shipped seed only")  # fmt: skip
+    parser.add_argument("--resamples", type=int, default=9999,
+                        help="bootstrap resamples of the paired statistics (default 9999)")
     parser.add_argument("--threads", type=int, default=1,
                         help="PyTorch threads for the learned agents' inference (default 1)")
     add_backend_arguments(parser, jobs_help="run the controller x scenario cells as jobs on N local "
@@ -194,7 +221,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args.named_controllers = args.controllers is not None  # asked for by name: must be built
     if args.controllers is None:
         args.controllers = ",".join(CONTROLLER_IDS)
-    args.controllers = _names(args.controllers, CONTROLLER_IDS, "controllers", parser)
+    seeds = [i for c in LEARNED for i in seed_ids(c)]  # the other training seeds, by name (<id>@<seed>)
+    args.controllers = _names(args.controllers, [*CONTROLLER_IDS, *seeds], "controllers", parser)
+    if args.all_seeds:
+        args.controllers = [x for c in args.controllers for x in (c, *(seed_ids(c) if c in LEARNED else ()))]
+    if args.resamples < 1:
+        parser.error(f"--resamples must be a positive integer, got {args.resamples}")
     if args.threads < 1:
         parser.error(f"--threads must be a positive integer, got {args.threads}")
     args.backend_options = backend_options(args, parser)
@@ -259,12 +291,13 @@ def _checkpoint_key(controller_id: str) -> Path | None:
 
     None too where the checkpoint does not resolve: `make_controller` then fails with the reason.
     """
-    if controller_id not in LEARNED:
+    setting, seed = split_seed_id(controller_id)
+    if setting not in LEARNED:
         return None
     try:
         from controllers.rl import checkpoint_file
 
-        return checkpoint_file(controller_id)
+        return checkpoint_file(controller_id if seed is None else training_seeds(setting)[seed])
     except Exception:
         return None
 
@@ -304,7 +337,8 @@ def _build_controllers(
     """
     controllers, missing = available_controllers(args.controllers)
     for cid, reason in missing.items():
-        if args.named_controllers or (cid not in LEARNED and cid not in OPTIONAL_DEPENDENCY):
+        optional = split_seed_id(cid)[0] in LEARNED or cid in OPTIONAL_DEPENDENCY
+        if args.named_controllers or not optional:
             raise BenchmarkError(f"controller {cid!r} cannot be built: {reason}")
         skipped[cid] = reason
     if not overrides:  # the constructor defaults: the tuned-by-construction variants do not belong
@@ -319,6 +353,21 @@ def _build_controllers(
             reason = f"{exc.__class__.__name__}: {exc}"
             raise BenchmarkError(f"controller {cid!r} cannot be built: {reason}") from exc
     return controllers, built
+
+
+def _training_seeds_info(controllers: Sequence[str], all_seeds: bool) -> dict[str, Any]:
+    """Per learned setting in the run: its shipped seed, the training seeds shipped and those scored."""
+    out: dict[str, Any] = {}
+    for cid in controllers:
+        setting, seed = split_seed_id(cid)
+        if setting not in LEARNED:
+            continue
+        info = out.setdefault(setting, {"shipped": shipped_seed(setting),
+                                        "available": sorted({*training_seeds(setting), shipped_seed(setting)}
+                                                            - {None}),
+                                        "scored": {}})  # fmt: skip
+        info["scored"][cid] = info["shipped"] if seed is None else seed
+    return out
 
 
 def score_cell(controller_id: str, scenario: str, quick: bool, horizon_scale: float, seeds: Any,
@@ -338,7 +387,7 @@ def score_cell(controller_id: str, scenario: str, quick: bool, horizon_scale: fl
     if seeds is not None:
         s = s.with_seeds(seeds)
     s = s.with_plant(plant, own_params)
-    _set_threads(threads, needed=controller_id in LEARNED or policy is not None)
+    _set_threads(threads, needed=split_seed_id(controller_id)[0] in LEARNED or policy is not None)
     if policy is not None:
         built = policy_from_spec(policy["spec"], name=policy["name"], algo=policy["algo"],
                                  vecnormalize=policy["vecnormalize"]).policy()  # fmt: skip
@@ -375,7 +424,8 @@ def _run_cells(args: argparse.Namespace, controllers: list[str], own: Any) -> Ce
     jobs = [Job(f"{name}--{cid}", score_cell,
                 {"controller_id": cid, "scenario": name, **common,
                  "policy": spec if own is not None and cid == own.name else None})
-            for name in args.scenarios for cid in controllers]  # fmt: skip
+            for name in args.scenarios for cid in controllers
+            if split_seed_id(cid)[1] is None or name in SEED_SCENARIOS]  # fmt: skip
     study = run_jobs(jobs, Path(args.out) / "jobs", name="score", **args.backend_options)
     if study.failures:
         raise BenchmarkError(str(JobsFailed(study.failures)))
@@ -443,6 +493,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
               f"plant ({'the package parameters' if file is None else file.name})", flush=True)  # fmt: skip
     for cid, reason in skipped.items():
         print(f"note: skipping {cid}: {reason}", flush=True)
+    seeds_info = _training_seeds_info(controllers, args.all_seeds)
+    if seeds_info and not args.all_seeds:
+        print("note: each learned agent is scored at its shipped training seed only ("
+              + ", ".join(f"{c}: seed {v['shipped']} of {len(v['available'])}" for c, v in seeds_info.items())
+              + "); --all-seeds scores every training seed", flush=True)  # fmt: skip
     prov = report.provenance(
         params=plant, dt=scenarios[0].dt, command_line=["python", "-m", "benchmarks.score", *sys.argv[1:]],
         extra={
@@ -461,10 +516,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                                                 # an SB3 checkpoint: the plant its meta.json names
                                                 **({} if trained_on is None else {"trained_on": trained_on})},
             "torch_threads": args.threads,
+            "all_seeds": bool(args.all_seeds),
+            "training_seeds": seeds_info,
             "scenarios": [describe_scenario(s) for s in scenarios],
         },
     )  # fmt: skip
-    total = sum(s.num_steps * len(s.seeds) for s in scenarios) * len(controllers)
+    total = sum(s.num_steps * len(s.seeds) * sum(split_seed_id(c)[1] is None or s.name in SEED_SCENARIOS
+                                                for c in controllers) for s in scenarios)  # fmt: skip
     progress = _Progress(total)
     records: list[dict[str, Any]] = []
     trajectories: dict[str, dict[str, Trajectories]] = {}
@@ -482,6 +540,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             trajectories[s.name] = {}
             timings[s.name] = {}
             for cid in controllers:
+                if split_seed_id(cid)[1] is not None and s.name not in SEED_SCENARIOS:
+                    continue  # another training seed: scored on the Monte Carlo scenarios
                 progress.job(f"{cid} on {s.name}")
                 key = _checkpoint_key(cid)
                 if own is not None and cid == own.name:
@@ -509,12 +569,17 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             report.write_results(out, prov, records, complete=False)
     finally:
         progress.close()
+    tic = time.perf_counter()
+    stats_doc = leaderboard_statistics(records, [s.name for s in scenarios], BASELINES,
+                                       n_resamples=args.resamples)  # fmt: skip
+    prov["statistics_s"] = round(time.perf_counter() - tic, 2)
+    report.write_statistics(out, stats_doc)
     prov["wall_time_s"] = round(time.perf_counter() - wall, 2)
     report.write_results(out, prov, records, complete=True)
 
     for s in scenarios:
         print()
-        print(report.format_leaderboard(records, s.name))
+        print(report.format_leaderboard(records, s.name, ratios=stats_doc["scenarios"].get(s.name)))
         if s.windows:
             print()
             print(report.format_window_table(records, s))
@@ -531,9 +596,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         except ImportError as exc:
             print(f"note: no plots: {exc}", file=sys.stderr)
     elapsed = time.perf_counter() - wall
-    print(
-        f"\nwrote {out / 'results.json'}, {out / 'results.csv'} and {len(plots)} plot(s) in {elapsed:.1f} s"
-    )
+    n_comp = sum(len(t["comparisons"]) for t in stats_doc["scenarios"].values())
+    print(f"\npaired statistics: {n_comp} comparisons ({stats_doc['method']}, {args.resamples} resamples, "
+          f"Holm over each scenario) in {prov['statistics_s']:.2f} s")  # fmt: skip
+    print(f"wrote {out / 'results.json'}, {out / 'results.csv'}, {out / 'statistics.json'}, "
+          f"{out / 'leaderboard.csv'} and {len(plots)} plot(s) in {elapsed:.1f} s")  # fmt: skip
     return {"records": records, "trajectories": trajectories, "provenance": prov, "plots": plots}
 
 
