@@ -10,7 +10,9 @@
 * `load_agent` turns a shipped checkpoint (``ppo``, ``sac``, ``td3``) or a checkpoint directory into a
   policy object with the harness protocol's ``predict``; it applies the saved observation normalisation
   itself. `LoadedAgent.from_model` makes the same policy from a live model and its ``VecNormalize``
-  (``benchmarks.train_rl`` evaluates with it).
+  (``benchmarks.train_rl`` evaluates with it). Its deterministic actions run through `_TorchActor`: the
+  torch modules SB3's ``predict`` runs, called directly (the same bits, at a fraction of the cost per
+  call); a policy class it does not know goes through ``predict``.
 * `rollout_iae` scores any policy on random steps (per-episode IAE, from `pneumatic_gym.evaluation.metrics`).
 
 Stable-Baselines3 and PyTorch are optional: they are imported lazily, with an error naming the extra
@@ -483,6 +485,154 @@ class ActionRepeater:
         return self._held.copy()
 
 
+class _TorchActor:
+    """The deterministic action of an SB3 policy, from the torch modules its ``predict`` runs.
+
+    ``model.predict(obs, deterministic=True)`` converts the observation to a tensor, runs the policy's
+    modules under ``torch.no_grad()`` and post-processes the action in numpy, at about 0.25 ms a call of
+    which the network is a small part. This calls the same modules, in the same order, on a float32
+    input tensor reused from call to call, under ``torch.inference_mode()``, then does the same
+    post-processing (``unscale_action`` for squashed policies, else clipping to the action space): the
+    same bits as ``predict`` for the same batch (``tests/test_rl.py`` checks 10,000 observations of each
+    shipped agent). The modules per policy class (exact classes: a subclass may run other modules):
+
+    * ``ActorCriticPolicy`` (PPO, A2C) with a diagonal Gaussian: ``pi_features_extractor``,
+      ``mlp_extractor.forward_actor``, ``action_net`` (the Gaussian's mean is the deterministic action);
+    * SAC's ``SACPolicy`` without gSDE: the actor's ``features_extractor``, ``latent_pi``, ``mu``, then
+      ``tanh`` (the squashed Gaussian's mode);
+    * TD3's ``TD3Policy`` (TD3, DDPG): the actor's ``features_extractor`` and ``mu``.
+
+    Each with a ``FlattenExtractor`` on a ``Box`` observation and a ``Box`` action space.
+    `from_model` gives None for anything else (another policy class, a custom features extractor,
+    gSDE, a recurrent policy), which `LoadedAgent` then runs through ``predict``. To support another
+    class, add a branch to `_stages` returning its modules in ``predict``'s order.
+
+    Parameters
+    ----------
+    policy : stable_baselines3.common.policies.BasePolicy
+        The model's policy (``model.policy``); its modules are used, not copied, so a live model that
+        keeps training acts with its current weights.
+    stages : sequence of callable
+        Tensor to tensor, applied in order to the float32 input.
+    """
+
+    def __init__(self, policy: Any, stages: Sequence[Any]) -> None:
+        import torch
+
+        self._torch = torch
+        self.policy = policy
+        self.stages = tuple(stages)
+        self._ops = tuple(op for stage in self.stages for op in _ops(stage, torch))
+        self.squash = bool(policy.squash_output)
+        self.low, self.high = policy.action_space.low, policy.action_space.high
+        self.action_shape = tuple(policy.action_space.shape)
+        self.obs_shape = tuple(policy.observation_space.shape)
+        self._inputs: dict[int, tuple[Any, np.ndarray]] = {}  # batch size -> (tensor, its numpy view)
+
+    @classmethod
+    def from_model(cls, model: Any) -> _TorchActor | None:
+        """The fast path of an SB3 model, or None where its policy class is not one it knows."""
+        policy = getattr(model, "policy", None)
+        try:
+            stages = _stages(policy)
+        except ImportError:  # pragma: no cover - SB3 without torch cannot have loaded a model
+            return None
+        return None if stages is None else cls(policy, stages)
+
+    def __call__(self, net_in: np.ndarray) -> np.ndarray:
+        """Actions ``(N, *action_shape)`` for float32 network inputs ``(N, *obs_shape)``, as ``predict``."""
+        n = int(net_in.shape[0])
+        slot = self._inputs.get(n)
+        if slot is None:
+            tensor = self._torch.zeros((n, *self.obs_shape), dtype=self._torch.float32)
+            slot = self._inputs[n] = (tensor, tensor.numpy())
+        tensor, view = slot
+        np.copyto(view, net_in.reshape(view.shape))
+        if self.policy.training:  # predict puts the policy in eval mode at every call
+            self.policy.set_training_mode(False)
+        with self._torch.inference_mode():
+            out = tensor
+            for op in self._ops:
+                out = op(out)
+            actions = out.numpy().reshape((-1, *self.action_shape))
+        if self.squash:
+            return self.policy.unscale_action(actions)
+        return np.clip(actions, self.low, self.high)
+
+
+def _ops(stage: Any, torch: Any) -> list[Any]:
+    """A module as the tensor functions its ``forward`` calls, to skip ``Module.__call__`` (a few
+    microseconds a module, most of a small network's time).
+
+    ``Sequential`` unrolls into its children; ``Linear`` is ``torch.nn.functional.linear`` with the
+    module's own weight and bias tensors (what ``Linear.forward`` calls; the live parameters, so a model
+    that keeps training is seen as it is); ``Tanh`` and ``ReLU`` are ``torch.tanh`` and ``torch.relu``
+    (what their ``forward`` calls); SB3's ``FlattenExtractor`` over a flat observation is the identity
+    (``flatten(1, -1)`` of an ``(N, d)`` tensor). Any other module, and any other callable, is called
+    as it is.
+    """
+    from stable_baselines3.common.torch_layers import FlattenExtractor, MlpExtractor
+
+    nn = torch.nn
+    kind = type(stage)
+    if kind is nn.Sequential:
+        return [op for child in stage for op in _ops(child, torch)]
+    if kind is nn.Linear:
+        weight, bias = stage.weight, stage.bias
+        return [lambda x: torch.nn.functional.linear(x, weight, bias)]
+    if kind is nn.Tanh:
+        return [torch.tanh]
+    if kind is nn.ReLU and not stage.inplace:
+        return [torch.relu]
+    if kind is FlattenExtractor and type(stage.flatten) is nn.Flatten and (
+        stage.flatten.start_dim, stage.flatten.end_dim, len(stage._observation_space.shape)
+    ) == (1, -1, 1):
+        return []
+    owner = getattr(stage, "__self__", None)
+    if type(owner) is MlpExtractor and getattr(stage, "__func__", None) is MlpExtractor.forward_actor:
+        return _ops(owner.policy_net, torch)  # forward_actor is policy_net(features)
+    return [stage]
+
+
+def _stages(policy: Any) -> list[Any] | None:
+    """The modules ``policy.predict(obs, deterministic=True)`` runs, in order; None for a class not known."""
+    from gymnasium import spaces
+    from stable_baselines3.common import distributions
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.common.torch_layers import FlattenExtractor, MlpExtractor
+    from stable_baselines3.sac.policies import Actor as SACActor
+    from stable_baselines3.sac.policies import SACPolicy
+    from stable_baselines3.td3.policies import Actor as TD3Actor
+    from stable_baselines3.td3.policies import TD3Policy
+
+    if policy is None or not isinstance(getattr(policy, "observation_space", None), spaces.Box):
+        return None
+    if not isinstance(getattr(policy, "action_space", None), spaces.Box):
+        return None
+    kind = type(policy)
+    if kind is ActorCriticPolicy:
+        if (type(policy.action_dist) is distributions.DiagGaussianDistribution
+                and type(policy.mlp_extractor) is MlpExtractor
+                and type(policy.pi_features_extractor) is FlattenExtractor):  # fmt: skip
+            return [policy.pi_features_extractor, policy.mlp_extractor.forward_actor, policy.action_net]
+        return None
+    if kind is SACPolicy:
+        actor = policy.actor
+        if (type(actor) is SACActor and not actor.use_sde
+                and type(actor.features_extractor) is FlattenExtractor
+                and type(actor.action_dist) is distributions.SquashedDiagGaussianDistribution):  # fmt: skip
+            import torch
+
+            return [actor.features_extractor, actor.latent_pi, actor.mu, torch.tanh]
+        return None
+    if kind is TD3Policy:
+        actor = policy.actor
+        if type(actor) is TD3Actor and type(actor.features_extractor) is FlattenExtractor:
+            return [actor.features_extractor, actor.mu]
+        return None
+    return None
+
+
 class LoadedAgent:
     """A trained SB3 agent as a harness policy: ``predict`` normalises observations as in training.
 
@@ -501,6 +651,11 @@ class LoadedAgent:
     batched = True
     """``predict`` takes ``(N, d)`` batches (the harness runs it over the native vector env)."""
 
+    batch_exact = False
+    """A row of a batch does not get the bits of the same observation alone: the float32 matrix product
+    rounds differently with the batch size (one ulp in some actions), so the harness runs a few seeds one
+    at a time, as they were always scored, and batches only many (`BATCH_THRESHOLD`)."""
+
     def __init__(self, algo: str, model: Any, obs_stats: dict[str, Any] | None, meta: dict[str, Any]) -> None:
         self.algo = algo
         self.model = model
@@ -518,13 +673,13 @@ class LoadedAgent:
         if total % self.frame_stack:
             raise ValueError(f"model input size {total} is not a multiple of frame_stack {self.frame_stack}")
         self._dim = total // self.frame_stack
-        self._torch: Any = None  # the fast path of `_policy_actions`, for SB3 policies on a Box space
-        policy = getattr(model, "policy", None)
-        if hasattr(policy, "_predict") and type(model.observation_space).__name__ == "Box":
-            import torch
-
-            policy.set_training_mode(False)
-            self._torch = torch
+        # the fast path of `_policy_actions` (None: a policy class it does not know, run through predict)
+        self._actor = _TorchActor.from_model(model)
+        self._norm = None  # (mean, std, clip) of `normalize`, std = sqrt(var + eps) computed once
+        if obs_stats is not None and obs_stats["norm_obs"]:
+            self._norm = (np.asarray(obs_stats["mean"], dtype=np.float64),
+                          np.sqrt(np.asarray(obs_stats["var"], dtype=np.float64) + obs_stats["epsilon"]),
+                          float(obs_stats["clip_obs"]))  # fmt: skip
 
     def __repr__(self) -> str:
         return f"LoadedAgent(algo={self.algo!r}, timesteps={self.meta.get('timesteps')})"
@@ -554,9 +709,11 @@ class LoadedAgent:
     def normalize(self, observation: np.ndarray) -> np.ndarray:
         """The (stacked) observation as the network saw it in training (clipped z-score), float32."""
         obs = np.asarray(observation, dtype=np.float64)
-        s = self.obs_stats
-        if s is not None and s["norm_obs"]:
-            obs = np.clip((obs - s["mean"]) / np.sqrt(s["var"] + s["epsilon"]), -s["clip_obs"], s["clip_obs"])
+        if self._norm is not None:
+            mean, std, clip = self._norm
+            obs = np.subtract(obs, mean)  # a new array: ``observation`` may be the caller's float64 one
+            np.divide(obs, std, out=obs)
+            np.clip(obs, -clip, clip, out=obs)
         return obs.astype(np.float32)
 
     def predict(
@@ -587,21 +744,14 @@ class LoadedAgent:
         return action.reshape(obs.shape[:-1] + (1,)), None
 
     def _policy_actions(self, net_in: np.ndarray, deterministic: bool) -> np.ndarray:
-        """``model.predict(net_in, deterministic)[0]``, without its per-call overhead.
+        """``model.predict(net_in, deterministic)[0]``, without its per-call overhead where it can.
 
-        The steps of SB3's ``BasePolicy.predict`` for a Box observation and action space, in order (the
-        same network call on the same float32 tensor, then the same unscaling or clipping): the same
-        bits, at about half the cost of a one-row call, which the harness makes at every sample.
+        Deterministic actions of a policy class `_TorchActor` knows run through it (the same torch
+        modules on the same float32 input: the same bits); anything else goes through ``predict``.
         """
-        policy = getattr(self.model, "policy", None)
-        if self._torch is None or not hasattr(policy, "_predict"):
-            return self.model.predict(net_in, deterministic=deterministic)[0]
-        with self._torch.no_grad():
-            actions = policy._predict(self._torch.as_tensor(net_in), deterministic=deterministic)
-        actions = actions.cpu().numpy().reshape((-1, *policy.action_space.shape))
-        if policy.squash_output:
-            return policy.unscale_action(actions)
-        return np.clip(actions, policy.action_space.low, policy.action_space.high)
+        if self._actor is not None and deterministic:
+            return self._actor(net_in)
+        return self.model.predict(net_in, deterministic=deterministic)[0]
 
     def reset(self) -> None:
         """A new episode for every row: clears the frame-stack history and the held action."""

@@ -16,6 +16,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize  # noqa: 
 import pneumatic_gym  # noqa: E402, F401
 from benchmarks.train_rl import load_hyperparams, save_agent, split_hyperparams, train  # noqa: E402
 from controllers.rl import (  # noqa: E402
+    AGENT_IDS,
     ALGOS,
     CHECKPOINT_DIR,
     FrameStacker,
@@ -426,10 +427,95 @@ def test_loaded_agent_acts_exactly_as_sb3_predict(algo: str) -> None:
     if not (CHECKPOINT_DIR / algo / "model.zip").is_file():
         pytest.skip(f"no shipped {algo} checkpoint")
     agent = load_agent(algo)
-    assert agent._torch is not None  # the fast path is the one under test
+    assert agent._actor is not None  # the fast path is the one under test
     obs = np.random.default_rng(4).normal(0.0, [0.05, 0.05, 0.05, 2.0], (40, 4)).astype(np.float32)
     expected = np.clip(agent.model.predict(agent.normalize(obs), deterministic=True)[0], -1, 1).reshape(-1, 1)
     np.testing.assert_array_equal(agent.predict(obs)[0], expected)
     for row in range(0, 40, 7):
         one = np.clip(agent.model.predict(agent.normalize(obs[row:row + 1]), deterministic=True)[0], -1, 1)
         np.testing.assert_array_equal(agent.predict(obs[row])[0], one.reshape(1))
+
+
+class _Recorder:
+    """Runs an agent and records what it is given and what it returns (the harness's calls)."""
+
+    batched = True
+
+    def __init__(self, agent: LoadedAgent) -> None:
+        self.agent, self.env_requirements = agent, agent.env_requirements
+        self.obs: list[np.ndarray] = []
+        self.starts: list[np.ndarray | None] = []
+        self.actions: list[np.ndarray] = []
+
+    def reset(self) -> None:
+        self.agent.reset()
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        action, state = self.agent.predict(observation, state, episode_start, deterministic)
+        self.obs.append(np.array(observation))
+        self.starts.append(None if episode_start is None else np.array(episode_start))
+        self.actions.append(np.array(action))
+        return action, state
+
+
+@pytest.mark.parametrize("agent_id", AGENT_IDS)
+def test_fast_path_acts_as_sb3_predict_on_10000_recorded_observations(agent_id: str) -> None:
+    """Each shipped agent, run by the harness on its own plant through `_TorchActor`, records 10,000
+    observations (three random-step episodes, the last cut short); the same observation stream through
+    SB3's ``model.predict`` (the agent with its fast path off: the same frame stacking, normalisation and
+    clipping) gives the same actions bit for bit, one call per observation as the harness makes them.
+    The same 10,000 network inputs as batches of 1,000 (the Monte Carlo scenarios' kind of call) give
+    ``predict``'s batch actions bit for bit too."""
+    from pneumatic_gym.evaluation.runner import rollout
+    from pneumatic_gym.evaluation.scenarios import get_scenario
+
+    if not (CHECKPOINT_DIR / agent_id / "model.zip").is_file():
+        pytest.skip(f"no shipped {agent_id} checkpoint")
+    agent = load_agent(agent_id)
+    assert agent._actor is not None  # the fast path is the one under test
+    plant = "nonlinear" if agent_id.endswith("-nl") else "linear"
+    scenario = get_scenario("random-steps").with_seeds(3).with_plant(plant)
+    recorder = _Recorder(agent)
+    rollout(recorder, scenario, mode="single")
+    n = 10_000
+    assert len(recorder.obs) >= n and len({float(o[1]) for o in recorder.obs[:n]}) > 10  # many setpoints
+    reference = load_agent(agent_id)
+    reference._actor = None  # every action through model.predict
+    reference.reset()
+    for k in range(n):
+        expected = reference.predict(recorder.obs[k], episode_start=recorder.starts[k])[0]
+        assert np.array_equal(recorder.actions[k], expected), f"observation {k}: {recorder.obs[k]}"
+    # batches: the stacked, normalised network inputs of the recorded stream
+    stacker = FrameStacker(agent.frame_stack)
+    stream = zip(recorder.obs[:n], recorder.starts[:n], strict=True)
+    net_in = np.concatenate([agent.normalize(stacker(o.reshape(1, -1).astype(np.float32), s))
+                             for o, s in stream])  # fmt: skip
+    for lo in range(0, n, 1000):
+        batch = net_in[lo:lo + 1000]
+        assert np.array_equal(agent._actor(batch), agent.model.predict(batch, deterministic=True)[0])
+
+
+def test_unknown_policy_class_falls_back_to_predict() -> None:
+    """A policy class `_TorchActor` does not know (here PPO with gSDE, and a subclass of SB3's
+    ``ActorCriticPolicy``, which may run other modules) gets no fast path: `LoadedAgent` acts through
+    ``model.predict``, with the same actions."""
+    import stable_baselines3 as sb3
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    class MyPolicy(ActorCriticPolicy):
+        pass
+
+    env = make_sb3_vec_env(2, max_episode_steps=50, seed=0)
+    obs = np.random.default_rng(2).normal(0.0, [0.05, 0.05, 0.05, 2.0], (5, 4)).astype(np.float32)
+    small = {"net_arch": [8]}
+    assert LoadedAgent.from_model(sb3.PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs=small))._actor
+    for model in (sb3.PPO("MlpPolicy", env, seed=0, device="cpu", use_sde=True, policy_kwargs=small),
+                  sb3.PPO(MyPolicy, env, seed=0, device="cpu", policy_kwargs=small)):  # fmt: skip
+        agent = LoadedAgent.from_model(model)
+        assert agent._actor is None
+        expected = np.clip(model.predict(obs, deterministic=True)[0], -1, 1).reshape(5, 1)
+        model.predict = None  # type: ignore[method-assign, assignment]
+        with pytest.raises(TypeError):  # the fallback calls model.predict
+            agent.predict(obs)
+        del model.predict
+        np.testing.assert_array_equal(agent.predict(obs)[0], expected)
