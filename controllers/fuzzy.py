@@ -258,6 +258,9 @@ class FuzzyController:
 
     #: Environment keyword arguments this controller needs (none: the default observation).
     env_requirements: dict[str, Any] = {}
+    #: A row of a batch gets the numbers of the same episode run alone, bit for bit (every operation is
+    #: elementwise per row): the harness runs several seeds as one batch (tests/test_scenarios_runner.py).
+    batch_exact = True
 
     def __init__(
         self,

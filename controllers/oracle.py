@@ -185,6 +185,9 @@ class SpringDesigned:
     _layout: tuple[int, int, int, int] | None
     _spring: np.ndarray
     _row_key: list[float]
+    #: A row of a batch gets the numbers of the same episode run alone, bit for bit (each row runs its own
+    #: spring's design; checked for the oracle and the MPC in tests/test_scenarios_runner.py).
+    batch_exact = True
 
     @staticmethod
     def _key(spring: float) -> float:

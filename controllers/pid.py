@@ -49,6 +49,8 @@ class PID:
     """
 
     env_requirements: dict[str, Any] = {}
+    #: A row of a batch gets the numbers of the same episode run alone, bit for bit (elementwise per row).
+    batch_exact = True
 
     def __init__(
         self,

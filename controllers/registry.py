@@ -83,6 +83,7 @@ class ZeroPolicy:
     """The do-nothing floor: valve voltage zero, whatever the observation (batched)."""
 
     batched = True
+    batch_exact = True
 
     def predict(
         self,

@@ -187,3 +187,48 @@ def test_on_step_sees_every_sample_of_the_single_env() -> None:
     np.testing.assert_allclose(seen, traj.position[0], rtol=0, atol=1e-15)
     with pytest.raises(ValueError, match="on_step"):
         rollout(make_controller("pid"), scenario, seeds=[0], mode="batched", on_step=lambda env: None)
+
+
+@pytest.mark.parametrize("plant", ["linear", "nonlinear"])
+def test_several_seeds_run_as_one_batch_with_the_records_of_one_seed_at_a_time(plant):
+    """Every hand-written controller (tuned, as the benchmark scores them) declares exact batches, and
+    ``mode="auto"`` runs the seeds of random-steps and sine-tracking as one batch through the vector env
+    with the records of the seeds run one at a time through the single env, bit for bit."""
+    from controllers.registry import HAND_WRITTEN, make_controller
+    from pneumatic_gym.evaluation.runner import is_batch_exact
+
+    for name in ("random-steps", "sine-tracking"):
+        s = get_scenario(name, horizon_scale=0.1).with_seeds(2).with_plant(plant)
+        for cid in HAND_WRITTEN:
+            assert is_batch_exact(make_controller(cid, plant=plant)), cid
+            auto = rollout(make_controller(cid, plant=plant), s)
+            single = rollout(make_controller(cid, plant=plant), s, mode="single")
+            assert score(auto, s) == score(single, s), (name, cid)
+
+
+class _Shapes(Proportional):
+    """Proportional, recording the batch size of every call."""
+
+    def __init__(self, exact: bool) -> None:
+        super().__init__()
+        self.batch_exact, self.rows = exact, set()
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        self.rows.add(np.asarray(obs).reshape(-1, np.shape(obs)[-1]).shape[0])
+        return super().predict(obs, state, episode_start, deterministic)
+
+
+def test_auto_mode_batches_few_seeds_only_for_exact_batches():
+    s = get_scenario("random-steps", quick=True, horizon_scale=0.1).with_seeds(3)
+    exact, inexact = _Shapes(True), _Shapes(False)
+    rollout(exact, s)
+    rollout(inexact, s)
+    assert exact.rows == {3} and inexact.rows == {1}
+    many = _Shapes(False)
+    rollout(many, s.with_seeds(16))  # BATCH_THRESHOLD seeds: batched whatever the flag
+    assert many.rows == {16}
+    pytest.importorskip("stable_baselines3")
+    from controllers.rl import load_agent
+    from pneumatic_gym.evaluation.runner import is_batch_exact
+
+    assert is_batched(load_agent("ppo")) and not is_batch_exact(load_agent("ppo"))

@@ -5,7 +5,9 @@ Two functions carry the harness:
 * `rollout(policy, scenario, seeds=None, mode="auto") -> Trajectories`: one episode per seed, batched
   through the native `PneumaticPositionVectorEnv` (one row per seed) when the policy takes ``(N, d)``
   observations, else one `PneumaticPositionEnv` at a time (their nonlinear twins for a scenario whose
-  ``plant`` is ``"nonlinear"``). Both paths give the same numbers.
+  ``plant`` is ``"nonlinear"``). Both paths give the same numbers for a policy whose batch rows are
+  computed as alone (``batch_exact``: the hand-written controllers), which ``"auto"`` batches from two
+  seeds on; others (a float32 network, whose matrix product rounds by batch size) from `BATCH_THRESHOLD`.
 * `score(trajectories, scenario) -> list[dict]`: `compute_metrics` per episode, over the whole run and
   over each of the scenario's windows.
 
@@ -51,6 +53,7 @@ __all__ = [
     "score",
     "evaluate",
     "is_batched",
+    "is_batch_exact",
     "make_env_kwargs",
 ]
 
@@ -71,7 +74,8 @@ METRIC_KEYS: tuple[str, ...] = (
 
 
 BATCH_THRESHOLD = 16
-"""Fewest seeds for which ``mode="auto"`` runs a batched policy through the vector env."""
+"""Fewest seeds for which ``mode="auto"`` runs a batched policy through the vector env (a `is_batch_exact`
+one from two seeds on)."""
 
 
 @dataclass(frozen=True)
@@ -139,6 +143,17 @@ def is_batched(policy: Any) -> bool:
     )
 
 
+def is_batch_exact(policy: Any) -> bool:
+    """Whether a batched policy computes each row of a batch as it would the row alone, bit for bit.
+
+    Says the policy (attribute ``batch_exact``, default False). For such a policy a batch of episodes
+    through the vector env gives the numbers of the episodes run one at a time, so ``mode="auto"`` runs
+    any number of seeds as one batch (a vector env step for all rows costs less than a single env step
+    per row from two rows on).
+    """
+    return bool(getattr(policy, "batch_exact", False)) and is_batched(policy)
+
+
 def make_env_kwargs(scenario: Scenario, policy: Any = None) -> dict[str, Any]:
     """Environment keyword arguments for a scenario and a policy's ``env_requirements``.
 
@@ -181,9 +196,8 @@ def rollout(
     mode : {"auto", "batched", "single"}
         ``"batched"``: all seeds at once through `PneumaticPositionVectorEnv` (needs a batched
         policy); ``"single"``: one `PneumaticPositionEnv` per seed, in turn; ``"auto"``: batched if
-        `is_batched` and there are at least `BATCH_THRESHOLD` seeds (below it, stepping
-        the single env seed after seed is faster: its step costs a few microseconds, the vector
-        env's about a hundred whatever the batch size).
+        `is_batch_exact` and there are two seeds or more (the same numbers as one at a time, in less
+        time), or if `is_batched` and there are at least `BATCH_THRESHOLD` seeds; else single.
     progress : callable, optional
         Called with the number of env steps done (per chunk), for progress bars.
     on_step : callable, optional
@@ -215,7 +229,8 @@ def rollout(
     if on_step is not None and mode == "batched":
         raise ValueError("on_step reads a single env: it needs mode 'single' or 'auto', not 'batched'")
     if mode == "auto":
-        batched = on_step is None and len(seeds) >= BATCH_THRESHOLD and is_batched(policy)
+        many = len(seeds) >= BATCH_THRESHOLD or (len(seeds) > 1 and is_batch_exact(policy))
+        batched = on_step is None and many and is_batched(policy)
         mode = "batched" if batched else "single"
     has_flag = scenario.learning is not None and hasattr(policy, "learning")
     saved_flag = getattr(policy, "learning", None)
