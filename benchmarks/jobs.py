@@ -15,8 +15,12 @@ Backends (the job split is the list's, never the backend's, so every backend giv
   A worker or node lost mid-job gets the job re-run by Ray (``retries``), and the study log says so.
 
 What a job prints goes to ``<jobs_dir>/logs/<key>.log``, not to the terminal; the terminal shows one
-progress line for the study (jobs done / total, ETA) and the study's log lines, which are also appended
-to ``<jobs_dir>/study.log``. A job that raises is reported with its description and traceback
+progress line for the study and the study's log lines, which are also appended to
+``<jobs_dir>/study.log``. The progress is weighted by each job's expected ``cost`` (`Job.cost`, default
+1: jobs counted) and by the fraction a running job reports of itself (`report_progress`, from the job's
+function, in this process or on a local pool), so the time left it shows is the time taken so far
+scaled by the expected cost left over the cost done (`CostProgress`). A local pool starts the costliest
+jobs first. A job that raises is reported with its description and traceback
 (`JobFailure`) and does not stop the others; it has no result file, so the next run retries it.
 
 A job's function may return `WithFiles` to ship files (model checkpoints) back with its result: they are
@@ -40,7 +44,7 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -50,6 +54,7 @@ from pneumatic_gym.evaluation.io import write_atomic, write_atomic_path
 
 __all__ = [
     "BACKENDS",
+    "CostProgress",
     "RAY_INSTALL_HINT",
     "Job",
     "WithFiles",
@@ -61,7 +66,10 @@ __all__ = [
     "add_backend_arguments",
     "backend_options",
     "parse_seeds",
+    "progress_log_check",
+    "report_progress",
     "strip_timings",
+    "usable_cpus",
 ]
 
 BACKENDS: tuple[str, ...] = ("local", "ray")
@@ -83,11 +91,16 @@ class Job:
         It returns plain JSON values (or `WithFiles`), and depends on nothing but its arguments.
     description : mapping
         The keyword arguments, plain JSON values (stored with the result, compared on resume).
+    cost : float
+        The job's expected cost in any unit common to the list (e.g. seconds on some machine): weights
+        the progress bar and its time left, and orders a local pool's submissions (costliest first).
+        Not part of the description: it changes no result.
     """
 
     key: str
     function: Callable[..., Any]
     description: Mapping[str, Any] = field(default_factory=dict)
+    cost: float = 1.0
 
     def __post_init__(self) -> None:
         if getattr(self.function, "__module__", None) == "__main__":
@@ -96,6 +109,8 @@ class Job:
             object.__setattr__(self, "function", _importable(self.function))
         if not _KEY.match(self.key):
             raise ValueError(f"job key {self.key!r}: use letters, digits and ._=+- (a file name)")
+        if not (isinstance(self.cost, (int, float)) and 0.0 < float(self.cost) < float("inf")):
+            raise ValueError(f"job {self.key}: cost must be a positive finite number, got {self.cost!r}")
         try:
             json.dumps(dict(self.description), allow_nan=False)
         except (TypeError, ValueError) as exc:
@@ -198,6 +213,14 @@ class StudyResult:
 # -- helpers for entry points ----------------------------------------------------------------------
 
 
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask where the OS has one, else the CPU count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - macOS, Windows
+        return max(1, os.cpu_count() or 1)
+
+
 def add_backend_arguments(parser: argparse.ArgumentParser, jobs_help: str | None = None) -> None:
     """``--backend``, ``--jobs`` and ``--address`` for an entry point that runs a job list."""
     group = parser.add_argument_group("where the jobs run (docs/scaling.md)")
@@ -284,14 +307,58 @@ BLAS_THREADS = 1
 one, its default ``OMP_NUM_THREADS``); OpenBLAS defaults to the machine's core count otherwise."""
 
 
-def _one_blas_thread() -> Any:
+def _blas_threads(n: int) -> Any:
     from threadpoolctl import threadpool_limits
 
-    return threadpool_limits(limits=BLAS_THREADS, user_api="blas")
+    return threadpool_limits(limits=int(n), user_api="blas")
 
 
-def _execute(job: Job, log_path: str | None = None) -> dict[str, Any]:
-    """Run ``job``; never raises for the job's own errors. Returns an outcome dict."""
+def blas_threads_now() -> int:
+    """The BLAS thread count this process runs with now (the largest over its BLAS libraries; 1 if none)."""
+    from threadpoolctl import threadpool_info
+
+    counts = [int(lib.get("num_threads", 1)) for lib in threadpool_info() if lib.get("user_api") == "blas"]
+    return max(counts, default=1)
+
+
+_REPORT: Callable[[str, float], None] | None = None
+"""Where `report_progress` sends ``(job key, fraction)`` in this process (None: nowhere)."""
+_CURRENT: str | None = None
+"""The key of the job running in this process."""
+
+
+def report_progress(fraction: float) -> None:
+    """From inside a job's function: the fraction of the job done so far (0 to 1).
+
+    The study's progress bar counts that fraction of the job's `Job.cost` as done. Jobs run in the
+    study's process or on a local pool report; elsewhere (Ray, a function called outside a study) this
+    is a no-op. Reports are thinned to steps of at least 1 % (and the last).
+    """
+    if _REPORT is not None and _CURRENT is not None:
+        _REPORT(_CURRENT, min(1.0, max(0.0, float(fraction))))
+
+
+def _queue_reporter(queue: Any) -> Callable[[str, float], None]:
+    last: dict[str, float] = {}
+
+    def put(key: str, fraction: float) -> None:
+        if fraction >= 1.0 or fraction - last.get(key, 0.0) >= 0.01:
+            last[key] = fraction
+            with contextlib.suppress(Exception):  # progress is bookkeeping: never the job's failure
+                queue.put_nowait((key, fraction))
+
+    return put
+
+
+def _init_pool_worker(queue: Any) -> None:
+    global _REPORT
+    _REPORT = _queue_reporter(queue)
+
+
+def _execute(job: Job, log_path: str | None = None, blas_threads: int = BLAS_THREADS) -> dict[str, Any]:
+    """Run ``job`` on ``blas_threads`` BLAS threads; never raises for the job's own errors. Returns an
+    outcome dict."""
+    global _CURRENT
     wall, cpu, started = time.perf_counter(), time.process_time(), time.time()
     buffer = io.StringIO()
     log: Any = buffer
@@ -300,8 +367,9 @@ def _execute(job: Job, log_path: str | None = None) -> dict[str, Any]:
         log = open(log_path, "w", buffering=1)  # noqa: SIM115 - closed below
     outcome: dict[str, Any]
     try:
-        with _captured(log), _one_blas_thread():
+        with _captured(log), _blas_threads(blas_threads):
             try:
+                _CURRENT = job.key
                 value = job.function(**dict(job.description))
                 files: dict[str, bytes] = {}
                 if isinstance(value, WithFiles):
@@ -312,6 +380,7 @@ def _execute(job: Job, log_path: str | None = None) -> dict[str, Any]:
                 print(tb, file=log)
                 outcome = {"ok": False, "error": f"{type(exc).__name__}: {exc}", "traceback": tb}
     finally:
+        _CURRENT = None
         if log is not buffer:
             log.close()
     outcome["log"] = buffer.getvalue() if log is buffer else None
@@ -325,46 +394,133 @@ def _execute(job: Job, log_path: str | None = None) -> dict[str, Any]:
     return outcome
 
 
-def _execute_in_worker(job: Job, log_path: str) -> dict[str, Any]:
+def _execute_in_worker(job: Job, log_path: str, blas_threads: int = BLAS_THREADS) -> dict[str, Any]:
     # pool workers: the parent handles Ctrl-C; a worker dies with its pool
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    return _execute(job, log_path)
+    return _execute(job, log_path, blas_threads)
 
 
 # -- progress and the study log --------------------------------------------------------------------
 
 
-class _Progress:
-    """One bar for the study: jobs done / total and the ETA (tqdm if installed, else printed lines)."""
+def _clock_text(seconds: float | None) -> str:
+    if seconds is None:
+        return "?"
+    if seconds >= 86400:
+        return f"{seconds / 3600:.0f} h"
+    return time.strftime("%H:%M:%S", time.gmtime(seconds)).removeprefix("00:")
 
-    def __init__(self, total: int, done: int, log_file: Path, enabled: bool) -> None:
-        self.total, self.done, self.started_with = total, done, done
-        self.t0 = time.perf_counter()
-        self.log_file = log_file
-        self.enabled = enabled
+
+class CostProgress:
+    """One progress bar for a list of items of known expected cost (tqdm if installed, else lines).
+
+    Each item (a job, a benchmark cell) has an expected cost (`Job.cost`: any unit common to the list);
+    an item is done in parts (`partial`, the fraction it reports of itself) or at once (`finish`). The
+    time left is the time taken so far times the expected cost left over the cost done since the bar
+    started: exact when the costs are right in proportion, whatever the machine's speed; counting items
+    where every cost is 1.
+
+    Parameters
+    ----------
+    costs : mapping of str to float
+        Each item's expected cost, by key (positive).
+    done : iterable of str
+        Items already done before the bar starts (a resumed study): counted done, not in the rate.
+    enabled : bool
+        Show the bar and lines on stderr (the log files are written either way).
+    log_file : path, optional
+        Append `say`'s lines to this file (a study's ``study.log``), with a time stamp.
+    progress_log : path, optional
+        Write one JSON line ``{"t": seconds, "done": cost fraction, "left": predicted seconds}`` at most
+        every ``log_every`` seconds and a last ``{"t": seconds, "end": true, "complete": bool}``, to
+        check the prediction against the time the run really took (`progress_log_check`).
+    unit : str
+        What an item is called in the bar (``"jobs"``, ``"cells"``).
+    clock : callable
+        Seconds, monotonic (tests pass a fake one).
+    """
+
+    def __init__(self, costs: Mapping[str, float], done: Iterable[str] = (), *, enabled: bool = True,
+                 log_file: Path | None = None, progress_log: Path | None = None, unit: str = "jobs",
+                 clock: Callable[[], float] = time.perf_counter, log_every: float = 0.5) -> None:  # fmt: skip
+        self.costs = {str(k): float(v) for k, v in costs.items()}
+        bad = [k for k, v in self.costs.items() if not 0.0 < v < float("inf")]
+        if bad:
+            raise ValueError(f"costs must be positive and finite: {', '.join(bad)}")
+        self.fraction = dict.fromkeys(self.costs, 0.0)
+        for key in done:
+            self.fraction[key] = 1.0
+        self.total = sum(self.costs.values())
+        self.initial = self.done = sum(self.costs[k] for k, f in self.fraction.items() if f >= 1.0)
+        self.finished = {k for k, f in self.fraction.items() if f >= 1.0}
+        self.unit, self.clock, self.log_every = unit, clock, log_every
+        self.t0 = clock()
+        self.log_file, self.enabled = log_file, enabled
+        self.label = ""
+        self._log = None
+        self._last_log = -float("inf")
+        if progress_log is not None:
+            Path(progress_log).parent.mkdir(parents=True, exist_ok=True)
+            self._log = open(progress_log, "w", buffering=1)  # noqa: SIM115 - closed in close()
         self.bar = None
-        if enabled and total > done:
+        if enabled and self.items_done < len(self.costs):
             try:
                 from tqdm import tqdm
             except ImportError:
                 pass
             else:
-                self.bar = tqdm(total=total, initial=done, unit="job", file=sys.stderr, dynamic_ncols=True,
-                                mininterval=0.5, smoothing=0.0)  # fmt: skip
+                scale = 1000.0 / self.total  # the bar counts thousandths of the total cost
+                self._scale = scale
+                self.bar = tqdm(total=1000, initial=round(self.initial * scale), file=sys.stderr,
+                                dynamic_ncols=True, mininterval=0.5,
+                                bar_format="{percentage:3.0f}%|{bar}| {desc}")  # fmt: skip
+                self.bar.set_description_str(self._status(), refresh=False)
 
-    def eta(self) -> str:
-        ran = self.done - self.started_with
-        if ran <= 0:
-            return "?"
-        left = (time.perf_counter() - self.t0) / ran * (self.total - self.done)
-        return time.strftime("%H:%M:%S", time.gmtime(left)) if left < 86400 else f"{left / 3600:.0f} h"
+    @property
+    def items_done(self) -> int:
+        """How many items are finished."""
+        return len(self.finished)
+
+    def left(self) -> float | None:
+        """Seconds left by the expected costs: elapsed x (cost left / cost done since the start); None
+        before anything was done."""
+        ran = self.done - self.initial
+        if ran <= 0.0:
+            return None
+        return (self.clock() - self.t0) * (self.total - self.done) / ran
+
+    def _status(self) -> str:
+        elapsed = self.clock() - self.t0
+        return (f"{self.items_done}/{len(self.costs)} {self.unit}, {_clock_text(elapsed)} elapsed, "
+                f"{_clock_text(self.left())} left (by expected cost){self.label}")  # fmt: skip
+
+    def partial(self, key: str, fraction: float) -> None:
+        """Item ``key`` is ``fraction`` (0 to 1) done; a fraction below an earlier one is ignored."""
+        old = self.fraction.get(key)
+        if old is None or fraction <= old:
+            return
+        fraction = min(1.0, float(fraction))
+        self.fraction[key] = fraction
+        self.done += self.costs[key] * (fraction - old)
+        if self.bar is not None:
+            self.bar.set_description_str(self._status(), refresh=False)
+            self.bar.n = round(self.done * self._scale)
+            self.bar.update(0)
+        now = self.clock()
+        if self._log is not None and now - self._last_log >= self.log_every:
+            self._last_log = now
+            left = self.left()
+            line = {"t": round(now - self.t0, 3), "done": round(self.done / self.total, 6),
+                    "left": None if left is None else round(left, 3)}  # fmt: skip
+            self._log.write(json.dumps(line) + "\n")
 
     def say(self, text: str) -> None:
-        """A line for the study log (and the terminal)."""
-        stamp = time.strftime("%Y-%m-%d %H:%M:%S")
-        self.log_file.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.log_file, "a") as fh:
-            fh.write(f"{stamp} {text}\n")
+        """A line for the log file (and the terminal)."""
+        if self.log_file is not None:
+            stamp = time.strftime("%Y-%m-%d %H:%M:%S")
+            self.log_file.parent.mkdir(parents=True, exist_ok=True)
+            with open(self.log_file, "a") as fh:
+                fh.write(f"{stamp} {text}\n")
         if not self.enabled:
             return
         if self.bar is not None:
@@ -372,17 +528,54 @@ class _Progress:
         else:
             print(text, file=sys.stderr, flush=True)
 
-    def advance(self, text: str) -> None:
-        self.done += 1
+    def finish(self, key: str, text: str | None = None) -> None:
+        """Item ``key`` is done; ``text`` (optional) a line saying so."""
+        self.finished.add(key)
+        self.partial(key, 1.0)
+        if text is None:
+            return
         if self.bar is not None:
-            self.bar.update(1)
             self.say(text)
         else:
-            self.say(f"[{self.done}/{self.total} jobs, ETA {self.eta()}] {text}")
+            pct = 100.0 * self.done / self.total if self.total else 100.0
+            self.say(f"[{self.items_done}/{len(self.costs)} {self.unit}, {pct:.0f} %, "
+                     f"{_clock_text(self.left())} left] {text}")  # fmt: skip
 
     def close(self) -> None:
+        """Close the bar (and the progress log, with its last line)."""
         if self.bar is not None:
             self.bar.close()
+            self.bar = None
+        if self._log is not None:
+            complete = self.items_done == len(self.costs)
+            self._log.write(json.dumps({"t": round(self.clock() - self.t0, 3), "end": True,
+                                        "complete": complete}) + "\n")  # fmt: skip
+            self._log.close()
+            self._log = None
+
+
+def progress_log_check(path: str | os.PathLike[str], after: float = 0.1) -> list[dict[str, float]]:
+    """The predictions of a `CostProgress` progress log against the truth, from ``after`` of the run on.
+
+    Returns one dict per logged prediction made at or after ``after`` x the run's wall time:
+    ``t`` (seconds into the run), ``predicted`` and ``actual`` (seconds left) and ``ratio``
+    (predicted / actual). Raises ``ValueError`` if the log has no end line (the run did not finish).
+    """
+    lines = [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
+    ends = [x for x in lines if x.get("end")]
+    if not ends:
+        raise ValueError(f"{path}: no end line (the run did not finish)")
+    total = float(ends[-1]["t"])
+    rows = []
+    for x in lines:
+        if x.get("end") or x.get("left") is None or x["t"] < after * total:
+            continue
+        actual = total - float(x["t"])
+        if actual <= 0.0:
+            continue
+        rows.append({"t": float(x["t"]), "predicted": float(x["left"]), "actual": actual,
+                     "ratio": float(x["left"]) / actual})  # fmt: skip
+    return rows
 
 
 # -- the study -------------------------------------------------------------------------------------
@@ -398,6 +591,9 @@ def run_jobs(
     retries: int = 3,
     progress: bool = True,
     name: str = "study",
+    blas_threads: int = BLAS_THREADS,
+    progress_log: str | os.PathLike[str] | None = None,
+    on_result: Callable[[Job, Any], None] | None = None,
 ) -> StudyResult:
     """Run the jobs that have no result in ``jobs_dir`` yet; return every job's result, in order.
 
@@ -418,6 +614,15 @@ def run_jobs(
         ``ray``: re-runs of a job whose worker or node was lost (a job that raises is not re-run).
     progress : bool
         Show the progress bar and log lines on stderr (the study log file is written either way).
+    name : str
+        The study's name in its log lines.
+    blas_threads : int
+        BLAS threads of every job, on every backend (default `BLAS_THREADS`, one).
+    progress_log : path, optional
+        Log the progress bar's predictions of the time left (`CostProgress`'s ``progress_log``).
+    on_result : callable, optional
+        Called in this process as ``on_result(job, result)`` when a job run now has its result stored
+        (to write partial summaries as the study goes).
     """
     jobs = list(jobs)
     keys = [j.key for j in jobs]
@@ -441,7 +646,9 @@ def run_jobs(
                 )
             stored[job.key] = doc
     todo = [j for j in jobs if j.key not in stored]
-    bar = _Progress(len(jobs), len(jobs) - len(todo), folder / "study.log", progress)
+    bar = CostProgress({j.key: j.cost for j in jobs}, done=stored, enabled=progress,
+                       log_file=folder / "study.log",
+                       progress_log=None if progress_log is None else Path(progress_log))  # fmt: skip
     failures: list[JobFailure] = []
     backend_info: dict[str, Any] = {"backend": backend}
 
@@ -452,7 +659,7 @@ def run_jobs(
         if not outcome["ok"]:
             failure = JobFailure(job.key, job.describe(), outcome["error"], outcome.get("traceback", ""))
             failures.append(failure)
-            bar.advance(f"FAILED {job.key}: {outcome['error']} (traceback in "
+            bar.finish(job.key, f"FAILED {job.key}: {outcome['error']} (traceback in "
                         f"{folder / 'logs' / (job.key + '.log')})")  # fmt: skip
             return
         files = outcome.get("files") or {}
@@ -467,7 +674,9 @@ def run_jobs(
         text = json.dumps(doc, indent=1, allow_nan=True)
         write_atomic(folder / f"{job.key}.json", lambda f: f.write(text + "\n"))
         stored[job.key] = json.loads(text)
-        bar.advance(f"done {job.key} in {timings.get('wall_s', 0.0):.1f} s")
+        if on_result is not None:
+            on_result(job, stored[job.key]["result"])
+        bar.finish(job.key, f"done {job.key} in {timings.get('wall_s', 0.0):.1f} s")
 
     try:
         if todo:
@@ -476,13 +685,18 @@ def run_jobs(
         if not todo:
             pass
         elif backend == "ray":
-            backend_info.update(_run_ray(todo, folder, finish, bar, workers, address, retries))
+            backend_info.update(_run_ray(todo, folder, finish, bar, workers, address, retries, blas_threads))
         elif (workers or 1) > 1 and len(todo) > 1:
-            backend_info.update(_run_pool(todo, folder, finish, bar, int(workers or 1)))
+            backend_info.update(_run_pool(todo, folder, finish, bar, int(workers or 1), blas_threads))
         else:
             backend_info["workers"] = 1
-            for job in todo:
-                finish(job, _execute(job, str(folder / "logs" / f"{job.key}.log")))
+            global _REPORT
+            _REPORT = bar.partial
+            try:
+                for job in todo:
+                    finish(job, _execute(job, str(folder / "logs" / f"{job.key}.log"), blas_threads))
+            finally:
+                _REPORT = None
     except KeyboardInterrupt:
         bar.say(f"{name}: interrupted; {len(stored)} of {len(jobs)} jobs have results, the same command "
                 "runs the rest")  # fmt: skip
@@ -503,17 +717,36 @@ def run_jobs(
     return StudyResult(jobs, results, failures, timings, folder)
 
 
-def _run_pool(todo: list[Job], folder: Path, finish: Callable[..., None], bar: _Progress, workers: int
-              ) -> dict[str, Any]:  # fmt: skip
+def _drain(queue: Any, bar: CostProgress) -> None:
+    """Pass the pool workers' progress reports on to the bar."""
+    import queue as queue_module
+
+    while True:
+        try:
+            key, fraction = queue.get_nowait()
+        except (queue_module.Empty, OSError, EOFError, ValueError):
+            return
+        bar.partial(key, fraction)
+
+
+def _run_pool(todo: list[Job], folder: Path, finish: Callable[..., None], bar: CostProgress, workers: int,
+              blas_threads: int = BLAS_THREADS) -> dict[str, Any]:  # fmt: skip
     workers = min(workers, len(todo))
     ctx = multiprocessing.get_context("spawn")  # no fork of a process that may hold torch threads
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    reports = ctx.Queue()
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_pool_worker,
+                               initargs=(reports,))  # fmt: skip
     pending: dict[Future[Any], Job] = {}
+    clean = False
     try:
-        for job in todo:
-            pending[pool.submit(_execute_in_worker, job, str(folder / "logs" / f"{job.key}.log"))] = job
+        # the costliest first (a stable sort: equal costs keep the list's order), so that no long job
+        # starts last while the other workers idle; the results are the list's, in its order
+        for job in sorted(todo, key=lambda j: -j.cost):
+            log = str(folder / "logs" / f"{job.key}.log")
+            pending[pool.submit(_execute_in_worker, job, log, blas_threads)] = job
         while pending:
-            done, _ = wait(list(pending), return_when=FIRST_COMPLETED)
+            done, _ = wait(list(pending), timeout=0.25, return_when=FIRST_COMPLETED)
+            _drain(reports, bar)
             for fut in done:
                 job = pending.pop(fut)
                 try:
@@ -522,10 +755,14 @@ def _run_pool(todo: list[Job], folder: Path, finish: Callable[..., None], bar: _
                     outcome = {"ok": False, "error": f"worker lost: {type(exc).__name__}: {exc}",
                                "traceback": traceback.format_exc(), "timings": {}}  # fmt: skip
                 finish(job, outcome)
+        clean = True
     finally:
         for fut in pending:
             fut.cancel()
-        pool.shutdown(wait=True, cancel_futures=True)
+        # after the last job the idle workers are told to stop and not waited for (a worker with torch
+        # loaded takes a second or more to exit, seconds on a busy machine); the interpreter joins them
+        # at its exit, and a study stopped part-way waits for them here
+        pool.shutdown(wait=not clean, cancel_futures=True)
     return {"workers": workers}
 
 
@@ -623,14 +860,14 @@ def _start_tracker(ray: Any) -> Any:
     return Tracker.options(scheduling_strategy=NodeAffinitySchedulingStrategy(node, soft=False)).remote()
 
 
-def _ray_task(job: Job, tracker: Any) -> dict[str, Any]:
+def _ray_task(job: Job, tracker: Any, blas_threads: int = BLAS_THREADS) -> dict[str, Any]:
     import ray
 
     ctx = ray.get_runtime_context()
     node = ctx.get_node_id()
     with contextlib.suppress(Exception):  # bookkeeping only: never the job's failure
         ray.get(tracker.started.remote(job.key, node, os.getpid()), timeout=30)
-    outcome = _execute(job)
+    outcome = _execute(job, blas_threads=blas_threads)
     outcome["timings"]["node"] = node
     return outcome
 
@@ -646,8 +883,9 @@ def _defer_sigint(stack: contextlib.ExitStack) -> list[int]:
     return interrupted
 
 
-def _run_ray(todo: list[Job], folder: Path, finish: Callable[..., None], bar: _Progress,
-             workers: int | None, address: str | None, retries: int) -> dict[str, Any]:  # fmt: skip
+def _run_ray(todo: list[Job], folder: Path, finish: Callable[..., None], bar: CostProgress,
+             workers: int | None, address: str | None, retries: int,
+             blas_threads: int = BLAS_THREADS) -> dict[str, Any]:  # fmt: skip
     address = address or os.environ.get("RAY_ADDRESS") or None
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     ray = _import_ray()
@@ -682,7 +920,7 @@ def _run_ray(todo: list[Job], folder: Path, finish: Callable[..., None], bar: _P
                 f"({'a local instance' if local_instance else address or 'the session in use'})")  # fmt: skip
         tracker = _start_tracker(ray)
         remote = ray.remote(num_cpus=1, max_retries=retries, retry_exceptions=False)(_ray_task)
-        refs = {remote.remote(job, tracker): job for job in todo}
+        refs = {remote.remote(job, tracker, blas_threads): job for job in todo}
         starts: dict[str, int] = {}
         alive_nodes = {n["NodeID"] for n in ray.nodes() if n.get("Alive")}
         last_poll = 0.0

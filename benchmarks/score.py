@@ -16,6 +16,15 @@ controller overlaid) and ``metrics.png`` (IAE per scenario relative to the do-no
 Results files are rewritten after every scenario, each whole or not at all, so an interrupted run
 keeps what finished (``"complete": false``).
 
+The controller x scenario cells run as jobs on ``--jobs`` local processes, by default one per usable
+CPU (the output says how many); ``--jobs 1`` runs them in this process, with the same records bit for
+bit (every process computes on the BLAS thread count of the one that started the run). Each finished
+cell is kept in ``<out>/jobs/``; ``--resume`` reuses the cells a stopped run left there (without it a run
+starts afresh, so that a run after a code change never reuses cells of the old code). The progress bar
+weighs each cell by its expected cost (``benchmarks/cell_costs.json``: each default cell's measured
+seconds, scaled by its steps and seeds for other runs); ``--progress-log FILE`` logs its predictions of
+the time left, to compare with the time the run took.
+
 Every controller is built before the first scenario runs: one that cannot be built (a bad ``--params``
 value, a corrupt checkpoint) stops the run with the reason and exit status 2, as do an unknown id in a
 ``--params`` file and an ``--out`` that cannot be written. Only a learned agent (``ppo``, ``sac``,
@@ -44,6 +53,7 @@ more, and a benchmark on a shared machine should not take every core).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -51,7 +61,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from benchmarks.jobs import add_backend_arguments, backend_options
+from benchmarks.jobs import (
+    CostProgress,
+    add_backend_arguments,
+    backend_options,
+    blas_threads_now,
+    report_progress,
+    usable_cpus,
+)
 from benchmarks.registry import (
     CONTROLLER_IDS,
     FILE_BACKED,
@@ -167,7 +184,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--threads", type=int, default=1,
                         help="PyTorch threads for the learned agents' inference (default 1)")
     add_backend_arguments(parser, jobs_help="run the controller x scenario cells as jobs on N local "
-                          "processes (default: one process, as ever); ray: docs/scaling.md")  # fmt: skip
+                          f"processes (default: the usable CPUs, {usable_cpus()} here; 1: in this "
+                          "process); ray: docs/scaling.md")  # fmt: skip
+    parser.add_argument("--resume", action="store_true",
+                        help="reuse the cells a stopped run left in <out>/jobs/ (default: start afresh)")
+    parser.add_argument("--progress-log", default=None, metavar="FILE",
+                        help="log the progress bar's predicted time left (JSON lines), to check it")
     args = parser.parse_args(argv)
     args.named_controllers = args.controllers is not None  # asked for by name: must be built
     if args.controllers is None:
@@ -176,6 +198,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     if args.threads < 1:
         parser.error(f"--threads must be a positive integer, got {args.threads}")
     args.backend_options = backend_options(args, parser)
+    if args.jobs is None and args.backend == "local":
+        args.jobs = args.backend_options["workers"] = usable_cpus()
     if args.policy is None and (args.policy_name or args.policy_algo or args.policy_vecnormalize):
         parser.error("--policy-name, --policy-algo and --policy-vecnormalize need --policy")
     if args.policy_name is not None and args.policy_name in CONTROLLER_IDS:
@@ -196,36 +220,59 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     return args
 
 
-class _Progress:
-    """tqdm over env steps if installed, else a printed line per job."""
+COST_TABLE = Path(__file__).resolve().parent / "cell_costs.json"
+"""Each cell's measured seconds in the default run (`cell_costs`): the progress bar's weights."""
 
-    def __init__(self, total: int) -> None:
-        self.total = total
+
+def cell_costs(scenarios: Sequence[Scenario], controllers: Sequence[str],
+               table: Path | None = COST_TABLE) -> dict[tuple[str, str], float]:  # fmt: skip
+    """The expected cost of every (scenario, controller) cell, in seconds of the run the table is from.
+
+    A cell in the table costs its measured seconds times its steps x seeds over the measured cell's
+    (the quick suite, ``--horizon-scale``, ``--seeds``); a controller the table lacks (``--policy``) costs
+    what the learned agents cost on the scenario (their median), or the scenario's median cell; a
+    scenario it lacks costs its steps x seeds at the table's median rate. Without a table every cell
+    costs its steps x seeds (the bar then counts env steps).
+    """
+    import statistics
+
+    data: dict[str, Any] = {}
+    if table is not None and table.is_file():
         try:
-            from tqdm import tqdm
-        except ImportError:
-            self.bar = None
-        else:
-            self.bar = tqdm(total=total, unit="step", unit_scale=True, file=sys.stderr, mininterval=0.5,
-                            dynamic_ncols=True)  # fmt: skip
-        self.done = 0
+            data = json.loads(table.read_text()).get("cells", {})
+        except (OSError, ValueError):
+            data = {}
+    rates = [c["seconds"] / c["work"] for cells in data.values() for c in cells.values() if c.get("work")]
+    median_rate = statistics.median(rates) if rates else 1.0
+    out: dict[tuple[str, str], float] = {}
+    for s in scenarios:
+        work = float(s.num_steps * len(s.seeds))
+        cells = data.get(s.name, {})
+        for cid in controllers:
+            known = cells.get(cid)
+            if known is None:
+                like = [c for k, c in cells.items() if k in LEARNED] or list(cells.values())
+                rate = statistics.median(c["seconds"] / c["work"] for c in like) if like else median_rate
+            else:
+                rate = known["seconds"] / known["work"]
+            out[(s.name, cid)] = max(rate * work, 1e-3)
+    return out
 
-    def job(self, text: str) -> None:
-        if self.bar is not None:
-            self.bar.set_description(text)
 
-    def update(self, n: int) -> None:
-        self.done += n
-        if self.bar is not None:
-            self.bar.update(n)
+def cost_table(results: dict[str, Any]) -> dict[str, Any]:
+    """A `COST_TABLE` document from a run's ``results.json`` (its cells' wall times, steps and seeds)."""
+    prov = results["provenance"]
+    seconds = prov["timings_s"].get("cells", prov["timings_s"])  # --jobs N, or the in-process run's
+    work = {d["name"]: round(d["duration"] / d["dt"]) * len(d["seeds"]) for d in prov["scenarios"]}
+    return {"what": "seconds each cell took in the run below (jobs' wall time, default run): the progress "
+                    "bar's weights (benchmarks.score.cell_costs)",
+            "command": prov.get("command_line"), "jobs": prov.get("jobs"),
+            "cells": {name: {cid: {"seconds": t, "work": work[name]} for cid, t in cells.items()}
+                      for name, cells in seconds.items() if name in work}}  # fmt: skip
 
-    def finished(self, text: str) -> None:
-        if self.bar is None:
-            print(f"  [{100.0 * self.done / max(1, self.total):5.1f} %] {text}", file=sys.stderr, flush=True)
 
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
+def _cell_key(scenario: str, controller: str) -> str:
+    return f"{scenario}--{controller}"
 
 
 def _checkpoint_key(controller_id: str) -> Path | None:
@@ -312,9 +359,26 @@ def score_cell(controller_id: str, scenario: str, quick: bool, horizon_scale: fl
     else:
         overrides = load_overrides(params, plant=tuned_on)
         set_plant = overrides_plant(params, tuned_on) if controller_id in overrides else None
-        built = make_controller(controller_id, params=plant_params(plant)[1], dt=s.dt, overrides=overrides,
-                                tuned=False)  # fmt: skip
-    traj = rollout(built, s)
+        key = _checkpoint_key(controller_id)
+        if key is not None:
+            stat = key.stat()
+            key = (key, stat.st_mtime_ns, stat.st_size)  # a checkpoint rewritten since is loaded again
+        built = _AGENTS.get(key) if key is not None else None
+        if built is None:
+            built = make_controller(controller_id, params=plant_params(plant)[1], dt=s.dt,
+                                    overrides=overrides, tuned=False)  # fmt: skip
+            if key is not None:
+                _AGENTS[key] = built
+        else:
+            reset_policy(built)  # a learned agent of an earlier cell of this process: a new episode
+    work = s.num_steps * len(s.seeds)
+    done = [0]
+
+    def progress(n: int) -> None:
+        done[0] += n
+        report_progress(done[0] / work)
+
+    traj = rollout(built, s, progress=progress)
     fields = ("position", "setpoint", "voltage", "spring", "terminated")
     first = {f: getattr(traj, f)[:1].tolist() for f in fields}
     return {"records": [{"controller": controller_id, "scenario": s.name, "tuned_on": set_plant, **rec}
@@ -322,10 +386,14 @@ def score_cell(controller_id: str, scenario: str, quick: bool, horizon_scale: fl
             "first_episode": {"time": traj.time.tolist(), "seed": traj.seeds[0], **first}}  # fmt: skip
 
 
+_AGENTS: dict[tuple[Path, int, int], Any] = {}
+"""Learned agents by checkpoint file, loaded once per process (a pool worker scores many cells)."""
+
 Cells = tuple[list[dict[str, Any]], dict[str, dict[str, "Trajectories"]], dict[str, Any]]
 
 
-def _run_cells(args: argparse.Namespace, controllers: list[str], own: Any) -> Cells:
+def _run_cells(args: argparse.Namespace, controllers: list[str], own: Any, scenarios: list[Scenario],
+               costs: dict[tuple[str, str], float], write_partial: Any) -> Cells:  # fmt: skip
     """The controller x scenario cells as a job list (``<out>/jobs/``, resumable; docs/scaling.md)."""
     import numpy as np
 
@@ -336,11 +404,27 @@ def _run_cells(args: argparse.Namespace, controllers: list[str], own: Any) -> Ce
     common = {"quick": bool(args.quick), "horizon_scale": args.horizon_scale, "seeds": args.seeds,
               "params": str(args.params), "threads": args.threads, "plant": args.plant,
               "tuned_on": args.tuned_on}  # fmt: skip
-    jobs = [Job(f"{name}--{cid}", score_cell,
+    jobs = [Job(_cell_key(name, cid), score_cell,
                 {"controller_id": cid, "scenario": name, **common,
-                 "policy": spec if own is not None and cid == own.name else None})
+                 "policy": spec if own is not None and cid == own.name else None}, cost=costs[(name, cid)])
             for name in args.scenarios for cid in controllers]  # fmt: skip
-    study = run_jobs(jobs, Path(args.out) / "jobs", name="score", **args.backend_options)
+    folder = Path(args.out) / "jobs"
+    if not args.resume:  # a fresh run: no cell of an earlier run (perhaps of other code) is reused
+        for job in jobs:
+            (folder / f"{job.key}.json").unlink(missing_ok=True)
+    finished: dict[str, list[dict[str, Any]]] = {}
+    per_scenario = {name: {_cell_key(name, cid) for cid in controllers} for name in args.scenarios}
+
+    def on_result(job: Job, result: Any) -> None:  # rewrite the results when a scenario is complete
+        finished[job.key] = result["records"]
+        name = job.description["scenario"]
+        if per_scenario[name] <= finished.keys():
+            write_partial([r for j in jobs if j.key in finished
+                           and per_scenario[j.description["scenario"]] <= finished.keys()
+                           for r in finished[j.key]])  # fmt: skip
+
+    study = run_jobs(jobs, folder, name="score", blas_threads=blas_threads_now(), on_result=on_result,
+                     progress_log=args.progress_log, **args.backend_options)  # fmt: skip
     if study.failures:
         raise BenchmarkError(str(JobsFailed(study.failures)))
     records: list[dict[str, Any]] = []
@@ -354,7 +438,10 @@ def _run_cells(args: argparse.Namespace, controllers: list[str], own: Any) -> Ce
                             voltage=ep["voltage"], spring=ep["spring"], seeds=(seed,),
                             terminated=ep["terminated"].astype(bool))  # fmt: skip
         trajectories.setdefault(job.description["scenario"], {})[job.description["controller_id"]] = cell
-    return records, trajectories, {"jobs": study.timings}
+    per_job = study.timings.get("per_job", {})
+    cells = {s.name: {cid: per_job.get(_cell_key(s.name, cid), {}).get("wall_s") for cid in controllers}
+             for s in scenarios}  # fmt: skip
+    return records, trajectories, {"cells": cells, "jobs": study.timings}
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -369,6 +456,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     wall = time.perf_counter()
     out = Path(args.out)
     check_out_dir(out)
+    _AGENTS.clear()
     try:
         overrides = load_overrides(args.params, plant=args.tuned_on)
     except (OSError, ValueError, KeyError) as exc:
@@ -410,28 +498,44 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "controller_overrides": overrides,
             "policy": None if own is None else {"name": own.name, "spec": own.spec, "kind": own.kind},
             "torch_threads": args.threads,
+            "jobs": args.jobs if args.backend == "local" else None,
             "scenarios": [describe_scenario(s) for s in scenarios],
         },
     )  # fmt: skip
-    total = sum(s.num_steps * len(s.seeds) for s in scenarios) * len(controllers)
-    progress = _Progress(total)
+    costs = cell_costs(scenarios, controllers)
+    cells = len(scenarios) * len(controllers)
     records: list[dict[str, Any]] = []
     trajectories: dict[str, dict[str, Trajectories]] = {}
     timings: dict[str, dict[str, float]] = {}
     agents: dict[Path, Any] = {}  # learned agents by checkpoint file: each loaded once per run
     first = scenarios[0]
     if args.backend == "ray" or (args.jobs or 1) > 1:
-        progress.close()
-        records, trajectories, prov["timings_s"] = _run_cells(args, controllers, own)
+        where = "on Ray" if args.backend == "ray" else f"as jobs on {min(args.jobs, cells)} local processes"
+        print(f"running {cells} cells ({len(controllers)} controllers x {len(scenarios)} scenarios) {where} "
+              f"(--jobs; results in {out / 'jobs'})", flush=True)  # fmt: skip
+        for s in scenarios:
+            trajectories[s.name] = {}
+
+        def write_partial(done: list[dict[str, Any]]) -> None:
+            report.write_results(out, prov, done, complete=False)
+
+        records, trajectories, prov["timings_s"] = _run_cells(args, controllers, own, scenarios, costs,
+                                                              write_partial)  # fmt: skip
         scenarios_done: list[Scenario] = []
     else:
+        print(f"running {cells} cells ({len(controllers)} controllers x {len(scenarios)} scenarios) in this "
+              "process (--jobs 1)", flush=True)  # fmt: skip
         scenarios_done = scenarios
+    progress = CostProgress({_cell_key(*k): v for k, v in costs.items()}, enabled=bool(scenarios_done),
+                            progress_log=Path(args.progress_log) if args.progress_log and scenarios_done
+                            else None, unit="cells")  # fmt: skip
     try:
         for s in scenarios_done:
             trajectories[s.name] = {}
             timings[s.name] = {}
             for cid in controllers:
-                progress.job(f"{cid} on {s.name}")
+                cell = _cell_key(s.name, cid)
+                progress.label = f": {cid} on {s.name}"
                 key = _checkpoint_key(cid)
                 if own is not None and cid == own.name:
                     policy = own.policy()
@@ -446,13 +550,20 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     policy = make_controller(cid, params=params, dt=s.dt, overrides=overrides, tuned=False)
                     if key is not None:
                         agents[key] = policy
-                traj = rollout(policy, s, progress=progress.update)
+                work, done = s.num_steps * len(s.seeds), [0]
+
+                def step(n: int, cell: str = cell, work: int = work, done: list[int] = done) -> None:
+                    done[0] += n
+                    progress.partial(cell, done[0] / work)
+
+                traj = rollout(policy, s, progress=step)
                 tuned_on = set_plant if cid in overrides else None
                 for rec in score(traj, s):
                     records.append({"controller": cid, "scenario": s.name, "tuned_on": tuned_on, **rec})
                 trajectories[s.name][cid] = traj
                 timings[s.name][cid] = round(traj.wall_time, 4)
-                progress.finished(f"{cid} on {s.name}: {traj.wall_time:.2f} s")
+                progress.finish(cell, None if progress.bar is not None else
+                                f"{cid} on {s.name}: {traj.wall_time:.2f} s")  # fmt: skip
             prov["timings_s"] = timings
             report.write_results(out, prov, records, complete=False)
     finally:

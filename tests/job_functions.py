@@ -66,3 +66,13 @@ def node_ip() -> str:
     import ray
 
     return ray.util.get_node_ip_address()
+
+
+def in_steps(x: int, steps: int = 4, delay: float = 0.05) -> dict:
+    """Reports its progress (`report_progress`) after each of ``steps`` sleeps of ``delay`` s."""
+    from benchmarks.jobs import report_progress
+
+    for k in range(steps):
+        time.sleep(delay)
+        report_progress((k + 1) / steps)
+    return {"x": x, "pid": os.getpid()}

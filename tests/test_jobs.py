@@ -275,3 +275,88 @@ def test_resume_after_an_interrupted_ray_study(tmp_path: Path, ray_env: Path) ->
     jobs._end_processes(left, timeout=5)  # ends by pid whatever Ray left (none expected)
     assert not left, f"the interrupted study left Ray processes: {left}"
     _resume_and_check("ray", tmp_path, 1.0, 1, _expected(6))
+
+
+class _FakeClock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_cost_weighted_time_left_is_within_two_of_the_truth_after_a_tenth() -> None:
+    """Cells of very different costs (a benchmark's: costly Monte Carlo cells, cheap short ones), run in
+    an order unrelated to cost, each reporting its progress as it goes: with costs right to within
+    +-30 % (a stored table measured on another run), the predicted time left stays within a factor of
+    two of the true time left from 10 % of the run on. Counting steps instead (every cell of the same
+    cost per step: the bar this replaces) is off by far more."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    true = np.concatenate([rng.uniform(0.05, 0.5, 80), rng.uniform(5.0, 20.0, 10), rng.uniform(1.0, 3.0, 12)])
+    rng.shuffle(true)
+    expected = true * rng.uniform(0.7, 1.3, true.size)  # the table's error
+    steps = rng.integers(100, 10_000, true.size).astype(float)  # unrelated to cost
+    total = float(true.sum())
+
+    def worst_ratio(costs: np.ndarray) -> float:
+        clock = _FakeClock()
+        bar = jobs.CostProgress({f"c{i}": c for i, c in enumerate(costs)}, enabled=False, clock=clock)
+        worst = 1.0
+        for i, t in enumerate(true):
+            for part in range(1, 11):  # ten progress reports per cell
+                clock.now += t / 10
+                bar.partial(f"c{i}", part / 10)
+                left = bar.left()
+                actual = total - clock.now
+                if clock.now >= 0.1 * total and actual > 1e-9 and left is not None:
+                    worst = max(worst, left / actual, actual / max(left, 1e-12))
+            bar.finish(f"c{i}")
+        return worst
+
+    assert worst_ratio(expected) < 2.0
+    assert worst_ratio(steps) > 4.0  # the test can fail: step counts are not costs
+
+
+def test_progress_log_records_predictions_and_the_check_reads_them(tmp_path: Path) -> None:
+    clock = _FakeClock()
+    log = tmp_path / "progress.jsonl"
+    bar = jobs.CostProgress({"a": 3.0, "b": 1.0}, enabled=False, clock=clock, progress_log=log, log_every=0.0)
+    for k in range(1, 4):
+        clock.now = float(k)
+        bar.partial("a", k / 3)
+    bar.finish("a")
+    clock.now = 8.0  # "b" takes five times its expected share
+    bar.finish("b")
+    bar.close()
+    rows = jobs.progress_log_check(log, after=0.0)
+    assert [r["t"] for r in rows] == [1.0, 2.0, 3.0]
+    assert rows[0]["predicted"] == pytest.approx(3.0) and rows[0]["actual"] == pytest.approx(7.0)
+    assert rows[-1]["ratio"] == pytest.approx(1.0 / 5.0)
+    log.write_text(log.read_text().rsplit("\n", 2)[0] + "\n")  # without its end line
+    with pytest.raises(ValueError, match="no end line"):
+        jobs.progress_log_check(log)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_jobs_report_their_progress_and_the_costliest_start_first(tmp_path: Path, workers: int) -> None:
+    """A job's `report_progress` reaches the bar (in this process and from pool workers) before the job
+    ends; a pool starts the costliest jobs first; the results keep the list's order."""
+    job_list = [Job(f"s-{x}", jf.in_steps, {"x": x, "steps": 4, "delay": 0.3}, cost=1.0 + x)
+                for x in range(3)]  # fmt: skip
+    log = tmp_path / "progress.jsonl"
+    study = run_jobs(job_list, tmp_path / "j", workers=workers, progress=False, progress_log=log)
+    assert [r["x"] for r in study.results] == [0, 1, 2]
+    fractions = [json.loads(line)["done"] for line in log.read_text().splitlines()[:-1]]
+    assert any(0.0 < f < 1.0 for f in fractions) and len(fractions) >= 3
+    # cost 1 + x: parts of a job are counted by its cost (quarters of 3/6 = 0.125 for the last job)
+    assert set(fractions) & {0.125, 0.25, 0.375}
+    if workers == 2:
+        started = {k: v["started_unix"] for k, v in study.timings["per_job"].items()}
+        assert started["s-2"] <= started["s-0"] and started["s-1"] <= started["s-0"]
+
+
+def test_job_cost_must_be_positive() -> None:
+    with pytest.raises(ValueError, match="cost"):
+        Job("a", jf.square, {"x": 1}, cost=0.0)

@@ -323,3 +323,39 @@ def test_score_records_say_whose_tuned_set(tmp_path):
     assert iae["own"]["fuzzy-pd"] != iae["x"]["fuzzy-pd"] and iae["own"]["zero"] == iae["x"]["zero"]
     with pytest.raises(SystemExit):
         score.parse_args(["--params", "defaults", "--tuned-on", "linear"])
+
+
+def test_jobs_default_to_the_usable_cpus_and_give_the_records_of_jobs_1(tmp_path, capsys):
+    """``--jobs`` defaults to the usable CPUs and the output says how many processes run the cells; the
+    cells on a pool of two give the records (and CSV) of ``--jobs 1`` in this process bit for bit, on a
+    subset with a paper run long enough for a multi-threaded BLAS dot product (12,801 samples), a
+    learned agent that stacks frames and the MPC on Monte Carlo seeds. A second run into the same folder
+    recomputes every cell; ``--resume`` reuses them."""
+    import os
+
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert score.parse_args([]).jobs == usable
+    assert score.parse_args(["--jobs", "1"]).jobs == 1
+    controllers = "zero,pid,mpc,ppo-nl" if available_controllers(["ppo-nl"])[0] else "zero,pid,mpc"
+    argv = ["--quick", "--controllers", controllers, "--no-plots", "--scenarios", "paper-static,monte-carlo",
+            "--seeds", "20"]  # fmt: skip
+    assert score.main([*argv, "--out", str(tmp_path / "one"), "--jobs", "1"]) == 0
+    assert "in this process (--jobs 1)" in capsys.readouterr().out
+    assert score.main([*argv, "--out", str(tmp_path / "pool"), "--jobs", "2"]) == 0
+    assert "as jobs on 2 local processes" in capsys.readouterr().out
+    one, pool = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("one", "pool"))
+    assert one["records"] == pool["records"] and len(one["records"]) > 20
+    assert (tmp_path / "one" / "results.csv").read_bytes() == (tmp_path / "pool" / "results.csv").read_bytes()
+    assert pool["provenance"]["jobs"] == 2 and one["provenance"]["jobs"] == 1
+    log = tmp_path / "pool" / "jobs" / "study.log"
+    n = len(controllers.split(",")) * 2
+    (tmp_path / "pool" / "jobs" / "monte-carlo--zero.json").unlink()
+    assert score.main([*argv, "--out", str(tmp_path / "pool"), "--jobs", "2", "--resume"]) == 0
+    assert [x for x in log.read_text().splitlines() if "jobs to run" in x][-1].endswith(
+        f"score: 1 of {n} jobs to run ({n - 1} have results in {tmp_path / 'pool' / 'jobs'}), backend local")
+    again = json.loads((tmp_path / "pool" / "results.json").read_text())
+    assert again["records"] == one["records"]
+    fresh = [*argv, "--out", str(tmp_path / "pool"), "--jobs", "2", "--scenarios", "paper-static"]
+    assert score.main(fresh) == 0  # without --resume the cells there are run again
+    last = [x for x in log.read_text().splitlines() if "jobs to run" in x][-1]
+    assert f"score: {n // 2} of {n // 2} jobs to run (0 have results" in last

@@ -120,7 +120,8 @@ def test_reproduce_paper_jobs_are_the_direct_runs(tmp_path: Path) -> None:
 
 def test_score_cells_as_jobs_are_the_single_process_run_on_one_blas_thread(tmp_path: Path) -> None:
     """``score --jobs 2`` (a job per controller x scenario, resumable) gives the single-process run's
-    records and leaderboard, bit for bit, when that run has the jobs' one BLAS thread too."""
+    records and leaderboard, bit for bit: the jobs compute on the BLAS thread count of the process that
+    started them (here one, as the single-process run)."""
     from threadpoolctl import threadpool_limits
 
     from benchmarks import score
@@ -128,8 +129,8 @@ def test_score_cells_as_jobs_are_the_single_process_run_on_one_blas_thread(tmp_p
     argv = ["--quick", "--horizon-scale", "0.25", "--controllers", "pid,zero,fuzzy-pd", "--no-plots",
             "--scenarios", "paper-static,random-steps"]  # fmt: skip
     with threadpool_limits(limits=1, user_api="blas"):
-        assert score.main([*argv, "--out", str(tmp_path / "one")]) == 0
-    assert score.main([*argv, "--out", str(tmp_path / "jobs"), "--jobs", "2"]) == 0
+        assert score.main([*argv, "--out", str(tmp_path / "one"), "--jobs", "1"]) == 0
+        assert score.main([*argv, "--out", str(tmp_path / "jobs"), "--jobs", "2"]) == 0
     one, jobs = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("one", "jobs"))
     assert one["records"] == jobs["records"] and len(one["records"]) > 6
     assert (tmp_path / "one" / "results.csv").read_bytes() == (tmp_path / "jobs" / "results.csv").read_bytes()

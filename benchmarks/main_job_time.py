@@ -1,0 +1,154 @@
+"""The main job's wall time against an older commit's, measured back to back on this machine.
+
+Run from the repository root::
+
+    python -m benchmarks.main_job_time                       # against 494a4a5, the default run
+    python -m benchmarks.main_job_time --baseline 494a4a5 --jobs1 --write-costs benchmarks/cell_costs.json
+
+It makes a ``git worktree`` of ``--baseline`` in a temporary folder, runs ``python -m benchmarks.score
+--no-plots --out DIR`` there (that commit's code), then the same command in this checkout, and prints
+both wall times, their ratio and the load average around each run. It then compares the two runs'
+records field for field (the benchmark's numbers are meant to stay the same), reads this run's
+progress log (``--progress-log``) to show how far the progress bar's time left was from the truth after
+the first 10 % of the run, and with ``--jobs1`` runs this checkout once more with ``--jobs 1`` and
+checks its records equal the default run's. ``--write-costs FILE`` stores the default run's cell times
+as the progress bar's cost table (`benchmarks.score.cost_table`). Extra ``score`` arguments go after
+``--`` (both runs get them). Pause other work on the machine for a timing you quote.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from benchmarks.jobs import progress_log_check
+
+__all__ = ["compare_records", "main", "timed_score"]
+
+
+def _load() -> str:
+    try:
+        return " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:  # pragma: no cover - no load average on this OS
+        return "n/a"
+
+
+def timed_score(cwd: Path, out: Path, extra: Sequence[str] = ()) -> dict[str, Any]:
+    """Run ``python -m benchmarks.score --no-plots --out OUT [extra]`` in ``cwd``; its wall time and load.
+
+    Returns ``{"wall_s", "load_before", "load_after", "results"}`` (``results``: its results.json).
+    Raises ``RuntimeError`` with the run's last output lines if it fails.
+    """
+    cmd = [sys.executable, "-m", "benchmarks.score", "--no-plots", "--out", str(out), *extra]
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # the checkout's own code
+    before = _load()
+    start = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - start
+    if proc.returncode != 0:
+        tail = "\n".join((proc.stdout + proc.stderr).splitlines()[-20:])
+        raise RuntimeError(f"{' '.join(cmd)} in {cwd} failed ({proc.returncode}):\n{tail}")
+    results = json.loads((out / "results.json").read_text())
+    return {"wall_s": wall, "load_before": before, "load_after": _load(), "results": results}
+
+
+def compare_records(a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]]) -> list[str]:
+    """The differences of two runs' records, field for field (an empty list: identical).
+
+    Records are matched by (controller, scenario, seed); every field of each, windows included.
+    """
+
+    def key(r: dict[str, Any]) -> tuple[Any, ...]:
+        return (r.get("controller"), r.get("scenario"), r.get("seed"))
+
+    left, right = {key(r): r for r in a}, {key(r): r for r in b}
+    out = [f"only in the first run: {k}" for k in left.keys() - right.keys()]
+    out += [f"only in the second run: {k}" for k in right.keys() - left.keys()]
+
+    def walk(x: Any, y: Any, where: str) -> None:
+        if isinstance(x, dict) and isinstance(y, dict):
+            for f in sorted(set(x) | set(y)):
+                walk(x.get(f, "<missing>"), y.get(f, "<missing>"), f"{where}.{f}")
+        elif x != y:
+            out.append(f"{where}: {x!r} != {y!r}")
+
+    for k in sorted(left.keys() & right.keys(), key=str):
+        walk(left[k], right[k], "/".join(map(str, k)))
+    if not out and [key(r) for r in a] != [key(r) for r in b]:
+        out.append("the same records in another order")
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point: 0 if the runs' records are identical, 1 otherwise."""
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.main_job_time",
+                                     description=__doc__.split("\n\n")[0])  # fmt: skip
+    parser.add_argument("--baseline", default="494a4a5", help="the commit to time against (default 494a4a5)")
+    parser.add_argument("--jobs1", action="store_true",
+                        help="also run this checkout with --jobs 1 and compare its records")
+    parser.add_argument("--write-costs", default=None, metavar="FILE",
+                        help="write the default run's cell times as the progress bar's cost table")
+    parser.add_argument("score_args", nargs="*", help="extra benchmarks.score arguments (after --)")
+    args = parser.parse_args(argv)
+    root = Path(__file__).resolve().parents[1]
+    with tempfile.TemporaryDirectory(prefix="main-job-time-") as tmp:
+        tmp_path = Path(tmp)
+        base_tree = tmp_path / "baseline"
+        subprocess.run(["git", "-C", str(root), "worktree", "add", "--detach", str(base_tree), args.baseline],
+                       check=True, capture_output=True)  # fmt: skip
+        try:
+            command = " ".join(["python -m benchmarks.score --no-plots", *args.score_args])
+            print(f"baseline {args.baseline}: {command}", flush=True)
+            base = timed_score(base_tree, tmp_path / "base-out", args.score_args)
+            print(f"  {base['wall_s']:.1f} s wall (load average {base['load_before']} -> "
+                  f"{base['load_after']})", flush=True)  # fmt: skip
+        finally:
+            subprocess.run(["git", "-C", str(root), "worktree", "remove", "--force", str(base_tree)],
+                           check=False, capture_output=True)  # fmt: skip
+        log = tmp_path / "progress.jsonl"
+        print("this checkout: the same command", flush=True)
+        new = timed_score(root, tmp_path / "new-out", [*args.score_args, "--progress-log", str(log)])
+        print(f"  {new['wall_s']:.1f} s wall (load average {new['load_before']} -> {new['load_after']}), "
+              f"jobs {new['results']['provenance'].get('jobs')}", flush=True)  # fmt: skip
+        print(f"ratio (this / baseline): {new['wall_s'] / base['wall_s']:.3f}")
+        rows = progress_log_check(log)
+        if rows:
+            worst = max(rows, key=lambda r: max(r["ratio"], 1.0 / r["ratio"]))
+            print(f"progress bar after 10 % of the run: predicted / actual time left from "
+                  f"{min(r['ratio'] for r in rows):.2f} to {max(r['ratio'] for r in rows):.2f} "
+                  f"(worst at {worst['t']:.1f} s: {worst['predicted']:.1f} s predicted, "
+                  f"{worst['actual']:.1f} s actual; {len(rows)} predictions)")  # fmt: skip
+        diffs = compare_records(base["results"]["records"], new["results"]["records"])
+        print(f"records against the baseline: {len(new['results']['records'])} records, "
+              + ("identical, field for field" if not diffs else f"{len(diffs)} differences:"))
+        for line in diffs[:20]:
+            print(f"  {line}")
+        status = 0 if not diffs else 1
+        if args.jobs1:
+            one = timed_score(root, tmp_path / "jobs1-out", [*args.score_args, "--jobs", "1"])
+            diffs1 = compare_records(new["results"]["records"], one["results"]["records"])
+            print(f"--jobs 1 ({one['wall_s']:.1f} s wall) against the default run: "
+                  + ("identical records" if not diffs1 else f"{len(diffs1)} differences"))
+            for line in diffs1[:20]:
+                print(f"  {line}")
+            status = status or (1 if diffs1 else 0)
+        if args.write_costs:
+            from benchmarks.score import cost_table
+            from pneumatic_gym.files import write_atomic
+
+            doc = cost_table(new["results"])
+            write_atomic(Path(args.write_costs), lambda f: f.write(json.dumps(doc, indent=1) + "\n"))
+            print(f"wrote {args.write_costs}")
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())
