@@ -7,7 +7,9 @@ Run from the repository root::
 
 It makes a ``git worktree`` of ``--baseline`` in a temporary folder, runs ``python -m benchmarks.score
 --no-plots --out DIR`` there (that commit's code), then the same command in this checkout, and prints
-both wall times, their ratio and the load average around each run. It then compares the two runs'
+both wall times, their CPU times (every process of the run), their ratios and the load average around
+each run (on a machine shared with other work a run on two processes takes a larger share of it than a
+run on one: the CPU times tell the work apart from the share). It then compares the two runs'
 records field for field (the benchmark's numbers are meant to stay the same), reads this run's
 progress log (``--progress-log``) to show how far the progress bar's time left was from the truth after
 the first 10 % of the run, and with ``--jobs1`` runs this checkout once more with ``--jobs 1`` and
@@ -21,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -44,20 +47,24 @@ def _load() -> str:
 def timed_score(cwd: Path, out: Path, extra: Sequence[str] = ()) -> dict[str, Any]:
     """Run ``python -m benchmarks.score --no-plots --out OUT [extra]`` in ``cwd``; its wall time and load.
 
-    Returns ``{"wall_s", "load_before", "load_after", "results"}`` (``results``: its results.json).
+    Returns ``{"wall_s", "cpu_s", "load_before", "load_after", "results"}`` (``cpu_s``: user + system
+    time of the run and every process it started; ``results``: its results.json).
     Raises ``RuntimeError`` with the run's last output lines if it fails.
     """
     cmd = [sys.executable, "-m", "benchmarks.score", "--no-plots", "--out", str(out), *extra]
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # the checkout's own code
     before = _load()
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - usage.ru_utime) + (after.ru_stime - usage.ru_stime)
     if proc.returncode != 0:
         tail = "\n".join((proc.stdout + proc.stderr).splitlines()[-20:])
         raise RuntimeError(f"{' '.join(cmd)} in {cwd} failed ({proc.returncode}):\n{tail}")
     results = json.loads((out / "results.json").read_text())
-    return {"wall_s": wall, "load_before": before, "load_after": _load(), "results": results}
+    return {"wall_s": wall, "cpu_s": cpu, "load_before": before, "load_after": _load(), "results": results}
 
 
 def compare_records(a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]]) -> list[str]:
@@ -108,17 +115,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             command = " ".join(["python -m benchmarks.score --no-plots", *args.score_args])
             print(f"baseline {args.baseline}: {command}", flush=True)
             base = timed_score(base_tree, tmp_path / "base-out", args.score_args)
-            print(f"  {base['wall_s']:.1f} s wall (load average {base['load_before']} -> "
-                  f"{base['load_after']})", flush=True)  # fmt: skip
+            print(f"  {base['wall_s']:.1f} s wall, {base['cpu_s']:.1f} s CPU (load average "
+                  f"{base['load_before']} -> {base['load_after']})", flush=True)  # fmt: skip
         finally:
             subprocess.run(["git", "-C", str(root), "worktree", "remove", "--force", str(base_tree)],
                            check=False, capture_output=True)  # fmt: skip
         log = tmp_path / "progress.jsonl"
         print("this checkout: the same command", flush=True)
         new = timed_score(root, tmp_path / "new-out", [*args.score_args, "--progress-log", str(log)])
-        print(f"  {new['wall_s']:.1f} s wall (load average {new['load_before']} -> {new['load_after']}), "
-              f"jobs {new['results']['provenance'].get('jobs')}", flush=True)  # fmt: skip
-        print(f"ratio (this / baseline): {new['wall_s'] / base['wall_s']:.3f}")
+        print(f"  {new['wall_s']:.1f} s wall, {new['cpu_s']:.1f} s CPU (load average {new['load_before']} -> "
+              f"{new['load_after']}), --jobs {new['results']['provenance'].get('jobs')}",
+              flush=True)  # fmt: skip
+        print(f"ratio (this / baseline): wall {new['wall_s'] / base['wall_s']:.3f}, "
+              f"CPU {new['cpu_s'] / base['cpu_s']:.3f}")
         rows = progress_log_check(log)
         if rows:
             worst = max(rows, key=lambda r: max(r["ratio"], 1.0 / r["ratio"]))
@@ -135,7 +144,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.jobs1:
             one = timed_score(root, tmp_path / "jobs1-out", [*args.score_args, "--jobs", "1"])
             diffs1 = compare_records(new["results"]["records"], one["results"]["records"])
-            print(f"--jobs 1 ({one['wall_s']:.1f} s wall) against the default run: "
+            print(f"--jobs 1 ({one['wall_s']:.1f} s wall, {one['cpu_s']:.1f} s CPU) against the default run: "
                   + ("identical records" if not diffs1 else f"{len(diffs1)} differences"))
             for line in diffs1[:20]:
                 print(f"  {line}")
