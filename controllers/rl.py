@@ -10,9 +10,9 @@
 * `load_agent` turns a shipped checkpoint (``ppo``, ``sac``, ``td3``) or a checkpoint directory into a
   policy object with the harness protocol's ``predict``; it applies the saved observation normalisation
   itself. `LoadedAgent.from_model` makes the same policy from a live model and its ``VecNormalize``
-  (``benchmarks.train_rl`` evaluates with it). Its deterministic actions run through `_TorchActor`: the
-  torch modules SB3's ``predict`` runs, called directly (the same bits, at a fraction of the cost per
-  call); a policy class it does not know goes through ``predict``.
+  (``pneumatic_gym.studies.train_rl`` evaluates with it). Its deterministic actions run through
+  `_TorchActor`: the torch modules SB3's ``predict`` runs, called directly (the same bits, at a fraction
+  of the cost per call); a policy class it does not know goes through ``predict``.
 * `rollout_iae` scores any policy on random steps (per-episode IAE, from `pneumatic_gym.evaluation.metrics`).
 
 Stable-Baselines3 and PyTorch are optional: they are imported lazily, with an error naming the extra
@@ -317,7 +317,7 @@ def _resolve_checkpoint(algo_id_or_path: str | Path) -> tuple[Path, Path]:
             directory, model = path.parent, path
     if not model.is_file():
         raise FileNotFoundError(
-            f"no RL checkpoint at {model} (train one with `python -m benchmarks.train_rl`)"
+            f"no RL checkpoint at {model} (train one with `pneumatic-gym train`)"
         )
     return directory, model
 
@@ -394,7 +394,7 @@ def load_vecnormalize_stats(path: Path) -> dict[str, Any]:
     """Observation normalisation saved by SB3's ``VecNormalize.save`` (a pickle): mean, var, clip, eps.
 
     Only load pickles you trust (pickle can run code); the shipped ones are produced by
-    ``benchmarks.train_rl``.
+    ``pneumatic_gym.studies.train_rl``.
     """
     import_sb3()  # the pickle references SB3 classes
     try:

@@ -7,7 +7,7 @@ import signal
 import time
 from pathlib import Path
 
-from benchmarks.jobs import WithFiles
+from pneumatic_gym.studies.jobs import WithFiles
 
 
 def square(x: int, delay: float = 0.0, marks: str | None = None) -> dict:
@@ -70,7 +70,7 @@ def node_ip() -> str:
 
 def in_steps(x: int, steps: int = 4, delay: float = 0.05) -> dict:
     """Reports its progress (`report_progress`) after each of ``steps`` sleeps of ``delay`` s."""
-    from benchmarks.jobs import report_progress
+    from pneumatic_gym.studies.jobs import report_progress
 
     for k in range(steps):
         time.sleep(delay)
