@@ -2,8 +2,8 @@
 
 Run from the repository root::
 
-    pneumatic-gym score                    # everything (about 135 s of CPU time)
-    pneumatic-gym score --quick            # the short suite (about 35 s of CPU time)
+    pneumatic-gym score                    # everything (its wall time: the README)
+    pneumatic-gym score --quick            # the short suite
     pneumatic-gym score --quick --plant nonlinear   # the short suite on the nonlinear plant
     pneumatic-gym score --plant nonlinear --tuned-on linear   # the transfer of the linear tuning
     pneumatic-gym score --controllers anfc,afpdc --scenarios paper-load-change --out results/
