@@ -487,7 +487,7 @@ class CostProgress:
         ran = self.done - self.initial
         if ran <= 0.0:
             return None
-        return (self.clock() - self.t0) * (self.total - self.done) / ran
+        return (self.clock() - self.t0) * max(0.0, self.total - self.done) / ran  # no rounding below 0
 
     def _status(self) -> str:
         elapsed = self.clock() - self.t0
