@@ -89,8 +89,8 @@ def test_score_loads_each_checkpoint_once(tmp_path, monkeypatch):
     monkeypatch.setattr(rl, "load_agent", load_holding)
     names = ["paper-static", "random-steps", "paper-load-change"]
     argv = ["--controllers", "zero,sac", "--scenarios", ",".join(names), "--horizon-scale", "0.05",
-            "--seeds", "2", "--no-plots", "--out", str(tmp_path)]  # fmt: skip
-    records = score.run(score.parse_args(argv))["records"]
+            "--seeds", "2", "--no-plots", "--out", str(tmp_path), "--jobs", "1"]  # fmt: skip
+    records = score.run(score.parse_args(argv))["records"]  # in this process: the patched loader runs
     assert loads == ["sac"]
     for name in names:
         s = get_scenario(name, horizon_scale=0.05).with_seeds(2)
