@@ -215,7 +215,7 @@ def test_policy_module_callable_is_scored_beside_the_controllers(tmp_path, monke
     names = ["paper-static", "random-steps"]
     argv = ["--policy", "user_pd:PD", "--policy-name", "mine", "--controllers", "zero,fuzzy-pd",
             "--scenarios", ",".join(names), "--horizon-scale", "0.02", "--seeds", "2", "--out",
-            str(tmp_path / "out")]  # fmt: skip
+            str(tmp_path / "out"), "--jobs", "1"]  # fmt: skip (in this process: the builds are counted here)
     assert score.main(argv) == 0
     data = json.loads((tmp_path / "out" / "results.json").read_text())
     import user_pd
