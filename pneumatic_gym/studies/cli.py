@@ -34,6 +34,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "rl-study": ("rl_study", "score and compare groups of trained RL runs (chatter, IAE)"),
     "rl-throughput": ("rl_throughput", "SB3 training throughput: the native vector env against Gymnasium's"),
     "startup": ("startup", "time to make and step the first env, warm and cold cache"),
+    "main-job-time": ("main_job_time", "the main job's wall time against an older commit's, back to back"),
     "plant-comparison": ("plant_comparison", "one controller on the linear and the nonlinear plant (figure)"),
     "nonlinear-figures": ("nonlinear_figures", "figures of the nonlinear plant against the linear one"),
     "iae-bound": ("iae_bound", "the least IAE a controller can reach (an LP bound), beside the controllers'"),
