@@ -1,6 +1,8 @@
-"""Train an SB3 agent (PPO, SAC or TD3) on ``PneumaticPosition-v0`` through the native vector env.
+"""Train an SB3 agent (PPO, SAC, TD3, RecurrentPPO) on ``PneumaticPosition-v0`` through the native vector env.
 
     python -m benchmarks.train_rl --algo ppo --seed 0 --timesteps 300000 --out runs/ppo-0
+    python -m benchmarks.train_rl --algo ppo --residual fuzzy-pd --residual-scale 0.3 --out runs/res-0
+    python -m benchmarks.train_rl --algo recurrent-ppo --seed 0 --out runs/rppo-0
     python -m benchmarks.train_rl --algo sac --seed 0 --out runs/sac-1 \
         --resume runs/sac-0/checkpoints/last.zip
 
@@ -10,7 +12,18 @@ env id; ``n_envs``, ``n_timesteps``, ``policy``, ``normalize``, ``env_wrapper`` 
 algorithm), plus two keys of ours: ``action_repeat`` and ``env_kwargs`` (the training env's arguments,
 e.g. ``"{'observe_pressures': True}"``; those that change the observation are recorded in meta.json's
 ``env_requirements``, and the harness gives the agent an env with them).
-Loads are drawn from `LoadContext`'s training range. The run directory gets:
+Loads are drawn from `LoadContext`'s training range.
+
+``--residual ID --residual-scale S`` trains a residual policy: the action applied is
+``clip(base(obs) + S * policy(obs), -1, 1)``, the base the hand-written controller ``ID`` with the
+plant's tuned parameters, run batched inside the training env at every native step (also within an
+``action_repeat``), each episode from its initial state (`controllers.rl.EpisodeBase`). The policy does
+not observe the base action: the base is a function of the observation and of the episode so far,
+which the policy sees. Without ``--hyperparams`` a residual run reads ``hyperparams/<algo>_residual.yml``
+where it exists (a small initial exploration scale). ``meta.json`` records
+``"residual": {"base": ID, "base_params": {...}, "scale": S}``, from which `controllers.rl.load_agent`
+rebuilds the whole controller. ``--algo recurrent-ppo`` is sb3-contrib's ``RecurrentPPO``
+(``hyperparams/recurrent-ppo.yml``). The run directory gets:
 
 * ``model.zip`` + ``vecnormalize.pkl``: the final agent and its observation normalisation;
 * ``best_model.zip`` + ``best_model_vecnormalize.pkl``: the agent with the lowest evaluation IAE;
@@ -39,7 +52,16 @@ from typing import Any
 import numpy as np
 
 from benchmarks.jobs import Job, WithFiles, add_backend_arguments, backend_options, parse_seeds, run_jobs
-from controllers.rl import ALGOS, PLANT_ENV_IDS, LoadedAgent, import_sb3, make_sb3_vec_env, rollout_iae
+from controllers.rl import (
+    ALGOS,
+    PLANT_ENV_IDS,
+    LoadedAgent,
+    algo_class,
+    import_sb3,
+    make_sb3_vec_env,
+    residual_spec,
+    rollout_iae,
+)
 from pneumatic_gym.evaluation.io import write_atomic_path, write_json_atomic
 
 ENV_ID = PLANT_ENV_IDS["linear"]
@@ -52,11 +74,21 @@ EVAL_SEED_BASE = 1_000_000
 # ------------------------------------------------------------------------------------------------
 # hyperparameters
 # ------------------------------------------------------------------------------------------------
+def hyperparams_path(algo: str, path: Path | None = None, residual: bool = False) -> Path:
+    """The hyperparameter file of a run: ``path`` if given, else ``hyperparams/<algo>_residual.yml`` for a
+    residual run where it exists, else ``hyperparams/<algo>.yml``."""
+    if path is not None:
+        return Path(path)
+    if residual and (HYPERPARAMS_DIR / f"{algo}_residual.yml").is_file():
+        return HYPERPARAMS_DIR / f"{algo}_residual.yml"
+    return HYPERPARAMS_DIR / f"{algo}.yml"
+
+
 def load_hyperparams(algo: str, path: Path | None = None, env_id: str = ENV_ID) -> dict[str, Any]:
     """The ``env_id`` entry of ``hyperparams/<algo>.yml`` (rl-zoo3 format), as a dict."""
     import yaml
 
-    path = HYPERPARAMS_DIR / f"{algo}.yml" if path is None else Path(path)
+    path = hyperparams_path(algo, path)
     with open(path) as fh:
         doc = yaml.safe_load(fh)
     if not isinstance(doc, dict) or env_id not in doc:
@@ -171,6 +203,7 @@ def _callbacks(
     frame_stack: int = 1,
     action_repeat: int = 1,
     env_requirements: dict[str, Any] | None = None,
+    residual: dict[str, Any] | None = None,
 ) -> list[Any]:
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -195,7 +228,7 @@ def _callbacks(
             # the model being trained with the current normalisation, as load_agent would give it
             policy = LoadedAgent.from_model(
                 self.model, vecnorm_getter(), frame_stack=frame_stack, action_repeat=action_repeat,
-                env_requirements=env_requirements,
+                env_requirements=env_requirements, residual=residual,
             )  # fmt: skip
             seeds = range(EVAL_SEED_BASE, EVAL_SEED_BASE + args.eval_episodes)
             scores = rollout_iae(policy, seeds, n_steps=args.eval_steps, plant=args.plant)
@@ -305,6 +338,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="torch threads (1 when running several)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--verbose", type=int, default=1)
+    p.add_argument("--residual", default=None, metavar="ID",
+                   help="train a residual policy on the hand-written controller ID (with the plant's tuned "
+                   "parameters): action = clip(base(obs) + S * policy(obs), -1, 1)")  # fmt: skip
+    p.add_argument("--residual-scale", type=float, default=None, metavar="S",
+                   help="S of --residual: the largest correction, in full valve voltage (default 0.5)")
     p.add_argument("--seeds", default=None, metavar="0-4",
                    help="train one run per seed as a job list (benchmarks.jobs): --out is then the study "
                    "folder, each run in <out>/<algo>-<seed>/, one torch thread each; resumable")  # fmt: skip
@@ -313,7 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 SEED_RUN_OPTIONS = ("plant", "timesteps", "n_envs", "eval_freq", "eval_episodes", "eval_steps",
-                    "checkpoint_freq", "threads", "verbose")  # fmt: skip
+                    "checkpoint_freq", "threads", "verbose", "residual", "residual_scale")  # fmt: skip
 """`train` options a job of ``--seeds`` passes on (the others name places, or depend on the machine)."""
 
 
@@ -346,9 +384,9 @@ def train_job(algo: str, seed: int, options: list[str], hyperparams_yaml: str | 
 
 
 def seed_jobs(algo: str, seeds: list[int], options: list[str], hyperparams: Path | None = None) -> list[Job]:
-    """The jobs of one training run per seed (keys ``<algo>-<seed>``), hyperparameters read now."""
-    path = HYPERPARAMS_DIR / f"{algo}.yml" if hyperparams is None else Path(hyperparams)
-    text = path.read_text()
+    """The jobs of one training run per seed (keys ``<algo>-<seed>``), hyperparameters read now (the
+    file a single run with these ``options`` would read, `hyperparams_path`)."""
+    text = hyperparams_path(algo, hyperparams, residual="--residual" in options).read_text()
     return [Job(f"{algo}-{seed}", train_job, {"algo": algo, "seed": seed, "options": list(options),
                                               "hyperparams_yaml": text}) for seed in seeds]  # fmt: skip
 
@@ -370,6 +408,7 @@ def main(argv: list[str] | None = None) -> Any:
     """``python -m benchmarks.train_rl``: one run (`train`), or with ``--seeds`` one job per seed."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    _check_residual(args, parser)
     options = backend_options(args, parser)
     if args.seeds is None:
         if args.backend != "local" or args.jobs is not None:
@@ -390,9 +429,24 @@ def main(argv: list[str] | None = None) -> Any:
     return study
 
 
+def _check_residual(args: argparse.Namespace, parser: argparse.ArgumentParser) -> dict[str, Any] | None:
+    """The run's residual spec (`controllers.rl.residual_spec`), or None; bad flags are parser errors."""
+    if args.residual is None:
+        if args.residual_scale is not None:
+            parser.error("--residual-scale needs --residual ID (the hand-written base)")
+        return None
+    try:
+        return residual_spec(args.residual, 0.5 if args.residual_scale is None else args.residual_scale,
+                             args.plant)  # fmt: skip
+    except ValueError as exc:
+        parser.error(f"--residual: {exc}")
+
+
 def train(argv: list[str] | None = None) -> dict[str, Any]:
     """Run a training from command-line arguments; returns the run's metadata (also in meta.json)."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    residual = _check_residual(args, parser)
     import_sb3()
     import torch
     from stable_baselines3.common.utils import set_random_seed
@@ -403,7 +457,8 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     env_id = PLANT_ENV_IDS[args.plant]
-    hp_raw = load_hyperparams(args.algo, args.hyperparams, env_id)
+    hp_raw = load_hyperparams(args.algo, hyperparams_path(args.algo, args.hyperparams, residual is not None),
+                              env_id)  # fmt: skip
     hp = split_hyperparams(hp_raw)
     n_envs = args.n_envs or hp["n_envs"]
     timesteps = args.timesteps or hp["n_timesteps"]
@@ -412,7 +467,7 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
     set_random_seed(args.seed)
     adapter = make_sb3_vec_env(n_envs, max_episode_steps=hp["max_episode_steps"], seed=args.seed,
                                info_keys=(), action_repeat=hp["action_repeat"], plant=args.plant,
-                               **hp["env_kwargs"])  # fmt: skip
+                               residual=residual, **hp["env_kwargs"])  # fmt: skip
     env = VecMonitor(adapter)
     if hp["frame_stack"] > 1:
         # stack before normalising: SB3's off-policy buffers store VecNormalize's original observations,
@@ -431,7 +486,7 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
             vecnorm = VecNormalize(env, **norm_kwargs)
         env = vecnorm
     sb3 = import_sb3()
-    cls = getattr(sb3, args.algo.upper())
+    cls = algo_class(args.algo)
     tb = str(args.tensorboard) if args.tensorboard else None
     if args.resume is not None:
         model = cls.load(str(args.resume), env=env, device="cpu", tensorboard_log=tb)
@@ -451,11 +506,11 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
     # action repeat and frame stack (the final one below replaces it)
     early = {"algo": args.algo, "env_id": env_id, "plant": args.plant, "provenance": {"command": command},
              "seed": args.seed, "frame_stack": hp["frame_stack"], "action_repeat": hp["action_repeat"],
-             "env_requirements": requirements, "complete": False}  # fmt: skip
+             "env_requirements": requirements, "residual": residual, "complete": False}  # fmt: skip
     write_json_atomic(out / "meta.json", early)
     t0 = time.time()
     callbacks = _callbacks(args, out, lambda: vecnorm, t0, hp["frame_stack"], hp["action_repeat"],
-                           requirements)  # fmt: skip
+                           requirements, residual)  # fmt: skip
     if not args.no_progress:
         try:
             from stable_baselines3.common.callbacks import ProgressBarCallback
@@ -510,6 +565,7 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
         "final_eval_iae_mean": final.get("eval_iae_mean"),
         "best_eval_iae_median": None if not np.isfinite(cb.best) else float(cb.best),
         "env_requirements": requirements,
+        "residual": residual,
         "env_kwargs_train": {k: repr(v) for k, v in hp["env_kwargs"].items()},
         "torch_threads": torch.get_num_threads(),
         "complete": True,

@@ -11,6 +11,13 @@
   policy object with the harness protocol's ``predict``; it applies the saved observation normalisation
   itself. `LoadedAgent.from_model` makes the same policy from a live model and its ``VecNormalize``
   (``benchmarks.train_rl`` evaluates with it).
+* Residual agents (``meta.json``'s ``"residual": {"base": ID, "base_params": {...}, "scale": S}``): the
+  action is ``clip(base(obs) + S * policy(obs), -1, 1)`` (`residual_action`), the base a hand-written
+  controller of `controllers.registry` (`make_base`). In training `EpisodeBase` runs it batched inside
+  the SB3 vector env, every sample, each episode from the controller's initial state; a loaded agent runs
+  it on the observation the harness gives, with the harness's ``reset``/``forget``/``learning`` calls.
+* Recurrent agents (``recurrent-ppo``, sb3-contrib's ``RecurrentPPO``): `LoadedAgent` keeps the LSTM
+  state of every batch row and clears a row's state on its ``episode_start``.
 * `rollout_iae` scores any policy on random steps (per-episode IAE, from `pneumatic_gym.evaluation.metrics`).
 
 Stable-Baselines3 and PyTorch are optional: they are imported lazily, with an error naming the extra
@@ -41,6 +48,7 @@ from pneumatic_gym.loads import LoadContext
 __all__ = [
     "AGENT_IDS",
     "ALGOS",
+    "EpisodeBase",
     "CHECKPOINT_DIR",
     "SB3_ALGOS",
     "ActionRepeater",
@@ -49,28 +57,42 @@ __all__ = [
     "PLANT_ENV_IDS",
     "SB3VecEnvAdapter",
     "checkpoint_file",
+    "algo_class",
+    "algo_id",
     "import_sb3",
     "load_agent",
+    "make_base",
     "make_sb3_vec_env",
     "meta_norm_obs",
+    "residual_action",
+    "residual_spec",
     "rollout_iae",
     "vecnormalize_stats",
 ]
 
-ALGOS = ("ppo", "sac", "td3")
-"""Algorithm ids of the shipped agents (lowercase, as in the benchmark's results)."""
+ALGOS = ("ppo", "sac", "td3", "recurrent-ppo")
+"""Algorithms ``benchmarks.train_rl`` trains (lowercase, as in the benchmark's results);
+``recurrent-ppo`` is sb3-contrib's ``RecurrentPPO`` (an LSTM policy)."""
 
-AGENT_IDS = ("ppo", "sac", "td3", "ppo-nl", "sac-nl", "td3-nl")
+AGENT_IDS = ("ppo", "sac", "td3", "ppo-nl", "sac-nl", "td3-nl", "ppo-res", "ppo-res-nl",
+             "recurrent-ppo-res", "recurrent-ppo-res-nl", "ppo-spring-res", "ppo-spring-res-nl")  # fmt: skip
 """Ids of the shipped checkpoints: ``<algo>`` trained on the linear plant (``PneumaticPosition-v0``),
-``<algo>-nl`` on the nonlinear one (``PneumaticPositionNonlinear-v0``)."""
+``<algo>-nl`` on the nonlinear one (``PneumaticPositionNonlinear-v0``); ``ppo-res[-nl]`` residual PPO
+on the tuned ``fuzzy-pd``; ``recurrent-ppo-res[-nl]`` the same with an LSTM policy (memory);
+``ppo-spring-res[-nl]`` residual PPO observing the load's spring constant (a reference that knows the
+load, beside the oracle and the MPC)."""
 
 PLANT_ENV_IDS = {"linear": "PneumaticPosition-v0", "nonlinear": "PneumaticPositionNonlinear-v0"}
 """The registered env of each plant (training runs record theirs in meta.json's ``env_id``)."""
 
 _VECTOR_ENVS = {"linear": PneumaticPositionVectorEnv, "nonlinear": PneumaticPositionNonlinearVectorEnv}
 
-SB3_ALGOS = ("ppo", "sac", "td3", "a2c", "ddpg")
-"""Stable-Baselines3 algorithms whose checkpoints `load_agent` loads (a user's own models)."""
+SB3_ALGOS = ("ppo", "sac", "td3", "a2c", "ddpg", "recurrent-ppo")
+"""Stable-Baselines3 (and sb3-contrib's ``recurrent-ppo``) algorithms whose checkpoints `load_agent`
+loads (a user's own models)."""
+
+_CONTRIB_ALGOS = {"recurrent-ppo": "RecurrentPPO"}
+"""sb3-contrib algorithms: id -> class name."""
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
 """Where the shipped agents live: ``CHECKPOINT_DIR / <algo> / {model.zip, vecnormalize.pkl, meta.json}``."""
@@ -93,12 +115,146 @@ def import_sb3() -> Any:
     return stable_baselines3
 
 
-def _algo_class(algo: str) -> Any:
+def algo_class(algo: str) -> Any:
     sb3 = import_sb3()
     name = algo.lower()
     if name not in SB3_ALGOS:
         raise ValueError(f"algo must be one of {', '.join(SB3_ALGOS)}, got {algo!r}")
+    if name in _CONTRIB_ALGOS:
+        try:
+            import sb3_contrib
+        except ImportError as exc:  # pragma: no cover - depends on the install
+            raise ImportError(f"{name} needs sb3-contrib: {_INSTALL_HINT} ({exc})") from exc
+        return getattr(sb3_contrib, _CONTRIB_ALGOS[name])
     return getattr(sb3, name.upper())
+
+
+def algo_id(model: Any) -> str:
+    """The algorithm id (one of `SB3_ALGOS`) of a live model: ``"ppo"``, ``"recurrent-ppo"``, ..."""
+    name = type(model).__name__
+    for algo, cls_name in _CONTRIB_ALGOS.items():
+        if name == cls_name:
+            return algo
+    return name.lower()
+
+
+# ------------------------------------------------------------------------------------------------
+# residual agents: a hand-written base plus a learned correction
+# ------------------------------------------------------------------------------------------------
+def residual_action(base: np.ndarray, correction: np.ndarray, scale: float) -> np.ndarray:
+    """The action of a residual agent: ``clip(base + scale * correction, -1, 1)``, float32.
+
+    Parameters
+    ----------
+    base : numpy.ndarray
+        The hand-written controller's action, shape ``(N, 1)`` (or any shape ``correction`` has).
+    correction : numpy.ndarray
+        The policy's action in ``[-1, 1]``, the same shape.
+    scale : float
+        ``S``: the largest correction, in units of full valve voltage.
+
+    Returns
+    -------
+    numpy.ndarray
+        float32, in ``[-1, 1]``; with ``scale`` 0 exactly ``base`` (clipped).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> residual_action(np.array([[0.5], [0.9]]), np.array([[1.0], [1.0]]), 0.2)
+    array([[0.7],
+           [1. ]], dtype=float32)
+    """
+    base32 = np.asarray(base, dtype=np.float32)
+    corr32 = np.asarray(correction, dtype=np.float32).reshape(base32.shape)
+    return np.clip(base32 + np.float32(scale) * corr32, -1.0, 1.0).astype(np.float32)
+
+
+def residual_spec(base_id: str, scale: float, plant: str = "linear") -> dict[str, Any]:
+    """``{"base": ID, "base_params": {...}, "scale": S}``: a residual agent's base with ``plant``'s tuned
+    parameters (`controllers.registry.tuned_params`), as ``meta.json`` records it.
+
+    Raises
+    ------
+    ValueError
+        ``base_id`` is not a hand-written controller id, or ``scale`` is negative or not finite.
+    """
+    from controllers.registry import HAND_WRITTEN, tuned_params
+
+    if base_id not in HAND_WRITTEN:
+        raise ValueError(f"residual base must be a hand-written controller ({', '.join(HAND_WRITTEN)}), "
+                         f"got {base_id!r}")  # fmt: skip
+    scale = float(scale)
+    if not (np.isfinite(scale) and scale >= 0.0):
+        raise ValueError(f"residual scale must be a finite number >= 0, got {scale!r}")
+    params = {} if base_id == "anfc-pretrained" else tuned_params(plant).get(base_id, {})
+    return {"base": base_id, "base_params": dict(params), "scale": scale}
+
+
+def make_base(spec: dict[str, Any]) -> Any:
+    """A fresh hand-written controller from a residual spec (`residual_spec`): its constructor defaults
+    with ``base_params`` on top (the tuned set the spec recorded), as `controllers.registry.make_controller`
+    builds it.
+
+    Raises
+    ------
+    ValueError
+        A spec without ``base``/``scale``, or a ``base`` that is not a hand-written id.
+    """
+    from controllers.registry import HAND_WRITTEN, make_controller
+
+    if not isinstance(spec, dict) or "base" not in spec or "scale" not in spec:
+        raise ValueError(f"a residual spec needs 'base', 'base_params' and 'scale', got {spec!r}")
+    base_id = spec["base"]
+    if base_id not in HAND_WRITTEN:
+        raise ValueError(f"residual base must be one of {', '.join(HAND_WRITTEN)}, got {base_id!r}")
+    params = dict(spec.get("base_params") or {})
+    return make_controller(base_id, tuned=False, overrides={base_id: params} if params else None)
+
+
+class EpisodeBase:
+    """A hand-written controller run batched over ``num_envs`` training rows, each episode from its start.
+
+    ``__call__(obs, episode_start)`` gives the controller's action ``(N, 1)`` for the rows' observations;
+    rows marked in ``episode_start`` first get back the state and parameters of a fresh controller (what
+    an adaptive controller learned in the row's last episode is forgotten, as the harness's
+    learn-from-scratch scenarios start it) and then the controller's own ``episode_start`` (its episode
+    memory cleared). The per-row state is found as the array attributes whose first dimension follows
+    the number of rows (a fresh controller reset to ``num_envs`` and to ``num_envs + 1`` rows).
+
+    Parameters
+    ----------
+    spec : dict
+        A residual spec (`residual_spec`): the base id and its parameters.
+    num_envs : int
+        Number of rows (sub-envs).
+    """
+
+    def __init__(self, spec: dict[str, Any], num_envs: int) -> None:
+        from pneumatic_gym.evaluation.protocol import reset_policy
+
+        self.spec = dict(spec)
+        self.num_envs = int(num_envs)
+        self.controller = make_base(spec)
+        reset_policy(self.controller, self.num_envs)
+        probe = make_base(spec)
+        reset_policy(probe, self.num_envs + 1)
+        self._initial: dict[str, np.ndarray] = {}
+        for name, value in vars(self.controller).items():
+            other = getattr(probe, name, None)
+            per_row = isinstance(value, np.ndarray) and value.shape[:1] == (self.num_envs,)
+            if per_row and isinstance(other, np.ndarray) and other.shape[:1] == (self.num_envs + 1,):
+                self._initial[name] = value.copy()
+
+    def __call__(self, obs: np.ndarray, episode_start: np.ndarray | None) -> np.ndarray:
+        """The base action ``(num_envs, 1)`` float32 for ``obs`` ``(num_envs, d)``."""
+        start = np.zeros(self.num_envs, dtype=bool) if episode_start is None else (
+            np.asarray(episode_start, dtype=bool).reshape(-1))  # fmt: skip
+        if start.any():
+            for name, initial in self._initial.items():
+                getattr(self.controller, name)[start] = initial[start]
+        action, _ = self.controller.predict(obs, episode_start=start, deterministic=True)
+        return np.asarray(action, dtype=np.float32).reshape(self.num_envs, 1)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -118,11 +274,14 @@ def make_sb3_vec_env(
     info_keys: Sequence[str] | None = None,
     action_repeat: int = 1,
     plant: str = "linear",
+    residual: dict[str, Any] | None = None,
     **env_kwargs: Any,
 ) -> Any:
     """An `SB3VecEnvAdapter` over a new `PneumaticPositionVectorEnv` (env kwargs as the single env's).
 
     ``plant`` ``"nonlinear"`` makes it over `PneumaticPositionNonlinearVectorEnv` instead.
+    ``residual`` (a `residual_spec`) makes the actions corrections of that hand-written base: the env
+    applies ``residual_action(base(obs), action, scale)`` at every native step (`EpisodeBase`).
 
     ``seed`` (optional) seeds sub-env ``i`` with ``seed + i`` at the first reset, as SB3 does.
     ``info_keys`` selects the native ``info`` keys copied into SB3's per-env info dicts (default all;
@@ -134,6 +293,8 @@ def make_sb3_vec_env(
     venv = _VECTOR_ENVS[plant](num_envs=num_envs, max_episode_steps=max_episode_steps,
                                autoreset_mode=AutoresetMode.SAME_STEP, **env_kwargs)  # fmt: skip
     adapter = SB3VecEnvAdapter(venv, info_keys=info_keys, action_repeat=action_repeat)
+    if residual is not None:
+        adapter.set_residual(EpisodeBase(residual, num_envs), float(residual["scale"]))
     if seed is not None:
         adapter.seed(seed)
     return adapter
@@ -167,6 +328,17 @@ class _AdapterMixin:
                 raise ValueError(f"unknown info keys {unknown}; the native env gives {list(keys)}")
             keys = tuple(info_keys)
         self._keys = keys
+        self._base: EpisodeBase | None = None
+        self._scale = 0.0
+        self._base_action: np.ndarray | None = None
+
+    def set_residual(self, base: EpisodeBase, scale: float) -> None:
+        """Make the actions corrections of ``base``: each native step applies
+        ``residual_action(base(obs), action, scale)``, the base run on every step's observation (also
+        inside an ``action_repeat``), each row's episode starting it afresh. Takes effect at ``reset``."""
+        if base.num_envs != self.num_envs:
+            raise ValueError(f"residual base has {base.num_envs} rows, the env {self.num_envs}")
+        self._base, self._scale, self._base_action = base, float(scale), None
 
     # -- VecEnv API ------------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
@@ -174,6 +346,8 @@ class _AdapterMixin:
         seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
         options = self._options[0] if self._options and self._options[0] else None
         obs, info = self.venv.reset(seed=seeds, options=options)
+        if self._base is not None:
+            self._base_action = self._base(obs, np.ones(self.num_envs, dtype=bool))
         self.reset_infos = self._split_info(info)
         self._reset_seeds()  # type: ignore[attr-defined]
         self._reset_options()  # type: ignore[attr-defined]
@@ -195,10 +369,17 @@ class _AdapterMixin:
         total = np.zeros(n)
         dones = np.zeros(n, dtype=bool)
         infos: list[dict[str, Any]] = [{} for _ in range(n)]
+        base = self._base
+        if base is not None and self._base_action is None:
+            raise RuntimeError("a residual env must be reset before its first step")
         for _ in range(self.action_repeat):
-            obs, rewards, terminated, truncated, info = venv.step(self._actions)
+            applied = self._actions if base is None else residual_action(
+                self._base_action, self._actions, self._scale)  # fmt: skip
+            obs, rewards, terminated, truncated, info = venv.step(applied)
             total += np.where(dones, 0.0, rewards)
             ended = terminated | truncated
+            if base is not None:  # the rows that ended have started their next episode (SAME_STEP)
+                self._base_action = base(obs, ended)
             fresh = ended & ~dones
             if self._keys:
                 split = self._split_info(info)
@@ -345,12 +526,16 @@ def _algo_of_zip(model: Path, meta: dict[str, Any], directory: Path) -> str:
     if algo in SB3_ALGOS:
         return algo
     if directory.resolve().parent == CHECKPOINT_DIR.resolve() and directory.name.lower() in AGENT_IDS:
-        return directory.name.lower().removesuffix("-nl")
+        name = directory.name.lower().removesuffix("-nl")
+        if name in SB3_ALGOS:
+            return name
     try:
         with zipfile.ZipFile(model) as zf:
             data = zf.read("data").decode("utf-8", "replace")
     except (zipfile.BadZipFile, KeyError, OSError) as exc:
         raise ValueError(f"corrupt RL checkpoint {model}: not an SB3 model zip ({exc})") from exc
+    if "sb3_contrib.common.recurrent" in data:
+        return "recurrent-ppo"
     for name in ("sac", "td3"):
         if f"stable_baselines3.{name}." in data:
             return name
@@ -496,6 +681,13 @@ class LoadedAgent:
         Env kwargs the agent was trained with that change the observation (empty for the shipped ones).
     meta : dict
         The checkpoint's ``meta.json`` (command, seed, wall time, timesteps, eval IAE), if present.
+    residual : dict or None
+        A residual agent's ``{"base": ID, "base_params": {...}, "scale": S}`` (meta.json's
+        ``residual``): ``predict`` returns ``residual_action(base(obs), policy(obs), S)``, the base (``base``)
+        run on the observation as given, on every call.
+    base : policy or None
+        The residual agent's hand-written base (`make_base`); ``reset``, ``forget`` and ``learning`` reach it
+        as the harness would call them on the base alone.
     """
 
     batched = True
@@ -507,6 +699,14 @@ class LoadedAgent:
         self.obs_stats = obs_stats
         self.meta = meta
         self.env_requirements: dict[str, Any] = dict(meta.get("env_requirements", {}) or {})
+        self.residual: dict[str, Any] | None = dict(meta["residual"]) if meta.get("residual") else None
+        self.base: Any = None if self.residual is None else make_base(self.residual)
+        if self.base is not None:
+            from pneumatic_gym.evaluation.protocol import env_requirements
+
+            self.env_requirements = {**env_requirements(self.base), **self.env_requirements}
+        self.recurrent = algo == "recurrent-ppo"
+        self._lstm_state: Any = None  # a recurrent agent's (h, c), one column per batch row
         self.frame_stack = int(meta.get("frame_stack", 1) or 1)
         self._stacker = FrameStacker(self.frame_stack)
         # trained with decisions every `action_repeat` samples; deployed every `deploy_action_repeat`
@@ -520,7 +720,8 @@ class LoadedAgent:
         self._dim = total // self.frame_stack
         self._torch: Any = None  # the fast path of `_policy_actions`, for SB3 policies on a Box space
         policy = getattr(model, "policy", None)
-        if hasattr(policy, "_predict") and type(model.observation_space).__name__ == "Box":
+        box = type(model.observation_space).__name__ == "Box"
+        if hasattr(policy, "_predict") and box and not self.recurrent:
             import torch
 
             policy.set_training_mode(False)
@@ -538,16 +739,20 @@ class LoadedAgent:
         frame_stack: int = 1,
         action_repeat: int = 1,
         env_requirements: dict[str, Any] | None = None,
+        residual: dict[str, Any] | None = None,
     ) -> LoadedAgent:
         """A live SB3 model and its ``VecNormalize`` (or None) as a policy, e.g. to evaluate during training.
 
         The agent acts as `load_agent` on the saved model and normalisation would: ``frame_stack`` and
         ``action_repeat`` are the training ones, ``env_requirements`` the observation options it was
-        trained with. The normalisation statistics are copied now; the model is shared, not copied.
+        trained with, ``residual`` its residual spec (`residual_spec`; None for a plain agent). The
+        normalisation statistics are copied now; the model is shared, not copied.
         """
-        algo = type(model).__name__.lower()
+        algo = algo_id(model)
         meta = {"algo": algo, "frame_stack": int(frame_stack), "action_repeat": int(action_repeat),
                 "env_requirements": dict(env_requirements or {})}  # fmt: skip
+        if residual is not None:
+            meta["residual"] = dict(residual)
         stats = None if vecnorm is None else vecnormalize_stats(vecnorm)
         return cls(algo, model, stats, meta)
 
@@ -568,8 +773,10 @@ class LoadedAgent:
     ) -> tuple[np.ndarray, Any]:
         """Action(s) for observation(s) of shape ``(d,)`` or ``(N, d)``; returns ``(action, None)``.
 
-        A frame-stacking agent keeps each row's last observations itself: ``episode_start`` (or
-        ``reset()``) starts a row's history afresh.
+        A frame-stacking agent keeps each row's last observations itself, a recurrent agent each row's
+        LSTM state: ``episode_start`` (or ``reset()``) starts a row's history afresh. A residual agent
+        calls its base with the observation and ``episode_start`` as given, at every call (also between
+        the decisions of an ``action_repeat``).
         """
         obs = np.asarray(observation)
         if obs.ndim not in (1, 2) or obs.shape[-1] != self._dim:
@@ -578,13 +785,37 @@ class LoadedAgent:
             )
         flat = obs.reshape(-1, self._dim).astype(np.float32)
 
+        base_action = None
+        if self.base is not None:  # first: the base sees every sample, as the harness would give it
+            base_action, _ = self.base.predict(observation, episode_start=episode_start, deterministic=True)
+
         def decide() -> np.ndarray:
             net_in = self.normalize(self._stacker(flat, episode_start))
-            action = self._policy_actions(net_in, deterministic)
+            if self.recurrent:
+                action = self._recurrent_actions(net_in, episode_start, deterministic)
+            else:
+                action = self._policy_actions(net_in, deterministic)
             return np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0).reshape(-1, 1)
 
         action = self._repeater(flat.shape[0], episode_start, decide)
+        if base_action is not None:
+            action = residual_action(np.asarray(base_action).reshape(-1, 1), action, self.residual["scale"])
         return action.reshape(obs.shape[:-1] + (1,)), None
+
+    def _recurrent_actions(self, net_in: np.ndarray, episode_start: np.ndarray | None,
+                           deterministic: bool) -> np.ndarray:  # fmt: skip
+        """sb3-contrib's ``RecurrentPPO.predict`` with each row's LSTM state (kept here between calls)."""
+        n = net_in.shape[0]
+        state = self._lstm_state
+        if state is not None and state[0].shape[1] != n:
+            state = None  # a new batch size: every row starts afresh
+        starts = np.zeros(n, dtype=bool) if episode_start is None else (
+            np.asarray(episode_start, dtype=bool).reshape(-1))  # fmt: skip
+        if state is None:
+            starts = np.ones(n, dtype=bool)
+        action, self._lstm_state = self.model.predict(net_in, state=state, episode_start=starts,
+                                                      deterministic=deterministic)  # fmt: skip
+        return action
 
     def _policy_actions(self, net_in: np.ndarray, deterministic: bool) -> np.ndarray:
         """``model.predict(net_in, deterministic)[0]``, without its per-call overhead.
@@ -603,10 +834,32 @@ class LoadedAgent:
             return policy.unscale_action(actions)
         return np.clip(actions, policy.action_space.low, policy.action_space.high)
 
-    def reset(self) -> None:
-        """A new episode for every row: clears the frame-stack history and the held action."""
+    def reset(self, num_envs: int | None = None) -> None:
+        """A new episode for every row: clears the frame-stack history, the held action and the LSTM
+        state; a residual agent's base gets ``reset(num_envs)`` as the harness would call it."""
         self._stacker.reset()
         self._repeater.reset()
+        self._lstm_state = None
+        if self.base is not None:
+            from pneumatic_gym.evaluation.protocol import reset_policy
+
+            reset_policy(self.base, num_envs)
+
+    def forget(self) -> None:
+        """A residual agent's base forgets what it learned (``forget()``); the network is fixed."""
+        forget = getattr(self.base, "forget", None)
+        if callable(forget):
+            forget()
+
+    @property
+    def learning(self) -> Any:
+        """A residual agent's base's ``learning`` flag (None where there is none)."""
+        return getattr(self.base, "learning", None)
+
+    @learning.setter
+    def learning(self, value: Any) -> None:
+        if self.base is not None and hasattr(self.base, "learning") and value is not None:
+            self.base.learning = value
 
 
 def checkpoint_file(algo_id_or_path: str | Path) -> Path:
@@ -656,7 +909,7 @@ def load_agent(
     directory, model_path = _resolve_checkpoint(algo_id_or_path)
     meta = _read_meta(directory)
     algo = _algo_of_zip(model_path, meta, directory) if algo is None else str(algo).lower()
-    cls = _algo_class(algo)
+    cls = algo_class(algo)
     try:
         model = cls.load(str(model_path), device="cpu")
     except Exception as exc:  # noqa: BLE001 - SB3 raises many kinds on a bad zip
