@@ -175,7 +175,9 @@ _TINY = {
     "  frame_stack: 3\n",
     "td3": "n_envs: 2\n  learning_starts: 100\n  batch_size: 64\n  buffer_size: 1000\n"
     "  noise_type: 'normal'\n  noise_std: 0.1\n  action_repeat: 2\n",
+    "recurrent-ppo": "n_envs: 2\n  n_steps: 64\n  batch_size: 64\n  n_epochs: 2\n  frame_stack: 2\n",
 }
+_POLICY = {"recurrent-ppo": "MlpLstmPolicy"}
 
 
 @pytest.mark.parametrize("algo", ALGOS)
@@ -189,7 +191,7 @@ def test_smoke_training_saves_a_loadable_agent(algo: str, tmp_path: Path, monkey
     monkeypatch.setattr("benchmarks.train_rl.rollout_iae", recording_rollout_iae)
     hp = tmp_path / f"{algo}.yml"
     hp.write_text(
-        "PneumaticPosition-v0:\n  n_timesteps: 300\n  policy: 'MlpPolicy'\n"
+        f"PneumaticPosition-v0:\n  n_timesteps: 300\n  policy: '{_POLICY.get(algo, 'MlpPolicy')}'\n"
         "  normalize: \"{'norm_obs': True, 'norm_reward': False}\"\n"
         "  env_wrapper:\n    - gymnasium.wrappers.TimeLimit:\n        max_episode_steps: 100\n"
         f'  {_TINY[algo]}  policy_kwargs: "dict(net_arch=[16, 16])"\n'
@@ -209,7 +211,7 @@ def test_smoke_training_saves_a_loadable_agent(algo: str, tmp_path: Path, monkey
     # the last evaluation scored the final model as load_agent gives it back (same normalisation,
     # frame stack and action repeat)
     assert len(evaluated) >= 2 and isinstance(evaluated[-1], LoadedAgent)
-    stack_and_repeat = {"ppo": (1, 1), "sac": (3, 1), "td3": (1, 2)}[algo]  # as in _TINY
+    stack_and_repeat = {"ppo": (1, 1), "sac": (3, 1), "td3": (1, 2), "recurrent-ppo": (2, 1)}[algo]  # _TINY
     assert (agent.frame_stack, agent.action_repeat) == stack_and_repeat
     assert_same_actions(evaluated[-1], agent)
     a, state = agent.predict(np.zeros(4, np.float32))

@@ -1,16 +1,16 @@
 # Plain RecurrentPPO (sb3-contrib; python -m benchmarks.train_rl --algo recurrent-ppo):
-# ppo.yml's settings with an LSTM (64 units) in front of a [64] head, 5 epochs; log_std_init -1 as ppo.yml.
+# recurrent-ppo_residual.yml's settings (LSTM of 32 units, [64] head), log_std_init -1 as in ppo.yml.
 PneumaticPosition-v0: &linear
   n_envs: 16
-  n_timesteps: !!float 3e5
+  n_timesteps: !!float 1.5e5
   policy: 'MlpLstmPolicy'
   normalize: "{'norm_obs': True, 'norm_reward': True}"
   env_wrapper:
     - gymnasium.wrappers.TimeLimit:
         max_episode_steps: 1000
   n_steps: 256
-  batch_size: 512
-  n_epochs: 5
+  batch_size: 1024
+  n_epochs: 4
   gamma: 0.98
   gae_lambda: 0.95
   learning_rate: !!float 3e-4
@@ -18,7 +18,7 @@ PneumaticPosition-v0: &linear
   ent_coef: 0.0
   vf_coef: 0.5
   max_grad_norm: 0.5
-  policy_kwargs: "dict(net_arch=[64], lstm_hidden_size=64, n_lstm_layers=1, log_std_init=-1.0)"
+  policy_kwargs: "dict(net_arch=[64], lstm_hidden_size=32, n_lstm_layers=1, log_std_init=-1.0)"
 
 PneumaticPositionNonlinear-v0:
   <<: *linear
