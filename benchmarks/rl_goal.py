@@ -60,7 +60,9 @@ GOAL_SCENARIOS: tuple[str, ...] = ("monte-carlo", "monte-carlo-heldout")
 GOAL = 0.9
 """The goal: median per-seed ratio at most this, on both scenarios."""
 
-AGENTS: tuple[str, ...] = ("ppo", "sac", "td3", "ppo-nl", "sac-nl", "td3-nl")
+AGENTS: tuple[str, ...] = ("ppo", "sac", "td3", "ppo-nl", "sac-nl", "td3-nl", "ppo-res", "ppo-res-nl",
+                           "recurrent-ppo-res", "recurrent-ppo-res-nl", "ppo-spring-res",
+                           "ppo-spring-res-nl")  # fmt: skip
 """The shipped agents, linear-trained then nonlinear-trained (`controllers.registry.LEARNED`)."""
 
 PLANTS: tuple[str, ...] = ("linear", "nonlinear")
@@ -295,6 +297,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--plant", choices=PLANTS, default="linear", help="--candidates: the plant")
     parser.add_argument("--model", default="best_model.zip", help="--candidates: which model of each run")
+    parser.add_argument("--agents", default=None, metavar="A,B",
+                        help="the controllers to report (default: every one but the hand-written, oracle, "
+                        "mpc and zero); e.g. oracle,mpc for the references that know the load")  # fmt: skip
     args = parser.parse_args(argv)
     try:
         records = read_records(args.results)
@@ -309,7 +314,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise ValueError("--candidates chooses agents: give baseline results on tuning seeds "
                                  "(not the scored 0-999)")  # fmt: skip
             records += candidate_records(runs, args.plant, seeds, args.model)
-        goal = goal_rows(records)
+        goal = goal_rows(records, None if args.agents is None else args.agents.split(","))
         verdict = goal_verdict(goal)
         transfer = transfer_rows(records)
         seeds = seed_medians_rows(records)

@@ -643,5 +643,53 @@ def ship(run_dir: Path, algo: str, use_best: bool = True) -> Path:
     return dest
 
 
+def ship_seeds(runs: dict[int, Path], agent_id: str, use_best: bool = True) -> Path:
+    """Ship one agent trained on several seeds: every run into ``controllers/checkpoints/<agent_id>/seeds/
+    <seed>/`` (model, normalisation, meta, curve: `ship`'s files), and at the top level the seed with the
+    lowest ``best_eval_iae_median`` (the held training-evaluation seeds ``EVAL_SEED_BASE ...``, never a
+    scored seed); the top level's meta.json says so in ``selection``.
+
+    Parameters
+    ----------
+    runs : dict of int to Path
+        ``{training seed: run directory}``.
+    agent_id : str
+        The shipped id (e.g. ``"ppo-res"``).
+    use_best : bool
+        Ship each run's ``best_model.zip`` (default) or its final ``model.zip``.
+
+    Returns
+    -------
+    Path
+        The top-level checkpoint directory.
+
+    Raises
+    ------
+    ValueError
+        No runs, or a run whose meta.json has no ``best_eval_iae_median``.
+    """
+    from controllers.rl import CHECKPOINT_DIR
+
+    if not runs:
+        raise ValueError("ship_seeds needs at least one run")
+    scores: dict[int, float] = {}
+    for seed, run in sorted(runs.items()):
+        meta = json.loads((Path(run) / "meta.json").read_text())
+        if meta.get("best_eval_iae_median") is None:
+            raise ValueError(f"{Path(run) / 'meta.json'} has no best_eval_iae_median (a run never evaluated)")
+        scores[seed] = float(meta["best_eval_iae_median"])
+        ship(Path(run), f"{agent_id}/seeds/{seed}", use_best)
+    chosen = min(scores, key=lambda k: (scores[k], k))
+    dest = ship(Path(runs[chosen]), agent_id, use_best)
+    meta = json.loads((dest / "meta.json").read_text())
+    meta["selection"] = (f"best of seeds {', '.join(map(str, sorted(scores)))} on the held training-"
+                         f"evaluation seeds ({meta['eval']['seeds']}), median eval IAE (m s): "
+                         + ", ".join(f"seed {k} {v:.4f}" for k, v in sorted(scores.items())))  # fmt: skip
+    meta["selected_seed"] = chosen
+    write_json_atomic(dest / "meta.json", meta)
+    assert dest == CHECKPOINT_DIR / agent_id
+    return dest
+
+
 if __name__ == "__main__":
     main()

@@ -164,10 +164,15 @@ defaults``) leaves them out."""
 OPTIONAL_DEPENDENCY: dict[str, tuple[str, str]] = {"mpc": ("osqp", 'pip install "pneumatic-gym[mpc]"')}
 """Hand-written controllers that need an optional package: ``{id: (module, install command)}``."""
 
-LEARNED: tuple[str, ...] = ("ppo", "sac", "td3", "ppo-nl", "sac-nl", "td3-nl")
+LEARNED: tuple[str, ...] = ("ppo", "sac", "td3", "ppo-nl", "sac-nl", "td3-nl", "ppo-res", "ppo-res-nl",
+                            "recurrent-ppo-res", "recurrent-ppo-res-nl", "ppo-spring-res",
+                            "ppo-spring-res-nl")  # fmt: skip
 """Ids of the RL agents, available when `controllers.rl` and a checkpoint are: ``<algo>`` trained on the
-linear plant, ``<algo>-nl`` on the nonlinear one (`controllers.rl.AGENT_IDS`); each is scored on the
-plant of the scenario, whichever it was trained on."""
+linear plant, ``<algo>-nl`` on the nonlinear one (`controllers.rl.AGENT_IDS`); ids ending in ``-res``
+are residual agents (a learned correction on the tuned ``fuzzy-pd``, restored with it from the
+checkpoint's meta.json), ``recurrent-ppo-res`` with an LSTM, ``ppo-spring-res`` observing the load's
+spring constant (a reference that knows the load). Each is scored on the plant of the scenario,
+whichever it was trained on."""
 
 CONTROLLER_IDS: tuple[str, ...] = HAND_WRITTEN + LEARNED
 """Every id the benchmark knows, in leaderboard order."""

@@ -20,6 +20,7 @@ from controllers.rl import (  # noqa: E402
     CHECKPOINT_DIR,
     FrameStacker,
     LoadedAgent,
+    algo_class,
     load_agent,
     make_sb3_vec_env,
     rollout_iae,
@@ -254,15 +255,13 @@ def test_training_env_kwargs_become_the_agents_env_requirements(tmp_path: Path) 
 # -- save/load --------------------------------------------------------------------------------------
 @pytest.mark.parametrize("algo", ALGOS)
 def test_reloaded_agent_gives_identical_actions(algo: str, tmp_path: Path) -> None:
-    import stable_baselines3 as sb3
-
     env = VecNormalize(make_sb3_vec_env(4, max_episode_steps=50, seed=3), norm_reward=False)
     env.reset()
     rng = np.random.default_rng(1)
     for _ in range(60):  # move the normalisation statistics away from (0, 1)
         env.step(rng.uniform(-1, 1, (4, 1)).astype(np.float32))
-    model = getattr(sb3, algo.upper())("MlpPolicy", env, seed=0, device="cpu",
-                                       policy_kwargs={"net_arch": [16, 16]})  # fmt: skip
+    model = algo_class(algo)(_POLICY.get(algo, "MlpPolicy"), env, seed=0, device="cpu",
+                             policy_kwargs={"net_arch": [16, 16]})  # fmt: skip
     save_agent(model, env, tmp_path / "model.zip", tmp_path / "vecnormalize.pkl")
     (tmp_path / "meta.json").write_text(json.dumps({"algo": algo}))
     agent = load_agent(tmp_path)

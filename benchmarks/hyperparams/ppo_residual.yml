@@ -3,11 +3,15 @@
 # episodes are the base's: SB3's orthogonal initialisation gives the action head a gain of 0.01 (initial
 # mean corrections of order 0.01 S) and log_std_init -2 an exploration std of exp(-2) = 0.14 times S
 # (ppo.yml's -1 gives 0.37: a plain agent must explore the whole action range, a residual one only
-# around the base).
+# around the base). The reward is the per-step absolute error only (effort_weight 0: the episode's
+# reward is then minus its IAE over error_scale dt, the benchmark's score): with ppo.yml's effort term
+# (0.01 a^2 on the applied action, a fifth of a typical step's reward where the tuned fuzzy-pd
+# saturates) the correction learned to save effort and the IAE grew (docs/rl.md).
 PneumaticPosition-v0: &linear
   n_envs: 16
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'
+  env_kwargs: "{'effort_weight': 0.0}"
   normalize: "{'norm_obs': True, 'norm_reward': True}"
   env_wrapper:
     - gymnasium.wrappers.TimeLimit:

@@ -4,7 +4,7 @@ PneumaticPosition-v0: &linear
   n_envs: 16
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'
-  env_kwargs: "{'observe_spring': True}"
+  env_kwargs: "{'observe_spring': True, 'effort_weight': 0.0}"
   normalize: "{'norm_obs': True, 'norm_reward': True}"
   env_wrapper:
     - gymnasium.wrappers.TimeLimit:

@@ -6,6 +6,7 @@ PneumaticPosition-v0: &linear
   n_envs: 16
   n_timesteps: !!float 1.5e5
   policy: 'MlpLstmPolicy'
+  env_kwargs: "{'effort_weight': 0.0}"
   normalize: "{'norm_obs': True, 'norm_reward': True}"
   env_wrapper:
     - gymnasium.wrappers.TimeLimit:
