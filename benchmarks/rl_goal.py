@@ -73,20 +73,25 @@ random-step episodes use the first 16 of these numbers with another scenario).""
 
 
 def candidate_records(runs: Sequence[Path], plant: str, seeds: Sequence[int] = TUNING_SEEDS,
-                      model: str = "best_model.zip") -> list[dict[str, Any]]:  # fmt: skip
+                      model: str = "best_model.zip", names: Sequence[str] | None = None,
+                      ) -> list[dict[str, Any]]:  # fmt: skip
     """Benchmark records of training runs (their ``model``, loaded with `load_agent`) on the goal's
-    scenarios over ``seeds``; each run's records are named ``<run folder>/<model stem>``."""
+    scenarios over ``seeds``; each run's records are named ``<run folder>/<model stem>``, or ``names``
+    (one per run)."""
     from controllers.rl import load_agent
     from pneumatic_gym.evaluation.runner import rollout, score
     from pneumatic_gym.evaluation.scenarios import get_scenario
 
     out: list[dict[str, Any]] = []
-    for run in runs:
+    if names is not None and len(names) != len(runs):
+        raise ValueError(f"{len(names)} names for {len(runs)} runs")
+    for k, run in enumerate(runs):
         agent = load_agent(Path(run) / model)
+        label = f"{Path(run).name}/{Path(model).stem}" if names is None else names[k]
         for name in GOAL_SCENARIOS:
             scenario = get_scenario(name).with_seeds(list(seeds)).with_plant(plant)
             for rec in score(rollout(agent, scenario), scenario):
-                out.append({"controller": f"{Path(run).name}/{Path(model).stem}", "scenario": name,
+                out.append({"controller": label, "scenario": name,
                             "iae": rec["iae"], "seed": rec["seed"], "plant": rec["plant"]})  # fmt: skip
     return out
 
@@ -297,6 +302,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--plant", choices=PLANTS, default="linear", help="--candidates: the plant")
     parser.add_argument("--model", default="best_model.zip", help="--candidates: which model of each run")
+    parser.add_argument("--seeds-of", default=None, metavar="ID[,ID]",
+                        help="score every training seed of these shipped agents (controllers/checkpoints/"
+                        "<id>/seeds/<seed>/, chosen before: on any seeds, the scored ones too) on the "
+                        "results' seeds of --plant, as <id>@<seed>")  # fmt: skip
     parser.add_argument("--agents", default=None, metavar="A,B",
                         help="the controllers to report (default: every one but the hand-written, oracle, "
                         "mpc and zero); e.g. oracle,mpc for the references that know the load")  # fmt: skip
@@ -314,6 +323,19 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise ValueError("--candidates chooses agents: give baseline results on tuning seeds "
                                  "(not the scored 0-999)")  # fmt: skip
             records += candidate_records(runs, args.plant, seeds, args.model)
+        if args.seeds_of is not None:
+            from controllers.rl import CHECKPOINT_DIR
+
+            runs, names = [], []
+            for agent_id in args.seeds_of.split(","):
+                found = sorted((CHECKPOINT_DIR / agent_id / "seeds").glob("*/model.zip"),
+                               key=lambda p: int(p.parent.name))  # fmt: skip
+                if not found:
+                    raise ValueError(f"no {CHECKPOINT_DIR / agent_id / 'seeds'}/<seed>/model.zip")
+                runs += [p.parent for p in found]
+                names += [f"{agent_id}@{p.parent.name}" for p in found]
+            seeds = sorted({int(r["seed"]) for r in records if r["plant"] == args.plant})
+            records += candidate_records(runs, args.plant, seeds, "model.zip", names)
         goal = goal_rows(records, None if args.agents is None else args.agents.split(","))
         verdict = goal_verdict(goal)
         transfer = transfer_rows(records)

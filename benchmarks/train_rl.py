@@ -596,12 +596,12 @@ def plot_learning_curves(runs: dict[str, Path], out_png: Path, title: str = "") 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from benchmarks.rl_curves import read_curve
+
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
     for label, run in runs.items():
-        with open(Path(run) / "learning_curve.csv") as fh:
-            rows = list(csv.DictReader(fh))
-        ax.plot([int(r["timesteps"]) for r in rows], [float(r["eval_iae_median"]) for r in rows],
-                marker=".", label=label)  # fmt: skip
+        steps, values = read_curve(Path(run))
+        ax.plot(steps, values, marker=".", label=label)
     ax.set_yscale("log")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("eval IAE, median of 16 x 10 s (m s)")

@@ -193,3 +193,33 @@ def test_recurrent_agent_keeps_an_lstm_state_per_row(tmp_path: Path) -> None:
     np.testing.assert_allclose(restarted[1], np.clip(a1[0], -1, 1), atol=1e-6)
     agent.reset()
     assert agent._lstm_state is None
+
+
+def test_ship_seeds_keeps_every_seed_and_picks_the_best_on_eval_seeds(tmp_path: Path, monkeypatch) -> None:
+    """Every run lands in seeds/<seed>/ (a loadable residual agent); the top level is the run with the
+    lowest best_eval_iae_median, and says so."""
+    from benchmarks.train_rl import ship_seeds
+
+    monkeypatch.setattr("controllers.rl.CHECKPOINT_DIR", tmp_path / "checkpoints")
+    spec = residual_spec("fuzzy-pd", 0.2)
+    runs = {}
+    for seed, score in ((0, 0.05), (1, 0.04), (2, 0.06)):
+        run = _ppo_checkpoint(tmp_path / f"run{seed}", {"residual": spec, "seed": seed, "timesteps": 1,
+                                                         "best_eval_iae_median": score,
+                                                         "eval": {"seeds": "1000000..1000015"}})  # fmt: skip
+        (run / "model.zip").rename(run / "best_model.zip")
+        runs[seed] = run
+    dest = ship_seeds(runs, "ppo-res")
+    assert dest == tmp_path / "checkpoints" / "ppo-res"
+    meta = json.loads((dest / "meta.json").read_text())
+    assert meta["selected_seed"] == 1 and meta["seed"] == 1 and "seed 2 0.0600" in meta["selection"]
+    for seed in runs:
+        agent = load_agent(dest / "seeds" / str(seed))
+        assert agent.residual == spec and agent.meta["seed"] == seed
+
+
+def test_registry_and_rl_know_the_same_learned_ids() -> None:
+    from controllers.registry import LEARNED
+    from controllers.rl import AGENT_IDS
+
+    assert set(LEARNED) == set(AGENT_IDS)
