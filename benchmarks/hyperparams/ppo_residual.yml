@@ -4,9 +4,9 @@
 # mean corrections of order 0.01 S) and log_std_init -2 an exploration std of exp(-2) = 0.14 times S
 # (ppo.yml's -1 gives 0.37: a plain agent must explore the whole action range, a residual one only
 # around the base). The reward is the per-step absolute error only (effort_weight 0: the episode's
-# reward is then minus its IAE over error_scale dt, the benchmark's score): with ppo.yml's effort term
-# (0.01 a^2 on the applied action, a fifth of a typical step's reward where the tuned fuzzy-pd
-# saturates) the correction learned to save effort and the IAE grew (docs/rl.md).
+# reward is then minus its IAE over error_scale dt, the benchmark's score; ppo.yml's effort term,
+# 0.01 a^2 on the applied action, is about a fifth of a typical step's reward where the tuned
+# fuzzy-pd saturates, and trades IAE for effort).
 PneumaticPosition-v0: &linear
   n_envs: 16
   n_timesteps: !!float 3e5

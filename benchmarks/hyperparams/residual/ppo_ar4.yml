@@ -1,0 +1,26 @@
+# Residual pilot: ppo_residual.yml deciding the correction every 4th sample (50 Hz; the base still acts
+# every sample), gamma 0.95 per decision (0.987 per sample: a 0.4 s horizon, ppo_residual.yml's is 0.25 s).
+PneumaticPosition-v0: &linear
+  n_envs: 16
+  action_repeat: 4
+  n_timesteps: !!float 3e5
+  policy: 'MlpPolicy'
+  env_kwargs: "{'effort_weight': 0.0}"
+  normalize: "{'norm_obs': True, 'norm_reward': True}"
+  env_wrapper:
+    - gymnasium.wrappers.TimeLimit:
+        max_episode_steps: 1000
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 10
+  gamma: 0.95
+  gae_lambda: 0.95
+  learning_rate: !!float 3e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-2.0)"
+
+PneumaticPositionNonlinear-v0:
+  <<: *linear
