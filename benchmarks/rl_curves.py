@@ -6,8 +6,9 @@
 Each ``--group LABEL=GLOB`` is a setting: the run folders matching ``GLOB`` (each with the
 ``learning_curve.csv`` of `benchmarks.train_rl`), drawn as the median over its runs of the evaluation
 IAE (median of the held training-evaluation episodes) against the environment steps, with the runs'
-range shaded. The table printed gives per group the runs, and the median over runs of each run's best
-and final evaluation IAE.
+range shaded. The table printed gives per group the number of runs and the median over its runs of each
+run's evaluation IAE (m s) at step 0, at its best, at its best after step 0 (a residual run's step 0
+is its base), and at the end.
 """
 
 from __future__ import annotations
@@ -86,10 +87,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         ax.plot(steps[:n], np.median(values, axis=0), marker=".", label=f"{label} ({len(runs)})")
         if len(runs) > 1:
             ax.fill_between(steps[:n], values.min(axis=0), values.max(axis=0), alpha=0.15)
+        start = np.median([c[1][0] for c in curves])
         best = np.median([c[1].min() for c in curves])
+        trained = np.median([c[1][1:].min() if len(c[1]) > 1 else np.nan for c in curves])
         final = np.median([c[1][-1] for c in curves])
-        rows.append([label, str(len(runs)), f"{best:.4f}", f"{final:.4f}"])
-    header = ["setting", "runs", "best eval IAE (m s), median of runs", "final eval IAE, median of runs"]
+        rows.append([label, str(len(runs)), f"{start:.4f}", f"{best:.4f}", f"{trained:.4f}", f"{final:.4f}"])
+    header = ["setting", "runs", "at step 0", "best", "best after step 0", "final"]
     print(markdown_table(header, rows))
     ax.set_xlabel("environment steps")
     ax.set_ylabel("eval IAE, median of the held episodes (m s)")

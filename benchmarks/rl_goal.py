@@ -1,11 +1,11 @@
-"""The RL goal of issue 12 and the sim-to-sim transfer table, from the benchmark's per-episode records.
+"""The RL goal and the sim-to-sim transfer table, from the benchmark's per-episode records.
 
     python -m benchmarks.score --plant linear --out results/linear
     python -m benchmarks.score --plant nonlinear --out results/nonlinear
     python -m benchmarks.rl_goal results/linear/results.json results/nonlinear/results.json \
         --out results/rl_goal.json
 
-**The goal** (issue 12, section 3): on the 1000-episode Monte Carlo over training loads
+**The goal**: on the 1000-episode Monte Carlo over training loads
 (``monte-carlo``) and over held-out loads (``monte-carlo-heldout``), per episode seed ``i`` the ratio
 ``IAE_agent(i) / min_c IAE_c(i)`` over the six hand-written controllers `HAND_WRITTEN_BASELINES`
 (not ``oracle``, ``mpc`` or ``zero``); the goal is met on a plant when the median of the ratios over the
@@ -52,7 +52,7 @@ import numpy as np
 HAND_WRITTEN_BASELINES: tuple[str, ...] = (
     "anfc", "anfc-leaky", "anfc-pretrained", "afpdc", "fuzzy-pd", "pid"
 )  # fmt: skip
-"""The hand-written controllers the goal compares with (issue 12): not ``oracle``, ``mpc`` or ``zero``."""
+"""The hand-written controllers the goal compares with: not ``oracle``, ``mpc`` or ``zero``."""
 
 GOAL_SCENARIOS: tuple[str, ...] = ("monte-carlo", "monte-carlo-heldout")
 """The scenarios of the goal: 1000 episodes each, training loads and held-out loads."""

@@ -342,7 +342,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train a residual policy on the hand-written controller ID (with the plant's tuned "
                    "parameters): action = clip(base(obs) + S * policy(obs), -1, 1)")  # fmt: skip
     p.add_argument("--residual-scale", type=float, default=None, metavar="S",
-                   help="S of --residual: the largest correction, in full valve voltage (default 0.5)")
+                   help="S of --residual: the largest correction, in full valve voltage (default 0.5)")  # fmt: skip
     p.add_argument("--seeds", default=None, metavar="0-4",
                    help="train one run per seed as a job list (benchmarks.jobs): --out is then the study "
                    "folder, each run in <out>/<algo>-<seed>/, one torch thread each; resumable")  # fmt: skip
