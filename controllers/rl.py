@@ -10,7 +10,7 @@
 * `load_agent` turns a shipped checkpoint (``ppo``, ``sac``, ``td3``) or a checkpoint directory into a
   policy object with the harness protocol's ``predict``; it applies the saved observation normalisation
   itself. `LoadedAgent.from_model` makes the same policy from a live model and its ``VecNormalize``
-  (``benchmarks.train_rl`` evaluates with it).
+  (``pneumatic_gym.studies.train_rl`` evaluates with it).
 * Residual agents (``meta.json``'s ``"residual": {"base": ID, "base_params": {...}, "scale": S}``): the
   action is ``clip(base(obs) + S * policy(obs), -1, 1)`` (`residual_action`), the base a hand-written
   controller of `controllers.registry` (`make_base`). In training `EpisodeBase` runs it batched inside
@@ -71,7 +71,7 @@ __all__ = [
 ]
 
 ALGOS = ("ppo", "sac", "td3", "recurrent-ppo")
-"""Algorithms ``benchmarks.train_rl`` trains (lowercase, as in the benchmark's results);
+"""Algorithms ``pneumatic_gym.studies.train_rl`` trains (lowercase, as in the benchmark's results);
 ``recurrent-ppo`` is sb3-contrib's ``RecurrentPPO`` (an LSTM policy)."""
 
 AGENT_IDS = ("ppo", "sac", "td3", "ppo-nl", "sac-nl", "td3-nl", "ppo-res", "ppo-res-nl",
@@ -496,7 +496,7 @@ def _resolve_checkpoint(algo_id_or_path: str | Path) -> tuple[Path, Path]:
             directory, model = path.parent, path
     if not model.is_file():
         raise FileNotFoundError(
-            f"no RL checkpoint at {model} (train one with `python -m benchmarks.train_rl`)"
+            f"no RL checkpoint at {model} (train one with `pneumatic-gym train`)"
         )
     return directory, model
 
@@ -577,7 +577,7 @@ def load_vecnormalize_stats(path: Path) -> dict[str, Any]:
     """Observation normalisation saved by SB3's ``VecNormalize.save`` (a pickle): mean, var, clip, eps.
 
     Only load pickles you trust (pickle can run code); the shipped ones are produced by
-    ``benchmarks.train_rl``.
+    ``pneumatic_gym.studies.train_rl``.
     """
     import_sb3()  # the pickle references SB3 classes
     try:

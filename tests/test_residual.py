@@ -11,7 +11,6 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import pneumatic_gym  # noqa: E402, F401
-from benchmarks.train_rl import _seed_options, build_parser, train  # noqa: E402
 from controllers import ANFC, make_controller  # noqa: E402
 from controllers.rl import (  # noqa: E402
     EpisodeBase,
@@ -22,6 +21,7 @@ from controllers.rl import (  # noqa: E402
 )
 from pneumatic_gym.evaluation.runner import rollout  # noqa: E402
 from pneumatic_gym.evaluation.scenarios import get_scenario  # noqa: E402
+from pneumatic_gym.studies.train_rl import _seed_options, build_parser, train  # noqa: E402
 
 
 def _ppo_checkpoint(tmp_path: Path, meta: dict, bias: float = 0.6) -> Path:
@@ -198,7 +198,7 @@ def test_recurrent_agent_keeps_an_lstm_state_per_row(tmp_path: Path) -> None:
 def test_ship_seeds_keeps_every_seed_and_picks_the_best_on_eval_seeds(tmp_path: Path, monkeypatch) -> None:
     """Every run lands in seeds/<seed>/ (a loadable residual agent); the top level is the run with the
     lowest best_eval_iae_median, and says so."""
-    from benchmarks.train_rl import ship_seeds
+    from pneumatic_gym.studies.train_rl import ship_seeds
 
     monkeypatch.setattr("controllers.rl.CHECKPOINT_DIR", tmp_path / "checkpoints")
     spec = residual_spec("fuzzy-pd", 0.2)
