@@ -323,11 +323,12 @@ def test_corrupt_normalisation_names_the_file(tmp_path: Path) -> None:
 def test_hyperparams_parse_in_rl_zoo_format() -> None:
     for algo in ALGOS:
         hp = split_hyperparams(load_hyperparams(algo))
-        assert hp["policy"] == "MlpPolicy"
-        assert hp["algo_kwargs"]["policy_kwargs"]["net_arch"] == [64, 64]
+        assert hp["policy"] == _POLICY.get(algo, "MlpPolicy")
+        expected_arch = [64] if algo == "recurrent-ppo" else [64, 64]
+        assert hp["algo_kwargs"]["policy_kwargs"]["net_arch"] == expected_arch
         assert 500 <= hp["max_episode_steps"] <= 2000
         assert 0.9 <= hp["algo_kwargs"]["gamma"] <= 0.995
-        assert (hp["action_repeat"] > 1) == (algo != "ppo")  # docs/rl.md: why SAC and TD3 repeat
+        assert (hp["action_repeat"] > 1) == (algo in ("sac", "td3"))  # docs/rl.md: why SAC and TD3 repeat
     with pytest.raises(ValueError, match="policy_kwargs"):
         split_hyperparams({"policy_kwargs": "dict(x=__import__('os'))"})
 
