@@ -53,13 +53,15 @@ own name). A plant is a `PlantModel`:
   writes only column ``i`` of ``z`` and ``c`` (the vectorised loop steps several sub-envs at once).
 * ``constants(config) -> np.ndarray`` (Python): ``pc`` from the env's `EnvConfig`;
   ``initial_state(config, episode) -> tuple`` (Python): the ``init`` row of a reset from the drawn
-  `core.Episode` (the ``initial_state`` reset option);
+  `core.Episode` (the ``initial_state`` reset option); ``rest_state(config) -> tuple`` (Python,
+  optional): the ``init`` row of a reset without that option (default zeros), what the vector env's
+  autoresets use;
 * ``name`` and ``sources``: the cache name and the files whose text is hashed into it (a plant file
   that changes gets newly compiled env kernels; numba itself only watches the file of the kernel).
 
 The linear plant is `kernels.linear.LINEAR`: ``z = [dx, dxdot, q, sigma]``, ``c`` the 9 ZOH coefficients
 and the two spring-dependent pressure coefficients for the spring in force (a load change computes
-the new ones: what a step reads stays 88 bytes a sub-env). The nonlinear plant (issue 11) plugs in as
+the new ones: what a step reads stays 88 bytes a sub-env). The nonlinear plant plugs in as
 ``kernels.nonlinear`` with ``z = [x, v, p_p, p_n, ...]`` (position first), ``c`` its parameters, a
 column per sub-env (the spring, and what else varies per episode), ``plant_step`` its RK4 substeps
 (scalar code: its loop does not vectorise). The env classes take the plant model as the class
@@ -120,6 +122,7 @@ class PlantModel:
     constants: Callable[[Any], Any]
     initial_state: Callable[[Any, Any], tuple[float, ...]]
     sources: tuple[str, ...] = field(default=())
+    rest_state: Callable[[Any], tuple[float, ...]] | None = None
 
     def __post_init__(self) -> None:
         missing = sorted(set(PLANT_FUNCTIONS) - set(self.functions))

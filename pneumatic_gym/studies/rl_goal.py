@@ -30,9 +30,9 @@ seeds by ``pneumatic_gym.studies.score --seeds``::
 
     pneumatic-gym score --plant nonlinear --scenarios monte-carlo,monte-carlo-heldout \
         --seeds 1000000-1000199 --controllers anfc,anfc-leaky,anfc-pretrained,afpdc,fuzzy-pd,pid \
-        --no-plots --out /work/runs/nl/tune_nl_base
-    pneumatic-gym goal /work/runs/nl/tune_nl_base/results.json --plant nonlinear \
-        --candidates '/work/runs/nl/goal/*'
+        --no-plots --out runs/nl/tune_nl_base
+    pneumatic-gym goal runs/nl/tune_nl_base/results.json --plant nonlinear \
+        --candidates 'runs/nl/goal/*'
 
 Both read `results.json` files of `pneumatic_gym.studies.score` (their ``records``: one per controller,
 scenario

@@ -30,7 +30,11 @@ rebuilds the whole controller. ``--algo recurrent-ppo`` is sb3-contrib's ``Recur
 * ``best_model.zip`` + ``best_model_vecnormalize.pkl``: the agent with the lowest evaluation IAE;
 * ``checkpoints/last.zip`` (+ ``last_vecnormalize.pkl``): periodic checkpoints, written atomically;
 * ``learning_curve.csv`` / ``learning_curve.png``: evaluation IAE over training;
-* ``meta.json``: the command, seed, wall time, timesteps, hyperparameters, final and best eval IAE.
+* ``meta.json``: the command, seed, wall time, timesteps, hyperparameters, final and best eval IAE, the
+  plant (``plant``) and, with ``--plant-params FILE`` (your own cylinder,
+  `pneumatic_gym.studies.plant_file`; a NonlinearParams file implies ``--plant nonlinear``),
+  ``plant_params_file``: its name, content hash, class and fields (None without it).
+  `controllers.rl.LoadedAgent.trained_on` reads them back.
 
 Evaluation runs every ``--eval-freq`` steps on a fixed held set of seeds (``--eval-episodes`` 10 s
 random-step episodes, deterministic actions) and reports the IAE (m s) of
@@ -72,6 +76,7 @@ from pneumatic_gym.studies.jobs import (
     parse_seeds,
     run_jobs,
 )
+from pneumatic_gym.studies.plant_file import add_plant_params_argument, resolve_plant_params
 
 ENV_ID = PLANT_ENV_IDS["linear"]
 """The env of the default plant; ``--plant nonlinear`` trains on ``PLANT_ENV_IDS["nonlinear"]``."""
@@ -240,7 +245,7 @@ def _callbacks(
                 env_requirements=env_requirements, residual=residual,
             )  # fmt: skip
             seeds = range(EVAL_SEED_BASE, EVAL_SEED_BASE + args.eval_episodes)
-            scores = rollout_iae(policy, seeds, n_steps=args.eval_steps, plant=args.plant)
+            scores = rollout_iae(policy, seeds, n_steps=args.eval_steps, plant=args.plant, **_own_env(args))
             ep_rew = [e["r"] for e in self.model.ep_info_buffer] if self.model.ep_info_buffer else []
             wall = round(time.time() - t0, 2)
             self.wall_times.append(wall)  # machine-dependent: meta.json's "timings", not the curve
@@ -322,10 +327,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog_name(), description=__doc__.split("\n")[0])
     p.add_argument("--algo", choices=ALGOS, required=True)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--plant", choices=tuple(PLANT_ENV_IDS), default="linear",
+    p.add_argument("--plant", choices=tuple(PLANT_ENV_IDS), default=None,
                    help="train (and evaluate) on PneumaticPosition-v0 (linear, default) or "
                    "PneumaticPositionNonlinear-v0 (nonlinear); the YAML entry of that env id is "
                    "used")  # fmt: skip
+    add_plant_params_argument(p)
     p.add_argument("--timesteps", type=int, default=None, help="default: the YAML's n_timesteps")
     p.add_argument("--out", type=Path, required=True, help="run directory")
     p.add_argument("--resume", type=Path, default=None, help="model zip to continue from")
@@ -365,8 +371,21 @@ SEED_RUN_OPTIONS = ("plant", "timesteps", "n_envs", "eval_freq", "eval_episodes"
 """`train` options a job of ``--seeds`` passes on (the others name places, or depend on the machine)."""
 
 
+def _parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
+    """Parse, then settle ``--plant`` and ``--plant-params`` (`pneumatic_gym.studies.plant_file`)."""
+    args = parser.parse_args(argv)
+    resolve_plant_params(args, parser)
+    return args
+
+
+def _own_env(args: argparse.Namespace) -> dict[str, Any]:
+    """The env keyword of ``--plant-params``: ``{"params": <its parameters>}``, or nothing."""
+    return {} if args.plant_file is None else {"params": args.plant_file.params}
+
+
 def train_job(algo: str, seed: int, options: list[str], hyperparams_yaml: str | None = None,
-              keep_replay_buffer: bool = False) -> WithFiles:  # fmt: skip
+              keep_replay_buffer: bool = False, plant_params: dict[str, Any] | None = None
+              ) -> WithFiles:  # fmt: skip
     """One training run as a job: `train` into a temporary folder, its files shipped back.
 
     ``options`` are `train`'s command-line options (no ``--out``/``--seed``); ``hyperparams_yaml`` the
@@ -374,9 +393,14 @@ def train_job(algo: str, seed: int, options: list[str], hyperparams_yaml: str | 
     now), so
     that the job's description holds everything it depends on. The result is meta.json's content
     without its ``timings`` and ``provenance``. SAC/TD3's replay buffer is left out unless
-    ``keep_replay_buffer`` (it is large, and only a ``--resume`` needs it).
+    ``keep_replay_buffer`` (it is large, and only a ``--resume`` needs it). ``plant_params``: the
+    ``--plant-params`` file's content (`pneumatic_gym.studies.plant_file.PlantFile.document`), written
+    to a file of the same name in the temporary folder for `train` (never the study machine's path).
     """
     import tempfile
+
+    from pneumatic_gym.params_file import save_params
+    from pneumatic_gym.studies.plant_file import plant_file_from_document
 
     with tempfile.TemporaryDirectory(prefix=f"train-{algo}-{seed}-") as tmp:
         out = Path(tmp) / "run"
@@ -385,6 +409,11 @@ def train_job(algo: str, seed: int, options: list[str], hyperparams_yaml: str | 
             hp = Path(tmp) / f"{algo}.yml"
             hp.write_text(hyperparams_yaml)
             argv += ["--hyperparams", str(hp)]
+        file = plant_file_from_document(plant_params)
+        if file is not None:
+            folder = Path(tmp) / "plant"
+            folder.mkdir()
+            argv += ["--plant-params", str(save_params(file.params, folder / file.name))]
         meta = train(argv)
         files = {
             p.relative_to(out).as_posix(): p.read_bytes()
@@ -394,12 +423,16 @@ def train_job(algo: str, seed: int, options: list[str], hyperparams_yaml: str | 
     return WithFiles({k: v for k, v in meta.items() if k not in ("timings", "provenance")}, files)
 
 
-def seed_jobs(algo: str, seeds: list[int], options: list[str], hyperparams: Path | None = None) -> list[Job]:
+def seed_jobs(algo: str, seeds: list[int], options: list[str], hyperparams: Path | None = None,
+              plant_params: dict[str, Any] | None = None) -> list[Job]:  # fmt: skip
     """The jobs of one training run per seed (keys ``<algo>-<seed>``), hyperparameters read now (the
-    file a single run with these ``options`` would read, `hyperparams_path`)."""
+    file a single run with these ``options`` would read, `hyperparams_path`); ``plant_params`` the
+    ``--plant-params`` file's content (`PlantFile.document`), carried by each job."""
     text = hyperparams_path(algo, hyperparams, residual="--residual" in options).read_text()
-    return [Job(f"{algo}-{seed}", train_job, {"algo": algo, "seed": seed, "options": list(options),
-                                              "hyperparams_yaml": text}) for seed in seeds]  # fmt: skip
+    own = {} if plant_params is None else {"plant_params": plant_params}
+    return [Job(f"{algo}-{seed}", train_job,
+                {"algo": algo, "seed": seed, "options": list(options), "hyperparams_yaml": text, **own})
+            for seed in seeds]  # fmt: skip
 
 
 def _seed_options(args: argparse.Namespace) -> list[str]:
@@ -418,7 +451,7 @@ def _seed_options(args: argparse.Namespace) -> list[str]:
 def main(argv: list[str] | None = None) -> Any:
     """``pneumatic-gym train``: one run (`train`), or with ``--seeds`` one job per seed."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = _parse(parser, argv)
     _check_residual(args, parser)
     options = backend_options(args, parser)
     if args.seeds is None:
@@ -433,7 +466,8 @@ def main(argv: list[str] | None = None) -> Any:
         seeds = parse_seeds(args.seeds)
     except ValueError as exc:
         parser.error(str(exc))
-    jobs = seed_jobs(args.algo, seeds, _seed_options(args), args.hyperparams)
+    document = None if args.plant_file is None else args.plant_file.document()
+    jobs = seed_jobs(args.algo, seeds, _seed_options(args), args.hyperparams, document)
     study = run_jobs(jobs, args.out, name=f"train_rl {args.algo}", **options).exit_on_failure()
     for job, meta in zip(jobs, study.results, strict=True):
         print(f"{job.key}: best eval IAE {meta['best_eval_iae_median']} m s, run in {args.out / job.key}")
@@ -456,7 +490,7 @@ def _check_residual(args: argparse.Namespace, parser: argparse.ArgumentParser) -
 def train(argv: list[str] | None = None) -> dict[str, Any]:
     """Run a training from command-line arguments; returns the run's metadata (also in meta.json)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = _parse(parser, argv)
     residual = _check_residual(args, parser)
     import_sb3()
     import torch
@@ -478,7 +512,7 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
     set_random_seed(args.seed)
     adapter = make_sb3_vec_env(n_envs, max_episode_steps=hp["max_episode_steps"], seed=args.seed,
                                info_keys=(), action_repeat=hp["action_repeat"], plant=args.plant,
-                               residual=residual, **hp["env_kwargs"])  # fmt: skip
+                               residual=residual, **hp["env_kwargs"], **_own_env(args))  # fmt: skip
     env = VecMonitor(adapter)
     if hp["frame_stack"] > 1:
         # stack before normalising: SB3's off-policy buffers store VecNormalize's original observations,
@@ -515,7 +549,10 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
     )
     # a first meta.json now, so that checkpoints written during training load with the right
     # action repeat and frame stack (the final one below replaces it)
-    early = {"algo": args.algo, "env_id": env_id, "plant": args.plant, "provenance": {"command": command},
+    # --plant-params: the cylinder trained on (name, content hash, class, fields); None: the package's plant
+    plant_file = None if args.plant_file is None else args.plant_file.describe()
+    early = {"algo": args.algo, "env_id": env_id, "plant": args.plant, "plant_params_file": plant_file,
+             "provenance": {"command": command},
              "seed": args.seed, "frame_stack": hp["frame_stack"], "action_repeat": hp["action_repeat"],
              "env_requirements": requirements, "residual": residual, "complete": False}  # fmt: skip
     write_json_atomic(out / "meta.json", early)
@@ -548,6 +585,7 @@ def train(argv: list[str] | None = None) -> dict[str, Any]:
         "algo": args.algo,
         "env_id": env_id,
         "plant": args.plant,
+        "plant_params_file": plant_file,
         "seed": args.seed,
         "timesteps": int(model.num_timesteps),
         "env_steps": int(model.num_timesteps) * hp["action_repeat"],
