@@ -20,6 +20,7 @@ from controllers.rl import (  # noqa: E402
     CHECKPOINT_DIR,
     FrameStacker,
     LoadedAgent,
+    algo_class,
     load_agent,
     make_sb3_vec_env,
     rollout_iae,
@@ -176,7 +177,9 @@ _TINY = {
     "  frame_stack: 3\n",
     "td3": "n_envs: 2\n  learning_starts: 100\n  batch_size: 64\n  buffer_size: 1000\n"
     "  noise_type: 'normal'\n  noise_std: 0.1\n  action_repeat: 2\n",
+    "recurrent-ppo": "n_envs: 2\n  n_steps: 64\n  batch_size: 64\n  n_epochs: 2\n  frame_stack: 2\n",
 }
+_POLICY = {"recurrent-ppo": "MlpLstmPolicy"}
 
 
 @pytest.mark.parametrize("algo", ALGOS)
@@ -190,7 +193,7 @@ def test_smoke_training_saves_a_loadable_agent(algo: str, tmp_path: Path, monkey
     monkeypatch.setattr("pneumatic_gym.studies.train_rl.rollout_iae", recording_rollout_iae)
     hp = tmp_path / f"{algo}.yml"
     hp.write_text(
-        "PneumaticPosition-v0:\n  n_timesteps: 300\n  policy: 'MlpPolicy'\n"
+        f"PneumaticPosition-v0:\n  n_timesteps: 300\n  policy: '{_POLICY.get(algo, 'MlpPolicy')}'\n"
         "  normalize: \"{'norm_obs': True, 'norm_reward': False}\"\n"
         "  env_wrapper:\n    - gymnasium.wrappers.TimeLimit:\n        max_episode_steps: 100\n"
         f'  {_TINY[algo]}  policy_kwargs: "dict(net_arch=[16, 16])"\n'
@@ -210,7 +213,7 @@ def test_smoke_training_saves_a_loadable_agent(algo: str, tmp_path: Path, monkey
     # the last evaluation scored the final model as load_agent gives it back (same normalisation,
     # frame stack and action repeat)
     assert len(evaluated) >= 2 and isinstance(evaluated[-1], LoadedAgent)
-    stack_and_repeat = {"ppo": (1, 1), "sac": (3, 1), "td3": (1, 2)}[algo]  # as in _TINY
+    stack_and_repeat = {"ppo": (1, 1), "sac": (3, 1), "td3": (1, 2), "recurrent-ppo": (2, 1)}[algo]  # _TINY
     assert (agent.frame_stack, agent.action_repeat) == stack_and_repeat
     assert_same_actions(evaluated[-1], agent)
     a, state = agent.predict(np.zeros(4, np.float32))
@@ -253,15 +256,13 @@ def test_training_env_kwargs_become_the_agents_env_requirements(tmp_path: Path) 
 # -- save/load --------------------------------------------------------------------------------------
 @pytest.mark.parametrize("algo", ALGOS)
 def test_reloaded_agent_gives_identical_actions(algo: str, tmp_path: Path) -> None:
-    import stable_baselines3 as sb3
-
     env = VecNormalize(make_sb3_vec_env(4, max_episode_steps=50, seed=3), norm_reward=False)
     env.reset()
     rng = np.random.default_rng(1)
     for _ in range(60):  # move the normalisation statistics away from (0, 1)
         env.step(rng.uniform(-1, 1, (4, 1)).astype(np.float32))
-    model = getattr(sb3, algo.upper())("MlpPolicy", env, seed=0, device="cpu",
-                                       policy_kwargs={"net_arch": [16, 16]})  # fmt: skip
+    model = algo_class(algo)(_POLICY.get(algo, "MlpPolicy"), env, seed=0, device="cpu",
+                             policy_kwargs={"net_arch": [16, 16]})  # fmt: skip
     save_agent(model, env, tmp_path / "model.zip", tmp_path / "vecnormalize.pkl")
     (tmp_path / "meta.json").write_text(json.dumps({"algo": algo}))
     agent = load_agent(tmp_path)
@@ -323,11 +324,12 @@ def test_corrupt_normalisation_names_the_file(tmp_path: Path) -> None:
 def test_hyperparams_parse_in_rl_zoo_format() -> None:
     for algo in ALGOS:
         hp = split_hyperparams(load_hyperparams(algo))
-        assert hp["policy"] == "MlpPolicy"
-        assert hp["algo_kwargs"]["policy_kwargs"]["net_arch"] == [64, 64]
+        assert hp["policy"] == _POLICY.get(algo, "MlpPolicy")
+        expected_arch = [64] if algo == "recurrent-ppo" else [64, 64]
+        assert hp["algo_kwargs"]["policy_kwargs"]["net_arch"] == expected_arch
         assert 500 <= hp["max_episode_steps"] <= 2000
         assert 0.9 <= hp["algo_kwargs"]["gamma"] <= 0.995
-        assert (hp["action_repeat"] > 1) == (algo != "ppo")  # docs/rl.md: why SAC and TD3 repeat
+        assert (hp["action_repeat"] > 1) == (algo in ("sac", "td3"))  # docs/rl.md: why SAC and TD3 repeat
     with pytest.raises(ValueError, match="policy_kwargs"):
         split_hyperparams({"policy_kwargs": "dict(x=__import__('os'))"})
 
