@@ -32,6 +32,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from pneumatic_gym.studies import prog_name
 from pneumatic_gym.studies.jobs import progress_log_check
 
 __all__ = ["compare_records", "main", "timed_score"]
@@ -96,7 +97,7 @@ def compare_records(a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]]) ->
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point: 0 if the runs' records are identical, 1 otherwise."""
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.main_job_time",
+    parser = argparse.ArgumentParser(prog=prog_name(),
                                      description=__doc__.split("\n\n")[0])  # fmt: skip
     parser.add_argument("--baseline", default="494a4a5", help="the commit to time against (default 494a4a5)")
     parser.add_argument("--jobs1", action="store_true",
