@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
+from controllers.handwritten import HAND_WRITTEN, make_hand_written, tuned_params
 from pneumatic_gym.envs.core import DEFAULT_DT
 from pneumatic_gym.envs.nonlinear import PneumaticPositionNonlinearVectorEnv
 from pneumatic_gym.envs.vector import INFO_KEYS, PneumaticPositionVectorEnv
@@ -181,8 +182,6 @@ def residual_spec(base_id: str, scale: float, plant: str = "linear") -> dict[str
     ValueError
         ``base_id`` is not a hand-written controller id, or ``scale`` is negative or not finite.
     """
-    from controllers.registry import HAND_WRITTEN, tuned_params
-
     if base_id not in HAND_WRITTEN:
         raise ValueError(f"residual base must be a hand-written controller ({', '.join(HAND_WRITTEN)}), "
                          f"got {base_id!r}")  # fmt: skip
@@ -203,15 +202,13 @@ def make_base(spec: dict[str, Any]) -> Any:
     ValueError
         A spec without ``base``/``scale``, or a ``base`` that is not a hand-written id.
     """
-    from controllers.registry import HAND_WRITTEN, make_controller
-
     if not isinstance(spec, dict) or "base" not in spec or "scale" not in spec:
         raise ValueError(f"a residual spec needs 'base', 'base_params' and 'scale', got {spec!r}")
     base_id = spec["base"]
     if base_id not in HAND_WRITTEN:
         raise ValueError(f"residual base must be one of {', '.join(HAND_WRITTEN)}, got {base_id!r}")
     params = dict(spec.get("base_params") or {})
-    return make_controller(base_id, tuned=False, overrides={base_id: params} if params else None)
+    return make_hand_written(base_id, tuned=False, overrides={base_id: params} if params else None)
 
 
 class EpisodeBase:
