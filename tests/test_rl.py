@@ -474,7 +474,9 @@ def test_fast_path_acts_as_sb3_predict_on_10000_recorded_observations(agent_id: 
     if not (CHECKPOINT_DIR / agent_id / "model.zip").is_file():
         pytest.skip(f"no shipped {agent_id} checkpoint")
     agent = load_agent(agent_id)
-    assert agent._actor is not None  # the fast path is the one under test
+    if agent._actor is None:  # a policy class the fast path declines runs through predict itself
+        assert getattr(agent.model, "use_sde", False) or agent.recurrent, agent_id
+        pytest.skip(f"{agent_id}: a gSDE or recurrent policy, run through predict")
     plant = "nonlinear" if agent_id.endswith("-nl") else "linear"
     scenario = get_scenario("random-steps").with_seeds(3).with_plant(plant)
     recorder = _Recorder(agent)
