@@ -152,6 +152,12 @@ def test_registry_skips_missing_learned_agents():
         "ppo-nl",
         "sac-nl",
         "td3-nl",
+        "ppo-res",
+        "ppo-res-nl",
+        "recurrent-ppo-res",
+        "recurrent-ppo-res-nl",
+        "ppo-spring-res",
+        "ppo-spring-res-nl",
     }
     with pytest.raises(KeyError, match="valid controllers"):
         make_controller("nope")
@@ -178,8 +184,11 @@ def test_killed_run_leaves_no_half_written_results(tmp_path):
     assert results.exists() and csv_path.exists(), "the run wrote no results before it was killed"
     data = json.loads(results.read_text())  # whatever finished, written whole
     assert isinstance(data["records"], list) and data["records"] and "provenance" in data
-    if not data["complete"]:
-        assert {r["scenario"] for r in data["records"]} <= {"paper-static", "random-steps"}
+    if not data["complete"]:  # a partial file holds whole scenarios (the pool finishes them in any order)
+        assert {r["scenario"] for r in data["records"]} < {"paper-static", "random-steps", "monte-carlo"}
+        for name in {r["scenario"] for r in data["records"]}:
+            controllers = {r["controller"] for r in data["records"] if r["scenario"] == name}
+            assert controllers == {"zero", "anfc", "afpdc"}
     with open(csv_path, newline="") as f:
         rows = list(csv.DictReader(f))
     # whole: every row complete (the CSV follows the JSON, so it may hold one scenario fewer)
