@@ -330,7 +330,7 @@ def cost_table(results: dict[str, Any]) -> dict[str, Any]:
 
 
 def _cell_key(scenario: str, controller: str) -> str:
-    """The job key (a file name) of a cell: ``monte-carlo--ppo``; a training seed ``ppo@2`` as ``ppo=seed2``."""
+    """A cell's job key (a file name): ``monte-carlo--ppo``; a training seed ``ppo@2`` as ``ppo=seed2``."""
     return f"{scenario}--{controller.replace('@', '=seed')}"
 
 
