@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -46,7 +47,8 @@ def test_every_seed_is_shipped_with_the_default_marked(setting):
         meta = json.loads((folder / "meta.json").read_text())
         assert meta["seed"] == k and meta["shipped"] == (k == shipped)
         text = json.dumps(meta)
-        assert "/work/" not in text and "/tmp/" not in text  # commands recorded with relative paths
+        # commands recorded with relative paths: no absolute path (a "/" opening a path) anywhere
+        assert not re.search(r"(?<![\w.~-])/[A-Za-z]", text), text
         assert meta.get("deploy_action_repeat") == top.get("deploy_action_repeat")
 
 
