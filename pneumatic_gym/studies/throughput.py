@@ -2,6 +2,7 @@
 
     pneumatic-gym throughput            # full: 3 interleaved rounds per case
     pneumatic-gym throughput --quick    # a smoke run (fewer steps, smaller batches)
+    pneumatic-gym throughput --controllers-only   # only the controllers' predict timings
 
 Every case runs interleaved with its peers, round after round, and the table quotes medians over the
 rounds, so the ratios survive a noisy shared machine. The cases are those the speed targets name:
@@ -20,9 +21,11 @@ rounds, so the ratios survive a noisy shared machine. The cases are those the sp
   steps are counted on a second, untimed pass), against the bare compiled
   plant update (`bare_plant_update`: the linear plant's kernel over the batch with per-sub-env
   coefficients, nothing else) and CartPoleVectorEnv;
-* the autoreset path on its own: the cost of resetting m sub-envs in one step.
+* the autoreset path on its own: the cost of resetting m sub-envs in one step;
+* the controllers' ``predict`` (`_controller_cases`): the ANFC, AFPDC, FuzzyPD, PID and oracle single
+  and batched at 1024, the MPC single, simpful and scikit-fuzzy single (where installed).
 
-docs/performance.md has the figures.
+docs/performance.md has the env figures, docs/reproduction-controllers.md the controllers'.
 """
 
 from __future__ import annotations
@@ -263,38 +266,95 @@ def _nonlinear_report(single_steps: int, n: int, vector_steps: int, warmup: int,
             "vector_over_single": env_rate / ours, "single_over_cartpole": ours / cart}  # fmt: skip
 
 
-def _controller_cases(calls: int) -> dict[str, Callable[[], float]]:
-    """Seconds per predict call (returned as calls/s) for the fuzzy controllers and simpful."""
-    import controllers
+CONTROLLERS_TIMED: dict[str, bool] = {"anfc": True, "afpdc": True, "fuzzy-pd": True, "pid": True,
+                                      "oracle": True, "mpc": False}  # fmt: skip
+"""Controller ids of the predict timings (as `controllers.make_controller` builds them, the leaderboard's
+tuned parameters) -> whether they are also timed batched at 1024."""
 
-    env = pneumatic_gym.PneumaticPositionEnv()
-    obs, _ = env.reset(seed=0)
-    rng = np.random.default_rng(3)
-    obs_single = [obs.copy() for _ in range(64)]
-    for o in obs_single:
+
+def _perturbed_observations(obs: np.ndarray, rng: np.random.Generator) -> tuple[list[np.ndarray], np.ndarray]:
+    """64 single observations and a batch of 1024, each ``obs`` with its error and error change (columns
+    2 and 3) drawn uniformly from +-0.05 m and +-0.5 m/s."""
+    singles = [obs.copy() for _ in range(64)]
+    for o in singles:
         o[2:4] = rng.uniform([-0.05, -0.5], [0.05, 0.5])
     batch = np.tile(obs, (1024, 1))
     batch[:, 2:4] = rng.uniform([-0.05, -0.5], [0.05, 0.5], (1024, 2))
-    cases: dict[str, Callable[[], float]] = {}
-    for name, factory in (("anfc", controllers.ANFC), ("afpdc", controllers.AFPDC)):
-        single = factory()
-        batched = factory()
-        batched.predict(batch)
+    return singles, batch
 
-        def run_single(c=single) -> float:
+
+def _episode_observations(controller: object, env: gym.Env) -> list[np.ndarray]:
+    """The observations of one whole episode (to its time limit) of ``controller`` on ``env``
+    (``reset(seed=0)``)."""
+    obs, _ = env.reset(seed=0)
+    seen, done = [], False
+    while not done:
+        seen.append(obs.copy())
+        action, _ = controller.predict(obs)
+        obs, _, terminated, truncated, _ = env.step(action)
+        done = terminated or truncated
+    return seen
+
+
+def _controller_cases(calls: int, qp_share: dict[str, float]) -> dict[str, Callable[[], float]]:
+    """Calls/s (per env when batched) of ``predict`` for the controllers of `CONTROLLERS_TIMED`, simpful
+    and scikit-fuzzy.
+
+    Each controller sees observations of an env with what it asks for (its ``env_requirements``: the
+    oracle's pressures and load, the MPC's load), ``gym.make(OURS, ...)``. All but the MPC: the env's first observation with
+    random error and error change (`_perturbed_observations`; the model-based oracle reads the position,
+    setpoint, pressures and load, so its inputs stay at the first observation's), single and batched at
+    1024. The MPC, whose cost depends on whether a step needs a QP: single, on the observations of one
+    whole episode of its own (2000 steps: setpoint steps and a load change; ``qp_share`` receives the share of
+    its calls that solved a QP), replayed after a ``reset`` each round, so each round makes the same
+    calls."""
+    import controllers
+    from pneumatic_gym.evaluation.protocol import env_requirements
+
+    ids, skipped = controllers.registry.available_controllers(CONTROLLERS_TIMED)
+    for cid, why in skipped.items():
+        print(f"  (skipping {cid}: {why})")
+    rng = np.random.default_rng(3)
+    cases: dict[str, Callable[[], float]] = {}
+    for cid in ids:
+        batched = CONTROLLERS_TIMED[cid]
+        single = controllers.make_controller(cid)
+        env = gym.make(OURS, **env_requirements(single))
+        if not batched:
+            replay = _episode_observations(controllers.make_controller(cid), env)
+
+            def run_replay(c=single, replay=replay, cid=cid) -> float:
+                c.reset()
+                solved = c.qp_solves
+                t0 = time.perf_counter()
+                for o in replay:
+                    c.predict(o)
+                rate = len(replay) / (time.perf_counter() - t0)
+                qp_share[cid] = (c.qp_solves - solved) / len(replay)
+                return rate
+
+            run_replay()  # every design of the episode's springs made (and cached) before timing
+            cases[f"{cid} predict, single (an episode replayed)"] = run_replay
+            continue
+        obs_single, batch = _perturbed_observations(env.reset(seed=0)[0], rng)
+        batched_c = controllers.make_controller(cid)
+        batched_c.predict(batch)
+        single.predict(obs_single[0])
+
+        def run_single(c=single, obs_single=obs_single) -> float:
             t0 = time.perf_counter()
             for i in range(calls):
                 c.predict(obs_single[i & 63])
             return calls / (time.perf_counter() - t0)
 
-        def run_batch(c=batched) -> float:
+        def run_batch(c=batched_c, batch=batch) -> float:
             t0 = time.perf_counter()
             for _ in range(max(1, calls // 100)):
                 c.predict(batch)
             return max(1, calls // 100) * 1024 / (time.perf_counter() - t0)
 
-        cases[f"{name} predict, single"] = run_single
-        cases[f"{name} predict, batched 1024 (per env)"] = run_batch
+        cases[f"{cid} predict, single"] = run_single
+        cases[f"{cid} predict, batched 1024 (per env)"] = run_batch
     simpful_case = _simpful_case(max(1, calls // 50))
     if simpful_case is not None:
         cases["simpful 49-rule Sugeno, single"] = simpful_case
@@ -370,20 +430,13 @@ def _simpful_case(calls: int) -> Callable[[], float] | None:
     return run
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--quick", action="store_true", help="a short smoke run")
-    parser.add_argument("--rounds", type=int, default=None, help="interleaved rounds per case (default 3)")
-    parser.add_argument("--out", type=Path, default=None, help="also write the figures as JSON here")
-    parser.add_argument("--no-controllers", action="store_true", help="skip the predict timings")
-    parser.add_argument("--no-nonlinear", action="store_true", help="skip the nonlinear plant's cases")
-    args = parser.parse_args(argv)
-    rounds = args.rounds or 3
+def _env_report(args: argparse.Namespace, rounds: int, results: dict) -> None:
+    """The env, kernel, reset and nonlinear sections (all but the controllers'), printed and stored in
+    ``results``."""
     single_steps = 3000 if args.quick else 30_000
     step_sizes = (1, 64) if args.quick else STEP_SIZES
     long_sizes = (64,) if args.quick else LONG_SIZES
     warmup, timed = (250, 200) if args.quick else (WARMUP, TIMED)
-    results: dict[str, dict[str, float]] = {}
 
     print(f"single env through gym.make, steps/s (median of {rounds} interleaved rounds)")
     single = _rounds({env_id: _single_case(env_id, single_steps) for env_id in SINGLE_PEERS}, rounds)
@@ -428,12 +481,33 @@ def main(argv: list[str] | None = None) -> int:
             500 if args.quick else 2500, rounds,
         )
 
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="a short smoke run")
+    parser.add_argument("--rounds", type=int, default=None, help="interleaved rounds per case (default 3)")
+    parser.add_argument("--out", type=Path, default=None, help="also write the figures as JSON here")
+    only = parser.add_mutually_exclusive_group()
+    only.add_argument("--no-controllers", action="store_true", help="skip the predict timings")
+    only.add_argument("--controllers-only", action="store_true",
+                      help="only the predict timings (no env, kernel or nonlinear cases)")
+    parser.add_argument("--no-nonlinear", action="store_true", help="skip the nonlinear plant's cases")
+    args = parser.parse_args(argv)
+    rounds = args.rounds or 3
+    results: dict[str, dict[str, float]] = {}
+    if not args.controllers_only:
+        _env_report(args, rounds, results)
     if not args.no_controllers:
-        print("\ncontroller predict, microseconds per call (per env when batched)")
-        ctrl = _rounds(_controller_cases(2000 if args.quick else 20000), rounds)
+        print(f"\ncontroller predict, microseconds per call (per env when batched; median of {rounds} "
+              "interleaved rounds)")
+        qp_share: dict[str, float] = {}
+        ctrl = _rounds(_controller_cases(2000 if args.quick else 20000, qp_share), rounds)
         for name, rate in ctrl.items():
-            print(f"  {name:40s} {1e6 / rate:10.3f} us")
+            print(f"  {name:48s} {1e6 / rate:10.3f} us")
+        for cid, share in qp_share.items():
+            print(f"  ({cid}: {share:.1%} of the replayed calls solved a QP)")
         results["controllers_us"] = {k: 1e6 / v for k, v in ctrl.items()}
+        results["controllers_qp_share"] = qp_share
 
     if args.out is not None:
         from pneumatic_gym.evaluation.io import write_json_atomic
@@ -441,6 +515,7 @@ def main(argv: list[str] | None = None) -> int:
         write_json_atomic(args.out, results)
         print(f"\nwrote {args.out}")
     return 0
+
 
 
 if __name__ == "__main__":
