@@ -300,14 +300,14 @@ def _controller_cases(calls: int, qp_share: dict[str, float]) -> dict[str, Calla
     """Calls/s (per env when batched) of ``predict`` for the controllers of `CONTROLLERS_TIMED`, simpful
     and scikit-fuzzy.
 
-    Each controller sees observations of an env with what it asks for (its ``env_requirements``: the
-    oracle's pressures and load, the MPC's load), ``gym.make(OURS, ...)``. All but the MPC: the env's first observation with
-    random error and error change (`_perturbed_observations`; the model-based oracle reads the position,
-    setpoint, pressures and load, so its inputs stay at the first observation's), single and batched at
-    1024. The MPC, whose cost depends on whether a step needs a QP: single, on the observations of one
-    whole episode of its own (2000 steps: setpoint steps and a load change; ``qp_share`` receives the share of
-    its calls that solved a QP), replayed after a ``reset`` each round, so each round makes the same
-    calls."""
+    Each controller sees observations of ``gym.make(OURS, ...)`` with what it asks for (its
+    ``env_requirements``: the oracle's pressures and load, the MPC's load). All but the MPC: the env's
+    first observation with random error and error change (`_perturbed_observations`; the model-based
+    oracle reads the position, setpoint, pressures and load, so its inputs stay at the first
+    observation's), single and batched at 1024. The MPC, whose cost depends on whether a step needs a
+    QP: single, on the observations of one whole episode of its own (2000 steps: setpoint steps and a
+    load change; ``qp_share`` receives the share of its calls that solved a QP), replayed after a
+    ``reset`` each round, so each round makes the same calls."""
     import controllers
     from pneumatic_gym.evaluation.protocol import env_requirements
 
