@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from pneumatic_gym.studies.jobs import _alive, _descendants, _end_processes
+from pneumatic_gym.studies.local_ray import alive, descendants, end_processes
 
 RAY_START = (
     "import sys; import ray._private.services as s; s.resolve_ip_for_localhost = lambda host: host; "
@@ -58,7 +58,7 @@ class Node:
 
     def record(self) -> None:
         """Remember the node's processes (called while it runs: workers come and go)."""
-        self.pids |= set(_descendants(self.proc.pid))
+        self.pids |= set(descendants(self.proc.pid))
 
     def stop(self, hard: bool = False) -> None:
         """End the node and every process it started, by pid (``hard``: SIGKILL at once, a lost node)."""
@@ -66,7 +66,7 @@ class Node:
         if self.proc.poll() is None:
             if hard:
                 for pid in sorted(self.pids):
-                    if _alive(pid):
+                    if alive(pid):
                         os.kill(pid, signal.SIGKILL)
             self.proc.send_signal(signal.SIGKILL if hard else signal.SIGTERM)
             try:
@@ -74,12 +74,12 @@ class Node:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
-        _end_processes(sorted(self.pids | set(_descendants(self.proc.pid))), timeout=15)
+        end_processes(sorted(self.pids | set(descendants(self.proc.pid))), timeout=15)
         self.log.close()
 
     def alive_pids(self) -> list[int]:
         """Recorded processes still running."""
-        return [p for p in sorted(self.pids) if _alive(p)]
+        return [p for p in sorted(self.pids) if alive(p)]
 
 
 class LocalCluster:
@@ -120,7 +120,7 @@ class LocalCluster:
 
     def _wait_for(self, n: int, timeout: float = 90.0) -> None:
         """Until ``n`` nodes are alive (asked through ``ray status``-like python in a subprocess)."""
-        # as benchmarks.jobs._loopback: 127.0.0.1 kept as the loopback address
+        # as pneumatic_gym.studies.local_ray.loopback: 127.0.0.1 kept as the loopback address
         code = ("import ray, ray._private.ray_constants as c; c.ENABLE_RAY_CLUSTER = False; "
                 f"ray.init(address={self.address!r}, _node_ip_address='127.0.0.1', logging_level='error'); "
                 "print(sum(1 for x in ray.nodes() if x['Alive']))")  # fmt: skip

@@ -36,10 +36,10 @@ def test_the_table_names_every_required_subcommand() -> None:
         assert cli.SUBCOMMANDS[name][0] == module
     for name, (_, help_) in cli.SUBCOMMANDS.items():
         assert re.fullmatch(r"[a-z][a-z-]*", name) and help_ and "\n" not in help_, name
-    # every study module with a main is offered (a new study is one table entry; jobs, registry and
-    # plant_file are the studies' shared helpers)
+    # every study module with a main is offered (a new study is one table entry; jobs, local_ray,
+    # registry and plant_file are the studies' shared helpers)
     studies = {p.stem for p in (ROOT / "pneumatic_gym" / "studies").glob("*.py")
-               if p.stem not in ("__init__", "cli", "jobs", "registry", "plant_file")}  # fmt: skip
+               if p.stem not in ("__init__", "cli", "jobs", "local_ray", "registry", "plant_file")}  # fmt: skip
     assert studies <= {module for module, _ in cli.SUBCOMMANDS.values()}
 
 

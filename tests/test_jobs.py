@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from pneumatic_gym.studies import jobs
+from pneumatic_gym.studies import jobs, local_ray
 from pneumatic_gym.studies.jobs import Job, JobsFailed, parse_seeds, run_jobs, strip_timings
 from tests import job_functions as jf
 
@@ -223,7 +223,7 @@ def ray_env(tmp_path_factory: pytest.TempPathFactory, monkeypatch) -> Path:
 
 
 def _no_new_processes(before: set[int]) -> None:
-    left = [p for p in jobs._descendants(os.getpid()) if p not in before and jobs._alive(p)]
+    left = [p for p in local_ray.descendants(os.getpid()) if p not in before and local_ray.alive(p)]
     assert not left, f"processes left running: {left}"
 
 
@@ -234,7 +234,7 @@ def test_ray_gives_the_local_files_and_ends_its_instance(tmp_path: Path, ray_env
     # without PYTHONPATH the workers still import the driver's checkout (Ray gives them its sys.path),
     # not another installed copy (this venv's editable install points at another checkout)
     monkeypatch.delenv("PYTHONPATH")
-    before = set(jobs._descendants(os.getpid()))
+    before = set(local_ray.descendants(os.getpid()))
     local = run_jobs(_squares(5), tmp_path / "local", progress=False)
     marks = tmp_path / "marks"
     extra = [Job("d-9", jf.die_once, {"x": 9, "marks": str(marks)}), Job("blas", jf.blas_threads),
@@ -268,11 +268,11 @@ def test_resume_after_an_interrupted_ray_study(tmp_path: Path, ray_env: Path) ->
     """Ctrl-C (SIGINT) part-way: the local instance ends; the same command runs only the rest."""
     proc = _driver("ray", tmp_path / "j", tmp_path / "marks", 1.0, _env())
     _wait_for_results(tmp_path / "j", 1, proc, timeout=180)
-    children = jobs._descendants(proc.pid)
+    children = local_ray.descendants(proc.pid)
     os.kill(proc.pid, signal.SIGINT)
     assert proc.wait(timeout=60) != 0
-    left = [p for p in children if jobs._alive(p)]
-    jobs._end_processes(left, timeout=5)  # ends by pid whatever Ray left (none expected)
+    left = [p for p in children if local_ray.alive(p)]
+    local_ray.end_processes(left, timeout=5)  # ends by pid whatever Ray left (none expected)
     assert not left, f"the interrupted study left Ray processes: {left}"
     _resume_and_check("ray", tmp_path, 1.0, 1, _expected(6))
 

@@ -75,7 +75,7 @@ def test_rl_study_on_a_local_ray_instance_equals_local(
     import subprocess
     import sys
 
-    from pneumatic_gym.studies.jobs import _alive, _descendants, _end_processes
+    from pneumatic_gym.studies.local_ray import alive, descendants, end_processes
 
     out = tmp_path / "study"
     hp = local_rl_study["hp"]
@@ -85,13 +85,13 @@ def test_rl_study_on_a_local_ray_instance_equals_local(
                             start_new_session=True)  # fmt: skip
     seen: set[int] = set()
     while proc.poll() is None:  # the local instance's processes, to check they end with the command
-        seen |= set(_descendants(proc.pid))
+        seen |= set(descendants(proc.pid))
         try:
             proc.wait(timeout=0.5)
         except subprocess.TimeoutExpired:
             pass
-    left = [p for p in seen if _alive(p)]
-    _end_processes(left, timeout=5)  # by pid, so that a failure leaves nothing behind either
+    left = [p for p in seen if alive(p)]
+    end_processes(left, timeout=5)  # by pid, so that a failure leaves nothing behind either
     assert proc.returncode == 0
     assert seen and not left, f"the command left Ray processes running: {left}"
     studies.assert_same_rl_study(local_rl_study["study"], out)

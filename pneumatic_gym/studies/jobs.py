@@ -51,6 +51,7 @@ from pathlib import Path
 from typing import Any
 
 from pneumatic_gym.evaluation.io import write_atomic, write_atomic_path
+from pneumatic_gym.studies.local_ray import descendants, loopback, start_local_ray, stop_local_ray
 
 __all__ = [
     "BACKENDS",
@@ -777,69 +778,6 @@ def _import_ray() -> Any:
     return ray
 
 
-def _descendants(pid: int) -> list[int]:
-    """Every live descendant of ``pid`` (Linux /proc; empty elsewhere)."""
-    children: dict[int, list[int]] = {}
-    proc = Path("/proc")
-    if not proc.is_dir():
-        return []
-    for entry in proc.iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-        except OSError:
-            continue
-        ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        children.setdefault(ppid, []).append(int(entry.name))
-    out, stack = [], [pid]
-    while stack:
-        for child in children.get(stack.pop(), []):
-            out.append(child)
-            stack.append(child)
-    return out
-
-
-def _alive(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
-
-
-def _end_processes(pids: Sequence[int], timeout: float = 10.0) -> list[int]:
-    """Wait for ``pids`` to end, then SIGKILL the survivors (by pid); returns those that were killed."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and any(_alive(p) for p in pids):
-        time.sleep(0.1)
-    killed = []
-    for p in pids:
-        if _alive(p):
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(p, signal.SIGKILL)
-                killed.append(p)
-    return killed
-
-
-@contextlib.contextmanager
-def _loopback(ray: Any) -> Iterator[None]:
-    """Let ``_node_ip_address="127.0.0.1"`` mean the loopback address.
-
-    Ray 2.61 replaces 127.0.0.1 by the network interface's address on Linux (``resolve_ip_for_localhost``,
-    unless ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` was set before ``import ray``), so a local instance
-    would listen on the network; a single-node instance needs no other address.
-    """
-    from ray._private import ray_constants
-
-    saved = ray_constants.ENABLE_RAY_CLUSTER
-    ray_constants.ENABLE_RAY_CLUSTER = False
-    try:
-        yield
-    finally:
-        ray_constants.ENABLE_RAY_CLUSTER = saved
-
-
 def _start_tracker(ray: Any) -> Any:
     """An actor on the driver's node that records each job's starts (a second start is a retry)."""
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
@@ -890,7 +828,7 @@ def _run_ray(todo: list[Job], folder: Path, finish: Callable[..., None], bar: Co
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     ray = _import_ray()
     info: dict[str, Any] = {"address": address or "local instance", "retries": retries}
-    before = set(_descendants(os.getpid()))
+    before = set(descendants(os.getpid()))
     # the workers import the code this driver runs: Ray hands them the driver's sys.path (on a cluster the
     # nodes need the checkout at the same path, or the package installed)
     if ray.is_initialized():
@@ -898,17 +836,14 @@ def _run_ray(todo: list[Job], folder: Path, finish: Callable[..., None], bar: Co
     elif address:
         host = address.split("://")[-1].rsplit(":", 1)[0]
         if host in ("127.0.0.1", "localhost"):  # a cluster on this machine's loopback address
-            with _loopback(ray):
+            with loopback(ray):
                 ray.init(address=address, log_to_driver=False, logging_level="warning",
                          _node_ip_address="127.0.0.1")  # fmt: skip
         else:
             ray.init(address=address, log_to_driver=False, logging_level="warning")
         started = True
     else:
-        cpus = int(workers or os.cpu_count() or 1)
-        with _loopback(ray):
-            ray.init(num_cpus=cpus, include_dashboard=False, _node_ip_address="127.0.0.1",
-                     log_to_driver=False, logging_level="warning")  # fmt: skip
+        start_local_ray(ray, int(workers or os.cpu_count() or 1))
         started = True
     local_instance = started and not address
     stack = contextlib.ExitStack()
@@ -956,13 +891,11 @@ def _run_ray(todo: list[Job], folder: Path, finish: Callable[..., None], bar: Co
         info["retried_jobs"] = sorted(k for k, n in starts.items() if n > 1)
     finally:
         stack.close()  # the SIGINT handler as it was
-        # the local instance's processes (and its workers, children of its raylet), taken before the shutdown
-        ours = [p for p in _descendants(os.getpid()) if p not in before] if local_instance else []
-        if started:
-            ray.shutdown()
-        if local_instance:
-            killed = _end_processes(ours)
+        if local_instance:  # its processes (and its workers, children of its raylet) ended too
+            killed = stop_local_ray(ray, before)
             if killed:
                 bar.say(f"ray: ended {len(killed)} process(es) left by the local instance: {killed}")
+        elif started:
+            ray.shutdown()
     return info
 
