@@ -7,6 +7,7 @@ session folders live in the folder given; usage statistics and the dashboard are
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import signal
 import socket
@@ -15,7 +16,27 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from pneumatic_gym.studies.local_ray import alive, descendants, end_processes
+
+RAY_STEP = [
+    pytest.mark.ray_cluster,
+    pytest.mark.skipif(importlib.util.find_spec("ray") is None,
+                       reason="the ray extra is not installed (pip install -e '.[ray]')"),
+    pytest.mark.skipif(os.environ.get("PNEUMATIC_GYM_RAY_CLUSTER") != "1",
+                       reason="starts Ray on this machine, too slow for the default run: set "
+                       "PNEUMATIC_GYM_RAY_CLUSTER=1 (.ci/run does when Ray is installed)"),
+]  # fmt: skip
+"""The marks of a test that runs in .ci/run's Ray step only (``-m ray_cluster``), not in the default
+run: a module's ``pytestmark``, or a test's decorators (`ray_step`)."""
+
+
+def ray_step(test):  # type: ignore[no-untyped-def]
+    """``test`` with the marks of `RAY_STEP`."""
+    for mark in reversed(RAY_STEP):
+        test = mark(test)
+    return test
 
 RAY_START = (
     "import sys; import ray._private.services as s; s.resolve_ip_for_localhost = lambda host: host; "

@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 REQUIRED = {"score": "score", "reproduce": "reproduce_paper", "tune": "tune", "train": "train_rl",
             "calibrate": "calibrate", "goal": "rl_goal", "tables": "results_tables",
-            "throughput": "throughput"}  # fmt: skip
+            "throughput": "throughput", "ray-cost": "ray_cost"}  # fmt: skip
 """The subcommands the command line must have, and the study each runs."""
 
 
@@ -38,8 +38,8 @@ def test_the_table_names_every_required_subcommand() -> None:
         assert re.fullmatch(r"[a-z][a-z-]*", name) and help_ and "\n" not in help_, name
     # every study module with a main is offered (a new study is one table entry; jobs, local_ray,
     # registry and plant_file are the studies' shared helpers)
-    studies = {p.stem for p in (ROOT / "pneumatic_gym" / "studies").glob("*.py")
-               if p.stem not in ("__init__", "cli", "jobs", "local_ray", "registry", "plant_file")}  # fmt: skip
+    helpers = ("__init__", "cli", "jobs", "local_ray", "registry", "plant_file")
+    studies = {p.stem for p in (ROOT / "pneumatic_gym" / "studies").glob("*.py") if p.stem not in helpers}
     assert studies <= {module for module, _ in cli.SUBCOMMANDS.values()}
 
 

@@ -9,7 +9,6 @@ the rest of the suite): ``PNEUMATIC_GYM_RAY_CLUSTER=1 python -m pytest -m ray_cl
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -21,18 +20,12 @@ import pytest
 
 from pneumatic_gym.studies import tune
 from tests import studies
+from tests.ray_cluster import RAY_STEP
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHONPATH = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
 
-pytestmark = [
-    pytest.mark.ray_cluster,
-    pytest.mark.skipif(importlib.util.find_spec("ray") is None,
-                       reason="the ray extra is not installed (pip install -e '.[ray]')"),
-    pytest.mark.skipif(os.environ.get("PNEUMATIC_GYM_RAY_CLUSTER") != "1",
-                       reason="a two-node Ray cluster, about two minutes: set PNEUMATIC_GYM_RAY_CLUSTER=1 "
-                       "(.ci/run does when Ray is installed)"),
-]  # fmt: skip
+pytestmark = RAY_STEP
 
 
 @pytest.fixture(scope="module")

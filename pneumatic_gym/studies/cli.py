@@ -42,6 +42,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "ship-seeds": ("ship_seeds", "ship every training seed of a learned setting (checkpoints/<id>/seeds/)"),
     "pretrain-anfc": ("pretrain_anfc", "pre-train the ANFC's rule weights (the anfc-pretrained controller)"),
     "info-read-out": ("info_read_out", "the vector env's step time with its info dropped, held or read"),
+    "ray-cost": ("ray_cost", "a local Ray instance's import, start, task and memory costs on this machine"),
 }
 """Subcommand -> (module under `pneumatic_gym.studies`, one-line description)."""
 

@@ -56,6 +56,7 @@ from pneumatic_gym.studies.local_ray import descendants, loopback, start_local_r
 __all__ = [
     "BACKENDS",
     "CostProgress",
+    "RAY_INSTALL",
     "RAY_INSTALL_HINT",
     "Job",
     "WithFiles",
@@ -74,7 +75,9 @@ __all__ = [
 ]
 
 BACKENDS: tuple[str, ...] = ("local", "ray")
-RAY_INSTALL_HINT = 'the ray backend needs Ray: pip install -e ".[ray]"  (or: pip install "ray[default]>=2.9")'
+RAY_INSTALL = 'pip install -e ".[ray]"  (or: pip install "ray[default]>=2.9")'
+"""How to install Ray for the studies (the ``ray`` extra)."""
+RAY_INSTALL_HINT = f"the ray backend needs Ray: {RAY_INSTALL}"
 FORMAT = "pneumatic-gym job result"
 _KEY = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._=+-]*$")
 
