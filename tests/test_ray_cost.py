@@ -30,7 +30,7 @@ def test_one_run_prints_every_row_with_a_figure(tmp_path: Path, capsys: pytest.C
         assert line is not None, (row, out)
         figure = re.search(r"  (\d+\.\d+) (s|ms|GiB)", line[len(row) + 2:])
         assert figure and float(figure.group(1)) > 0, line
-    assert "2 CPUs (127.0.0.1, no dashboard)" in out and "load average" in out
+    assert "2 CPUs (127.0.0.1, include_dashboard=False)" in out and "load average" in out
     (run,) = json.loads(out_file.read_text())["runs"]
     names = [p[0] for p in run["instance"]]
     assert {"gcs_server", "raylet"} <= set(names) and "ray::IDLE" in names, names

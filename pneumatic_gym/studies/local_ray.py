@@ -106,8 +106,9 @@ def loopback(ray: Any) -> Iterator[None]:
 
 
 def start_local_ray(ray: Any, cpus: int) -> None:
-    """Start a local Ray instance of ``cpus`` CPUs for this process: bound to 127.0.0.1 (`loopback`), no
-    dashboard, the workers' output not echoed to the driver, Ray's own log at warnings.
+    """Start a local Ray instance of ``cpus`` CPUs for this process: bound to 127.0.0.1 (`loopback`),
+    ``include_dashboard=False`` (the dashboard's head process still runs, without its web front end), the
+    workers' output not echoed to the driver, Ray's own log at warnings.
 
     Parameters
     ----------

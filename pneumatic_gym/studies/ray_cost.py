@@ -9,17 +9,18 @@ folder, usage statistics off, no ``RAY_ADDRESS``) that measures, in this order:
 * ``import ray``: the import alone, timed inside the process (the interpreter's start not included; the
   files are in the OS cache after the first run);
 * ``ray.init`` of a local instance as the job layer starts one (`local_ray.start_local_ray`: ``--cpus``
-  CPUs, 127.0.0.1, no dashboard);
+  CPUs, 127.0.0.1, ``include_dashboard=False``);
 * the driver's memory right after: ``VmRSS`` (and ``Pss``) of its own process. The process has imported
   Ray and nothing of this package: it loads this file and `local_ray` (standard library only) by path,
   so the figures are Ray's, not numpy's or numba's;
 * the first task (an empty remote function: a worker process starts), ``--tasks`` tasks submitted at
-  once (the wall time of the whole ``ray.get`` over their number) and ``--round-trips`` tasks one
-  ``ray.get`` at a time (per task);
+  once (from the first submission to the last result, over their number) and ``--round-trips`` tasks
+  one ``ray.get`` at a time (per task);
 * the instance's memory after those tasks: ``VmRSS`` summed over its processes (the process's
-  descendants: GCS, raylet, the agents, the idle workers; each process's shared pages counted in full,
-  so an upper bound on what they take together) and ``Pss`` summed (each shared page divided among the
-  processes that map it, the driver among them: the instance's share);
+  descendants: GCS, raylet, the monitors, the dashboard's head process, which Ray starts without its
+  web front end, the agents, the idle workers; each process's shared pages counted in full, so an upper
+  bound on what they take together) and ``Pss`` summed (each shared page divided among the processes
+  that map it, the driver among them: the instance's share);
 * ``ray.shutdown`` with the instance's processes ended (`local_ray.stop_local_ray`).
 
 The pip install's time and size are not measured here (docs/scaling.md has them, timed by hand).
@@ -223,8 +224,9 @@ def main(argv: list[str] | None = None) -> int:
         runs.append(run_once(args.cpus, args.tasks, args.round_trips))
         print(f"run {i + 1} of {args.runs} done", file=sys.stderr)
     load_after = _loadavg()
-    print(f"Ray {runs[0]['ray_version']}, a local instance of {args.cpus} CPUs (127.0.0.1, no dashboard), "
-          f"{args.runs} run(s), each a fresh process; load average {load_before} before, {load_after} after")
+    print(f"Ray {runs[0]['ray_version']}, a local instance of {args.cpus} CPUs (127.0.0.1, "
+          f"include_dashboard=False), {args.runs} run(s), each a fresh process; load average {load_before} "
+          f"before, {load_after} after")  # fmt: skip
     rows = report(runs, args.tasks, args.round_trips)
     width = max(len(what) for what, _ in rows)
     for what, figure in rows:
