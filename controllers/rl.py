@@ -678,15 +678,17 @@ class _TorchActor:
     same bits as ``predict`` for the same batch (``tests/test_rl.py`` checks 10,000 observations of each
     shipped agent). The modules per policy class (exact classes: a subclass may run other modules):
 
-    * ``ActorCriticPolicy`` (PPO, A2C) with a diagonal Gaussian: ``pi_features_extractor``,
-      ``mlp_extractor.forward_actor``, ``action_net`` (the Gaussian's mean is the deterministic action);
+    * ``ActorCriticPolicy`` (PPO, A2C) with a diagonal Gaussian, or with gSDE unsquashed (its
+      deterministic action is the same mean): ``pi_features_extractor``, ``mlp_extractor.forward_actor``,
+      ``action_net`` (the Gaussian's mean is the deterministic action);
     * SAC's ``SACPolicy`` without gSDE: the actor's ``features_extractor``, ``latent_pi``, ``mu``, then
       ``tanh`` (the squashed Gaussian's mode);
     * TD3's ``TD3Policy`` (TD3, DDPG): the actor's ``features_extractor`` and ``mu``.
 
     Each with a ``FlattenExtractor`` on a ``Box`` observation and a ``Box`` action space.
     `from_model` gives None for anything else (another policy class, a custom features extractor,
-    gSDE, a recurrent policy), which `LoadedAgent` then runs through ``predict``. To support another
+    SAC with gSDE, a squashed gSDE, a recurrent policy), which `LoadedAgent` then runs through
+    ``predict``. To support another
     class, add a branch to `_stages` returning its modules in ``predict``'s order.
 
     Parameters
@@ -707,6 +709,7 @@ class _TorchActor:
         self._ops = tuple(op for stage in self.stages for op in _ops(stage, torch))
         self.squash = bool(policy.squash_output)
         self.low, self.high = policy.action_space.low, policy.action_space.high
+        self._zero_bound = bool(np.any(self.low == 0) or np.any(self.high == 0))
         self.action_shape = tuple(policy.action_space.shape)
         self.obs_shape = tuple(policy.observation_space.shape)
         self._inputs: dict[int, tuple[Any, np.ndarray]] = {}  # batch size -> (tensor, its numpy view)
@@ -721,25 +724,93 @@ class _TorchActor:
             return None
         return None if stages is None else cls(policy, stages)
 
-    def __call__(self, net_in: np.ndarray) -> np.ndarray:
-        """Actions ``(N, *action_shape)`` for float32 network inputs ``(N, *obs_shape)``, as ``predict``."""
-        n = int(net_in.shape[0])
-        slot = self._inputs.get(n)
+    def _tensor(self, net_in: np.ndarray, shape: tuple[int, ...] | None = None) -> Any:
+        """``net_in`` copied into the float32 tensor kept for its batch size (and shape)."""
+        shape = (int(net_in.shape[0]), *self.obs_shape) if shape is None else shape
+        slot = self._inputs.get(shape)
         if slot is None:
-            tensor = self._torch.zeros((n, *self.obs_shape), dtype=self._torch.float32)
-            slot = self._inputs[n] = (tensor, tensor.numpy())
+            tensor = self._torch.zeros(shape, dtype=self._torch.float32)
+            slot = self._inputs[shape] = (tensor, tensor.numpy())
         tensor, view = slot
-        np.copyto(view, net_in.reshape(view.shape))
+        np.copyto(view, np.reshape(net_in, view.shape))
         if self.policy.training:  # predict puts the policy in eval mode at every call
             self.policy.set_training_mode(False)
+        return tensor
+
+    def _actions(self, out: Any) -> np.ndarray:
+        """``predict``'s post-processing of the network's output tensor (unscale or clip)."""
+        actions = out.numpy().reshape((-1, *self.action_shape))
+        if self.squash:
+            return self.policy.unscale_action(actions)
+        if self._zero_bound:
+            return np.clip(actions, self.low, self.high)
+        return _clip(actions, self.low, self.high)
+
+    def __call__(self, net_in: np.ndarray) -> np.ndarray:
+        """Actions ``(N, *action_shape)`` for float32 network inputs ``(N, *obs_shape)``, as ``predict``."""
+        tensor = self._tensor(net_in)
         with self._torch.inference_mode():
             out = tensor
             for op in self._ops:
                 out = op(out)
-            actions = out.numpy().reshape((-1, *self.action_shape))
-        if self.squash:
-            return self.policy.unscale_action(actions)
-        return np.clip(actions, self.low, self.high)
+            return self._actions(out)
+
+
+class _TorchRecurrentActor(_TorchActor):
+    """The deterministic action of sb3-contrib's ``RecurrentActorCriticPolicy``, as `_TorchActor` does
+    for the feed-forward policies.
+
+    ``RecurrentPPO.predict`` converts the observation, the LSTM state (numpy, both float32 values) and
+    the episode starts to tensors, runs the policy's ``_process_sequence`` over ``lstm_actor``, then
+    ``mlp_extractor.forward_actor`` and ``action_net`` (the mode of the Gaussian, or of an unsquashed
+    gSDE), and converts the state back to numpy. This runs the same ``_process_sequence`` (so the same
+    reset of a row's state at its episode start) and modules on reused input tensors, and keeps the state
+    as the tensors ``_process_sequence`` returns (the same float32 values): the same bits as ``predict``
+    (``tests/test_rl.py``). The state of a new batch is zeros, as ``predict`` starts it.
+    """
+
+    def __init__(self, policy: Any, stages: Sequence[Any]) -> None:
+        super().__init__(policy, stages)
+        self._hidden_shape = tuple(policy.lstm_hidden_state_shape)
+
+    @classmethod
+    def from_model(cls, model: Any) -> _TorchRecurrentActor | None:
+        """The fast path of a ``RecurrentPPO`` model, or None where its policy is not one it knows."""
+        policy = getattr(model, "policy", None)
+        try:
+            stages = _recurrent_stages(policy)
+        except ImportError:  # pragma: no cover - sb3-contrib missing: no recurrent model was loaded
+            return None
+        return None if stages is None else cls(policy, stages)
+
+    def __call__(self, net_in: np.ndarray, state: Any, episode_start: np.ndarray) -> tuple[np.ndarray, Any]:  # type: ignore[override]
+        """Actions ``(N, *action_shape)`` and the new LSTM state for inputs ``(N, *obs_shape)``, the
+        previous state (None: zeros) and each row's episode start, as ``predict``."""
+        torch = self._torch
+        n = int(net_in.shape[0])
+        tensor = self._tensor(net_in)
+        starts = self._tensor(np.asarray(episode_start, dtype=np.float32), (n,))
+        if state is None:
+            layers, _, size = self._hidden_shape
+            zeros = torch.zeros((layers, n, size), dtype=torch.float32)
+            state = (zeros, zeros)
+        with torch.inference_mode():
+            features = self.policy.pi_features_extractor(tensor)
+            out, state = self.policy._process_sequence(features, state, starts, self.policy.lstm_actor)
+            for op in self._ops:
+                out = op(out)
+            return self._actions(out), state
+
+
+def _clip(x: np.ndarray, low: Any, high: Any, out: np.ndarray | None = None) -> np.ndarray:
+    """``np.clip(x, low, high)``, without its per-call overhead on the tiny arrays of one step.
+
+    ``np.maximum`` then ``np.minimum``: the same values as ``np.clip`` (NaN stays NaN in both) for
+    nonzero bounds (a bound of 0 could give -0.0 where ``np.clip`` gives 0.0: callers with such bounds
+    use ``np.clip``).
+    """
+    out = np.maximum(x, low, out=out)
+    return np.minimum(out, high, out=out)
 
 
 def _ops(stage: Any, torch: Any) -> list[Any]:
@@ -793,8 +864,7 @@ def _stages(policy: Any) -> list[Any] | None:
         return None
     kind = type(policy)
     if kind is ActorCriticPolicy:
-        if (type(policy.action_dist) is distributions.DiagGaussianDistribution
-                and type(policy.mlp_extractor) is MlpExtractor
+        if (_gaussian_mode_is_mean(policy) and type(policy.mlp_extractor) is MlpExtractor
                 and type(policy.pi_features_extractor) is FlattenExtractor):  # fmt: skip
             return [policy.pi_features_extractor, policy.mlp_extractor.forward_actor, policy.action_net]
         return None
@@ -812,6 +882,34 @@ def _stages(policy: Any) -> list[Any] | None:
         if type(actor) is TD3Actor and type(actor.features_extractor) is FlattenExtractor:
             return [actor.features_extractor, actor.mu]
         return None
+    return None
+
+
+def _gaussian_mode_is_mean(policy: Any) -> bool:
+    """True when the deterministic action of an actor-critic policy is ``action_net``'s output: a
+    diagonal Gaussian, or gSDE without squashing."""
+    from stable_baselines3.common import distributions
+
+    dist = policy.action_dist
+    return type(dist) is distributions.DiagGaussianDistribution or (
+        type(dist) is distributions.StateDependentNoiseDistribution and dist.bijector is None
+        and not policy.squash_output)  # fmt: skip
+
+
+def _recurrent_stages(policy: Any) -> list[Any] | None:
+    """The modules after the actor's LSTM that ``RecurrentPPO.predict(obs, deterministic=True)`` runs;
+    None for a policy it does not know (another class, a custom features extractor, a squashed output)."""
+    from gymnasium import spaces
+    from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
+    from stable_baselines3.common.torch_layers import FlattenExtractor, MlpExtractor
+
+    if type(policy) is not RecurrentActorCriticPolicy:
+        return None
+    if not (isinstance(policy.observation_space, spaces.Box) and isinstance(policy.action_space, spaces.Box)):
+        return None
+    if (_gaussian_mode_is_mean(policy) and type(policy.mlp_extractor) is MlpExtractor
+            and type(policy.pi_features_extractor) is FlattenExtractor):  # fmt: skip
+        return [policy.mlp_extractor.forward_actor, policy.action_net]
     return None
 
 
@@ -859,6 +957,7 @@ class LoadedAgent:
             self.env_requirements = {**env_requirements(self.base), **self.env_requirements}
         self.recurrent = algo == "recurrent-ppo"
         self._lstm_state: Any = None  # a recurrent agent's (h, c), one column per batch row
+        self._torch_state = False  # that state as tensors (the fast path's), not numpy (predict's)
         self.frame_stack = int(meta.get("frame_stack", 1) or 1)
         self._stacker = FrameStacker(self.frame_stack)
         # trained with decisions every `action_repeat` samples; deployed every `deploy_action_repeat`
@@ -871,7 +970,7 @@ class LoadedAgent:
             raise ValueError(f"model input size {total} is not a multiple of frame_stack {self.frame_stack}")
         self._dim = total // self.frame_stack
         # the fast path of `_policy_actions` (None: a policy class it does not know, run through predict)
-        self._actor = _TorchActor.from_model(model)
+        self._actor: Any = (_TorchRecurrentActor if self.recurrent else _TorchActor).from_model(model)
         self._norm = None  # (mean, std, clip) of `normalize`, std = sqrt(var + eps) computed once
         if obs_stats is not None and obs_stats["norm_obs"]:
             self._norm = (np.asarray(obs_stats["mean"], dtype=np.float64),
@@ -924,7 +1023,7 @@ class LoadedAgent:
             mean, std, clip = self._norm
             obs = np.subtract(obs, mean)  # a new array: ``observation`` may be the caller's float64 one
             np.divide(obs, std, out=obs)
-            np.clip(obs, -clip, clip, out=obs)
+            (_clip if clip != 0 else np.clip)(obs, -clip, clip, out=obs)
         return obs.astype(np.float32)
 
     def predict(
@@ -958,7 +1057,7 @@ class LoadedAgent:
                 action = self._recurrent_actions(net_in, episode_start, deterministic)
             else:
                 action = self._policy_actions(net_in, deterministic)
-            return np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0).reshape(-1, 1)
+            return _clip(np.asarray(action, dtype=np.float32), -1.0, 1.0).reshape(-1, 1)
 
         action = self._repeater(flat.shape[0], episode_start, decide)
         if base_action is not None:
@@ -976,8 +1075,17 @@ class LoadedAgent:
             np.asarray(episode_start, dtype=bool).reshape(-1))  # fmt: skip
         if state is None:
             starts = np.ones(n, dtype=bool)
+        if self._actor is not None and deterministic:  # the same bits as predict, without its overhead
+            if state is not None and not self._torch_state:  # a state predict left (numpy)
+                state = tuple(self._actor._torch.from_numpy(x) for x in state)
+            action, self._lstm_state = self._actor(net_in, state, starts)
+            self._torch_state = True
+            return action
+        if state is not None and self._torch_state:
+            state = tuple(x.numpy() for x in state)
         action, self._lstm_state = self.model.predict(net_in, state=state, episode_start=starts,
                                                       deterministic=deterministic)  # fmt: skip
+        self._torch_state = False
         return action
 
     def _policy_actions(self, net_in: np.ndarray, deterministic: bool) -> np.ndarray:

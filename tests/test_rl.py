@@ -474,9 +474,7 @@ def test_fast_path_acts_as_sb3_predict_on_10000_recorded_observations(agent_id: 
     if not (CHECKPOINT_DIR / agent_id / "model.zip").is_file():
         pytest.skip(f"no shipped {agent_id} checkpoint")
     agent = load_agent(agent_id)
-    if agent._actor is None:  # a policy class the fast path declines runs through predict itself
-        assert getattr(agent.model, "use_sde", False) or agent.recurrent, agent_id
-        pytest.skip(f"{agent_id}: a gSDE or recurrent policy, run through predict")
+    assert agent._actor is not None, agent_id  # every shipped class (gSDE PPO, RecurrentPPO) has it
     plant = "nonlinear" if agent_id.endswith("-nl") else "linear"
     scenario = get_scenario("random-steps").with_seeds(3).with_plant(plant)
     recorder = _Recorder(agent)
@@ -496,13 +494,24 @@ def test_fast_path_acts_as_sb3_predict_on_10000_recorded_observations(agent_id: 
                              for o, s in stream])  # fmt: skip
     for lo in range(0, n, 1000):
         batch = net_in[lo:lo + 1000]
-        assert np.array_equal(agent._actor(batch), agent.model.predict(batch, deterministic=True)[0])
+        if agent.recurrent:  # a batch of rows at their episodes' starts, then one more step of each
+            starts = np.ones(len(batch), dtype=bool)
+            fast, state = agent._actor(batch, None, starts)
+            slow, np_state = agent.model.predict(batch, state=None, episode_start=starts, deterministic=True)
+            assert np.array_equal(fast, slow)
+            fast, _ = agent._actor(batch[::-1], state, ~starts)
+            slow, _ = agent.model.predict(batch[::-1], state=np_state, episode_start=~starts,
+                                          deterministic=True)  # fmt: skip
+            assert np.array_equal(fast, slow)
+        else:
+            assert np.array_equal(agent._actor(batch), agent.model.predict(batch, deterministic=True)[0])
 
 
 def test_unknown_policy_class_falls_back_to_predict() -> None:
-    """A policy class `_TorchActor` does not know (here PPO with gSDE, and a subclass of SB3's
-    ``ActorCriticPolicy``, which may run other modules) gets no fast path: `LoadedAgent` acts through
-    ``model.predict``, with the same actions."""
+    """A policy class `_TorchActor` does not know (here PPO with a squashed gSDE, and a subclass of
+    SB3's ``ActorCriticPolicy``, which may run other modules) gets no fast path: `LoadedAgent` acts
+    through ``model.predict``, with the same actions. PPO with gSDE unsquashed (the residual agents') has
+    it, with ``predict``'s actions."""
     import stable_baselines3 as sb3
     from stable_baselines3.common.policies import ActorCriticPolicy
 
@@ -513,7 +522,12 @@ def test_unknown_policy_class_falls_back_to_predict() -> None:
     obs = np.random.default_rng(2).normal(0.0, [0.05, 0.05, 0.05, 2.0], (5, 4)).astype(np.float32)
     small = {"net_arch": [8]}
     assert LoadedAgent.from_model(sb3.PPO("MlpPolicy", env, seed=0, device="cpu", policy_kwargs=small))._actor
-    for model in (sb3.PPO("MlpPolicy", env, seed=0, device="cpu", use_sde=True, policy_kwargs=small),
+    sde = sb3.PPO("MlpPolicy", env, seed=0, device="cpu", use_sde=True, policy_kwargs=small)
+    fast = LoadedAgent.from_model(sde)
+    assert fast._actor is not None
+    np.testing.assert_array_equal(fast._actor(obs), sde.predict(obs, deterministic=True)[0])
+    squashed = {**small, "squash_output": True}
+    for model in (sb3.PPO("MlpPolicy", env, seed=0, device="cpu", use_sde=True, policy_kwargs=squashed),
                   sb3.PPO(MyPolicy, env, seed=0, device="cpu", policy_kwargs=small)):  # fmt: skip
         agent = LoadedAgent.from_model(model)
         assert agent._actor is None
