@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import signal
@@ -17,6 +16,7 @@ import pytest
 from pneumatic_gym.studies import jobs, local_ray
 from pneumatic_gym.studies.jobs import Job, JobsFailed, parse_seeds, run_jobs, strip_timings
 from tests import job_functions as jf
+from tests.ray_cluster import ray_step
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -206,9 +206,6 @@ def test_resume_after_a_killed_local_study(tmp_path: Path) -> None:
 
 # -- Ray --------------------------------------------------------------------------------------------
 
-needs_ray = pytest.mark.skipif(importlib.util.find_spec("ray") is None,
-                               reason="the ray extra is not installed (pip install -e '.[ray]')")  # fmt: skip
-
 
 @pytest.fixture()
 def ray_env(tmp_path_factory: pytest.TempPathFactory, monkeypatch) -> Path:
@@ -227,7 +224,7 @@ def _no_new_processes(before: set[int]) -> None:
     assert not left, f"processes left running: {left}"
 
 
-@needs_ray
+@ray_step  # starts a local Ray instance (tens of seconds): .ci/run's Ray step, not the default run
 def test_ray_gives_the_local_files_and_ends_its_instance(tmp_path: Path, ray_env: Path, monkeypatch) -> None:
     """One local Ray instance (its start costs seconds) for: the local backend's files; a worker killed
     mid-job and the job re-run; a failing job reported; one BLAS thread; the driver's code imported."""
@@ -263,7 +260,7 @@ def test_ray_gives_the_local_files_and_ends_its_instance(tmp_path: Path, ray_env
     assert study.results[9] == "127.0.0.1"  # loopback only (Ray 2.61 would take the network's address)
 
 
-@needs_ray
+@ray_step  # starts a local Ray instance (tens of seconds): .ci/run's Ray step, not the default run
 def test_resume_after_an_interrupted_ray_study(tmp_path: Path, ray_env: Path) -> None:
     """Ctrl-C (SIGINT) part-way: the local instance ends; the same command runs only the rest."""
     proc = _driver("ray", tmp_path / "j", tmp_path / "marks", 1.0, _env())

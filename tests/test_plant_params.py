@@ -20,7 +20,8 @@ from pneumatic_gym.params_file import params_sha256
 from pneumatic_gym.studies import plant_file, reproduce_paper, score, tune
 from pneumatic_gym.studies.plant_file import read_plant_file
 from pneumatic_gym.studies.registry import make_controller, plant_params
-from tests.test_jobs import needs_ray, ray_env  # noqa: F401  (the fixture: Ray's folders in the test's)
+from tests.ray_cluster import ray_step
+from tests.test_jobs import ray_env  # noqa: F401  (the fixture: Ray's folders in the test's)
 
 HIDDEN = NonlinearParams(static_friction=9.0, coulomb_friction=6.3, sonic_conductance=3.9e-9,
                          dead_volume_p=8.0e-6, mass=1.5)  # fmt: skip
@@ -145,7 +146,7 @@ def test_score_jobs_carry_the_content_not_the_path(cylinder: Path, tmp_path: Pat
         assert str(cylinder) not in json.dumps(arguments)
 
 
-@needs_ray
+@ray_step  # starts a local Ray instance (tens of seconds): .ci/run's Ray step, not the default run
 @pytest.mark.usefixtures("ray_env")
 def test_score_ray_jobs_carry_the_content(cylinder: Path, tmp_path: Path) -> None:
     argv = ["--plant-params", str(cylinder), "--controllers", "pid", *TINY]

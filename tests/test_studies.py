@@ -3,7 +3,6 @@ every backend, resumed or not, and the same numbers as the single-run commands."
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import shutil
@@ -13,11 +12,9 @@ import pytest
 
 from pneumatic_gym.studies import rl_study, train_rl, tune
 from tests import studies
+from tests.ray_cluster import ray_step
 
 ROOT = Path(__file__).resolve().parents[1]
-needs_ray = pytest.mark.skipif(importlib.util.find_spec("ray") is None,
-                               reason="the ray extra is not installed (pip install -e '.[ray]')")  # fmt: skip
-
 
 def test_tune_gives_one_file_in_process_on_a_pool_and_resumed(tmp_path: Path) -> None:
     one, two = tmp_path / "one" / "tuned.json", tmp_path / "two" / "tuned.json"
@@ -68,7 +65,7 @@ def test_rl_study_resumes_to_the_same_files(local_rl_study: dict[str, Path], tmp
     assert json.loads(out.with_suffix(".json").read_text())["timings"]["training"]["jobs_run"] == 1
 
 
-@needs_ray
+@ray_step  # starts a local Ray instance (tens of seconds): .ci/run's Ray step, not the default run
 def test_rl_study_on_a_local_ray_instance_equals_local(
     local_rl_study: dict[str, Path], tmp_path: Path, tmp_path_factory: pytest.TempPathFactory
 ) -> None:
