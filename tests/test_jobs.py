@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -202,6 +203,24 @@ def test_resume_after_a_killed_local_study(tmp_path: Path) -> None:
     proc.wait()
     ref = run_jobs(_squares(6, delay=0.4, marks=str(tmp_path / "m2")), tmp_path / "ref", progress=False)
     _resume_and_check("local", tmp_path, 0.4, 2, ref.results)
+
+
+def test_pool_workers_end_when_the_driver_is_killed_alone(tmp_path: Path) -> None:
+    """SIGKILL of the driver only (not its session), which its pool cannot see: its workers end by
+    themselves within seconds instead of waiting for work for ever."""
+    proc = _driver("local", tmp_path / "j", tmp_path / "marks", 0.4, _env())
+    _wait_for_results(tmp_path / "j", 1, proc)
+    workers = [p for p in local_ray.descendants(proc.pid) if local_ray.alive(p)]
+    assert workers, "the study runs no pool worker"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    deadline = time.monotonic() + 15.0
+    while any(local_ray.alive(p) for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = [p for p in workers if local_ray.alive(p)]
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGKILL)  # whatever is left of the session (nothing, if it passes)
+    assert not left, f"pool workers left running after their driver was killed: {left}"
 
 
 # -- Ray --------------------------------------------------------------------------------------------

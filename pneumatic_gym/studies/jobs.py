@@ -357,6 +357,21 @@ def _queue_reporter(queue: Any) -> Callable[[str, float], None]:
 def _init_pool_worker(queue: Any) -> None:
     global _REPORT
     _REPORT = _queue_reporter(queue)
+    _watch_parent(os.getppid())
+
+
+def _watch_parent(parent: int, every: float = 1.0) -> None:
+    """End this pool worker when the study's process is gone (killed, say, with SIGKILL, which the pool
+    cannot see): a daemon thread checks once a second whether this process was handed to another parent.
+    Without it the worker would wait for work for ever, holding its memory."""
+
+    def watch() -> None:
+        while True:
+            time.sleep(every)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def _execute(job: Job, log_path: str | None = None, blas_threads: int = BLAS_THREADS) -> dict[str, Any]:
