@@ -38,6 +38,17 @@ best of a grid over ``static_friction`` (``friction_grid``: multiples of the sta
 the descent) so that a start on the wrong side of the breakaway threshold of the logged motions does not
 trap it.
 
+The cost is therefore a smooth envelope plus jumps: a stick or breakaway event that moves by a substep
+offsets the piston for the rest of its segment. The descent (``least_squares``, one trust region for
+every variable) stops where some segment's jump defeats its step, in a pit of the jumps off the
+envelope's minimum, with other segments' start states unconverged; the parameters absorb both, by many
+of their standard errors. So the fit then (i) integrates with the fitted plant's own substep count where
+that is larger than the bounds' count, (ii) searches each segment's start again at the fitted parameters
+(`_polish_starts`, each segment's own damped Gauss-Newton; from the current start, from rest, and from
+the previous segment's simulated end), and (iii) takes Gauss-Newton steps on the envelope, with a
+Jacobian of central differences over 10 % (`ENVELOPE_STEP`), until no field moves by more than a
+quarter of its standard error; the standard errors come from that Jacobian.
+
 Examples
 --------
 >>> import numpy as np
@@ -944,6 +955,17 @@ class _Segments:
             spr[s, m:] = sp[k + m - 1]
         return cls(np.array(owners), np.array(starts), np.array(lens), volt, spr, dt, L)
 
+    def subset(self, idx: np.ndarray) -> _Segments:
+        """The segments ``idx`` alone (padded to the same ``L``)."""
+        return dataclasses.replace(
+            self,
+            log_index=self.log_index[idx],
+            start=self.start[idx],
+            length=self.length[idx],
+            voltage=self.voltage[idx],
+            spring=self.spring[idx],
+        )
+
     def simulate(self, rows: np.ndarray, states: np.ndarray, substeps: int) -> np.ndarray:
         """Trajectories ``(S, L + 1, 5)`` from the start states, the logged voltages replayed."""
         from pneumatic_gym.kernels.nonlinear import integrate
@@ -1143,6 +1165,92 @@ def _fit_substeps(vars_: list[_Var], initial: NonlinearParams, dt: float, spring
         return max([count(initial)] + [count(initial.replace(**{k: w})) for k, w in worst.items()])
 
 
+def _polish_starts(
+    residuals: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    free: np.ndarray,
+    idx: np.ndarray,
+    diff_step: float,
+    max_iter: int = 40,
+    tol: float = 1e-6,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Levenberg-Marquardt on each segment's start variables alone, the parameters held, all at once.
+
+    ``residuals(free_rows, idx)`` returns the residuals ``(len(idx), m)`` of segments ``idx`` started
+    from the variables ``free_rows``; ``free`` holds those of the segments ``idx`` (one row each). Each
+    segment has its own damping and accepts or rejects its own steps, so a segment whose cost jumps (a
+    stick event moving by a substep) does not hold the others back, as it does a trust region shared by
+    all the variables; the Jacobian is forward differences of ``diff_step`` relative (as in the fit).
+    A segment stops when a step gains less than ``tol`` of its cost or the damping exceeds 1e6.
+    Returns the polished variables and each segment's cost ``0.5 sum(r^2)``.
+    """
+    free = np.array(free, dtype=float, copy=True)
+    n, k = free.shape
+    r = residuals(free, idx)
+    cost = 0.5 * np.einsum("sm,sm->s", r, r)
+    lam = np.full(n, 1e-3)
+    active = np.ones(n, dtype=bool)
+    stale = np.ones(n, dtype=bool)
+    jac = np.zeros((n, r.shape[1], k))
+    for _ in range(max_iter):
+        upd = np.flatnonzero(active & stale)
+        for j in range(k):
+            if not upd.size:
+                break
+            h = diff_step * np.where(free[upd, j] >= 0.0, 1.0, -1.0) * np.maximum(1.0, np.abs(free[upd, j]))
+            f = free[upd].copy()
+            f[:, j] += h
+            jac[upd, :, j] = (residuals(f, idx[upd]) - r[upd]) / h[:, None]
+        stale[upd] = False
+        act = np.flatnonzero(active)
+        if not act.size:
+            break
+        ja = jac[act]
+        a = np.einsum("smi,smj->sij", ja, ja)
+        g = np.einsum("smi,sm->si", ja, r[act])
+        d = np.einsum("sii->si", a)
+        d = np.maximum(d, 1e-9 * d.max(axis=1, keepdims=True) + 1e-300)
+        damped = a + lam[act, None, None] * (d[:, :, None] * np.eye(k))
+        step = -np.linalg.solve(damped, g[:, :, None])[:, :, 0]
+        trial = free[act] + step
+        rt = residuals(trial, idx[act])
+        ct = 0.5 * np.einsum("sm,sm->s", rt, rt)
+        better = ct < cost[act]
+        gain = (cost[act] - ct) / np.maximum(cost[act], 1e-300)
+        acc, rej = act[better], act[~better]
+        free[acc], r[acc], stale[acc] = trial[better], rt[better], True
+        cost[acc] = ct[better]
+        lam[acc] = np.maximum(lam[acc] / 3.0, 1e-9)
+        lam[rej] *= 10.0
+        active[acc[gain[better] < tol]] = False
+        active[rej[lam[rej] > 1e6]] = False
+    return free, cost
+
+
+ENVELOPE_STEP = 0.1
+"""Central-difference step of the fit's last stage and of its covariance, relative (``max(1, |x|)``
+times it, on the scaled variables: 10 % of a log-scaled field, and of a start variable's value or
+scale). A stick event moves by whole substeps, so the cost is the sum of a smooth envelope and of jumps
+(an event a substep later offsets the piston for the rest of its segment: up to hundreds of cost units
+each, in units of the noise-weighted ``0.5 sum(r^2)``). A
+difference over a few per cent spans many events' thresholds and measures the envelope; a smaller
+one counts the jumps it happens to cross, which inflates ``J^T J`` and shrinks the standard errors."""
+
+DESCENT_TOLERANCE = 1e-3
+"""``ftol`` and ``xtol`` of the descent (``least_squares``) at least: its end is the start of the
+Gauss-Newton stage, which converges on the envelope (`ENVELOPE_STEP`) whatever pit of the jumps the
+descent ends in."""
+
+POLISH_TOLERANCE = 1e-4
+"""A segment's start-state polish (`_polish_starts`) stops when a step gains less than this fraction of its
+cost."""
+
+ENVELOPE_ITERATIONS = 8
+"""Most Gauss-Newton steps of the fit's last stage."""
+
+ENVELOPE_TOLERANCE = 0.25
+"""The last stage stops when no field's Gauss-Newton step exceeds this many of its standard errors (a
+step that small adds at most 3 % to the standard error: ``sqrt(1 + 0.25^2)``)."""
+
 REACH_MARGIN = 0.01
 """Margin (m) beyond the logged extreme positions that the fit's substep count is stable for."""
 
@@ -1187,23 +1295,26 @@ class CalibrationResult:
     rms_residuals : tuple of dict
         Per log, the RMS of measured minus simulated (m for position, Pa for pressures).
     standard_errors : dict
-        Each fitted field's standard error (its unit), from the Jacobian at the solution:
-        ``s^2 (J^T J)^-1`` with ``s^2`` the residual variance, the segment start variables included and
-        marginalised, mapped to the fields by the delta method.
+        Each fitted field's standard error (its unit), from the envelope Jacobian at the solution (central
+        differences of `ENVELOPE_STEP`), the segment start variables included and marginalised: the
+        larger of the cluster-robust covariance with the segments as clusters and ``s^2 (J^T J)^-1``
+        (``s^2`` the residual variance), mapped to the fields by the delta method.
     correlation : numpy.ndarray
         Correlation matrix of the fitted fields (order `fields`).
     warnings : tuple of str
         What the logs cannot identify: relative standard error over 50 %, |correlation| over 0.95;
         a fit that did not converge.
     success : bool
-        The solver converged (a tolerance reached, not the evaluation limit).
+        The descent reached a tolerance (not the evaluation limit) and the Gauss-Newton stage converged
+        (a step below `ENVELOPE_TOLERANCE` standard errors within `ENVELOPE_ITERATIONS` steps).
     status : int
         ``scipy.optimize.least_squares``'s status; ``message`` its reason.
     cost, evaluations, wall_time : float, int, float
-        Final cost ``0.5 sum(r^2)`` of the weighted residuals, residual evaluations, seconds.
+        Final cost ``0.5 sum(r^2)`` of the weighted residuals; simulations of all the segments (finite
+        differences included; a batch of some segments counts in proportion); seconds.
     segments, horizon, substeps, noise : int, float, int, dict
-        Number of segments, their length (s), the substeps per sample, the residual weights (the noise
-        level per channel, from the logs or as given).
+        Number of segments, their length (s), the substeps per sample at the end of the fit, the residual
+        weights (the noise level per channel, from the logs or as given).
     """
 
     params: NonlinearParams
@@ -1325,7 +1436,15 @@ def calibrate(
         Multiples of the start ``static_friction`` tried before the descent (with ``static_friction``
         in ``fit``); the best start is kept. None: no grid.
     max_nfev, tol : int, float
-        Evaluation limit and ``ftol``/``xtol``/``gtol`` of ``least_squares``.
+        Evaluation limit of the descent (``least_squares``' ``max_nfev``) and its ``gtol``; its ``ftol``
+        and ``xtol`` are ``max(tol, DESCENT_TOLERANCE)``.
+    substeps : int, optional
+        RK4 substeps per sample for the whole fit. Default: the most any parameter set inside the bounds
+        needs for the logged positions (`_fit_substeps`), raised after the descent to the fitted plant's
+        own count (``kernels.nonlinear.substeps_for``, the count `record` and the envs integrate it with)
+        where that is larger.
+    x_scale : float, array_like or "jac"
+        ``least_squares``' ``x_scale`` for the descent.
     progress : callable, optional
         Called ``progress(evaluations, cost)`` after each residual evaluation.
 
@@ -1349,7 +1468,9 @@ def calibrate(
     (True, True)
     """
     from scipy.optimize import least_squares
-    from scipy.sparse import lil_matrix
+    from scipy.sparse import coo_matrix, csr_matrix, lil_matrix
+
+    from pneumatic_gym.kernels.nonlinear import substeps_for
 
     t_start = _time.perf_counter()
     logs = [logs] if isinstance(logs, ExperimentLog) else list(logs)
@@ -1372,8 +1493,10 @@ def calibrate(
         raise ValueError("some logs have pressures and some not: fit them apart or pass use_pressures=False")
     dt = segs.dt
     reach = max(float(np.abs(log.position).max()) for log in logs) + REACH_MARGIN
+    auto_substeps = substeps is None
+    spring_max = float(max(log.springs().max() for log in logs))
     if substeps is None:
-        substeps = _fit_substeps(vars_, initial, dt, float(max(log.springs().max() for log in logs)), reach)
+        substeps = _fit_substeps(vars_, initial, dt, spring_max, reach)
 
     # noise levels (weights) and the measured data per segment, padded
     noise = dict(noise or {})
@@ -1398,45 +1521,114 @@ def calibrate(
     x_scale0, v_scale, dp_scale, sum_scale = 1e-5, 0.01, 1e4, 1e5
     base_dp = est[:, 0] - est[:, 1]
     base_sum = est[:, 0] + est[:, 1]
+    every = np.arange(S)
+    sub_count = [int(substeps)]  # the substeps in force (raised to the fitted plant's own count: below)
+    count = [0.0]  # simulations of all the segments (a batch of some of them counts in proportion)
 
-    def unpack(theta: np.ndarray) -> tuple[dict[str, float], np.ndarray]:
-        vals = _params_of(theta[:n_p], vars_, initial)
-        free = theta[n_p:].reshape(S, n_free)
-        z = est.copy()
-        z[:, 2] = np.clip(est[:, 2] + free[:, 0] * x_scale0, -0.5 * initial.stroke, 0.5 * initial.stroke)
+    def states_of(free: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        z = est[idx].copy()
+        z[:, 2] = np.clip(est[idx, 2] + free[:, 0] * x_scale0, -0.5 * initial.stroke, 0.5 * initial.stroke)
         z[:, 3] = free[:, 1] * v_scale
-        dp = base_dp + free[:, 2] * dp_scale
-        total = base_sum + free[:, 3] * sum_scale
+        dp = base_dp[idx] + free[:, 2] * dp_scale
+        total = base_sum[idx] + free[:, 3] * sum_scale
         z[:, 0] = 0.5 * (total + dp)
         z[:, 1] = 0.5 * (total - dp)
         z[:, 0:2] = np.maximum(z[:, 0:2], 1.0)  # a start pressure stays positive
-        return vals, z
+        return z
 
-    def simulate(theta: np.ndarray) -> tuple[np.ndarray, NonlinearParams]:
-        vals, z = unpack(theta)
-        p = initial.replace(**vals)
-        rows = np.repeat(np.array(p.row)[None, :], S, axis=0)
-        return segs.simulate(rows, z, substeps), p
+    def free_of(z: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """The start variables of kernel states ``z`` of segments ``idx`` (`states_of` inverted)."""
+        return np.stack(
+            [
+                (z[:, 2] - est[idx, 2]) / x_scale0,
+                z[:, 3] / v_scale,
+                ((z[:, 0] - z[:, 1]) - base_dp[idx]) / dp_scale,
+                ((z[:, 0] + z[:, 1]) - base_sum[idx]) / sum_scale,
+            ],
+            axis=1,
+        )
 
-    def residual_blocks(traj: np.ndarray) -> list[np.ndarray]:
+    def run(vals: Mapping[str, float], free: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        rows = np.repeat(np.array(initial.replace(**vals).row)[None, :], idx.size, axis=0)
+        part = segs if idx.size == S else segs.subset(idx)
+        count[0] += idx.size / S
+        return part.simulate(rows, states_of(free, idx), sub_count[0])
+
+    def residual_blocks(traj: np.ndarray, idx: np.ndarray = every) -> np.ndarray:
+        """Weighted residuals of segments ``idx``, shape ``(channels, len(idx), L + 1)``."""
         if not np.isfinite(traj).all():  # an iterate far off can leave the stable range: penalise it
             traj = np.where(np.isfinite(traj), traj, 0.0)
             traj[..., 2] = np.where(np.abs(traj[..., 2]) < 1.0, traj[..., 2], 1.0)
-        out = [np.where(pos_mask, (traj[:, :, 2] - meas["position"]) / noise["position"], 0.0)]
+        out = [np.where(pos_mask[idx], (traj[:, :, 2] - meas["position"][idx]) / noise["position"], 0.0)]
         if with_p:
-            out.append(np.where(mask, (traj[:, :, 0] - meas["p_p"]) / noise["p_p"], 0.0))
-            out.append(np.where(mask, (traj[:, :, 1] - meas["p_n"]) / noise["p_n"], 0.0))
-        return out
-
-    count = [0]
+            out.append(np.where(mask[idx], (traj[:, :, 0] - meas["p_p"][idx]) / noise["p_p"], 0.0))
+            out.append(np.where(mask[idx], (traj[:, :, 1] - meas["p_n"][idx]) / noise["p_n"], 0.0))
+        return np.stack(out)
 
     def fun(theta: np.ndarray) -> np.ndarray:
-        traj, _ = simulate(theta)
-        r = np.concatenate([b.ravel() for b in residual_blocks(traj)])
-        count[0] += 1
+        r = residual_blocks(
+            run(_params_of(theta[:n_p], vars_, initial), theta[n_p:].reshape(S, n_free), every)
+        )
+        r = r.ravel()
         if progress is not None:
-            progress(count[0], 0.5 * float(r @ r))
+            progress(int(round(count[0])), 0.5 * float(r @ r))
         return r
+
+    def best_starts(theta: np.ndarray) -> tuple[np.ndarray, float]:
+        """Each segment's best start variables at the parameters of ``theta``, and the total cost.
+
+        Three candidates per segment, each polished by `_polish_starts` (the parameters held): the
+        current start, the same piston at rest (velocity 0: a piston stuck at the segment's start stays
+        stuck until the force exceeds the breakaway; a start that moves, however slowly, is another
+        basin of the cost), and the end state of the previous segment simulated from its current start
+        (a segment that starts mid-transient, where the log's local fit misses the state).
+        """
+        vals = _params_of(theta[:n_p], vars_, initial)
+
+        def seg_res(free: np.ndarray, idx: np.ndarray) -> np.ndarray:
+            return residual_blocks(run(vals, free, idx), idx).transpose(1, 0, 2).reshape(idx.size, -1)
+
+        current = theta[n_p:].reshape(S, n_free)
+        best, best_cost = _polish_starts(seg_res, current, every, diff_step, tol=POLISH_TOLERANCE)
+        rest = best.copy()
+        rest[:, 1] = 0.0
+        traj = run(vals, best, every)
+        follows = np.flatnonzero(
+            (segs.log_index[1:] == segs.log_index[:-1])
+            & (segs.start[1:] == segs.start[:-1] + segs.length[:-1])
+        )
+        chained = best.copy()
+        chained[follows + 1] = free_of(traj[follows, segs.length[follows]], follows + 1)
+        for cand, differs in ((rest, best[:, 1] != 0.0), (chained, np.zeros(S, dtype=bool))):
+            if cand is chained:
+                differs[follows + 1] = True
+            idx = np.flatnonzero(differs)
+            if not idx.size:
+                continue
+            free_c, cost_c = _polish_starts(seg_res, cand[idx], idx, diff_step, tol=POLISH_TOLERANCE)
+            better = cost_c < best_cost[idx]
+            best[idx[better]] = free_c[better]
+            best_cost[idx[better]] = cost_c[better]
+        return best, float(best_cost.sum())
+
+    def polish_starts(theta: np.ndarray, other: np.ndarray, last_cost: np.ndarray) -> np.ndarray:
+        """Each segment's start polished at the parameters of ``theta`` from its start variables there;
+        where that leaves a segment's cost above ``last_cost`` (its cost before the step), also from
+        ``other`` (its start before the step), the better of the two."""
+        vals = _params_of(theta[:n_p], vars_, initial)
+
+        def seg_res(free: np.ndarray, idx: np.ndarray) -> np.ndarray:
+            return residual_blocks(run(vals, free, idx), idx).transpose(1, 0, 2).reshape(idx.size, -1)
+
+        best, cost = _polish_starts(
+            seg_res, theta[n_p:].reshape(S, n_free), every, diff_step, tol=POLISH_TOLERANCE
+        )
+        worse = np.flatnonzero(cost > last_cost)
+        if worse.size:
+            alt, cost_alt = _polish_starts(seg_res, other[worse], worse, diff_step, tol=POLISH_TOLERANCE)
+            better = cost_alt < cost[worse]
+            best[worse[better]] = alt[better]
+        return best
 
     theta0 = np.concatenate([_start_vector(vars_, initial), np.zeros(S * n_free)])
     theta0[n_p + 1 :: n_free] = est[:, 3] / v_scale
@@ -1460,7 +1652,7 @@ def calibrate(
     start_values = _params_of(theta0[:n_p], vars_, initial)
     start_values = {n: start_values[n] for n in names}
 
-    # sparsity: every parameter touches every residual; a segment's free variables only its own rows
+    # 1. the descent: every parameter touches every residual, a segment's start variables only its own rows
     n_ch = 3 if with_p else 1
     m = n_ch * S * (L + 1)
     sparsity = lil_matrix((m, n_p + S * n_free), dtype=int)
@@ -1481,36 +1673,110 @@ def calibrate(
         diff_step=steps_rel,
         x_scale=x_scale,
         max_nfev=max_nfev,
-        ftol=tol,
-        xtol=tol,
+        ftol=max(tol, DESCENT_TOLERANCE),
+        xtol=max(tol, DESCENT_TOLERANCE),
         gtol=tol,
     )
+    theta = sol.x.copy()
+    # 2. the fitted plant integrated as the envs and `record` integrate it: at least its own substep count
+    if auto_substeps:
+        own = substeps_for(initial.replace(**_params_of(theta[:n_p], vars_, initial)), dt, spring_max)
+        sub_count[0] = max(sub_count[0], own)
+    # 3. each segment's start searched again at the fitted parameters (the descent stops where one
+    # segment's step fails, which leaves others' start states unconverged, some in the wrong basin)
+    theta[n_p:] = best_starts(theta)[0].ravel()
+    # 4. Gauss-Newton on the cost's envelope: see `ENVELOPE_STEP`
+    seg_rows = (np.arange(n_ch)[:, None, None] * S + every[None, :, None]) * (L + 1) + np.arange(L + 1)
+    cluster = csr_matrix(
+        (np.ones(m), (np.broadcast_to(every[None, :, None], seg_rows.shape).ravel(), seg_rows.ravel())),
+        shape=(S, m),
+    )
+    h_env = ENVELOPE_STEP * np.maximum(1.0, np.abs(theta))
+    inside = 1e-9 * np.where(np.isfinite(hi - lo), hi - lo, 1.0)
 
-    traj, fitted = simulate(sol.x)
-    # covariance from the Jacobian at the solution, every variable, then the parameters' block. Residuals
-    # within a segment are correlated where the model misses (integration, start-state errors) and their
-    # noise differs by channel and level: the cluster-robust ("sandwich") covariance with the segments as
-    # clusters, (J'J)^-1 (sum_s J_s' r_s r_s' J_s) (J'J)^-1, holds for both. The larger (by trace) of it
-    # and the classical s^2 (J'J)^-1 is reported.
-    jac = sol.jac.toarray() if hasattr(sol.jac, "toarray") else np.asarray(sol.jac)
-    r_fin = sol.fun
-    n_res = int(mask.sum() * n_ch)
-    dof = max(1, n_res - jac.shape[1])
-    bread = np.linalg.pinv(jac.T @ jac)
-    seg_of_row = np.tile(np.repeat(np.arange(S), L + 1), n_ch)
-    meat = np.zeros_like(bread)
-    for s_ in range(S):
-        rows_s = seg_of_row == s_
-        gs = jac[rows_s].T @ r_fin[rows_s]
-        meat += np.outer(gs, gs)
-    cov_sandwich = (bread @ meat @ bread)[:n_p, :n_p] * (n_res / dof)
-    cov_classic = bread[:n_p, :n_p] * (2.0 * float(sol.cost) / dof)
-    cov_theta = cov_sandwich if np.trace(cov_sandwich) >= np.trace(cov_classic) else cov_classic
-    g = _param_jacobian(sol.x[:n_p], vars_, initial)
+    def envelope(theta: np.ndarray) -> tuple[np.ndarray, Any]:
+        """Weighted residuals and their Jacobian by central differences of `ENVELOPE_STEP` (sparse)."""
+        r0 = fun(theta)
+        cols = np.empty((m, n_p))
+        for i in range(n_p):
+            up, dn = theta.copy(), theta.copy()
+            a, b = min(h_env[i], hi[i] - theta[i]), min(h_env[i], theta[i] - lo[i])
+            up[i] += a
+            dn[i] -= b
+            cols[:, i] = (fun(up) - fun(dn)) / (a + b)
+        data = np.empty((n_ch, S, L + 1, n_free))
+        for j in range(n_free):
+            up, dn = theta.copy(), theta.copy()
+            h = h_env[n_p + j :: n_free]
+            up[n_p + j :: n_free] += h
+            dn[n_p + j :: n_free] -= h
+            data[..., j] = (fun(up) - fun(dn)).reshape(n_ch, S, L + 1) / (2.0 * h)[None, :, None]
+        col = n_p + every[None, :, None, None] * n_free + np.arange(n_free)
+        starts_block = coo_matrix(
+            (data.ravel(), (np.broadcast_to(seg_rows[..., None], data.shape).ravel(),
+                            np.broadcast_to(col, data.shape).ravel())),
+            shape=(m, n_p + S * n_free),
+        )  # fmt: skip
+        jac = (csr_matrix(np.hstack([cols, np.zeros((m, S * n_free))])) + starts_block.tocsr()).tocsr()
+        return r0, jac
+
+    def robust(r: np.ndarray) -> np.ndarray:
+        """IRLS weights ``sqrt(rho'(z))`` of ``loss`` (1 for the linear loss)."""
+        z = (r / f_scale) ** 2
+        rho1 = {
+            "linear": lambda z: np.ones_like(z),
+            "soft_l1": lambda z: 1.0 / np.sqrt(1.0 + z),
+            "huber": lambda z: np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1.0))),
+            "cauchy": lambda z: 1.0 / (1.0 + z),
+            "arctan": lambda z: 1.0 / (1.0 + z * z),
+        }[loss](z)
+        return np.sqrt(rho1)
+
+    refined = False
+    for _ in range(ENVELOPE_ITERATIONS):
+        r_fin, jac = envelope(theta)
+        w = robust(r_fin)
+        jw = jac.multiply(w[:, None]).tocsr()
+        rw = w * r_fin
+        normal = (jw.T @ jw).toarray()
+        bread = np.linalg.pinv(normal)
+        grads = (cluster @ jw.multiply(rw[:, None])).toarray()  # (S, variables): each segment's J_s' r_s
+        meat = grads.T @ grads
+        n_res = int(mask.sum() * n_ch)
+        dof = max(1, n_res - jac.shape[1])
+        cov_sandwich = (bread @ meat @ bread)[:n_p, :n_p] * (n_res / dof)
+        cov_classic = bread[:n_p, :n_p] * (float(rw @ rw) / dof)
+        cov_theta = cov_sandwich if np.trace(cov_sandwich) >= np.trace(cov_classic) else cov_classic
+        step = -bread @ (jw.T @ rw)
+        se_theta = np.sqrt(np.clip(np.diag(cov_theta), 0.0, None))
+        if (np.abs(step[:n_p]) <= ENVELOPE_TOLERANCE * se_theta).all():
+            refined = True
+            break
+        step *= min(1.0, float(np.min(h_env[:n_p] / np.maximum(np.abs(step[:n_p]), 1e-300))))
+        before = theta[n_p:].reshape(S, n_free)
+        theta = theta + step
+        theta[:n_p] = np.clip(theta[:n_p], lo[:n_p] + inside[:n_p], hi[:n_p] - inside[:n_p])
+        # the step's start variables are a linear prediction; where a segment's motion changes basin it
+        # is a bad one: polish each segment's start at the new parameters from it and from the last ones
+        seg_cost = 0.5 * (r_fin.reshape(n_ch, S, L + 1) ** 2).sum(axis=(0, 2))
+        theta[n_p:] = polish_starts(theta, before, seg_cost).ravel()
+    else:
+        r_fin = fun(theta)
+    cost = 0.5 * float(r_fin @ r_fin)
+    substeps = sub_count[0]
+
+    traj = run(_params_of(theta[:n_p], vars_, initial), theta[n_p:].reshape(S, n_free), every)
+    fitted = initial.replace(**_params_of(theta[:n_p], vars_, initial))
+    # the covariance of the last iterate's Gauss-Newton step (every variable, then the parameters' block).
+    # Residuals within a segment are correlated where the model misses (integration, start-state errors,
+    # stick events a substep off) and their noise differs by channel and level: the cluster-robust
+    # ("sandwich") covariance with the segments as clusters, (J'J)^-1 (sum_s J_s' r_s r_s' J_s) (J'J)^-1,
+    # holds for both. The larger (by trace) of it and the classical s^2 (J'J)^-1 is reported.
+    g = _param_jacobian(theta[:n_p], vars_, initial)
     cov = g @ cov_theta @ g.T
     se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     # a direction the logs do not see (J'J singular there) has an unbounded variance, which pinv reports as 0
-    lam, vec = np.linalg.eigh(jac.T @ jac)
+    lam, vec = np.linalg.eigh(normal)
     blind = lam <= 1e-10 * max(float(lam.max()), 1e-300)
     if blind.any():
         seen = np.abs(vec[:n_p][:, blind]).max(axis=1) > 1e-3
@@ -1536,9 +1802,15 @@ def calibrate(
                     f"{names[i]} and {names[j]}: correlation {corr[i, j]:+.3f} (|r| > 0.95): the logs "
                     "identify a combination of them, not each"
                 )
-    converged = bool(sol.success and sol.status > 0)
+    converged = bool(sol.success and sol.status > 0) and refined
+    message = str(sol.message)
+    if not refined:
+        message += (
+            f"; the Gauss-Newton stage took {ENVELOPE_ITERATIONS} steps without a step below "
+            f"{ENVELOPE_TOLERANCE} standard errors"
+        )
     if not converged:
-        warnings.append(f"the fit did not converge: {sol.message}")
+        warnings.append(f"the fit did not converge: {message}")
 
     fits, rmss = [], []
     for i, _ in enumerate(logs):
@@ -1565,9 +1837,9 @@ def calibrate(
         warnings=tuple(warnings),
         success=converged,
         status=int(sol.status),
-        message=str(sol.message),
-        cost=float(sol.cost),
-        evaluations=int(count[0]),
+        message=message,
+        cost=cost,
+        evaluations=int(round(count[0])),
         wall_time=_time.perf_counter() - t_start,
         segments=S,
         horizon=horizon,

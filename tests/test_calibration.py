@@ -297,6 +297,38 @@ def test_calibrate_recovers_hidden_fields(hidden_logs, tmp_path):
     assert doc["standard_errors"]["mass"] == res.standard_errors["mass"]
 
 
+def test_calibrate_error_within_its_standard_errors_on_a_sticky_cylinder():
+    """The demo's sticky cylinder (9 N breakaway), one 8 s log: the position residuals are the sensor's
+    noise and each field's error is within 3 of its standard errors. The fit integrates with at least
+    the fitted plant's own substep count (the count `record` and the envs use), converges every
+    segment's start state and ends on the cost's envelope, not in a pit of its stick-event jumps:
+    without that, the residuals were 36 um and the dead volume 25 standard errors off."""
+    from controllers.pid import PID
+    from pneumatic_gym.kernels.nonlinear import substeps_for
+
+    hidden = NonlinearParams(
+        static_friction=9.0, coulomb_friction=6.3, sonic_conductance=3.9e-9, dead_volume_p=8.0e-6, mass=1.5
+    )
+    log = record(
+        hidden,
+        controller=PID(),
+        setpoint=setpoint_profile(8.0, seed=2),
+        position_noise=1e-5,
+        quantisation=1e-6,
+        pressure_noise=0.005,
+        seed=102,
+    )
+    fields = ["dead_volume_p", "sonic_conductance"]
+    default = NonlinearParams()
+    res = calibrate([log], fields, initial=hidden.replace(**{f: getattr(default, f) for f in fields}))
+    assert res.success, res.message
+    assert res.substeps >= substeps_for(res.params, log.dt, 1000.0)
+    assert res.rms_residuals[0]["position"] < 1.3e-5, res.rms_residuals
+    for f in fields:
+        err = getattr(res.params, f) - getattr(hidden, f)
+        assert abs(err) <= 3.0 * res.standard_errors[f], (f, err, res.standard_errors[f])
+
+
 def test_calibrate_position_only(hidden_logs):
     hidden, logs = hidden_logs
     res = calibrate(logs, ["mass", "sonic_conductance"], horizon=1.0, use_pressures=False)
