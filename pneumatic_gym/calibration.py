@@ -65,6 +65,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -1386,6 +1387,23 @@ class CalibrationResult:
         return write_json_atomic(path, self.to_dict())
 
 
+def _one_blas_thread(func: Callable[..., Any]) -> Callable[..., Any]:
+    """Run ``func`` on one BLAS thread: the fit's products are small (the descent's LSMR on vectors of
+    tens of thousands), so more threads only contend with each other and with other processes (measured:
+    the descent 4 times slower on a loaded 2-core machine), and a result's last digits, which decide
+    where a descent ends among the jumps, depend on the thread count."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            return func(*args, **kwargs)
+
+    return wrapper
+
+
+@_one_blas_thread
 def calibrate(
     logs: Sequence[ExperimentLog] | ExperimentLog,
     fit: Sequence[str],
@@ -1574,8 +1592,18 @@ def calibrate(
             progress(int(round(count[0])), 0.5 * float(r @ r))
         return r
 
-    def best_starts(theta: np.ndarray) -> tuple[np.ndarray, float]:
-        """Each segment's best start variables at the parameters of ``theta``, and the total cost.
+    def segment_residuals(theta: np.ndarray) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+        """``f(free_rows, idx)``: residuals ``(len(idx), m)`` of segments ``idx`` from those start
+        variables, at the parameters of ``theta`` (`_polish_starts`' ``residuals``)."""
+        vals = _params_of(theta[:n_p], vars_, initial)
+
+        def seg_res(free: np.ndarray, idx: np.ndarray) -> np.ndarray:
+            return residual_blocks(run(vals, free, idx), idx).transpose(1, 0, 2).reshape(idx.size, -1)
+
+        return seg_res
+
+    def best_starts(theta: np.ndarray) -> np.ndarray:
+        """Each segment's best start variables at the parameters of ``theta``.
 
         Three candidates per segment, each polished by `_polish_starts` (the parameters held): the
         current start, the same piston at rest (velocity 0: a piston stuck at the segment's start stays
@@ -1583,43 +1611,32 @@ def calibrate(
         basin of the cost), and the end state of the previous segment simulated from its current start
         (a segment that starts mid-transient, where the log's local fit misses the state).
         """
-        vals = _params_of(theta[:n_p], vars_, initial)
-
-        def seg_res(free: np.ndarray, idx: np.ndarray) -> np.ndarray:
-            return residual_blocks(run(vals, free, idx), idx).transpose(1, 0, 2).reshape(idx.size, -1)
-
+        seg_res = segment_residuals(theta)
         current = theta[n_p:].reshape(S, n_free)
         best, best_cost = _polish_starts(seg_res, current, every, diff_step, tol=POLISH_TOLERANCE)
         rest = best.copy()
         rest[:, 1] = 0.0
-        traj = run(vals, best, every)
+        traj = run(_params_of(theta[:n_p], vars_, initial), best, every)
         follows = np.flatnonzero(
             (segs.log_index[1:] == segs.log_index[:-1])
             & (segs.start[1:] == segs.start[:-1] + segs.length[:-1])
         )
         chained = best.copy()
         chained[follows + 1] = free_of(traj[follows, segs.length[follows]], follows + 1)
-        for cand, differs in ((rest, best[:, 1] != 0.0), (chained, np.zeros(S, dtype=bool))):
-            if cand is chained:
-                differs[follows + 1] = True
-            idx = np.flatnonzero(differs)
+        for cand, idx in ((rest, np.flatnonzero(best[:, 1] != 0.0)), (chained, follows + 1)):
             if not idx.size:
                 continue
             free_c, cost_c = _polish_starts(seg_res, cand[idx], idx, diff_step, tol=POLISH_TOLERANCE)
             better = cost_c < best_cost[idx]
             best[idx[better]] = free_c[better]
             best_cost[idx[better]] = cost_c[better]
-        return best, float(best_cost.sum())
+        return best
 
     def polish_starts(theta: np.ndarray, other: np.ndarray, last_cost: np.ndarray) -> np.ndarray:
         """Each segment's start polished at the parameters of ``theta`` from its start variables there;
         where that leaves a segment's cost above ``last_cost`` (its cost before the step), also from
         ``other`` (its start before the step), the better of the two."""
-        vals = _params_of(theta[:n_p], vars_, initial)
-
-        def seg_res(free: np.ndarray, idx: np.ndarray) -> np.ndarray:
-            return residual_blocks(run(vals, free, idx), idx).transpose(1, 0, 2).reshape(idx.size, -1)
-
+        seg_res = segment_residuals(theta)
         best, cost = _polish_starts(
             seg_res, theta[n_p:].reshape(S, n_free), every, diff_step, tol=POLISH_TOLERANCE
         )
@@ -1684,7 +1701,7 @@ def calibrate(
         sub_count[0] = max(sub_count[0], own)
     # 3. each segment's start searched again at the fitted parameters (the descent stops where one
     # segment's step fails, which leaves others' start states unconverged, some in the wrong basin)
-    theta[n_p:] = best_starts(theta)[0].ravel()
+    theta[n_p:] = best_starts(theta).ravel()
     # 4. Gauss-Newton on the cost's envelope: see `ENVELOPE_STEP`
     seg_rows = (np.arange(n_ch)[:, None, None] * S + every[None, :, None]) * (L + 1) + np.arange(L + 1)
     cluster = csr_matrix(

@@ -74,7 +74,7 @@ def _recovery_table(
         ok &= good or not judged
         verdict = ("PASS" if good else "FAIL") if judged else "not identified (reported)"
         print(
-            f"{f:18s} {h:11.4g} {v:11.4g} {100 * err:+7.2f}% {100 * TOLERANCE[f]:6.0f}% {se:10.3g} "
+            f"{f:18s} {h:11.4g} {v:11.5g} {100 * err:+7.3f}% {100 * TOLERANCE[f]:6.0f}% {se:10.3g} "
             f"{ratio:+7.2f}  {verdict}"
         )
     return ok
