@@ -46,8 +46,9 @@ of their standard errors. So the fit then (i) integrates with the fitted plant's
 that is larger than the bounds' count, (ii) searches each segment's start again at the fitted parameters
 (`_polish_starts`, each segment's own damped Gauss-Newton; from the current start, from rest, and from
 the previous segment's simulated end), and (iii) takes Gauss-Newton steps on the envelope, with a
-Jacobian of central differences over 10 % (`ENVELOPE_STEP`), until no field moves by more than a
-quarter of its standard error; the standard errors come from that Jacobian.
+Jacobian of central differences over 10 % (`ENVELOPE_STEP`) and each step's start states polished
+again per segment, until no field moves by more than a quarter of its standard error; the standard
+errors come from that Jacobian. These steps solve the linearised envelope, so they do not seek its pits.
 
 Examples
 --------
