@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import resource
 import statistics
 import subprocess
@@ -201,7 +202,8 @@ def part_bad_logs() -> bool:
 
 
 def part_speed(runs: int = 3) -> bool:
-    """With-pressures calibration in a cold process (imports and compilation included), median of runs."""
+    """With-pressures calibration in a cold process (imports and compilation included: each run with an
+    empty numba cache of its own), median of runs."""
     print("\n== Speed ==")
     with tempfile.TemporaryDirectory() as d:
         logs = demo_logs(3)
@@ -215,8 +217,10 @@ def part_speed(runs: int = 3) -> bool:
         for i in range(runs):
             t0 = time.perf_counter()
             cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            # an empty numba cache of its own: the run compiles the kernels, as a first run would
+            env = {**os.environ, "NUMBA_CACHE_DIR": str(Path(d) / f"numba-cache-{i}")}
             out = subprocess.run(
-                [sys.executable, "-c", code, *paths], capture_output=True, text=True, check=True
+                [sys.executable, "-c", code, *paths], capture_output=True, text=True, check=True, env=env
             )
             wall = time.perf_counter() - t0
             cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
