@@ -687,9 +687,9 @@ class _TorchActor:
 
     Each with a ``FlattenExtractor`` on a ``Box`` observation and a ``Box`` action space.
     `from_model` gives None for anything else (another policy class, a custom features extractor,
-    SAC with gSDE, a squashed gSDE, a recurrent policy), which `LoadedAgent` then runs through
-    ``predict``. To support another
-    class, add a branch to `_stages` returning its modules in ``predict``'s order.
+    SAC with gSDE, a squashed gSDE; RecurrentPPO has its own, `_TorchRecurrentActor`), which
+    `LoadedAgent` then runs through ``predict``. To support another class, add a branch to `_stages`
+    returning its modules in ``predict``'s order.
 
     Parameters
     ----------
