@@ -956,8 +956,8 @@ class LoadedAgent:
 
             self.env_requirements = {**env_requirements(self.base), **self.env_requirements}
         self.recurrent = algo == "recurrent-ppo"
-        self._lstm_state: Any = None  # a recurrent agent's (h, c), one column per batch row
-        self._torch_state = False  # that state as tensors (the fast path's), not numpy (predict's)
+        self._lstm_state: Any = None  # a recurrent agent's (h, c), one column per batch row (tensors
+        # from the fast path, numpy arrays from predict)
         self.frame_stack = int(meta.get("frame_stack", 1) or 1)
         self._stacker = FrameStacker(self.frame_stack)
         # trained with decisions every `action_repeat` samples; deployed every `deploy_action_repeat`
@@ -1076,16 +1076,14 @@ class LoadedAgent:
         if state is None:
             starts = np.ones(n, dtype=bool)
         if self._actor is not None and deterministic:  # the same bits as predict, without its overhead
-            if state is not None and not self._torch_state:  # a state predict left (numpy)
+            if state is not None and isinstance(state[0], np.ndarray):  # a state predict left
                 state = tuple(self._actor._torch.from_numpy(x) for x in state)
             action, self._lstm_state = self._actor(net_in, state, starts)
-            self._torch_state = True
             return action
-        if state is not None and self._torch_state:
+        if state is not None and not isinstance(state[0], np.ndarray):  # the fast path's tensors
             state = tuple(x.numpy() for x in state)
         action, self._lstm_state = self.model.predict(net_in, state=state, episode_start=starts,
                                                       deterministic=deterministic)  # fmt: skip
-        self._torch_state = False
         return action
 
     def _policy_actions(self, net_in: np.ndarray, deterministic: bool) -> np.ndarray:
