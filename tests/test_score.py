@@ -368,3 +368,17 @@ def test_jobs_default_to_the_usable_cpus_and_give_the_records_of_jobs_1(tmp_path
     assert score.main(fresh) == 0  # without --resume the cells there are run again
     last = [x for x in log.read_text().splitlines() if "jobs to run" in x][-1]
     assert f"score: {n // 2} of {n // 2} jobs to run (0 have results" in last
+
+
+def test_every_controller_id_has_a_colour_of_its_own_in_the_plots() -> None:
+    """The bar chart and the trajectory plots tell controllers apart by colour: every id the registry
+    knows (hand-written, shipped agents, their nonlinear variants) has a style with a colour no other id
+    shares (without one, matplotlib's ten-colour cycle gave two ids each colour once 19 were plotted)."""
+    from controllers.registry import CONTROLLER_IDS
+    from controllers.rl import AGENT_IDS
+    from pneumatic_gym.evaluation.report import style
+
+    ids = sorted({*CONTROLLER_IDS, *AGENT_IDS})
+    colours = {cid: style(cid).get("color") for cid in ids}
+    assert not [cid for cid, c in colours.items() if c is None], "ids without a colour"
+    assert len(set(colours.values())) == len(ids), colours

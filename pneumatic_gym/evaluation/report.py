@@ -386,6 +386,13 @@ _STYLE = {
     "ppo-nl": {"color": "#d4a000", "lw": 0.9, "ls": "--"},
     "sac-nl": {"color": "#4a2c17", "lw": 0.9, "ls": "--"},
     "td3-nl": {"color": "#9b1d8a", "lw": 0.9, "ls": "--"},
+    # the residual agents (a correction on the tuned fuzzy-pd), the recurrent and the load-observing ones
+    "ppo-res": {"color": "#1b9e77", "lw": 1.0},
+    "ppo-res-nl": {"color": "#66a61e", "lw": 1.0, "ls": "--"},
+    "recurrent-ppo-res": {"color": "#7570b3", "lw": 1.0},
+    "recurrent-ppo-res-nl": {"color": "#b3b0e0", "lw": 1.0, "ls": "--"},
+    "ppo-spring-res": {"color": "#00008b", "lw": 1.0},
+    "ppo-spring-res-nl": {"color": "#6a8caf", "lw": 1.0, "ls": "--"},
 }
 
 
