@@ -11,6 +11,7 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -333,6 +334,52 @@ def test_cost_weighted_time_left_is_within_two_of_the_truth_after_a_tenth() -> N
 
     assert worst_ratio(expected) < 2.0
     assert worst_ratio(steps) > 4.0  # the test can fail: step counts are not costs
+
+
+def _two_worker_worst_ratio(true: Any, expected: Any, bar_workers: int, after: float = 0.1) -> float:
+    """Two workers take the items costliest-expected first (as `_run_pool` submits them), each reporting
+    ten parts of itself; the worst of predicted / true time left and its inverse from ``after`` of the
+    run to its last 1 %."""
+    import heapq
+
+    clock = _FakeClock()
+    bar = jobs.CostProgress({f"c{i}": c for i, c in enumerate(expected)}, enabled=False, clock=clock,
+                            workers=bar_workers)  # fmt: skip
+    order = sorted(range(len(true)), key=lambda i: -expected[i])
+    events: list[tuple[float, int, int]] = []  # (time, item, part) of every progress report
+    free = [0.0, 0.0]
+    for i in order:  # a worker takes the next item when it is free
+        start = heapq.heappop(free)
+        for part in range(1, 11):
+            events.append((start + true[i] * part / 10, i, part))
+        heapq.heappush(free, start + true[i])
+    end = max(free)
+    worst = 1.0
+    for t, i, part in sorted(events):
+        clock.now = t
+        if part == 10:
+            bar.finish(f"c{i}")
+        else:
+            bar.partial(f"c{i}", part / 10)
+        left, actual = bar.left(), end - t
+        if t >= after * end and actual > 0.01 * end and left is not None:
+            worst = max(worst, left / actual, actual / max(left, 1e-12))
+    return worst
+
+
+def test_time_left_with_two_workers_holds_at_the_tail_where_one_long_cell_runs_alone() -> None:
+    """A benchmark on two workers: many cheap cells and three long ones, costs right to +-20 %. The third
+    long cell runs alone at the end while the other worker idles: the time left is that cell's cost left
+    at one worker's rate, not the cost left shared by two (which predicted half the truth and less: 0.2 s
+    of a true 6.5 s in a measured run). Within a factor of two from 10 % of the run to its last 1 %; the
+    bar that ignores the workers is off by more."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    true = np.concatenate([rng.uniform(0.05, 0.3, 40), rng.uniform(15.0, 20.0, 3)])
+    expected = true * rng.uniform(0.8, 1.2, true.size)
+    assert _two_worker_worst_ratio(true, expected, bar_workers=2) < 2.0
+    assert _two_worker_worst_ratio(true, expected, bar_workers=1) > 2.0  # the bound matters
 
 
 def test_progress_log_records_predictions_and_the_check_reads_them(tmp_path: Path) -> None:

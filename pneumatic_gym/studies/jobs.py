@@ -437,7 +437,8 @@ class CostProgress:
     an item is done in parts (`partial`, the fraction it reports of itself) or at once (`finish`). The
     time left is the time taken so far times the expected cost left over the cost done since the bar
     started: exact when the costs are right in proportion, whatever the machine's speed; counting items
-    where every cost is 1.
+    where every cost is 1. With several workers it is at least the costliest unfinished item's cost left
+    at one worker's rate (the run cannot end before its longest item, however many workers idle then).
 
     Parameters
     ----------
@@ -455,13 +456,16 @@ class CostProgress:
         check the prediction against the time the run really took (`progress_log_check`).
     unit : str
         What an item is called in the bar (``"jobs"``, ``"cells"``).
+    workers : int
+        How many items run at once (the attribute may be set once the backend knows it).
     clock : callable
         Seconds, monotonic (tests pass a fake one).
     """
 
     def __init__(self, costs: Mapping[str, float], done: Iterable[str] = (), *, enabled: bool = True,
                  log_file: Path | None = None, progress_log: Path | None = None, unit: str = "jobs",
-                 clock: Callable[[], float] = time.perf_counter, log_every: float = 0.5) -> None:  # fmt: skip
+                 workers: int = 1, clock: Callable[[], float] = time.perf_counter,
+                 log_every: float = 0.5) -> None:  # fmt: skip
         self.costs = {str(k): float(v) for k, v in costs.items()}
         bad = [k for k, v in self.costs.items() if not 0.0 < v < float("inf")]
         if bad:
@@ -473,6 +477,7 @@ class CostProgress:
         self.initial = self.done = sum(self.costs[k] for k, f in self.fraction.items() if f >= 1.0)
         self.finished = {k for k, f in self.fraction.items() if f >= 1.0}
         self.unit, self.clock, self.log_every = unit, clock, log_every
+        self.workers = max(1, int(workers))
         self.t0 = clock()
         self.log_file, self.enabled = log_file, enabled
         self.label = ""
@@ -501,12 +506,19 @@ class CostProgress:
         return len(self.finished)
 
     def left(self) -> float | None:
-        """Seconds left by the expected costs: elapsed x (cost left / cost done since the start); None
-        before anything was done."""
+        """Seconds left by the expected costs: elapsed x (cost left / cost done since the start), and at
+        least the costliest unfinished item's cost left at one worker's rate (elapsed x workers / cost
+        done); None before anything was done."""
         ran = self.done - self.initial
         if ran <= 0.0:
             return None
-        return (self.clock() - self.t0) * max(0.0, self.total - self.done) / ran  # no rounding below 0
+        elapsed = self.clock() - self.t0
+        spread = elapsed * max(0.0, self.total - self.done) / ran  # no rounding below 0
+        if self.workers == 1:
+            return spread
+        longest = max((self.costs[k] * (1.0 - f) for k, f in self.fraction.items()
+                       if k not in self.finished), default=0.0)  # fmt: skip
+        return max(spread, elapsed * self.workers * longest / ran)
 
     def _status(self) -> str:
         elapsed = self.clock() - self.t0
@@ -666,7 +678,7 @@ def run_jobs(
             stored[job.key] = doc
     todo = [j for j in jobs if j.key not in stored]
     bar = CostProgress({j.key: j.cost for j in jobs}, done=stored, enabled=progress,
-                       log_file=folder / "study.log",
+                       log_file=folder / "study.log", workers=1,
                        progress_log=None if progress_log is None else Path(progress_log))  # fmt: skip
     failures: list[JobFailure] = []
     backend_info: dict[str, Any] = {"backend": backend}
@@ -751,6 +763,7 @@ def _drain(queue: Any, bar: CostProgress) -> None:
 def _run_pool(todo: list[Job], folder: Path, finish: Callable[..., None], bar: CostProgress, workers: int,
               blas_threads: int = BLAS_THREADS) -> dict[str, Any]:  # fmt: skip
     workers = min(workers, len(todo))
+    bar.workers = workers
     ctx = multiprocessing.get_context("spawn")  # no fork of a process that may hold torch threads
     reports = ctx.Queue()
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_pool_worker,
@@ -869,6 +882,7 @@ def _run_ray(todo: list[Job], folder: Path, finish: Callable[..., None], bar: Co
         resources = ray.cluster_resources()
         info["cluster_cpus"] = resources.get("CPU", 0)
         info["nodes"] = sum(1 for n in ray.nodes() if n.get("Alive"))
+        bar.workers = max(1, min(len(todo), int(info["cluster_cpus"] or 1)))
         bar.say(f"ray: {info['nodes']} node(s), {info['cluster_cpus']:g} CPUs "
                 f"({'a local instance' if local_instance else address or 'the session in use'})")  # fmt: skip
         tracker = _start_tracker(ray)

@@ -4,18 +4,21 @@ Run from the repository root::
 
     python -m benchmarks.main_job_time                       # against 494a4a5, the default run
     python -m benchmarks.main_job_time --jobs1 --write-costs pneumatic_gym/studies/cell_costs.json
+    python -m benchmarks.main_job_time --pairs 3             # three pairs back to back: the median ratio
 
 It makes a ``git worktree`` of ``--baseline`` in a temporary folder, runs ``python -m benchmarks.score
 --no-plots --out DIR`` there (that commit's code), then the same command in this checkout, and prints
-both wall times, their CPU times (every process of the run), their ratios and the load average around
-each run (on a machine shared with other work a run on two processes takes a larger share of it than a
-run on one: the CPU times tell the work apart from the share). It then compares the two runs'
-records field for field (the benchmark's numbers are meant to stay the same), reads this run's
-progress log (``--progress-log``) to show how far the progress bar's time left was from the truth after
-the first 10 % of the run, and with ``--jobs1`` runs this checkout once more with ``--jobs 1`` and
-checks its records equal the default run's. ``--write-costs FILE`` stores the default run's cell times
-as the progress bar's cost table (`pneumatic_gym.studies.score.cost_table`). Extra ``score`` arguments
-go after ``--`` (both runs get them). Pause other work on the machine for a timing you quote.
+both wall times (``--pairs N``: N such pairs, one after the other, and the median ratio), their CPU
+times (every process of the run), their ratios and the load average around each run (on a machine
+shared with other work a run on two processes takes a larger share of it than a run on one: the CPU
+times tell the work apart from the share). It then compares the two runs' records field for field on
+the controllers both score (the benchmark's numbers are meant to stay the same; the controllers only
+this checkout scores are named), reads each run's progress log (``--progress-log``) to show how far the
+progress bar's time left was from the truth after the first 10 % of the run, and with ``--jobs1`` runs
+this checkout once more with ``--jobs 1`` and checks its records equal the default run's.
+``--write-costs FILE`` stores the default run's cell times as the progress bar's cost table
+(`pneumatic_gym.studies.score.cost_table`). Extra ``score`` arguments go after ``--`` (both runs get
+them). Pause other work on the machine for a timing you quote.
 """
 
 from __future__ import annotations
@@ -104,40 +107,67 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="also run this checkout with --jobs 1 and compare its records")
     parser.add_argument("--write-costs", default=None, metavar="FILE",
                         help="write the default run's cell times as the progress bar's cost table")
+    parser.add_argument("--pairs", type=int, default=1, metavar="N",
+                        help="N back-to-back pairs (baseline, then this checkout); the median ratio")
     parser.add_argument("score_args", nargs="*", help="extra benchmarks.score arguments (after --)")
     args = parser.parse_args(argv)
+    if args.pairs < 1:
+        parser.error(f"--pairs must be at least 1, got {args.pairs}")
     root = Path.cwd()  # the checkout to time: run from its root
     with tempfile.TemporaryDirectory(prefix="main-job-time-") as tmp:
         tmp_path = Path(tmp)
         base_tree = tmp_path / "baseline"
         subprocess.run(["git", "-C", str(root), "worktree", "add", "--detach", str(base_tree), args.baseline],
                        check=True, capture_output=True)  # fmt: skip
+        command = " ".join(["python -m benchmarks.score --no-plots", *args.score_args])
+        ratios: list[float] = []
+        logs: list[Path] = []
         try:
-            command = " ".join(["python -m benchmarks.score --no-plots", *args.score_args])
-            print(f"baseline {args.baseline}: {command}", flush=True)
-            base = timed_score(base_tree, tmp_path / "base-out", args.score_args)
-            print(f"  {base['wall_s']:.1f} s wall, {base['cpu_s']:.1f} s CPU (load average "
-                  f"{base['load_before']} -> {base['load_after']})", flush=True)  # fmt: skip
+            for pair in range(1, args.pairs + 1):
+                label = f"pair {pair}/{args.pairs}: " if args.pairs > 1 else ""
+                print(f"{label}baseline {args.baseline}: {command}", flush=True)
+                # a fresh output folder per run: a folder with results would be resumed, not run
+                base = timed_score(base_tree, tmp_path / f"base-out-{pair}", args.score_args)
+                print(f"  {base['wall_s']:.1f} s wall, {base['cpu_s']:.1f} s CPU (load average "
+                      f"{base['load_before']} -> {base['load_after']})", flush=True)  # fmt: skip
+                print(f"{label}this checkout: the same command", flush=True)
+                logs.append(tmp_path / f"progress-{pair}.jsonl")
+                new = timed_score(root, tmp_path / f"new-out-{pair}",
+                                  [*args.score_args, "--progress-log", str(logs[-1])])  # fmt: skip
+                print(f"  {new['wall_s']:.1f} s wall, {new['cpu_s']:.1f} s CPU (load average "
+                      f"{new['load_before']} -> {new['load_after']}), --jobs "
+                      f"{new['results']['provenance'].get('jobs')}", flush=True)  # fmt: skip
+                ratios.append(new["wall_s"] / base["wall_s"])
+                print(f"  ratio (this / baseline): wall {ratios[-1]:.3f}, "
+                      f"CPU {new['cpu_s'] / base['cpu_s']:.3f}", flush=True)  # fmt: skip
         finally:
             subprocess.run(["git", "-C", str(root), "worktree", "remove", "--force", str(base_tree)],
                            check=False, capture_output=True)  # fmt: skip
-        log = tmp_path / "progress.jsonl"
-        print("this checkout: the same command", flush=True)
-        new = timed_score(root, tmp_path / "new-out", [*args.score_args, "--progress-log", str(log)])
-        print(f"  {new['wall_s']:.1f} s wall, {new['cpu_s']:.1f} s CPU (load average {new['load_before']} -> "
-              f"{new['load_after']}), --jobs {new['results']['provenance'].get('jobs')}",
-              flush=True)  # fmt: skip
-        print(f"ratio (this / baseline): wall {new['wall_s'] / base['wall_s']:.3f}, "
-              f"CPU {new['cpu_s'] / base['cpu_s']:.3f}")
-        rows = progress_log_check(log)
-        if rows:
+        if args.pairs > 1:
+            import statistics
+
+            print(f"wall ratio over {args.pairs} pairs: median {statistics.median(ratios):.3f} "
+                  f"(from {min(ratios):.3f} to {max(ratios):.3f})")  # fmt: skip
+        for pair, log in enumerate(logs, 1):
+            rows = progress_log_check(log)
+            if not rows:
+                continue
             worst = max(rows, key=lambda r: max(r["ratio"], 1.0 / r["ratio"]))
-            print(f"progress bar after 10 % of the run: predicted / actual time left from "
+            label = f"pair {pair}: " if args.pairs > 1 else ""
+            print(f"{label}progress bar after 10 % of the run: predicted / actual time left from "
                   f"{min(r['ratio'] for r in rows):.2f} to {max(r['ratio'] for r in rows):.2f} "
                   f"(worst at {worst['t']:.1f} s: {worst['predicted']:.1f} s predicted, "
                   f"{worst['actual']:.1f} s actual; {len(rows)} predictions)")  # fmt: skip
-        diffs = compare_records(base["results"]["records"], new["results"]["records"])
-        print(f"records against the baseline: {len(new['results']['records'])} records, "
+        # the controllers both commits score (this checkout may score more: its own are listed)
+        base_ids = {r["controller"] for r in base["results"]["records"]}
+        new_records = new["results"]["records"]
+        extra = sorted({r["controller"] for r in new_records} - base_ids)
+        common = [r for r in new_records if r["controller"] in base_ids]
+        diffs = compare_records(base["results"]["records"], common)
+        if extra:
+            print(f"controllers the baseline does not score: {', '.join(extra)} "
+                  f"({len(new_records) - len(common)} records, not compared)")  # fmt: skip
+        print(f"records against the baseline: {len(common)} records, "
               + ("identical, field for field" if not diffs else f"{len(diffs)} differences:"))
         for line in diffs[:20]:
             print(f"  {line}")
