@@ -382,3 +382,17 @@ def test_every_controller_id_has_a_colour_of_its_own_in_the_plots() -> None:
     colours = {cid: style(cid).get("color") for cid in ids}
     assert not [cid for cid, c in colours.items() if c is None], "ids without a colour"
     assert len(set(colours.values())) == len(ids), colours
+
+
+def test_partial_results_are_rewritten_at_most_every_so_many_seconds(tmp_path):
+    """The partial results.json (complete: false) is written at the first complete scenario, then only
+    once `PARTIAL_EVERY_S` has passed since the last write: calls sooner are skipped, not queued."""
+    clock = [0.0]
+    partial = score.PartialResults(tmp_path, {"command_line": "x"}, every=30.0, clock=lambda: clock[0])
+    record = {"controller": "zero", "scenario": "monte-carlo", "seed": 0, "iae": 1.0}
+    for t, n in [(0.0, 1), (10.0, 2), (29.9, 3), (31.0, 4), (45.0, 5)]:
+        clock[0] = t
+        partial([record] * n)
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert partial.writes == 2 and data["complete"] is False and len(data["records"]) == 4
+    assert score.PARTIAL_EVERY_S > 0

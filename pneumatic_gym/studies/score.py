@@ -278,6 +278,32 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     return args
 
 
+PARTIAL_EVERY_S = 30.0
+"""The partial ``results.json`` / ``results.csv`` (``complete: false``) are rewritten when a scenario is
+complete, at most once in this many seconds: a rewrite of the default run's 38,000 records takes a few
+seconds, and the last scenarios complete within seconds of each other, just before the final write.
+Every finished cell is kept in ``<out>/jobs/`` either way (``--resume``)."""
+
+
+class PartialResults:
+    """Writes the partial results (`report.write_results` with ``complete=False``), at most once every
+    ``every`` seconds: a call sooner after the last write is skipped (the final write follows)."""
+
+    def __init__(self, out: Path, provenance: dict[str, Any], every: float = PARTIAL_EVERY_S,
+                 clock: Any = time.monotonic) -> None:  # fmt: skip
+        self.out, self.provenance, self.every, self.clock = out, provenance, float(every), clock
+        self.last = -float("inf")
+        self.writes = 0
+
+    def __call__(self, records: list[dict[str, Any]]) -> None:
+        now = self.clock()
+        if now - self.last < self.every:
+            return
+        report.write_results(self.out, self.provenance, records, complete=False)
+        self.last = self.clock()
+        self.writes += 1
+
+
 COST_TABLE = Path(__file__).resolve().parent / "cell_costs.json"
 """Each cell's measured seconds in the default run (`cell_costs`): the progress bar's weights."""
 
@@ -590,7 +616,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     seeds_info = _training_seeds_info(controllers, args.all_seeds)
     if seeds_info and not args.all_seeds:
         print("note: each learned agent is scored at its shipped training seed only ("
-              + ", ".join(f"{c}: seed {v['shipped']} of {len(v['available'])}" for c, v in seeds_info.items())
+              + ", ".join(f"{c}: seed {v['shipped']} (one of {len(v['available'])} seeds)"
+                          for c, v in seeds_info.items())
               + "); --all-seeds scores every training seed", flush=True)  # fmt: skip
     prov = report.provenance(
         params=plant, dt=scenarios[0].dt, command_line=["python", "-m", "benchmarks.score", *sys.argv[1:]],
@@ -630,9 +657,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         for s in scenarios:
             trajectories[s.name] = {}
 
-        def write_partial(done: list[dict[str, Any]]) -> None:
-            report.write_results(out, prov, done, complete=False)
-
+        write_partial = PartialResults(out, prov)
         records, trajectories, prov["timings_s"] = _run_cells(args, controllers, own, scenarios, costs,
                                                               write_partial)  # fmt: skip
         scenarios_done: list[Scenario] = []
@@ -640,6 +665,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         print(f"running {cells} cells ({len(controllers)} controllers x {len(scenarios)} scenarios) in this "
               "process (--jobs 1)", flush=True)  # fmt: skip
         scenarios_done = scenarios
+    partial = PartialResults(out, prov)
     progress = CostProgress({_cell_key(*k): v for k, v in costs.items() if _scored(*k)},
                             enabled=bool(scenarios_done),
                             progress_log=Path(args.progress_log) if args.progress_log and scenarios_done
@@ -683,7 +709,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 progress.finish(cell, None if progress.bar is not None else
                                 f"{cid} on {s.name}: {traj.wall_time:.2f} s")  # fmt: skip
             prov["timings_s"] = timings
-            report.write_results(out, prov, records, complete=False)
+            partial(records)
     finally:
         progress.close()
     tic = time.perf_counter()

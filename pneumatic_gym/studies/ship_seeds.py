@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from controllers.registry import LEARNED, SEEDS_DIR
-from controllers.rl import CHECKPOINT_DIR, import_sb3
+from controllers.rl import CHECKPOINT_DIR, algo_class
 from pneumatic_gym.files import write_atomic_path, write_json_atomic
 from pneumatic_gym.studies import prog_name
 
@@ -50,9 +50,7 @@ def relative_command(command: str) -> str:
 
 def compact_model(src: Path, dest: Path, algo: str) -> None:
     """Save the SB3 model ``src`` to ``dest`` without its optimizers' state (written whole or not at all)."""
-    sb3 = import_sb3()
-    cls = {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
-    model = cls.load(str(src), device="cpu")
+    model = algo_class(algo).load(str(src), device="cpu")  # any algorithm load_agent loads (RecurrentPPO too)
     names, _ = model._get_torch_save_params()
     for name in names:
         if name.endswith("optimizer"):
