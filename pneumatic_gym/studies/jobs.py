@@ -678,7 +678,7 @@ def run_jobs(
             stored[job.key] = doc
     todo = [j for j in jobs if j.key not in stored]
     bar = CostProgress({j.key: j.cost for j in jobs}, done=stored, enabled=progress,
-                       log_file=folder / "study.log", workers=1,
+                       log_file=folder / "study.log",
                        progress_log=None if progress_log is None else Path(progress_log))  # fmt: skip
     failures: list[JobFailure] = []
     backend_info: dict[str, Any] = {"backend": backend}

@@ -650,6 +650,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     timings: dict[str, dict[str, float]] = {}
     agents: dict[Path, Any] = {}  # learned agents by checkpoint file: each loaded once per run
     first = scenarios[0]
+    partial = PartialResults(out, prov)  # the partial results.json / .csv, on both paths below
     if args.backend == "ray" or (args.jobs or 1) > 1:
         where = "on Ray" if args.backend == "ray" else f"as jobs on {min(args.jobs, cells)} local processes"
         print(f"running {cells} cells ({len(controllers)} controllers x {len(scenarios)} scenarios) {where} "
@@ -657,15 +658,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         for s in scenarios:
             trajectories[s.name] = {}
 
-        write_partial = PartialResults(out, prov)
         records, trajectories, prov["timings_s"] = _run_cells(args, controllers, own, scenarios, costs,
-                                                              write_partial)  # fmt: skip
+                                                              partial)  # fmt: skip
         scenarios_done: list[Scenario] = []
     else:
         print(f"running {cells} cells ({len(controllers)} controllers x {len(scenarios)} scenarios) in this "
               "process (--jobs 1)", flush=True)  # fmt: skip
         scenarios_done = scenarios
-    partial = PartialResults(out, prov)
     progress = CostProgress({_cell_key(*k): v for k, v in costs.items() if _scored(*k)},
                             enabled=bool(scenarios_done),
                             progress_log=Path(args.progress_log) if args.progress_log and scenarios_done
