@@ -707,6 +707,9 @@ class _TorchActor:
         self.policy = policy
         self.stages = tuple(stages)
         self._ops = tuple(op for stage in self.stages for op in _ops(stage, torch))
+        # every op a function of its input and detached tensors: no graph is built without a context
+        self._graph_free = all(op is torch.tanh or op is torch.relu or getattr(op, "graph_free", False)
+                               for op in self._ops)  # fmt: skip
         self.squash = bool(policy.squash_output)
         self.low, self.high = policy.action_space.low, policy.action_space.high
         self._zero_bound = bool(np.any(self.low == 0) or np.any(self.high == 0))
@@ -724,36 +727,58 @@ class _TorchActor:
             return None
         return None if stages is None else cls(policy, stages)
 
-    def _tensor(self, net_in: np.ndarray, shape: tuple[int, ...] | None = None) -> Any:
-        """``net_in`` copied into the float32 tensor kept for its batch size (and shape)."""
-        shape = (int(net_in.shape[0]), *self.obs_shape) if shape is None else shape
+    def _slot(self, shape: tuple[int, ...]) -> tuple[Any, np.ndarray]:
+        """The float32 input tensor kept for ``shape`` and its numpy view (the same memory)."""
         slot = self._inputs.get(shape)
         if slot is None:
             tensor = self._torch.zeros(shape, dtype=self._torch.float32)
             slot = self._inputs[shape] = (tensor, tensor.numpy())
-        tensor, view = slot
+        return slot
+
+    def _tensor(self, net_in: np.ndarray, shape: tuple[int, ...] | None = None) -> Any:
+        """``net_in`` copied into the float32 tensor kept for its batch size (and shape)."""
+        shape = (int(net_in.shape[0]), *self.obs_shape) if shape is None else shape
+        tensor, view = self._slot(shape)
         np.copyto(view, np.reshape(net_in, view.shape))
         if self.policy.training:  # predict puts the policy in eval mode at every call
             self.policy.set_training_mode(False)
         return tensor
 
-    def _actions(self, out: Any) -> np.ndarray:
-        """``predict``'s post-processing of the network's output tensor (unscale or clip)."""
+    def input_view(self, n: int) -> np.ndarray:
+        """The float32 array ``(n, *obs_shape)`` that `run` reads: write a batch of network inputs into it
+        (``LoadedAgent.normalize(obs, out=view)``) to skip `__call__`'s copy."""
+        return self._slot((int(n), *self.obs_shape))[1]
+
+    def _actions(self, out: Any, in_place: bool = False) -> np.ndarray:
+        """``predict``'s post-processing of the network's output tensor (unscale or clip); ``in_place``
+        clips the output's own memory (a tensor the ops just made, used by nothing else)."""
         actions = out.numpy().reshape((-1, *self.action_shape))
         if self.squash:
             return self.policy.unscale_action(actions)
+        dest = actions if in_place else None
         if self._zero_bound:
-            return np.clip(actions, self.low, self.high)
-        return _clip(actions, self.low, self.high)
+            return np.clip(actions, self.low, self.high, out=dest)
+        return _clip(actions, self.low, self.high, out=dest)
 
-    def __call__(self, net_in: np.ndarray) -> np.ndarray:
-        """Actions ``(N, *action_shape)`` for float32 network inputs ``(N, *obs_shape)``, as ``predict``."""
-        tensor = self._tensor(net_in)
+    def run(self, n: int) -> np.ndarray:
+        """Actions ``(n, *action_shape)`` for the inputs written into ``input_view(n)``, as ``predict``."""
+        out = self._slot((int(n), *self.obs_shape))[0]
+        if self.policy.training:  # predict puts the policy in eval mode at every call
+            self.policy.set_training_mode(False)
+        if self._graph_free:
+            for op in self._ops:
+                out = op(out)
+            return self._actions(out, in_place=True)
         with self._torch.inference_mode():
-            out = tensor
             for op in self._ops:
                 out = op(out)
             return self._actions(out)
+
+    def __call__(self, net_in: np.ndarray) -> np.ndarray:
+        """Actions ``(N, *action_shape)`` for float32 network inputs ``(N, *obs_shape)``, as ``predict``."""
+        n = int(net_in.shape[0])
+        np.copyto(self.input_view(n), np.reshape(net_in, (n, *self.obs_shape)))
+        return self.run(n)
 
 
 class _TorchRecurrentActor(_TorchActor):
@@ -766,12 +791,15 @@ class _TorchRecurrentActor(_TorchActor):
     gSDE), and converts the state back to numpy. This runs the same ``_process_sequence`` (so the same
     reset of a row's state at its episode start) and modules on reused input tensors, and keeps the state
     as the tensors ``_process_sequence`` returns (the same float32 values): the same bits as ``predict``
-    (``tests/test_rl.py``). The state of a new batch is zeros, as ``predict`` starts it.
+    (``tests/test_rl.py``). The state of a new batch is zeros, as ``predict`` starts it. A call where no
+    row starts runs the branch ``_process_sequence`` takes then (one ``lstm_actor`` call on the
+    ``(1, N, d)`` sequence) without its checks on tensors (about 40 us of a 350 us call here).
     """
 
     def __init__(self, policy: Any, stages: Sequence[Any]) -> None:
         super().__init__(policy, stages)
         self._hidden_shape = tuple(policy.lstm_hidden_state_shape)
+        self._features = tuple(_ops(policy.pi_features_extractor, self._torch))  # () for a flat Box
 
     @classmethod
     def from_model(cls, model: Any) -> _TorchRecurrentActor | None:
@@ -794,9 +822,16 @@ class _TorchRecurrentActor(_TorchActor):
             layers, _, size = self._hidden_shape
             zeros = torch.zeros((layers, n, size), dtype=torch.float32)
             state = (zeros, zeros)
+        lstm = self.policy.lstm_actor
         with torch.inference_mode():
-            features = self.policy.pi_features_extractor(tensor)
-            out, state = self.policy._process_sequence(features, state, starts, self.policy.lstm_actor)
+            features = tensor
+            for op in self._features:
+                features = op(features)
+            if np.any(episode_start):
+                out, state = self.policy._process_sequence(features, state, starts, lstm)
+            else:  # what _process_sequence runs when no row starts: one LSTM step of every row
+                out, state = lstm(features.reshape((n, 1, lstm.input_size)).swapaxes(0, 1), state)
+                out = torch.flatten(out.transpose(0, 1), start_dim=0, end_dim=1)
             for op in self._ops:
                 out = op(out)
             return self._actions(out), state
@@ -831,8 +866,16 @@ def _ops(stage: Any, torch: Any) -> list[Any]:
     if kind is nn.Sequential:
         return [op for child in stage for op in _ops(child, torch)]
     if kind is nn.Linear:
-        weight, bias = stage.weight, stage.bias
-        return [lambda x: torch.nn.functional.linear(x, weight, bias)]
+        # detached: the same storage (an optimiser's in-place steps and ``load_state_dict`` are seen),
+        # no autograd graph, so the call needs no ``inference_mode`` context (about 10 us a call)
+        weight = stage.weight.detach()
+        bias = None if stage.bias is None else stage.bias.detach()
+
+        def linear(x: Any) -> Any:
+            return torch.nn.functional.linear(x, weight, bias)
+
+        linear.graph_free = True  # type: ignore[attr-defined]
+        return [linear]
     if kind is nn.Tanh:
         return [torch.tanh]
     if kind is nn.ReLU and not stage.inplace:
@@ -969,7 +1012,7 @@ class LoadedAgent:
         if total % self.frame_stack:
             raise ValueError(f"model input size {total} is not a multiple of frame_stack {self.frame_stack}")
         self._dim = total // self.frame_stack
-        # the fast path of `_policy_actions` (None: a policy class it does not know, run through predict)
+        # the fast path of `predict` (None: a policy class it does not know, run through model.predict)
         self._actor: Any = (_TorchRecurrentActor if self.recurrent else _TorchActor).from_model(model)
         self._norm = None  # (mean, std, clip) of `normalize`, std = sqrt(var + eps) computed once
         if obs_stats is not None and obs_stats["norm_obs"]:
@@ -1016,15 +1059,22 @@ class LoadedAgent:
         stats = None if vecnorm is None else vecnormalize_stats(vecnorm)
         return cls(algo, model, stats, meta)
 
-    def normalize(self, observation: np.ndarray) -> np.ndarray:
-        """The (stacked) observation as the network saw it in training (clipped z-score), float32."""
-        obs = np.asarray(observation, dtype=np.float64)
-        if self._norm is not None:
+    def normalize(self, observation: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """The (stacked) observation as the network saw it in training (clipped z-score), float32.
+
+        In float64 as ``VecNormalize.normalize_obs`` computes it, then rounded to float32 (as ``predict``
+        makes its input tensor); into ``out`` (a float32 array of the observation's size) if given."""
+        if self._norm is None:
+            obs = np.asarray(observation, dtype=np.float64)
+        else:
             mean, std, clip = self._norm
-            obs = np.subtract(obs, mean)  # a new array: ``observation`` may be the caller's float64 one
+            obs = np.subtract(observation, mean, dtype=np.float64)  # a new array, never the caller's
             np.divide(obs, std, out=obs)
             (_clip if clip != 0 else np.clip)(obs, -clip, clip, out=obs)
-        return obs.astype(np.float32)
+        if out is None:
+            return obs.astype(np.float32)
+        np.copyto(out, obs.reshape(out.shape))
+        return out
 
     def predict(
         self,
@@ -1052,12 +1102,17 @@ class LoadedAgent:
             base_action, _ = self.base.predict(observation, episode_start=episode_start, deterministic=True)
 
         def decide() -> np.ndarray:
-            net_in = self.normalize(self._stacker(flat, episode_start))
+            stacked = self._stacker(flat, episode_start)
             if self.recurrent:
-                action = self._recurrent_actions(net_in, episode_start, deterministic)
+                action = self._recurrent_actions(self.normalize(stacked), episode_start, deterministic)
+            elif self._actor is not None and deterministic:  # the same bits as predict, without its overhead
+                n = stacked.shape[0]
+                self.normalize(stacked, out=self._actor.input_view(n))
+                action = self._actor.run(n)
             else:
-                action = self._policy_actions(net_in, deterministic)
-            return _clip(np.asarray(action, dtype=np.float32), -1.0, 1.0).reshape(-1, 1)
+                action = self.model.predict(self.normalize(stacked), deterministic=deterministic)[0]
+            action = np.asarray(action, dtype=np.float32)  # a new array each call (ours to clip in place)
+            return _clip(action, -1.0, 1.0, out=action).reshape(-1, 1)
 
         action = self._repeater(flat.shape[0], episode_start, decide)
         if base_action is not None:
@@ -1085,16 +1140,6 @@ class LoadedAgent:
         action, self._lstm_state = self.model.predict(net_in, state=state, episode_start=starts,
                                                       deterministic=deterministic)  # fmt: skip
         return action
-
-    def _policy_actions(self, net_in: np.ndarray, deterministic: bool) -> np.ndarray:
-        """``model.predict(net_in, deterministic)[0]``, without its per-call overhead where it can.
-
-        Deterministic actions of a policy class `_TorchActor` knows run through it (the same torch
-        modules on the same float32 input: the same bits); anything else goes through ``predict``.
-        """
-        if self._actor is not None and deterministic:
-            return self._actor(net_in)
-        return self.model.predict(net_in, deterministic=deterministic)[0]
 
     def reset(self, num_envs: int | None = None) -> None:
         """A new episode for every row: clears the frame-stack history, the held action and the LSTM
