@@ -537,3 +537,25 @@ def test_unknown_policy_class_falls_back_to_predict() -> None:
             agent.predict(obs)
         del model.predict
         np.testing.assert_array_equal(agent.predict(obs)[0], expected)
+
+
+def test_fast_path_of_a_live_model_acts_with_its_current_weights() -> None:
+    """`LoadedAgent.from_model` shares the model: after more training (the optimiser's in-place steps)
+    and after ``set_parameters`` (``load_state_dict``), the fast path acts as ``model.predict`` does now,
+    not with the weights it was built from."""
+    import stable_baselines3 as sb3
+
+    env = make_sb3_vec_env(2, max_episode_steps=50, seed=0)
+    model = sb3.PPO("MlpPolicy", env, seed=0, device="cpu", n_steps=64, batch_size=32,
+                    policy_kwargs={"net_arch": [8]})  # fmt: skip
+    agent = LoadedAgent.from_model(model)
+    assert agent._actor is not None
+    obs = np.random.default_rng(1).normal(0.0, 0.05, (5, 4)).astype(np.float32)
+    start = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    before = agent._actor(obs).copy()
+    model.learn(256)
+    after = agent._actor(obs)
+    assert not np.array_equal(before, after)
+    np.testing.assert_array_equal(after, model.predict(obs, deterministic=True)[0])
+    model.policy.load_state_dict(start)
+    np.testing.assert_array_equal(agent._actor(obs), before)
