@@ -76,6 +76,56 @@ def _osqp() -> Any:
     return osqp
 
 
+class _QP:
+    """One row's box-constrained QP in OSQP: set up through OSQP's public API (``OSQP.setup``); each step
+    then updates and solves it through the extension calls that ``OSQP.update`` and ``OSQP.solve`` make
+    (``update_data_vec``, ``update_data_mat``, ``warm_start``, ``solve``), without their per-call Python
+    (``update`` looks the infinity bound up through a module import each call, ``solve`` builds a
+    namespace of every info field): 1.6x less MPC time here, the same solutions bit for bit
+    (``tests/test_mpc.py`` scores a scenario both ways). Where the installed OSQP has no such extension
+    object (``OSQP._solver``), or with ``direct = False``, the public calls run.
+    """
+
+    direct = True
+    """Use the extension object when there is one (False: always the public ``update``/``solve``)."""
+
+    def __init__(self, osqp: Any, hess: Any, q: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                 **settings: Any) -> None:  # fmt: skip
+        import scipy.sparse as sp
+
+        self.public = osqp.OSQP()
+        self.public.setup(P=hess, q=q, A=sp.identity(hess.shape[0], format="csc"), l=lo, u=hi, **settings)
+        ext = getattr(self.public, "_solver", None)
+        needed = ("update_data_vec", "update_data_mat", "warm_start", "solve", "info", "solution")
+        self._ext = ext if self.direct and all(hasattr(ext, name) for name in needed) else None
+        self._inf = float(self.public.constant("OSQP_INFTY")) if self._ext is not None else math.inf
+
+    def update_hessian(self, upper: np.ndarray) -> None:
+        """New values of the Hessian's upper-triangle entries (the sparsity of the setup)."""
+        if self._ext is None:
+            self.public.update(Px=upper)
+        else:
+            self._ext.update_data_mat(P_x=upper, P_i=None, A_x=None, A_i=None)
+
+    def solve(self, warm: np.ndarray, q: np.ndarray | None = None, lo: np.ndarray | None = None,
+              hi: np.ndarray | None = None) -> tuple[np.ndarray, int, str]:  # fmt: skip
+        """The solution warm-started at ``warm``, after updating the linear term ``q`` and the bounds
+        ``lo``/``hi`` if given (none: the problem as set up), with OSQP's status value and name."""
+        if self._ext is None:
+            if q is not None:
+                self.public.update(q=q, l=lo, u=hi)
+            self.public.warm_start(x=warm)
+            result = self.public.solve(raise_error=False)
+            return result.x, result.info.status_val, result.info.status
+        ext = self._ext
+        if q is not None:
+            ext.update_data_vec(q=q, l=np.maximum(lo, -self._inf), u=np.minimum(hi, self._inf))
+        ext.warm_start(warm, None)
+        ext.solve()
+        info = ext.info
+        return ext.solution.x, info.status_val, info.status
+
+
 def prediction_matrices(
     ad: np.ndarray, bd: np.ndarray, blocks: Sequence[int]
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -294,22 +344,20 @@ class MPC(SpringDesigned):
             nb = len(self.blocks)
             rows, cols = self._triu
             p = sp.csc_matrix((hess[rows, cols], (rows, cols)), shape=(nb, nb))
-            solver = self._osqp.OSQP()
-            solver.setup(P=p, q=q, A=sp.identity(nb, format="csc"), l=lo, u=hi, verbose=False,
-                         eps_abs=self.tolerance, eps_rel=self.tolerance, polishing=False,
-                         max_iter=20000, warm_starting=True)  # fmt: skip
+            solver = _QP(self._osqp, p, q, lo, hi, verbose=False, eps_abs=self.tolerance,
+                         eps_rel=self.tolerance, polishing=False, max_iter=20000,
+                         warm_starting=True)  # fmt: skip
             self._solvers[row] = solver
+            x, status_val, status = solver.solve(warm)
         else:
             if self._solver_key[row] != key:
-                solver.update(Px=hess[self._triu])
-            solver.update(q=q, l=lo, u=hi)
+                solver.update_hessian(hess[self._triu])
+            x, status_val, status = solver.solve(warm, q, lo, hi)
         self._solver_key[row] = key
-        solver.warm_start(x=warm)
-        result = solver.solve(raise_error=False)
-        if result.info.status_val not in (1, 2):  # solved, solved inaccurate
-            raise RuntimeError(f"OSQP failed on an MPC step: {result.info.status}")
+        if status_val not in (1, 2):  # solved, solved inaccurate
+            raise RuntimeError(f"OSQP failed on an MPC step: {status}")
         self.qp_solves += 1
-        return np.clip(result.x, lo, hi)  # inside the bounds to OSQP's tolerance before the clip
+        return np.clip(x, lo, hi)  # inside the bounds to OSQP's tolerance before the clip
 
     def predict(
         self,

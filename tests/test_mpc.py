@@ -146,6 +146,26 @@ def test_batched_equals_single():
     np.testing.assert_array_equal(batched.position, single.position)
 
 
+def test_direct_osqp_calls_give_the_public_apis_solutions(monkeypatch):
+    """The QPs solved through OSQP's extension object (`controllers.mpc._QP`) and through its public
+    ``update``/``solve`` give the same trajectories bit for bit, on episodes where the valve limit binds
+    (hundreds of QPs, Hessians changing with the held-out springs); the direct path is the one taken."""
+    from controllers import mpc as mpc_module
+
+    s = replace(scenarios.get_scenario("monte-carlo-heldout", quick=True), duration=3.0).with_seeds(8)
+    direct = MPC()
+    fast = runner.rollout(direct, s, mode="batched")
+    assert direct.qp_solves > 100
+    assert all(q is None or q._ext is not None for q in direct._solvers)
+    monkeypatch.setattr(mpc_module._QP, "direct", False)
+    public = MPC()
+    slow = runner.rollout(public, s, mode="batched")
+    assert all(q is None or q._ext is None for q in public._solvers)
+    assert public.qp_solves == direct.qp_solves
+    np.testing.assert_array_equal(fast.voltage, slow.voltage)
+    np.testing.assert_array_equal(fast.position, slow.position)
+
+
 @pytest.mark.parametrize("spring", [1000.0, 3000.0])
 def test_mpc_beats_the_oracle_and_sits_on_the_lp_bound(spring):
     # one 16 s square-wave period: a 0.05 m move from the start, then a 0.1 m move back; the bound is
