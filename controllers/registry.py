@@ -73,6 +73,7 @@ __all__ = [
     "seed_ids",
     "shipped_seed",
     "split_seed_id",
+    "trained_plant",
     "training_seeds",
     "tuned_params",
 ]
@@ -99,6 +100,16 @@ these with the lowest median IAE there."""
 SEEDS_DIR = "seeds"
 """Every training seed of a learned setting: ``checkpoints/<id>/seeds/<seed>/`` (model, normalisation,
 meta.json); ``checkpoints/<id>/`` itself is the shipped seed (its meta.json's ``seed``)."""
+
+
+def trained_plant(controller_id: str) -> str | None:
+    """The plant a learned setting (or one of its seeds, ``"ppo-nl@2"``) was trained on, by the naming
+    convention of `LEARNED`: ``"nonlinear"`` for ``<algo>-nl``, else ``"linear"``; None for a hand-written
+    id."""
+    setting = split_seed_id(controller_id)[0]
+    if setting not in LEARNED:
+        return None
+    return "nonlinear" if setting.endswith("-nl") else "linear"
 
 
 def split_seed_id(controller_id: str) -> tuple[str, int | None]:

@@ -129,7 +129,7 @@ def test_recording_convention_matches_a_hand_loop():
 
 
 def test_score_records_and_windows():
-    s = get_scenario("paper-load-change", quick=True, horizon_scale=0.25)
+    s = get_scenario("paper-load-change", quick=True)  # 24 s at a quarter of the paper's time scale
     traj = rollout(Proportional(), s)
     (rec,) = score(traj, s)
     assert set(METRIC_KEYS) <= set(rec) and rec["seed"] == 0
@@ -232,3 +232,51 @@ def test_auto_mode_batches_few_seeds_only_for_exact_batches():
     from pneumatic_gym.evaluation.runner import is_batch_exact
 
     assert is_batched(load_agent("ppo")) and not is_batch_exact(load_agent("ppo"))
+
+
+def test_quick_suite_is_the_documented_short_variant():
+    """``quick=True``: the paper runs at a quarter of the time scale with their structure (periods, the
+    change mid-hold, the windows), one random-step and one sine episode, and the full Monte Carlo runs'
+    first 64 episodes: the same episodes, record for record."""
+    from dataclasses import replace as _replace
+
+    from pneumatic_gym.evaluation.scenarios import QUICK_PAPER_SCALE, describe_scenario
+
+    static, change = (get_scenario(n, quick=True) for n in ("paper-static", "paper-load-change"))
+    assert QUICK_PAPER_SCALE == 0.25 and static.env_kwargs["reference"].period == 4.0
+    assert (static.duration, change.duration, change.load_change_time) == (16.0, 24.0, 13.0)
+    assert [(w.name, w.start, w.stop) for w in change.windows] == [
+        ("before_change", 8.0, 12.0), ("around_change", 12.0, 16.0), ("after_change", 20.0, 24.0)]
+    assert change.reset_options["change_time"] == change.load_change_time  # the env changes it there
+    for name, duration in (("random-steps", 10.0), ("sine-tracking", 8.0)):
+        s = get_scenario(name, quick=True)
+        assert (s.seeds, s.duration) == ((0,), duration)
+        assert s.env_kwargs["load"].change_time_range == (2.0, duration - 2.0)
+    assert [(w.start, w.stop) for w in get_scenario("sine-tracking", quick=True).windows] == [(4.0, 8.0)]
+    for name in ("monte-carlo", "monte-carlo-heldout"):
+        quick, full = get_scenario(name, quick=True), get_scenario(name)
+        assert quick.seeds == tuple(range(64))
+        assert describe_scenario(_replace(full.with_seeds(64), description="")) == describe_scenario(
+            _replace(quick, description=""))
+        proportional = Proportional()
+        a = score(rollout(proportional, quick.with_seeds(3)), quick)
+        b = score(rollout(proportional, full.with_seeds(3)), full)
+        assert a == b
+
+
+def test_quick_suite_scores_the_agents_of_its_plant_unless_named():
+    """``score --quick`` without ``--controllers`` leaves out the learned agents of the other plant (a
+    transfer, scored by the full run) and says why; named, they are scored."""
+    from pneumatic_gym.studies import score as score_study
+    from pneumatic_gym.studies.registry import CONTROLLER_IDS, LEARNED
+
+    linear = score_study.parse_args(["--quick"])
+    assert [c for c in linear.controllers if c in LEARNED] == [
+        c for c in LEARNED if not c.endswith("-nl")]
+    assert set(linear.left_out) == {c for c in LEARNED if c.endswith("-nl")}
+    assert "trained on the nonlinear plant" in linear.left_out["ppo-nl"]
+    nonlinear = score_study.parse_args(["--quick", "--plant", "nonlinear"])
+    assert [c for c in nonlinear.controllers if c in LEARNED] == [c for c in LEARNED if c.endswith("-nl")]
+    named = score_study.parse_args(["--quick", "--controllers", "pid,ppo-nl"])
+    assert named.controllers == ["pid", "ppo-nl"] and named.left_out == {}
+    assert score_study.parse_args([]).controllers == list(CONTROLLER_IDS)  # the full run: every agent

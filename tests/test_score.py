@@ -24,12 +24,18 @@ pytest.importorskip("controllers")
 pytest.importorskip("matplotlib")
 
 from pneumatic_gym.studies import reproduce_paper, score  # noqa: E402
-from pneumatic_gym.studies.registry import HAND_WRITTEN, TUNED_PARAMS, available_controllers, make_controller  # noqa: E402
+from pneumatic_gym.studies.registry import (  # noqa: E402
+    HAND_WRITTEN,
+    TUNED_PARAMS,
+    available_controllers,
+    make_controller,
+    trained_plant,
+)
 
 
 def test_score_quick_end_to_end(tmp_path, capsys):
     out = tmp_path / "results"
-    argv = ["--quick", "--horizon-scale", "0.05", "--seeds", "3", "--out", str(out)]
+    argv = ["--quick", "--horizon-scale", "0.2", "--seeds", "3", "--out", str(out)]
     assert score.main(argv) == 0
     printed = capsys.readouterr().out
     assert "paper-load-change" in printed and "IAE" in printed
@@ -42,10 +48,16 @@ def test_score_quick_end_to_end(tmp_path, capsys):
     assert prov["packages"]["numpy"] and prov["plant_params"]["mass"] == 1.0 and prov["dt"] == 0.005
 
     controllers, _ = available_controllers()
+    # --quick without --controllers: every hand-written controller and the agents of the plant it runs
+    other = [c for c in controllers if trained_plant(c) == "nonlinear"]
+    note = f"leaves out the agents trained on the nonlinear plant ({', '.join(other)})"
+    assert not other or note in printed
+    assert set(other) <= set(prov["skipped_controllers"])
     records = data["records"]
     expected = {
         (c, s, seed)
         for c in controllers
+        if c not in other
         for s in SCENARIO_NAMES
         for seed in get_scenario(s, quick=True).with_seeds(3).seeds
     }
@@ -102,7 +114,7 @@ def test_score_loads_each_checkpoint_once(tmp_path, monkeypatch):
 
 
 def test_zero_policy_is_the_floor():
-    s = get_scenario("paper-static", quick=True, horizon_scale=0.1)
+    s = get_scenario("paper-static", quick=True)  # 16 s: four 4 s periods
     from pneumatic_gym.evaluation import evaluate
 
     _, zero = evaluate(make_controller("zero"), s)
@@ -238,7 +250,7 @@ def test_reproduce_paper_phase_metrics_are_the_harness_window_scores():
     from pneumatic_gym.evaluation import compute_metrics, rollout
     from pneumatic_gym.evaluation import score as score_windows
 
-    scenario = get_scenario("paper-load-change", quick=True, horizon_scale=0.25)
+    scenario = get_scenario("paper-load-change", quick=True)  # 24 s, the square wave of 4 s periods
     traj = rollout(make_controller("anfc", dt=scenario.dt), scenario)
     m = reproduce_paper.phase_metrics(traj, scenario)
 

@@ -124,12 +124,12 @@ def test_score_cells_as_jobs_are_the_single_process_run_on_one_blas_thread(tmp_p
     from pneumatic_gym.studies import score
 
     argv = ["--quick", "--horizon-scale", "0.25", "--controllers", "pid,zero,fuzzy-pd", "--no-plots",
-            "--scenarios", "paper-static,random-steps"]  # fmt: skip
+            "--scenarios", "paper-static,random-steps", "--seeds", "3"]  # fmt: skip (3 batched seeds)
     with threadpool_limits(limits=1, user_api="blas"):
         assert score.main([*argv, "--out", str(tmp_path / "one"), "--jobs", "1"]) == 0
         assert score.main([*argv, "--out", str(tmp_path / "jobs"), "--jobs", "2"]) == 0
     one, jobs = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("one", "jobs"))
-    assert one["records"] == jobs["records"] and len(one["records"]) > 6
+    assert one["records"] == jobs["records"] and len(one["records"]) == 3 * 2 * 3
     assert (tmp_path / "one" / "results.csv").read_bytes() == (tmp_path / "jobs" / "results.csv").read_bytes()
     assert jobs["provenance"]["timings_s"]["jobs"]["workers"] == 2
     cells = sorted(p.name for p in (tmp_path / "jobs" / "jobs").glob("*.json"))

@@ -219,7 +219,7 @@ def rollout(
     ...         return np.zeros(obs.shape[:-1] + (1,), dtype=np.float32), state
     >>> traj = rollout(Zero(), get_scenario("random-steps", quick=True))
     >>> traj.position.shape, float(np.abs(traj.voltage).max())
-    ((2, 4001), 0.0)
+    ((1, 2001), 0.0)
     """
     seeds = tuple(int(s) for s in (scenario.seeds if seeds is None else seeds))
     if not seeds:

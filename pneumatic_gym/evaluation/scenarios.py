@@ -25,8 +25,10 @@ The scenarios (`SCENARIOS`; ``get_scenario(name)``):
 Every scenario runs the default plant at dt = 5 ms. Each episode (seed) starts adaptive controllers
 from their initial parameters (``learn_from_scratch``; ANFC from zero weights) with learning on: the
 paper's setting, online adaptation, and the same for every controller. ``quick=True`` gives the short
-variants used by ``pneumatic_gym.studies.score --quick`` (paper runs of 4 / 6 periods with the load change at
-52 s, 2 random-step and sine seeds, 64 Monte-Carlo episodes).
+variants used by ``pneumatic_gym.studies.score --quick``, a smoke run: the paper runs of 4 / 6 periods at a
+quarter of the time scale (`QUICK_PAPER_SCALE`: the square wave of 4 s periods, 16 s and 24 s, the load
+change at 13 s, mid-hold as at 196 s), one random-step episode of 10 s and one sine episode of 8 s
+(seed 0), and the first 64 episodes of each Monte Carlo scenario (the full runs' seeds 0-63).
 
 **Seeds.**
 Scoring seeds count from 0. A tuning script must draw its episodes from `TUNING_SEEDS`
@@ -48,6 +50,7 @@ from pneumatic_gym.plants.nonlinear import NonlinearParams
 from pneumatic_gym.references import PAPER_SQUARE_WAVE, RandomSteps, Sine
 
 __all__ = [
+    "QUICK_PAPER_SCALE",
     "Scenario",
     "ScoringWindow",
     "SCENARIOS",
@@ -260,11 +263,12 @@ def describe_scenario(scenario: Scenario) -> dict[str, Any]:
 # -- the definitions -------------------------------------------------------------------------------
 
 
-def _paper_static(periods: int) -> Scenario:
+def _paper_static(periods: int, scale: float = 1.0) -> Scenario:
     end = periods * _PERIOD
     return Scenario(
         name="paper-static",
-        description=f"paper square wave, k = 1000 N/m, learning from zero weights ({periods} periods)",
+        description=f"paper square wave, k = 1000 N/m, learning from zero weights ({periods} periods"
+                    + _scale_note(scale) + ")",
         duration=end,
         seeds=(0,),
         env_kwargs={"reference": PAPER_SQUARE_WAVE, "load": LoadContext(randomize=False)},
@@ -273,15 +277,16 @@ def _paper_static(periods: int) -> Scenario:
             ScoringWindow("during_learning", 0.0, _PERIOD),
             ScoringWindow("after_learning", end - _PERIOD, end),
         ),
-    )
+    ).scaled(scale)  # fmt: skip
 
 
-def _paper_load_change(change_time: float, periods: int) -> Scenario:
+def _paper_load_change(change_time: float, periods: int, scale: float = 1.0) -> Scenario:
     end = periods * _PERIOD
     before = math.floor(change_time / _PERIOD) * _PERIOD  # start of the period holding the change
     return Scenario(
         name="paper-load-change",
-        description=f"paper square wave, k = 1000 -> 3000 N/m at {change_time:g} s ({periods} periods)",
+        description=f"paper square wave, k = 1000 -> 3000 N/m at {change_time * scale:g} s ({periods} periods"
+                    + _scale_note(scale) + ")",
         duration=end,
         seeds=(0,),
         env_kwargs={"reference": PAPER_SQUARE_WAVE, "load": LoadContext(randomize=False)},
@@ -292,30 +297,36 @@ def _paper_load_change(change_time: float, periods: int) -> Scenario:
             ScoringWindow("around_change", before, before + _PERIOD, load_change_time=change_time),
             ScoringWindow("after_change", end - _PERIOD, end),
         ),
-    )
+    ).scaled(scale)  # fmt: skip
 
 
-def _random_steps(seeds: int) -> Scenario:
+def _scale_note(scale: float) -> str:
+    return "" if scale == 1.0 else f" of {_PERIOD * scale:g} s: the time scale x {scale:g}"
+
+
+def _random_steps(seeds: int, duration: float = 20.0) -> Scenario:
     return Scenario(
         name="random-steps",
         description="random steps (+-80 mm, 1-3 s holds), training loads, changing with p = 0.5",
-        duration=20.0,
+        duration=duration,
         seeds=tuple(range(seeds)),
-        env_kwargs={"reference": RandomSteps(), "load": LoadContext(change_time_range=(2.0, 18.0))},
+        env_kwargs={"reference": RandomSteps(),
+                    "load": LoadContext(change_time_range=(2.0, duration - 2.0))},  # fmt: skip
     )
 
 
-def _sine_tracking(seeds: int) -> Scenario:
+def _sine_tracking(seeds: int, duration: float = 20.0) -> Scenario:
+    period = 4.0
     return Scenario(
         name="sine-tracking",
         description="50 mm, 4 s sine, training loads, changing with p = 0.5",
-        duration=20.0,
+        duration=duration,
         seeds=tuple(range(seeds)),
         env_kwargs={
-            "reference": Sine(amplitude=0.05, period=4.0),
-            "load": LoadContext(change_time_range=(2.0, 18.0)),
+            "reference": Sine(amplitude=0.05, period=period),
+            "load": LoadContext(change_time_range=(2.0, duration - 2.0)),
         },
-        windows=(ScoringWindow("last_period", 16.0, 20.0),),
+        windows=(ScoringWindow("last_period", duration - period, duration),),
     )
 
 
@@ -346,13 +357,16 @@ SCENARIOS: dict[str, Scenario] = {
 }
 """Every scenario at full length, by name."""
 
+QUICK_PAPER_SCALE = 0.25
+"""The time scale of the quick suite's paper runs: the square wave with 4 s periods (`Scenario.scaled`)."""
+
 _QUICK: dict[str, Scenario] = {
     s.name: s
     for s in (
-        _paper_static(4),
-        _paper_load_change(3 * _PERIOD + 4.0, 6),  # the change mid-hold, as at 196 s
-        _random_steps(2),
-        _sine_tracking(2),
+        _paper_static(4, QUICK_PAPER_SCALE),
+        _paper_load_change(3 * _PERIOD + 4.0, 6, QUICK_PAPER_SCALE),  # the change mid-hold, as at 196 s
+        _random_steps(1, 10.0),
+        _sine_tracking(1, 8.0),
         _monte_carlo(64, "train"),
         _monte_carlo(64, "test"),
     )
@@ -370,7 +384,8 @@ def get_scenario(name: str, *, quick: bool = False, horizon_scale: float = 1.0) 
     name : str
         One of `SCENARIO_NAMES`.
     quick : bool
-        The short variant (fewer periods, seeds and episodes) for smoke runs.
+        The short variant for smoke runs (``score --quick``): the paper runs at a quarter of the time
+        scale, one random-step and one sine episode, 64 Monte Carlo episodes (the module docstring).
     horizon_scale : float
         Multiply every time by this factor (`Scenario.scaled`), for tests.
 

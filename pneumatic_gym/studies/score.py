@@ -126,11 +126,18 @@ from pneumatic_gym.studies.registry import (
     seed_ids,
     shipped_seed,
     split_seed_id,
+    trained_plant,
     training_seeds,
 )
 from pneumatic_gym.studies.registry import plant_params as plant_params_of
 
 __all__ = ["BenchmarkError", "SEED_SCENARIOS", "main", "parse_args", "run"]
+
+QUICK_AGENTS = ("trained on the {plant} plant: --quick scores the learned agents of the plant it runs "
+                "(name it in --controllers to score it here)")
+"""Why ``--quick`` without ``--controllers`` leaves an agent out: the quick suite is a smoke run of every
+hand-written controller and every agent of the plant it runs; the other plant's agents (a transfer) are
+scored by the full run."""
 
 SEED_SCENARIOS: tuple[str, ...] = ("monte-carlo", "monte-carlo-heldout")
 """The scenarios ``--all-seeds`` scores the learned agents' other training seeds on."""
@@ -196,7 +203,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                         help=f"comma-separated names (default all): {', '.join(SCENARIO_NAMES)}")  # fmt: skip
     parser.add_argument("--seeds", default=None,
                         help="N (first N seeds of each scenario) or a list 0,1,2 / range 0-9")  # fmt: skip
-    parser.add_argument("--quick", action="store_true", help="the short suite (smoke runs, CI)")
+    parser.add_argument("--quick", action="store_true",
+                        help="the short suite (smoke runs, CI): every scenario shortened, the learned "
+                        "agents of the plant it runs (the other plant's only when named in "
+                        "--controllers)")  # fmt: skip
     parser.add_argument("--plant", choices=PLANTS, default=None,
                         help="the plant: 'linear' (PneumaticPosition-v0, default) or 'nonlinear' "
                         "(PneumaticPositionNonlinear-v0); every record carries it")  # fmt: skip
@@ -247,6 +257,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args.controllers = _names(args.controllers, [*CONTROLLER_IDS, *seeds], "controllers", parser)
     if args.all_seeds:
         args.controllers = [x for c in args.controllers for x in (c, *(seed_ids(c) if c in LEARNED else ()))]
+    args.left_out = {}  # --quick without --controllers: the agents of the plant it runs (QUICK_AGENTS)
+    if args.quick and not args.named_controllers:
+        args.left_out = {c: QUICK_AGENTS.format(plant=trained_plant(c)) for c in args.controllers
+                         if trained_plant(c) not in (None, args.plant)}  # fmt: skip
+        args.controllers = [c for c in args.controllers if c not in args.left_out]
     if args.resamples < 1:
         parser.error(f"--resamples must be a positive integer, got {args.resamples}")
     if args.threads < 1:
@@ -589,7 +604,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         if args.seeds is not None:
             s = s.with_seeds(args.seeds)
         scenarios.append(s.with_plant(args.plant, own_params))
-    skipped: dict[str, str] = {}
+    skipped: dict[str, str] = dict(getattr(args, "left_out", {}))
     _set_threads(args.threads, needed=any(c in LEARNED for c in args.controllers) or args.policy is not None)
     plant, params = plant_params_of(args.plant, own_params)  # the plant, and the model controllers are given
     controllers, built = _build_controllers(args, overrides, skipped, scenarios[0].dt, params)
@@ -611,8 +626,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         print(f"note: --policy {own.name} was trained on the {trained_on['plant']} plant "
               f"({trained_on['plant_params_file'] or 'the package parameters'}), scored on the {args.plant} "
               f"plant ({'the package parameters' if file is None else file.name})", flush=True)  # fmt: skip
+    left_out = getattr(args, "left_out", {})
     for cid, reason in skipped.items():
-        print(f"note: skipping {cid}: {reason}", flush=True)
+        if cid not in left_out:
+            print(f"note: skipping {cid}: {reason}", flush=True)
+    for other in sorted({str(trained_plant(c)) for c in left_out}):
+        ids = [c for c in left_out if trained_plant(c) == other and available_controllers([c])[0]]
+        if ids:
+            print(f"note: --quick leaves out the agents trained on the {other} plant ({', '.join(ids)}): "
+                  "name them in --controllers to score them here", flush=True)  # fmt: skip
     seeds_info = _training_seeds_info(controllers, args.all_seeds)
     if seeds_info and not args.all_seeds:
         print("note: each learned agent is scored at its shipped training seed only ("

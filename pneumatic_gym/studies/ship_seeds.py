@@ -31,7 +31,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from controllers.registry import LEARNED, SEEDS_DIR
+from controllers.registry import LEARNED, SEEDS_DIR, trained_plant
 from controllers.rl import CHECKPOINT_DIR, algo_class
 from pneumatic_gym.files import write_atomic_path, write_json_atomic
 from pneumatic_gym.studies import prog_name
@@ -182,7 +182,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"best of seeds {', '.join(map(str, sorted(scores)))} (the same command, --seed 0..{max(scores)}) on "
         "the held training-evaluation seeds 1000000..1000015 (best evaluated model of each run), before any "
         f"harness scenario ran: {listing}")  # fmt: skip
-    plant = "nonlinear" if args.setting.endswith("-nl") else "linear"
+    plant = trained_plant(args.setting)
     if deploy is not None:
         every = _held_eval(top, 1, plant)
         held = _held_eval(top, int(meta.get("action_repeat", 1)), plant)
