@@ -280,3 +280,54 @@ def test_quick_suite_scores_the_agents_of_its_plant_unless_named():
     named = score_study.parse_args(["--quick", "--controllers", "pid,ppo-nl"])
     assert named.controllers == ["pid", "ppo-nl"] and named.left_out == {}
     assert score_study.parse_args([]).controllers == list(CONTROLLER_IDS)  # the full run: every agent
+
+
+def test_paper_static_is_the_first_samples_of_paper_load_change_for_every_controller():
+    """`is_prefix_of` holds for the paper runs (192 s end before the change at 196 s), at any horizon scale,
+    and not where the change comes first (the quick runs: 16 s against 13 s) or the load is drawn; every
+    controller's ``paper-static`` run is `prefix` of its ``paper-load-change`` run bit for bit, on both
+    plants (the benchmark's jobs score ``paper-static`` that way)."""
+    from pneumatic_gym.evaluation.runner import prefix
+    from pneumatic_gym.evaluation.scenarios import is_prefix_of
+    from pneumatic_gym.studies.registry import (
+        CONTROLLER_IDS,
+        available_controllers,
+        make_controller,
+        trained_plant,
+    )
+
+    static, change = get_scenario("paper-static"), get_scenario("paper-load-change")
+    assert is_prefix_of(static, change) and not is_prefix_of(change, static)
+    assert is_prefix_of(static.scaled(0.02), change.scaled(0.02))
+    quick = [get_scenario(n, quick=True) for n in ("paper-static", "paper-load-change")]
+    assert not is_prefix_of(*quick)
+    assert not is_prefix_of(get_scenario("random-steps"), get_scenario("monte-carlo"))
+    assert not is_prefix_of(static, change.with_seeds(2))
+    assert not is_prefix_of(static.with_plant("nonlinear"), change)
+    fields = ("time", "position", "setpoint", "voltage", "spring", "terminated")
+    for plant in ("linear", "nonlinear"):
+        short, long = static.scaled(0.02).with_plant(plant), change.scaled(0.02).with_plant(plant)
+        for cid in available_controllers(CONTROLLER_IDS)[0]:
+            if plant == "nonlinear" and trained_plant(cid) == "linear":
+                continue  # (the same code path as the agents of that plant)
+            alone = rollout(make_controller(cid, plant=plant), short)
+            cut = prefix(rollout(make_controller(cid, plant=plant), long), short)
+            assert cut is not None, cid
+            for f in fields:
+                np.testing.assert_array_equal(getattr(cut, f), getattr(alone, f), f"{plant} {cid} {f}")
+            assert score(cut, short) == score(alone, short), (plant, cid)
+
+
+def test_prefix_of_an_episode_that_hit_an_end_stop_is_none():
+    """Where an episode ended is not recorded: `prefix` gives None (the caller runs the short scenario)."""
+    from pneumatic_gym.evaluation.runner import prefix
+
+    class FullOpen(Proportional):
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return np.ones(np.shape(obs)[:-1] + (1,), dtype=np.float32), state
+
+    static, change = get_scenario("paper-static").scaled(0.02), get_scenario("paper-load-change").scaled(0.02)
+    run = rollout(FullOpen(), change)
+    assert run.terminated.all() and prefix(run, static) is None
+    with pytest.raises(ValueError, match="do not cover"):
+        prefix(rollout(Proportional(), static), change)

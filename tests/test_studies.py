@@ -115,6 +115,32 @@ def test_reproduce_paper_jobs_are_the_direct_runs(tmp_path: Path) -> None:
     assert "wall_time_s" not in summary["controllers"]["anfc"] and summary["timings"]["jobs"]["workers"] == 2
 
 
+def test_score_jobs_score_paper_static_from_the_paper_load_change_run(tmp_path: Path) -> None:
+    """With both paper runs in a run, one job per controller runs ``paper-load-change`` and scores
+    ``paper-static`` from its first samples (`is_prefix_of`): the records, the leaderboard and the CSV
+    are those of ``--jobs 1``, which runs each scenario on its own; ``paper-static`` has no job (and no
+    time of its own in ``timings_s.cells``)."""
+    from threadpoolctl import threadpool_limits
+
+    from pneumatic_gym.studies import score
+
+    argv = ["--horizon-scale", "0.02", "--controllers", "pid,anfc,zero", "--no-plots",
+            "--scenarios", "paper-static,paper-load-change,random-steps", "--seeds", "2"]  # fmt: skip
+    with threadpool_limits(limits=1, user_api="blas"):
+        assert score.main([*argv, "--out", str(tmp_path / "one"), "--jobs", "1"]) == 0
+        assert score.main([*argv, "--out", str(tmp_path / "jobs"), "--jobs", "2"]) == 0
+    one, jobs = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("one", "jobs"))
+    assert one["records"] == jobs["records"] and len(one["records"]) == 3 * 3 * 2
+    for name in ("results.csv", "leaderboard.csv"):
+        assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "jobs" / name).read_bytes()
+    cells = sorted(p.name for p in (tmp_path / "jobs" / "jobs").glob("*.json"))
+    assert cells == sorted([f"paper-load-change+paper-static--{c}.json" for c in ("pid", "anfc", "zero")]
+                           + [f"random-steps--{c}.json" for c in ("pid", "anfc", "zero")])  # fmt: skip
+    timings = jobs["provenance"]["timings_s"]
+    assert timings["scored_from"] == {"paper-static": "paper-load-change"}
+    assert set(timings["cells"]["paper-static"].values()) == {None}
+
+
 def test_score_cells_as_jobs_are_the_single_process_run_on_one_blas_thread(tmp_path: Path) -> None:
     """``score --jobs 2`` (a job per controller x scenario, resumable) gives the single-process run's
     records and leaderboard, bit for bit: the jobs compute on the BLAS thread count of the process that

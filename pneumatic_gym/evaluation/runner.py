@@ -31,6 +31,7 @@ of that row records the piston at the stop, the last setpoint and zero voltage, 
 from __future__ import annotations
 
 import copy
+import math
 import time as _time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -49,6 +50,7 @@ __all__ = [
     "BATCH_THRESHOLD",
     "METRIC_KEYS",
     "Trajectories",
+    "prefix",
     "rollout",
     "score",
     "evaluate",
@@ -249,6 +251,30 @@ def rollout(
     return Trajectories(
         time, position, setpoint, voltage, spring, seeds, done, wall_time=_time.perf_counter() - start
     )
+
+
+def prefix(trajectories: Trajectories, scenario: Scenario) -> Trajectories | None:
+    """``scenario``'s trajectories cut from a longer run's (`is_prefix_of`), as `rollout` records them.
+
+    The first ``scenario.num_steps + 1`` samples, the last one's voltage repeated (`rollout`'s recording
+    convention: the last sample has no action of its own). None when a row hit an end stop: where its
+    episode ended is not recorded, so ``rollout(policy, scenario)`` must run instead.
+    """
+    if bool(np.any(trajectories.terminated)):
+        return None
+    n = scenario.num_steps + 1
+    if trajectories.time.shape[0] < n or not math.isclose(
+        float(trajectories.time[1] - trajectories.time[0]), scenario.dt, rel_tol=1e-12
+    ):
+        raise ValueError(f"trajectories of {trajectories.time.shape[0]} samples do not cover {scenario.name} "
+                         f"({n} samples at dt = {scenario.dt})")  # fmt: skip
+    voltage = trajectories.voltage[:, :n].copy()
+    voltage[:, -1] = voltage[:, -2]
+    t = trajectories
+    return Trajectories(
+        t.time[:n].copy(), t.position[:, :n].copy(), t.setpoint[:, :n].copy(), voltage,
+        t.spring[:, :n].copy(), t.seeds, t.terminated.copy(),
+    )  # fmt: skip
 
 
 def _rollout_batched(

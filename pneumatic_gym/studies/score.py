@@ -87,13 +87,14 @@ from typing import Any
 from pneumatic_gym import PlantParams
 from pneumatic_gym.evaluation import report
 from pneumatic_gym.evaluation.protocol import reset_policy
-from pneumatic_gym.evaluation.runner import Trajectories, rollout, score
+from pneumatic_gym.evaluation.runner import Trajectories, prefix, rollout, score
 from pneumatic_gym.evaluation.scenarios import (
     PLANTS,
     SCENARIO_NAMES,
     Scenario,
     describe_scenario,
     get_scenario,
+    is_prefix_of,
 )
 from pneumatic_gym.evaluation.statistics import leaderboard_statistics
 from pneumatic_gym.studies import prog_name
@@ -366,7 +367,8 @@ def cost_table(results: dict[str, Any]) -> dict[str, Any]:
     return {"what": "seconds each cell took in the run below (jobs' wall time, default run): the progress "
                     "bar's weights (pneumatic_gym.studies.score.cell_costs)",
             "command": prov.get("command_line"), "jobs": prov.get("jobs"),
-            "cells": {name: {cid: {"seconds": t, "work": work[name]} for cid, t in cells.items()}
+            "cells": {name: {cid: {"seconds": t, "work": work[name]} for cid, t in cells.items()
+                             if t is not None}  # None: scored from a longer scenario's job
                       for name, cells in seconds.items() if name in work}}  # fmt: skip
 
 
@@ -466,21 +468,26 @@ def _training_seeds_info(controllers: Sequence[str], all_seeds: bool) -> dict[st
 
 def score_cell(controller_id: str, scenario: str, quick: bool, horizon_scale: float, seeds: Any,
                params: str, threads: int, policy: dict[str, Any] | None = None, plant: str = "linear",
-               tuned_on: str | None = None, plant_params: dict[str, Any] | None = None
-               ) -> dict[str, Any]:  # fmt: skip
+               tuned_on: str | None = None, plant_params: dict[str, Any] | None = None,
+               also: Sequence[str] = ()) -> dict[str, Any]:  # fmt: skip
     """One controller on one scenario (a job of ``--backend ray`` / ``--jobs N``): its records, and its
     first episode (for the trajectory plots). ``tuned_on``: whose tuned set (default ``plant``'s);
     ``plant_params``: the ``--plant-params`` file's content (`PlantFile.document`), None for the
-    package's plant."""
+    package's plant. ``also``: scenarios whose episodes are the first samples of this one's
+    (`is_prefix_of`: ``paper-static`` of ``paper-load-change``), scored from its trajectories
+    (`runner.prefix`; run on their own where an episode hit an end stop), under ``"also"``: ``{name:
+    {"records", "first_episode"}}``."""
     tuned_on = plant if tuned_on is None else tuned_on
     set_plant = None
     file = plant_file_from_document(plant_params)
     own_params = None if file is None else file.params
     extra = {} if file is None else file.record_fields()
-    s = get_scenario(scenario, quick=quick, horizon_scale=horizon_scale)
-    if seeds is not None:
-        s = s.with_seeds(seeds)
-    s = s.with_plant(plant, own_params)
+
+    def scenario_of(name: str) -> Scenario:
+        one = get_scenario(name, quick=quick, horizon_scale=horizon_scale)
+        return (one if seeds is None else one.with_seeds(seeds)).with_plant(plant, own_params)
+
+    s = scenario_of(scenario)
     _set_threads(threads, needed=split_seed_id(controller_id)[0] in LEARNED or policy is not None)
     if policy is not None:
         built = policy_from_spec(policy["spec"], name=policy["name"], algo=policy["algo"],
@@ -508,11 +515,24 @@ def score_cell(controller_id: str, scenario: str, quick: bool, horizon_scale: fl
         report_progress(done[0] / work)
 
     traj = rollout(built, s, progress=progress)
-    fields = ("position", "setpoint", "voltage", "spring", "terminated")
-    first = {f: getattr(traj, f)[:1].tolist() for f in fields}
-    return {"records": [{"controller": controller_id, "scenario": s.name, "tuned_on": set_plant, **rec,
-                         **extra} for rec in score(traj, s)],
-            "first_episode": {"time": traj.time.tolist(), "seed": traj.seeds[0], **first}}  # fmt: skip
+
+    def result(one: Scenario, run: Trajectories) -> dict[str, Any]:
+        fields = ("position", "setpoint", "voltage", "spring", "terminated")
+        first = {f: getattr(run, f)[:1].tolist() for f in fields}
+        return {"records": [{"controller": controller_id, "scenario": one.name, "tuned_on": set_plant, **rec,
+                             **extra} for rec in score(run, one)],
+                "first_episode": {"time": run.time.tolist(), "seed": run.seeds[0], **first}}  # fmt: skip
+
+    out = result(s, traj)
+    if also:
+        out["also"] = {}
+        for name in also:
+            short = scenario_of(name)
+            if not is_prefix_of(short, s):
+                raise ValueError(f"{name} is not a prefix of {s.name}: it cannot be scored from its run")
+            cut = prefix(traj, short)
+            out["also"][name] = result(short, rollout(built, short) if cut is None else cut)
+    return out
 
 
 _AGENTS: dict[tuple[Path, int, int], Any] = {}
@@ -536,45 +556,79 @@ def _run_cells(args: argparse.Namespace, controllers: list[str], own: Any, scena
     file = getattr(args, "plant_file", None)
     if file is not None:  # the content, not the path (read on this machine, not on the workers)
         common["plant_params"] = file.document()
-    jobs = [Job(_cell_key(name, cid), score_cell,
-                {"controller_id": cid, "scenario": name, **common,
-                 "policy": spec if own is not None and cid == own.name else None}, cost=costs[(name, cid)])
-            for name in args.scenarios for cid in controllers if _scored(name, cid)]  # fmt: skip
+    covered = prefix_cells(scenarios)  # {scenario: the longer one whose job scores it too}
+    jobs = []
+    for name in args.scenarios:
+        if name in covered:
+            continue
+        for cid in controllers:
+            if not _scored(name, cid):
+                continue
+            also = [short for short, long in covered.items() if long == name and _scored(short, cid)]
+            jobs.append(Job(_cell_key("+".join([name, *also]), cid), score_cell,
+                            {"controller_id": cid, "scenario": name, **common, "also": also,
+                             "policy": spec if own is not None and cid == own.name else None},
+                            cost=costs[(name, cid)]))  # fmt: skip
     folder = Path(args.out) / "jobs"
     if not args.resume:  # a fresh run: no cell of an earlier run (perhaps of other code) is reused
         for job in jobs:
             (folder / f"{job.key}.json").unlink(missing_ok=True)
-    finished: dict[str, list[dict[str, Any]]] = {}
+    finished: dict[str, list[dict[str, Any]]] = {}  # by cell key (scenario, controller)
     per_scenario = {name: {_cell_key(name, cid) for cid in controllers if _scored(name, cid)}
                     for name in args.scenarios}  # fmt: skip
 
+    def cells_of(job: Job, result: Any) -> dict[str, Any]:
+        """A job's result per scenario it scored: {scenario: {"records", "first_episode"}}."""
+        return {job.description["scenario"]: result, **result.get("also", {})}
+
     def on_result(job: Job, result: Any) -> None:  # rewrite the results when a scenario is complete
-        finished[job.key] = result["records"]
-        name = job.description["scenario"]
-        if per_scenario[name] <= finished.keys():
-            write_partial([r for j in jobs if j.key in finished
-                           and per_scenario[j.description["scenario"]] <= finished.keys()
-                           for r in finished[j.key]])  # fmt: skip
+        names = cells_of(job, result)
+        for name, cell in names.items():
+            finished[_cell_key(name, job.description["controller_id"])] = cell["records"]
+        if any(per_scenario[name] <= finished.keys() for name in names):
+            write_partial([r for name in args.scenarios if per_scenario[name] <= finished.keys()
+                           for cid in controllers if _cell_key(name, cid) in finished
+                           for r in finished[_cell_key(name, cid)]])  # fmt: skip
 
     study = run_jobs(jobs, folder, name="score", blas_threads=blas_threads_now(), on_result=on_result,
                      progress_log=args.progress_log, **args.backend_options)  # fmt: skip
     if study.failures:
         raise BenchmarkError(str(JobsFailed(study.failures)))
+    by_cell: dict[tuple[str, str], Any] = {}
+    for job, result in zip(jobs, study.results, strict=True):
+        for name, cell in cells_of(job, result).items():
+            by_cell[(name, job.description["controller_id"])] = cell
     records: list[dict[str, Any]] = []
     trajectories: dict[str, dict[str, Trajectories]] = {}
-    for job, result in zip(jobs, study.results, strict=True):
-        records += result["records"]
-        ep = dict(result["first_episode"])
-        seed = ep.pop("seed")
-        ep = {k: np.asarray(v) for k, v in ep.items()}
-        cell = Trajectories(time=ep["time"], position=ep["position"], setpoint=ep["setpoint"],
-                            voltage=ep["voltage"], spring=ep["spring"], seeds=(seed,),
-                            terminated=ep["terminated"].astype(bool))  # fmt: skip
-        trajectories.setdefault(job.description["scenario"], {})[job.description["controller_id"]] = cell
+    for name in args.scenarios:  # the order of the single-process run: scenario by scenario
+        for cid in controllers:
+            if (name, cid) not in by_cell:
+                continue
+            records += by_cell[(name, cid)]["records"]
+            ep = dict(by_cell[(name, cid)]["first_episode"])
+            seed = ep.pop("seed")
+            ep = {k: np.asarray(v) for k, v in ep.items()}
+            trajectories.setdefault(name, {})[cid] = Trajectories(
+                time=ep["time"], position=ep["position"], setpoint=ep["setpoint"], voltage=ep["voltage"],
+                spring=ep["spring"], seeds=(seed,), terminated=ep["terminated"].astype(bool))  # fmt: skip
     per_job = study.timings.get("per_job", {})
-    cells = {s.name: {cid: per_job.get(_cell_key(s.name, cid), {}).get("wall_s") for cid in controllers}
-             for s in scenarios}  # fmt: skip
-    return records, trajectories, {"cells": cells, "jobs": study.timings}
+    job_of = {(job.description["scenario"], job.description["controller_id"]): job.key for job in jobs}
+    # a cell scored from a longer scenario's job (`prefix_cells`) has no time of its own: None
+    cells = {s.name: {cid: per_job.get(job_of.get((s.name, cid), ""), {}).get("wall_s")
+                      for cid in controllers} for s in scenarios}  # fmt: skip
+    return records, trajectories, {"cells": cells, "jobs": study.timings, "scored_from": covered}
+
+
+def prefix_cells(scenarios: Sequence[Scenario]) -> dict[str, str]:
+    """``{short: long}`` for each scenario of a run whose episodes are the first samples of another's
+    (`is_prefix_of`; ``paper-static`` of ``paper-load-change``): the longer one's job scores both."""
+    out: dict[str, str] = {}
+    for short in scenarios:
+        for long in scenarios:
+            if long is not short and long.name not in out and is_prefix_of(short, long):
+                out[short.name] = long.name
+                break
+    return out
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
