@@ -673,7 +673,8 @@ class _TorchActor:
     ``model.predict(obs, deterministic=True)`` converts the observation to a tensor, runs the policy's
     modules under ``torch.no_grad()`` and post-processes the action in numpy, at about 0.25 ms a call of
     which the network is a small part. This calls the same modules, in the same order, on a float32
-    input tensor reused from call to call, under ``torch.inference_mode()``, then does the same
+    input tensor reused from call to call (feed-forward networks of known layers on their detached
+    parameters, which builds no graph; anything else under ``torch.inference_mode()``), then does the same
     post-processing (``unscale_action`` for squashed policies, else clipping to the action space): the
     same bits as ``predict`` for the same batch (``tests/test_rl.py`` checks 10,000 observations of each
     shipped agent). The modules per policy class (exact classes: a subclass may run other modules):
@@ -708,8 +709,8 @@ class _TorchActor:
         self.stages = tuple(stages)
         self._ops = tuple(op for stage in self.stages for op in _ops(stage, torch))
         # every op a function of its input and detached tensors: no graph is built without a context
-        self._graph_free = all(op is torch.tanh or op is torch.relu or getattr(op, "graph_free", False)
-                               for op in self._ops)  # fmt: skip
+        self._graph_free = bool(self._ops) and all(
+            op is torch.tanh or op is torch.relu or getattr(op, "graph_free", False) for op in self._ops)
         self.squash = bool(policy.squash_output)
         self.low, self.high = policy.action_space.low, policy.action_space.high
         self._zero_bound = bool(np.any(self.low == 0) or np.any(self.high == 0))
@@ -853,8 +854,9 @@ def _ops(stage: Any, torch: Any) -> list[Any]:
     microseconds a module, most of a small network's time).
 
     ``Sequential`` unrolls into its children; ``Linear`` is ``torch.nn.functional.linear`` with the
-    module's own weight and bias tensors (what ``Linear.forward`` calls; the live parameters, so a model
-    that keeps training is seen as it is); ``Tanh`` and ``ReLU`` are ``torch.tanh`` and ``torch.relu``
+    module's own weight and bias (what ``Linear.forward`` calls; the live parameters, detached at each
+    call so that no graph is built, and a model that keeps training is seen as it is); ``Tanh`` and
+    ``ReLU`` are ``torch.tanh`` and ``torch.relu``
     (what their ``forward`` calls); SB3's ``FlattenExtractor`` over a flat observation is the identity
     (``flatten(1, -1)`` of an ``(N, d)`` tensor). Any other module, and any other callable, is called
     as it is.
@@ -866,13 +868,17 @@ def _ops(stage: Any, torch: Any) -> list[Any]:
     if kind is nn.Sequential:
         return [op for child in stage for op in _ops(child, torch)]
     if kind is nn.Linear:
-        # detached: the same storage (an optimiser's in-place steps and ``load_state_dict`` are seen),
-        # no autograd graph, so the call needs no ``inference_mode`` context (about 10 us a call)
-        weight = stage.weight.detach()
-        bias = None if stage.bias is None else stage.bias.detach()
+        # the parameters detached at each call (the live tensors, whatever training or
+        # ``load_from_vector``'s ``param.data = ...`` did to them): no autograd graph is built, so the
+        # call needs no ``inference_mode`` context (about 10 us a call; a detach costs well under 1 us)
+        weight, bias = stage.weight, stage.bias
 
-        def linear(x: Any) -> Any:
-            return torch.nn.functional.linear(x, weight, bias)
+        if bias is None:
+            def linear(x: Any) -> Any:
+                return torch.nn.functional.linear(x, weight.detach())
+        else:
+            def linear(x: Any) -> Any:
+                return torch.nn.functional.linear(x, weight.detach(), bias.detach())
 
         linear.graph_free = True  # type: ignore[attr-defined]
         return [linear]

@@ -540,9 +540,9 @@ def test_unknown_policy_class_falls_back_to_predict() -> None:
 
 
 def test_fast_path_of_a_live_model_acts_with_its_current_weights() -> None:
-    """`LoadedAgent.from_model` shares the model: after more training (the optimiser's in-place steps)
-    and after ``set_parameters`` (``load_state_dict``), the fast path acts as ``model.predict`` does now,
-    not with the weights it was built from."""
+    """`LoadedAgent.from_model` shares the model: after more training (the optimiser's in-place steps),
+    ``load_state_dict`` and ``load_from_vector`` (which sets ``param.data``), the fast path acts as
+    ``model.predict`` does now, not with the weights it was built from."""
     import stable_baselines3 as sb3
 
     env = make_sb3_vec_env(2, max_episode_steps=50, seed=0)
@@ -559,3 +559,7 @@ def test_fast_path_of_a_live_model_acts_with_its_current_weights() -> None:
     np.testing.assert_array_equal(after, model.predict(obs, deterministic=True)[0])
     model.policy.load_state_dict(start)
     np.testing.assert_array_equal(agent._actor(obs), before)
+    model.policy.load_from_vector(model.policy.parameters_to_vector() * 0.5)  # ``param.data = ...``
+    halved = agent._actor(obs)
+    assert not np.array_equal(halved, before)
+    np.testing.assert_array_equal(halved, model.predict(obs, deterministic=True)[0])

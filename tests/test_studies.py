@@ -160,3 +160,31 @@ def test_score_cells_as_jobs_are_the_single_process_run_on_one_blas_thread(tmp_p
     assert jobs["provenance"]["timings_s"]["jobs"]["workers"] == 2
     cells = sorted(p.name for p in (tmp_path / "jobs" / "jobs").glob("*.json"))
     assert cells[0] == "paper-static--fuzzy-pd.json" and len(cells) == 6
+
+
+def test_cell_costs_price_a_prefix_scored_cell_at_its_covering_scenarios_rate(tmp_path: Path) -> None:
+    """A cost table written from a jobs run has no ``paper-static`` cells (scored from
+    ``paper-load-change``'s jobs, no time of their own): `cost_table` leaves them out, and `cell_costs`
+    prices them at the same controller's rate on ``paper-load-change`` (not the table-wide median)."""
+    from pneumatic_gym.evaluation import get_scenario
+    from pneumatic_gym.studies.score import cell_costs, cost_table
+
+    static, change, mc = (get_scenario(n) for n in ("paper-static", "paper-load-change", "monte-carlo"))
+    work = {s.name: s.num_steps * len(s.seeds) for s in (static, change, mc)}
+    results = {"provenance": {
+        "command_line": ["score", "--out", "/some/machine/path"], "jobs": 2,
+        "scenarios": [{"name": s.name, "duration": s.duration, "dt": s.dt, "seeds": list(s.seeds)}
+                      for s in (static, change, mc)],
+        "timings_s": {"cells": {"paper-static": {"pid": None, "ppo": None},
+                                "paper-load-change": {"pid": 2.0, "ppo": 10.0},
+                                "monte-carlo": {"pid": 1.0, "ppo": 1.0}}}}}  # fmt: skip
+    table = cost_table(results)
+    assert table["cells"]["paper-static"] == {} and table["command"] == ["score", "--out", "DIR"]
+    assert table["cells"]["paper-load-change"]["ppo"] == {"seconds": 10.0, "work": work["paper-load-change"]}
+    path = tmp_path / "costs.json"
+    path.write_text(json.dumps(table))
+    costs = cell_costs([static, change, mc], ["pid", "ppo"], table=path)
+    for cid, seconds in (("pid", 2.0), ("ppo", 10.0)):
+        rate = seconds / work["paper-load-change"]
+        assert costs[("paper-static", cid)] == pytest.approx(rate * work["paper-static"])
+        assert costs[("paper-load-change", cid)] == pytest.approx(seconds)

@@ -238,28 +238,36 @@ def is_prefix_of(short: Scenario, long: Scenario) -> bool:
     """Whether ``short``'s episodes are the first samples of ``long``'s, for every policy.
 
     True when both script their load (a fixed ``spring_constant`` reset option, the load context not
-    randomised) on the same plant, reference, dt, seeds and learning flags, and ``long`` differs only by
-    running longer and by a scripted spring change strictly after ``short`` ends (the paper runs:
+    randomised) and follow a deterministic reference (a fixed profile: a random one draws its setpoints
+    for the episode's length), on the same plant, dt, seeds and learning flags, and ``long`` differs only
+    by running longer and by a scripted spring change after ``short``'s last sample (the paper runs:
     ``paper-static``'s 192 s end before ``paper-load-change``'s change at 196 s). A run of ``long`` then
     gives ``short``'s trajectories (`pneumatic_gym.evaluation.runner.prefix`; checked bit for bit for every
     controller on both plants in ``tests/test_scenarios_runner.py``).
     """
+    from pneumatic_gym.references import _Deterministic
+
     load = short.env_kwargs.get("load")
     scripted = isinstance(load, LoadContext) and not load.randomize
-    if not (scripted and "spring_constant" in short.reset_options):
+    references = [short.env_kwargs.get("reference"), short.reset_options.get("reference")]
+    if not (scripted and "spring_constant" in short.reset_options
+            and all(r is None or isinstance(r, _Deterministic) for r in references)):  # fmt: skip
         return False
     if long.duration <= short.duration or dict(short.env_kwargs) != dict(long.env_kwargs):
         return False
     same = ("seeds", "learn_from_scratch", "learning", "plant")
     if any(getattr(short, f) != getattr(long, f) for f in same) or short.load_change_time is not None:
         return False
-    extra = {k: v for k, v in long.reset_options.items() if short.reset_options.get(k) != v}
+    missing = object()
+    if any(long.reset_options.get(k, missing) != v for k, v in short.reset_options.items()):
+        return False
+    extra = set(long.reset_options) - set(short.reset_options)
     if not extra:
         return True
     change = long.reset_options.get("change_time")
-    return (set(extra) <= {"spring_after", "change_time"} and change is not None
-            and all(long.reset_options.get(k) == v for k, v in short.reset_options.items())
-            and float(change) > short.duration)  # fmt: skip
+    # the spring in force over [t_i, t_i+1) changes at the first sample at or after the change time
+    return extra <= {"spring_after", "change_time"} and change is not None and (
+        float(change) > short.duration + 1e-6 * short.dt)  # fmt: skip
 
 
 def describe_scenario(scenario: Scenario) -> dict[str, Any]:

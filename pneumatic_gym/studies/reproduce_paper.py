@@ -31,7 +31,8 @@ PID and the model-based oracle are drawn thinly for scale. ``--params FILE`` tak
 arguments ``{id: {keyword: value}}`` (as ``pneumatic_gym.studies.score``; ``tuned``, the default, is the
 tuned set of the ``--plant`` run on, from ``controllers/tuned_params.json``); ``--params defaults`` runs
 every controller with its constructor defaults. ``--horizon-scale`` shrinks every time (for tests);
-``--quick`` runs the 6-period variant. ``--plant-params FILE`` runs it all on your own cylinder
+``--quick`` runs the quick suite's variant (6 periods of the 4 s square wave, the change at 13 s).
+``--plant-params FILE`` runs it all on your own cylinder
 (`pneumatic_gym.studies.plant_file`: a NonlinearParams file implies ``--plant nonlinear``; the summary, each
 controller's metrics and the provenance carry the file's name and content hash, the jobs its content).
 """
@@ -610,7 +611,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog=prog_name(),
                                      description=__doc__.split("\n\n")[0])  # fmt: skip
     parser.add_argument("--out", default="results/paper", help="output folder (default results/paper)")
-    parser.add_argument("--quick", action="store_true", help="the 6-period variant (change at 52 s)")
+    parser.add_argument("--quick", action="store_true",
+                        help="the quick suite's variant: 6 periods of the 4 s square wave, change at 13 s")
     parser.add_argument("--horizon-scale", type=float, default=1.0,
                         help="multiply every time by this factor (tests)")  # fmt: skip
     parser.add_argument("--params", default="tuned",

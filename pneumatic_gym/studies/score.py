@@ -348,8 +348,13 @@ def cell_costs(scenarios: Sequence[Scenario], controllers: Sequence[str],
     for s in scenarios:
         work = float(s.num_steps * len(s.seeds))
         cells = data.get(s.name, {})
+        # a scenario the table's run scored from a longer one's job (`prefix_cells`): that one's rates
+        covers = [t for t in data if t != s.name and t in SCENARIO_NAMES and s.name in SCENARIO_NAMES
+                  and is_prefix_of(get_scenario(s.name), get_scenario(t))]  # fmt: skip
         for cid in controllers:
             known = cells.get(cid)
+            if known is None:
+                known = next((data[t][cid] for t in covers if cid in data[t]), None)
             if known is None:
                 like = [c for k, c in cells.items() if k in LEARNED] or list(cells.values())
                 rate = statistics.median(c["seconds"] / c["work"] for c in like) if like else median_rate
@@ -366,10 +371,20 @@ def cost_table(results: dict[str, Any]) -> dict[str, Any]:
     work = {d["name"]: round(d["duration"] / d["dt"]) * len(d["seeds"]) for d in prov["scenarios"]}
     return {"what": "seconds each cell took in the run below (jobs' wall time, default run): the progress "
                     "bar's weights (pneumatic_gym.studies.score.cell_costs)",
-            "command": prov.get("command_line"), "jobs": prov.get("jobs"),
+            "command": _portable_command(prov.get("command_line") or []), "jobs": prov.get("jobs"),
             "cells": {name: {cid: {"seconds": t, "work": work[name]} for cid, t in cells.items()
                              if t is not None}  # None: scored from a longer scenario's job
                       for name, cells in seconds.items() if name in work}}  # fmt: skip
+
+
+def _portable_command(command: Sequence[str]) -> list[str]:
+    """A command line without this machine's paths: ``--out DIR``, ``--progress-log FILE``."""
+    out = list(command)
+    for flag, placeholder in (("--out", "DIR"), ("--progress-log", "FILE")):
+        for i, word in enumerate(out[:-1]):
+            if word == flag:
+                out[i + 1] = placeholder
+    return out
 
 
 def _cell_key(scenario: str, controller: str) -> str:
@@ -489,24 +504,31 @@ def score_cell(controller_id: str, scenario: str, quick: bool, horizon_scale: fl
 
     s = scenario_of(scenario)
     _set_threads(threads, needed=split_seed_id(controller_id)[0] in LEARNED or policy is not None)
-    if policy is not None:
-        built = policy_from_spec(policy["spec"], name=policy["name"], algo=policy["algo"],
-                                 vecnormalize=policy["vecnormalize"]).policy()  # fmt: skip
-    else:
+    if policy is None:
         overrides = load_overrides(params, plant=tuned_on)
         set_plant = overrides_plant(params, tuned_on) if controller_id in overrides else None
+
+    def build() -> Any:
+        """The cell's policy as the single-process run has it: a fresh one, a learned agent loaded once
+        per process (a new episode)."""
+        if policy is not None:
+            return policy_from_spec(policy["spec"], name=policy["name"], algo=policy["algo"],
+                                    vecnormalize=policy["vecnormalize"]).policy()  # fmt: skip
         key = _checkpoint_key(controller_id)
         if key is not None:
             stat = key.stat()
             key = (key, stat.st_mtime_ns, stat.st_size)  # a checkpoint rewritten since is loaded again
-        built = _AGENTS.get(key) if key is not None else None
-        if built is None:
-            built = make_controller(controller_id, params=plant_params_of(plant, own_params)[1], dt=s.dt,
-                                    overrides=overrides, tuned=False)  # fmt: skip
-            if key is not None:
-                _AGENTS[key] = built
-        else:
-            reset_policy(built)  # a learned agent of an earlier cell of this process: a new episode
+        agent = _AGENTS.get(key) if key is not None else None
+        if agent is not None:
+            reset_policy(agent)  # a learned agent of an earlier cell of this process: a new episode
+            return agent
+        made = make_controller(controller_id, params=plant_params_of(plant, own_params)[1], dt=s.dt,
+                               overrides=overrides, tuned=False)  # fmt: skip
+        if key is not None:
+            _AGENTS[key] = made
+        return made
+
+    built = build()
     work = s.num_steps * len(s.seeds)
     done = [0]
 
@@ -530,8 +552,8 @@ def score_cell(controller_id: str, scenario: str, quick: bool, horizon_scale: fl
             short = scenario_of(name)
             if not is_prefix_of(short, s):
                 raise ValueError(f"{name} is not a prefix of {s.name}: it cannot be scored from its run")
-            cut = prefix(traj, short)
-            out["also"][name] = result(short, rollout(built, short) if cut is None else cut)
+            cut = prefix(traj, short)  # None: an episode hit an end stop, so the short one runs itself
+            out["also"][name] = result(short, rollout(build(), short) if cut is None else cut)
     return out
 
 
@@ -565,9 +587,11 @@ def _run_cells(args: argparse.Namespace, controllers: list[str], own: Any, scena
             if not _scored(name, cid):
                 continue
             also = [short for short, long in covered.items() if long == name and _scored(short, cid)]
-            jobs.append(Job(_cell_key("+".join([name, *also]), cid), score_cell,
-                            {"controller_id": cid, "scenario": name, **common, "also": also,
-                             "policy": spec if own is not None and cid == own.name else None},
+            job_args = {"controller_id": cid, "scenario": name, **common,
+                        "policy": spec if own is not None and cid == own.name else None}  # fmt: skip
+            if also:  # (only then: a cell's arguments, and so its resumable job file, are as before)
+                job_args["also"] = also
+            jobs.append(Job(_cell_key("+".join([name, *also]), cid), score_cell, job_args,
                             cost=costs[(name, cid)]))  # fmt: skip
     folder = Path(args.out) / "jobs"
     if not args.resume:  # a fresh run: no cell of an earlier run (perhaps of other code) is reused
@@ -624,10 +648,9 @@ def prefix_cells(scenarios: Sequence[Scenario]) -> dict[str, str]:
     (`is_prefix_of`; ``paper-static`` of ``paper-load-change``): the longer one's job scores both."""
     out: dict[str, str] = {}
     for short in scenarios:
-        for long in scenarios:
-            if long is not short and long.name not in out and is_prefix_of(short, long):
-                out[short.name] = long.name
-                break
+        longer = [long for long in scenarios if long is not short and is_prefix_of(short, long)]
+        if longer:  # the longest: itself no other's prefix (the relation is transitive)
+            out[short.name] = max(longer, key=lambda s: s.duration).name
     return out
 
 
