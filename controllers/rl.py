@@ -59,6 +59,7 @@ __all__ = [
     "LoadedAgent",
     "PLANT_ENV_IDS",
     "SB3VecEnvAdapter",
+    "check_checkpoint",
     "checkpoint_file",
     "algo_class",
     "algo_id",
@@ -1173,6 +1174,24 @@ class LoadedAgent:
     def learning(self, value: Any) -> None:
         if self.base is not None and hasattr(self.base, "learning") and value is not None:
             self.base.learning = value
+
+
+def check_checkpoint(algo_id_or_path: str | Path) -> Path:
+    """What `load_agent` can check without loading (and without torch): the model zip exists, is a zip
+    whose members pass their CRC checks, and ``meta.json`` (if any) parses; returns the zip's path.
+
+    Raises ``FileNotFoundError`` or ``ValueError`` naming the file, as `load_agent` would.
+    """
+    directory, model = _resolve_checkpoint(algo_id_or_path)
+    _read_meta(directory)
+    try:
+        with zipfile.ZipFile(model) as zf:
+            bad = zf.testzip()
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise ValueError(f"corrupt RL checkpoint {model}: not an SB3 model zip ({exc})") from exc
+    if bad is not None:
+        raise ValueError(f"corrupt RL checkpoint {model}: its member {bad} fails its CRC check")
+    return model.resolve()
 
 
 def checkpoint_file(algo_id_or_path: str | Path) -> Path:

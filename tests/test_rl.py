@@ -21,6 +21,7 @@ from controllers.rl import (  # noqa: E402
     FrameStacker,
     LoadedAgent,
     algo_class,
+    check_checkpoint,
     load_agent,
     make_sb3_vec_env,
     rollout_iae,
@@ -309,6 +310,36 @@ def test_corrupt_checkpoint_names_the_file(tmp_path: Path) -> None:
     (bad / "meta.json").write_text("{not json")
     with pytest.raises(ValueError, match="meta.json"):
         load_agent(bad)
+
+
+def test_check_checkpoint_finds_what_load_agent_would_without_loading(tmp_path: Path) -> None:
+    """`check_checkpoint` (the benchmark's start-up check on its jobs path, no torch): a missing zip, a
+    file that is no zip, a zip with a damaged member, a corrupt meta.json, each named; a shipped
+    checkpoint passes."""
+    import zipfile
+
+    if (CHECKPOINT_DIR / "ppo" / "model.zip").is_file():
+        assert check_checkpoint("ppo") == (CHECKPOINT_DIR / "ppo" / "model.zip").resolve()
+    bad = tmp_path / "agent"
+    bad.mkdir()
+    with pytest.raises(FileNotFoundError, match="model.zip"):
+        check_checkpoint(bad)
+    (bad / "model.zip").write_bytes(b"\x00garbage\xff" * 50)
+    with pytest.raises(ValueError, match="model.zip"):
+        check_checkpoint(bad)
+    with zipfile.ZipFile(bad / "model.zip", "w") as zf:  # stored, so that a flipped byte stays readable
+        zf.writestr("data", "x" * 200)
+    raw = bytearray((bad / "model.zip").read_bytes())
+    raw[raw.index(b"x" * 200) + 100] = ord("y")
+    (bad / "model.zip").write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match="data fails its CRC"):
+        check_checkpoint(bad)
+    with zipfile.ZipFile(bad / "model.zip", "w") as zf:
+        zf.writestr("data", "{}")
+    assert check_checkpoint(bad) == (bad / "model.zip").resolve()
+    (bad / "meta.json").write_text("{not json")
+    with pytest.raises(ValueError, match="meta.json"):
+        check_checkpoint(bad)
 
 
 def test_corrupt_normalisation_names_the_file(tmp_path: Path) -> None:

@@ -95,13 +95,32 @@ def _fake_checkpoints(monkeypatch: pytest.MonkeyPatch, folder: Path, corrupt: bo
     monkeypatch.setattr(rl, "CHECKPOINT_DIR", folder)
 
 
-def test_corrupt_checkpoint_asked_for_by_name_is_an_error(tmp_path, capsys, monkeypatch):
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_corrupt_checkpoint_asked_for_by_name_is_an_error(tmp_path, capsys, monkeypatch, jobs):
+    """Before any scenario runs, in this process (``--jobs 1``: the agent is loaded) and on the jobs path
+    (the workers load the agents; here `check_checkpoint` reads the zip without torch)."""
     pytest.importorskip("stable_baselines3")
     _fake_checkpoints(monkeypatch, tmp_path / "ckpt", corrupt=True)
     _no_rollout(monkeypatch)
-    code = score.main(["--controllers", "zero,ppo", "--out", str(tmp_path / "out"), *TINY])
+    code = score.main(["--controllers", "zero,ppo", "--out", str(tmp_path / "out"), "--jobs", jobs, *TINY])
     err = capsys.readouterr().err
     assert code == 2 and "'ppo'" in err and "model.zip" in err
+
+
+def test_the_jobs_path_does_not_load_torch_in_the_driver(tmp_path):
+    """With ``--jobs 2`` the workers load and run the learned agents; the driving process checks their
+    checkpoints without importing torch (seconds of a quick run's start-up), and scores them all."""
+    pytest.importorskip("stable_baselines3")
+    import subprocess
+
+    code = ("import sys; from pneumatic_gym.studies import score; "
+            f"rc = score.main(['--controllers', 'pid,ppo', '--out', {str(tmp_path)!r}, '--jobs', '2', "
+            "'--scenarios', 'random-steps', '--quick', '--horizon-scale', '0.1', '--no-plots']); "
+            "print('torch' in sys.modules, rc)")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.stdout.strip().splitlines()[-1] == "False 0", out.stderr[-2000:]
+    records = json.loads((tmp_path / "results.json").read_text())["records"]
+    assert {r["controller"] for r in records} == {"pid", "ppo"}
 
 
 def test_missing_checkpoint_asked_for_by_name_is_an_error(tmp_path, capsys, monkeypatch):

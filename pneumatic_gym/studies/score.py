@@ -438,13 +438,16 @@ def _set_threads(n: int, needed: bool) -> None:
 
 def _build_controllers(
     args: argparse.Namespace, overrides: dict[str, Any], skipped: dict[str, str], dt: float,
-    params: PlantParams,
+    params: PlantParams, load_learned: bool = True,
 ) -> tuple[list[str], dict[str, Any]]:
     """Check every controller builds (before any scenario runs); returns the ids and one policy of each.
 
     A learned agent whose checkpoint (or SB3) is missing, or a hand-written controller whose optional
     package is not installed (``mpc`` without ``osqp``), is skipped when not asked for by name
     (``skipped``); every other failure is a `BenchmarkError` naming the controller and the reason.
+    ``load_learned=False`` (the jobs path: the workers load the agents) checks the learned agents'
+    checkpoints without loading them (`controllers.rl.check_checkpoint`: no torch in this process);
+    they are then not among the policies returned.
     """
     controllers, missing = available_controllers(args.controllers)
     for cid, reason in missing.items():
@@ -459,6 +462,11 @@ def _build_controllers(
     built: dict[str, Any] = {}
     for cid in controllers:
         try:
+            if not load_learned and split_seed_id(cid)[0] in LEARNED:
+                from controllers.rl import check_checkpoint
+
+                check_checkpoint(_checkpoint_key(cid) or cid)  # (unresolved: the id names what is missing)
+                continue
             built[cid] = make_controller(cid, params=params, dt=dt, overrides=overrides, tuned=False)
         except Exception as exc:  # the reason goes to the user; the run stops before it starts
             reason = f"{exc.__class__.__name__}: {exc}"
@@ -682,9 +690,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             s = s.with_seeds(args.seeds)
         scenarios.append(s.with_plant(args.plant, own_params))
     skipped: dict[str, str] = dict(getattr(args, "left_out", {}))
-    _set_threads(args.threads, needed=any(c in LEARNED for c in args.controllers) or args.policy is not None)
+    as_jobs = args.backend == "ray" or (args.jobs or 1) > 1  # the cells run in workers, not here
+    learned = any(split_seed_id(c)[0] in LEARNED for c in args.controllers) or args.policy is not None
+    _set_threads(args.threads, needed=learned and not as_jobs)
     plant, params = plant_params_of(args.plant, own_params)  # the plant, and the model controllers are given
-    controllers, built = _build_controllers(args, overrides, skipped, scenarios[0].dt, params)
+    controllers, built = _build_controllers(args, overrides, skipped, scenarios[0].dt, params,
+                                            load_learned=not as_jobs)  # fmt: skip
     own: Any = None
     if args.policy is not None:
         try:
@@ -750,7 +761,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     agents: dict[Path, Any] = {}  # learned agents by checkpoint file: each loaded once per run
     first = scenarios[0]
     partial = PartialResults(out, prov)  # the partial results.json / .csv, on both paths below
-    if args.backend == "ray" or (args.jobs or 1) > 1:
+    if as_jobs:
         where = "on Ray" if args.backend == "ray" else f"as jobs on {min(args.jobs, cells)} local processes"
         print(f"running {cells} cells ({len(controllers)} controllers x {len(scenarios)} scenarios) {where} "
               f"(--jobs; results in {out / 'jobs'})", flush=True)  # fmt: skip
