@@ -260,17 +260,14 @@ def prefix(trajectories: Trajectories, scenario: Scenario) -> Trajectories | Non
     convention: the last sample has no action of its own). None when a row hit an end stop: where its
     episode ended is not recorded, so ``rollout(policy, scenario)`` must run instead.
     """
-    if bool(np.any(trajectories.terminated)):
-        return None
-    n = scenario.num_steps + 1
-    if trajectories.time.shape[0] < n or not math.isclose(
-        float(trajectories.time[1] - trajectories.time[0]), scenario.dt, rel_tol=1e-12
-    ):
-        raise ValueError(f"trajectories of {trajectories.time.shape[0]} samples do not cover {scenario.name} "
+    t, n = trajectories, scenario.num_steps + 1
+    if t.time.shape[0] < n or not math.isclose(float(t.time[1] - t.time[0]), scenario.dt, rel_tol=1e-12):
+        raise ValueError(f"trajectories of {t.time.shape[0]} samples do not cover {scenario.name} "
                          f"({n} samples at dt = {scenario.dt})")  # fmt: skip
-    voltage = trajectories.voltage[:, :n].copy()
+    if bool(np.any(t.terminated)):
+        return None
+    voltage = t.voltage[:, :n].copy()
     voltage[:, -1] = voltage[:, -2]
-    t = trajectories
     return Trajectories(
         t.time[:n].copy(), t.position[:, :n].copy(), t.setpoint[:, :n].copy(), voltage,
         t.spring[:, :n].copy(), t.seeds, t.terminated.copy(),
