@@ -115,7 +115,7 @@ def test_reproduce_paper_jobs_are_the_direct_runs(tmp_path: Path) -> None:
     assert "wall_time_s" not in summary["controllers"]["anfc"] and summary["timings"]["jobs"]["workers"] == 2
 
 
-def test_score_jobs_score_paper_static_from_the_paper_load_change_run(tmp_path: Path) -> None:
+def test_score_jobs_score_paper_static_from_the_paper_load_change_run(tmp_path: Path, capsys) -> None:
     """With both paper runs in a run, one job per controller runs ``paper-load-change`` and scores
     ``paper-static`` from its first samples (`is_prefix_of`): the records, the leaderboard and the CSV
     are those of ``--jobs 1``, which runs each scenario on its own; ``paper-static`` has no job (and no
@@ -128,7 +128,10 @@ def test_score_jobs_score_paper_static_from_the_paper_load_change_run(tmp_path: 
             "--scenarios", "paper-static,paper-load-change,random-steps", "--seeds", "2"]  # fmt: skip
     with threadpool_limits(limits=1, user_api="blas"):
         assert score.main([*argv, "--out", str(tmp_path / "one"), "--jobs", "1"]) == 0
+        capsys.readouterr()
         assert score.main([*argv, "--out", str(tmp_path / "jobs"), "--jobs", "2"]) == 0
+    assert "running 9 cells" in (printed := capsys.readouterr().out)
+    assert "6 jobs: paper-static scored from paper-load-change" in printed
     one, jobs = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("one", "jobs"))
     assert one["records"] == jobs["records"] and len(one["records"]) == 3 * 3 * 2
     for name in ("results.csv", "leaderboard.csv"):

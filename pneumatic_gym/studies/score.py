@@ -763,8 +763,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     partial = PartialResults(out, prov)  # the partial results.json / .csv, on both paths below
     if as_jobs:
         where = "on Ray" if args.backend == "ray" else f"as jobs on {min(args.jobs, cells)} local processes"
+        covered = prefix_cells(scenarios)
+        merged = sum(_scored(name, cid) for name in covered for cid in controllers)
+        jobs = f"{cells - merged} jobs: {', '.join(f'{k} scored from {v}' for k, v in covered.items())}; "
         print(f"running {cells} cells ({len(controllers)} controllers x {len(scenarios)} scenarios) {where} "
-              f"(--jobs; results in {out / 'jobs'})", flush=True)  # fmt: skip
+              f"(--jobs; {jobs if covered else ''}results in {out / 'jobs'})", flush=True)  # fmt: skip
         for s in scenarios:
             trajectories[s.name] = {}
 
