@@ -31,6 +31,7 @@ from __future__ import annotations
 import ast
 import json
 import pickle
+import pickletools
 import zipfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -571,6 +572,28 @@ def meta_norm_obs(meta: dict[str, Any]) -> bool | None:
     if isinstance(value, dict):
         return bool(value.get("norm_obs", True))
     return bool(value)
+
+
+def _norm_file(
+    directory: Path, model: Path, meta: dict[str, Any], vecnormalize: str | Path | None = None
+) -> Path:
+    """The observation-normalisation file of a checkpoint (it need not exist): ``vecnormalize`` where
+    given (it must exist), else ``<model stem>_vecnormalize.pkl`` beside the zip, else the folder's
+    ``meta.json`` ``vecnormalize`` entry or ``vecnormalize.pkl``; raises ``FileNotFoundError`` where
+    that is missing and ``meta.json`` says the agent was trained on normalised observations."""
+    if vecnormalize is not None:
+        norm_path = Path(vecnormalize)
+        if not norm_path.is_file():
+            raise FileNotFoundError(f"observation-normalisation file {norm_path} does not exist")
+        return norm_path
+    stem_norm = model.with_name(model.stem + "_" + VECNORM_FILE)
+    norm_path = stem_norm if stem_norm.is_file() else directory / meta.get("vecnormalize", VECNORM_FILE)
+    if not norm_path.is_file() and meta_norm_obs(meta):
+        raise FileNotFoundError(
+            f"{norm_path} is missing: {directory / META_FILE} says the agent was trained on normalised "
+            f"observations (norm_obs), and without its statistics it would see raw ones"
+        )
+    return norm_path
 
 
 def load_vecnormalize_stats(path: Path) -> dict[str, Any]:
@@ -1178,12 +1201,15 @@ class LoadedAgent:
 
 def check_checkpoint(algo_id_or_path: str | Path) -> Path:
     """What `load_agent` can check without loading (and without torch): the model zip exists, is a zip
-    whose members pass their CRC checks, and ``meta.json`` (if any) parses; returns the zip's path.
+    whose members pass their CRC checks and whose ``data`` tells its algorithm, ``meta.json`` (if any)
+    parses, and the observation-normalisation file `load_agent` would read is there where ``meta.json``
+    requires it and is a whole pickle stream (read with `pickletools`, which runs nothing and imports
+    nothing); returns the zip's path.
 
     Raises ``FileNotFoundError`` or ``ValueError`` naming the file, as `load_agent` would.
     """
     directory, model = _resolve_checkpoint(algo_id_or_path)
-    _read_meta(directory)
+    meta = _read_meta(directory)
     try:
         with zipfile.ZipFile(model) as zf:
             bad = zf.testzip()
@@ -1191,6 +1217,14 @@ def check_checkpoint(algo_id_or_path: str | Path) -> Path:
         raise ValueError(f"corrupt RL checkpoint {model}: not an SB3 model zip ({exc})") from exc
     if bad is not None:
         raise ValueError(f"corrupt RL checkpoint {model}: its member {bad} fails its CRC check")
+    _algo_of_zip(model, meta, directory)
+    norm_path = _norm_file(directory, model, meta)
+    if norm_path.is_file():
+        try:
+            for _ in pickletools.genops(norm_path.read_bytes()):
+                pass
+        except Exception as exc:  # noqa: BLE001 - a truncated or garbled stream, whatever the opcode
+            raise ValueError(f"corrupt observation-normalisation file {norm_path}: {exc!r}") from exc
     return model.resolve()
 
 
@@ -1246,18 +1280,7 @@ def load_agent(
         model = cls.load(str(model_path), device="cpu")
     except Exception as exc:  # noqa: BLE001 - SB3 raises many kinds on a bad zip
         raise ValueError(f"corrupt RL checkpoint {model_path}: {exc!r}") from exc
-    if vecnormalize is not None:
-        norm_path = Path(vecnormalize)
-        if not norm_path.is_file():
-            raise FileNotFoundError(f"observation-normalisation file {norm_path} does not exist")
-    else:
-        stem_norm = model_path.with_name(model_path.stem + "_" + VECNORM_FILE)
-        norm_path = stem_norm if stem_norm.is_file() else directory / meta.get("vecnormalize", VECNORM_FILE)
-        if not norm_path.is_file() and meta_norm_obs(meta):
-            raise FileNotFoundError(
-                f"{norm_path} is missing: {directory / META_FILE} says the agent was trained on normalised "
-                f"observations (norm_obs), and without its statistics it would see raw ones"
-            )
+    norm_path = _norm_file(directory, model_path, meta, vecnormalize)
     stats = load_vecnormalize_stats(norm_path) if norm_path.is_file() else None
     if stats is not None and stats["mean"].shape != model.observation_space.shape:
         raise ValueError(

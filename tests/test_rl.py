@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -312,34 +313,83 @@ def test_corrupt_checkpoint_names_the_file(tmp_path: Path) -> None:
         load_agent(bad)
 
 
-def test_check_checkpoint_finds_what_load_agent_would_without_loading(tmp_path: Path) -> None:
-    """`check_checkpoint` (the benchmark's start-up check on its jobs path, no torch): a missing zip, a
-    file that is no zip, a zip with a damaged member, a corrupt meta.json, each named; a shipped
-    checkpoint passes."""
-    import zipfile
+def _rezip(path: Path, drop: str | None = None, replace: dict[str, bytes] | None = None) -> None:
+    """Rewrite the zip at ``path`` without member ``drop`` and with ``replace``'s members swapped in."""
+    with zipfile.ZipFile(path) as zf:
+        members = {name: zf.read(name) for name in zf.namelist() if name != drop}
+    members.update(replace or {})
+    with zipfile.ZipFile(path, "w") as zf:  # stored, so that a flipped byte stays where it was
+        for name, data in members.items():
+            zf.writestr(name, data)
 
-    if (CHECKPOINT_DIR / "ppo" / "model.zip").is_file():
-        assert check_checkpoint("ppo") == (CHECKPOINT_DIR / "ppo" / "model.zip").resolve()
-    bad = tmp_path / "agent"
-    bad.mkdir()
-    with pytest.raises(FileNotFoundError, match="model.zip"):
-        check_checkpoint(bad)
-    (bad / "model.zip").write_bytes(b"\x00garbage\xff" * 50)
-    with pytest.raises(ValueError, match="model.zip"):
-        check_checkpoint(bad)
-    with zipfile.ZipFile(bad / "model.zip", "w") as zf:  # stored, so that a flipped byte stays readable
-        zf.writestr("data", "x" * 200)
-    raw = bytearray((bad / "model.zip").read_bytes())
-    raw[raw.index(b"x" * 200) + 100] = ord("y")
-    (bad / "model.zip").write_bytes(bytes(raw))
-    with pytest.raises(ValueError, match="data fails its CRC"):
-        check_checkpoint(bad)
-    with zipfile.ZipFile(bad / "model.zip", "w") as zf:
-        zf.writestr("data", "{}")
-    assert check_checkpoint(bad) == (bad / "model.zip").resolve()
-    (bad / "meta.json").write_text("{not json")
-    with pytest.raises(ValueError, match="meta.json"):
-        check_checkpoint(bad)
+
+def _flip_member_byte(path: Path, member: str) -> None:
+    raw = bytearray(path.read_bytes())
+    with zipfile.ZipFile(path) as zf:
+        data = zf.read(member)
+    at = raw.index(data[:64]) + len(data) // 2
+    raw[at] ^= 0xFF
+    path.write_bytes(bytes(raw))
+
+
+def _no_algo_in_meta(folder: Path) -> None:
+    meta = json.loads((folder / "meta.json").read_text())
+    meta.pop("algo", None)
+    (folder / "meta.json").write_text(json.dumps(meta))
+
+
+def _damage(folder: Path, damage: str) -> None:
+    """Damage the checkpoint copy in ``folder`` as ``damage`` (a key of `CHECKPOINT_DAMAGE`) says."""
+    model, norm = folder / "model.zip", folder / "vecnormalize.pkl"
+    if damage == "no checkpoint at all":
+        model.unlink()
+    elif damage == "a file that is no zip":
+        model.write_bytes(b"\x00garbage\xff" * 50)
+    elif damage == "a member failing its CRC":
+        _rezip(model)
+        _flip_member_byte(model, "data")
+    elif damage == "no data member, no algo in meta.json":
+        _no_algo_in_meta(folder)
+        _rezip(model, drop="data")
+    elif damage == "data that names no algorithm":
+        _no_algo_in_meta(folder)
+        _rezip(model, replace={"data": b"{}"})
+    elif damage == "a corrupt meta.json":
+        (folder / "meta.json").write_text("{not json")
+    elif damage == "norm_obs without its statistics":
+        norm.unlink()
+    elif damage == "truncated statistics":
+        norm.write_bytes(norm.read_bytes()[:-40])
+    else:
+        raise KeyError(damage)
+
+
+CHECKPOINT_DAMAGE = {  # damage: the file the error must name
+    "no checkpoint at all": "model.zip", "a file that is no zip": "model.zip",
+    "a member failing its CRC": "model.zip", "no data member, no algo in meta.json": "model.zip",
+    "data that names no algorithm": "model.zip", "a corrupt meta.json": "meta.json",
+    "norm_obs without its statistics": "vecnormalize.pkl", "truncated statistics": "vecnormalize.pkl",
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("damage", list(CHECKPOINT_DAMAGE))
+def test_check_checkpoint_refuses_what_load_agent_refuses(tmp_path: Path, damage: str) -> None:
+    """`check_checkpoint` (the benchmark's start-up check on its jobs path, no torch) against
+    `load_agent` itself, on a copy of a shipped checkpoint: the copy passes both; each damage makes
+    both raise the same kind of error, and check_checkpoint's message names the damaged file."""
+    import shutil
+
+    if not (CHECKPOINT_DIR / "ppo" / "model.zip").is_file():
+        pytest.skip("no shipped ppo checkpoint")
+    folder = tmp_path / "agent"
+    shutil.copytree(CHECKPOINT_DIR / "ppo", folder, ignore=shutil.ignore_patterns("seeds", "*.png", "*.csv"))
+    assert check_checkpoint(folder) == (folder / "model.zip").resolve()
+    _damage(folder, damage)
+    with pytest.raises((FileNotFoundError, ValueError)) as loaded:
+        load_agent(folder)
+    with pytest.raises(type(loaded.value)) as checked:
+        check_checkpoint(folder)
+    assert CHECKPOINT_DAMAGE[damage] in str(checked.value), str(checked.value)
 
 
 def test_corrupt_normalisation_names_the_file(tmp_path: Path) -> None:
