@@ -331,3 +331,7 @@ def test_prefix_of_an_episode_that_hit_an_end_stop_is_none():
     assert run.terminated.all() and prefix(run, static) is None
     with pytest.raises(ValueError, match="do not cover"):
         prefix(rollout(Proportional(), static), change)
+    short_run = rollout(FullOpen(), static)  # too short, and terminated: the coverage error, not None
+    assert short_run.terminated.all()
+    with pytest.raises(ValueError, match="do not cover"):
+        prefix(short_run, change)

@@ -144,6 +144,38 @@ def test_score_jobs_score_paper_static_from_the_paper_load_change_run(tmp_path: 
     assert set(timings["cells"]["paper-static"].values()) == {None}
 
 
+def test_job_cells_score_a_prefix_in_the_longer_job_only_where_that_job_runs(monkeypatch) -> None:
+    """`score.job_cells`: each cell is scored by exactly one job; a short scenario's cell rides on the
+    longer scenario's job of the same controller, and runs as its own job where that controller does
+    not run the longer one (a training-seed id runs only `SEED_SCENARIOS`: here made to hold
+    ``paper-static``, so that ``ppo@2`` runs it and not ``paper-load-change``)."""
+    from pneumatic_gym.evaluation.scenarios import get_scenario
+    from pneumatic_gym.studies import score
+
+    monkeypatch.setattr(score, "SEED_SCENARIOS", ("paper-static",))
+    scenarios = [get_scenario(n) for n in ("paper-static", "paper-load-change", "random-steps")]
+    jobs = score.job_cells(scenarios, ["pid", "ppo@2"])
+    assert jobs == [("paper-static", "ppo@2", []), ("paper-load-change", "pid", ["paper-static"]),
+                    ("random-steps", "pid", [])]  # fmt: skip
+    scored = sorted((name, cid) for long, cid, also in jobs for name in (long, *also))
+    expected = sorted((s.name, cid) for s in scenarios for cid in ("pid", "ppo@2")
+                      if score._scored(s.name, cid))  # fmt: skip
+    assert scored == expected
+
+
+def test_score_jobs_line_counts_the_processes_that_run(tmp_path: Path, capsys) -> None:
+    """The jobs line names no more processes than jobs: one job runs in this process (as `run_jobs`
+    runs it), whatever ``--jobs`` asks."""
+    from pneumatic_gym.studies import score
+
+    argv = ["--horizon-scale", "0.02", "--controllers", "zero", "--no-plots", "--jobs", "4",
+            "--scenarios", "paper-static,paper-load-change", "--out", str(tmp_path / "r")]  # fmt: skip
+    assert score.main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "running 2 cells (1 controllers x 2 scenarios) as jobs in this process" in printed, printed
+    assert "1 jobs: paper-static scored from paper-load-change" in printed
+
+
 def test_score_cells_as_jobs_are_the_single_process_run_on_one_blas_thread(tmp_path: Path) -> None:
     """``score --jobs 2`` (a job per controller x scenario, resumable) gives the single-process run's
     records and leaderboard, bit for bit: the jobs compute on the BLAS thread count of the process that

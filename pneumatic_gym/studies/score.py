@@ -588,19 +588,13 @@ def _run_cells(args: argparse.Namespace, controllers: list[str], own: Any, scena
         common["plant_params"] = file.document()
     covered = prefix_cells(scenarios)  # {scenario: the longer one whose job scores it too}
     jobs = []
-    for name in args.scenarios:
-        if name in covered:
-            continue
-        for cid in controllers:
-            if not _scored(name, cid):
-                continue
-            also = [short for short, long in covered.items() if long == name and _scored(short, cid)]
-            job_args = {"controller_id": cid, "scenario": name, **common,
-                        "policy": spec if own is not None and cid == own.name else None}  # fmt: skip
-            if also:  # (only then: a cell's arguments, and so its resumable job file, are as before)
-                job_args["also"] = also
-            jobs.append(Job(_cell_key("+".join([name, *also]), cid), score_cell, job_args,
-                            cost=costs[(name, cid)]))  # fmt: skip
+    for name, cid, also in job_cells(scenarios, controllers):
+        job_args = {"controller_id": cid, "scenario": name, **common,
+                    "policy": spec if own is not None and cid == own.name else None}  # fmt: skip
+        if also:  # (only then: a cell's arguments, and so its resumable job file, are as before)
+            job_args["also"] = also
+        jobs.append(Job(_cell_key("+".join([name, *also]), cid), score_cell, job_args,
+                        cost=costs[(name, cid)]))  # fmt: skip
     folder = Path(args.out) / "jobs"
     if not args.resume:  # a fresh run: no cell of an earlier run (perhaps of other code) is reused
         for job in jobs:
@@ -659,6 +653,24 @@ def prefix_cells(scenarios: Sequence[Scenario]) -> dict[str, str]:
         longer = [long for long in scenarios if long is not short and is_prefix_of(short, long)]
         if longer:  # the longest: itself no other's prefix (the relation is transitive)
             out[short.name] = max(longer, key=lambda s: s.duration).name
+    return out
+
+
+def job_cells(scenarios: Sequence[Scenario], controllers: Sequence[str]) -> list[tuple[str, str, list[str]]]:
+    """The jobs of a run on the jobs path: ``(scenario, controller, also)`` per job, in run order.
+
+    A cell of a scenario that is a prefix of a longer one (`prefix_cells`) is scored by that one's job
+    (its ``also``) where the controller runs the longer scenario too; otherwise (a training-seed id
+    such as ``ppo@2`` runs only `SEED_SCENARIOS`) it is a job of its own.
+    """
+    covered = prefix_cells(scenarios)
+    out = []
+    for s in scenarios:
+        for cid in controllers:
+            if not _scored(s.name, cid) or (s.name in covered and _scored(covered[s.name], cid)):
+                continue
+            also = [short for short, long in covered.items() if long == s.name and _scored(short, cid)]
+            out.append((s.name, cid, also))
     return out
 
 
@@ -762,10 +774,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     first = scenarios[0]
     partial = PartialResults(out, prov)  # the partial results.json / .csv, on both paths below
     if as_jobs:
-        where = "on Ray" if args.backend == "ray" else f"as jobs on {min(args.jobs, cells)} local processes"
+        n_jobs = len(job_cells(scenarios, controllers))
+        processes = min(args.jobs or 1, n_jobs)  # run_jobs's pool: no more workers than jobs; one runs here
+        where = ("on Ray" if args.backend == "ray" else f"as jobs on {processes} local processes"
+                 if processes > 1 else "as jobs in this process")  # fmt: skip
         covered = prefix_cells(scenarios)
-        merged = sum(_scored(name, cid) for name in covered for cid in controllers)
-        jobs = f"{cells - merged} jobs: {', '.join(f'{k} scored from {v}' for k, v in covered.items())}; "
+        jobs = f"{n_jobs} jobs: {', '.join(f'{k} scored from {v}' for k, v in covered.items())}; "
         print(f"running {cells} cells ({len(controllers)} controllers x {len(scenarios)} scenarios) {where} "
               f"(--jobs; {jobs if covered else ''}results in {out / 'jobs'})", flush=True)  # fmt: skip
         for s in scenarios:
