@@ -382,6 +382,21 @@ def test_time_left_with_two_workers_holds_at_the_tail_where_one_long_cell_runs_a
     assert _two_worker_worst_ratio(true, expected, bar_workers=1) > 2.0  # the bound matters
 
 
+def test_the_bar_counts_an_item_finished_after_its_progress_reached_one(capsys) -> None:
+    """A job's progress reports reach 1.0 before its result is in: its finish still counts on the bar
+    (the default run's bar had ended at 94/95 jobs)."""
+    pytest.importorskip("tqdm")
+    clock = _FakeClock()
+    bar = jobs.CostProgress({"a": 3.0, "b": 1.0}, clock=clock)
+    for key in ("a", "b"):
+        clock.now += 1.0
+        bar.partial(key, 1.0)
+        bar.finish(key)
+        assert bar.bar is not None and f"{bar.items_done}/2 jobs" in bar.bar.desc
+    bar.close()
+    assert "2/2 jobs" in capsys.readouterr().err.replace("\r", "\n").splitlines()[-1]
+
+
 def test_progress_log_records_predictions_and_the_check_reads_them(tmp_path: Path) -> None:
     clock = _FakeClock()
     log = tmp_path / "progress.jsonl"

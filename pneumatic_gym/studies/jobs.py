@@ -563,6 +563,9 @@ class CostProgress:
         """Item ``key`` is done; ``text`` (optional) a line saying so."""
         self.finished.add(key)
         self.partial(key, 1.0)
+        if self.bar is not None:  # the count changed even where its progress reports had reached 1
+            self.bar.set_description_str(self._status(), refresh=False)
+            self.bar.update(0)
         if text is None:
             return
         if self.bar is not None:
