@@ -498,7 +498,8 @@ def plot_metric_comparison(
         if r["controller"] not in controllers:
             controllers.append(r["controller"])
     shown = [c for c in controllers if c != baseline] if baseline in controllers else controllers
-    fig, ax = plt.subplots(figsize=(1.6 + 1.5 * len(scenarios), 4.0))
+    columns = max(1, math.ceil(len(shown) / 20))  # the legend beside the axes, clear of the bars
+    fig, ax = plt.subplots(figsize=(1.6 + 1.5 * len(scenarios) + 1.5 * columns, 4.0))
     width = 0.8 / max(1, len(shown))
     for i, controller in enumerate(shown):
         means, stds = [], []
@@ -522,7 +523,7 @@ def plot_metric_comparison(
     ax.set_ylabel(f"{metric.upper()}{ref_label}")
     ax.set_yscale("log")
     ax.grid(alpha=0.3, axis="y", which="both")
-    ax.legend(fontsize=8, ncol=min(len(shown), 5))
+    ax.legend(fontsize=8, ncol=columns, loc="upper left", bbox_to_anchor=(1.005, 1.0), borderaxespad=0.0)
     ax.set_title(f"{metric.upper()} per scenario (mean ± std over seeds; lower is better)", fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
