@@ -396,6 +396,32 @@ def test_every_controller_id_has_a_colour_of_its_own_in_the_plots() -> None:
     assert len(set(colours.values())) == len(ids), colours
 
 
+def test_trajectory_plot_draws_the_other_plants_agents_faint_and_keeps_its_titles(monkeypatch, tmp_path):
+    """`plot_trajectories(faint=...)`: those controllers' lines are thin, translucent, under the others
+    and labelled with their note; the others keep their style; each panel keeps its span's title; a
+    faint name without trajectories is an error naming it. The benchmark passes the agents of the other
+    plant (`trained_plant`)."""
+    pytest.importorskip("matplotlib")
+    from pneumatic_gym.evaluation import report
+    from pneumatic_gym.evaluation.runner import rollout
+
+    figures = []
+    monkeypatch.setattr(report, "_save", lambda fig, path: figures.append(fig) or Path(path))
+    scenario = get_scenario("paper-load-change", quick=True).scaled(0.25)
+    runs = {cid: rollout(make_controller(cid), scenario) for cid in ("pid", "zero")}
+    report.plot_trajectories(tmp_path / "t.png", runs, scenario, faint={"zero": "trained elsewhere"})
+    top = [ax for ax in figures[0].axes if ax.get_ylabel() == "position [mm]" or ax.get_title()]
+    titles = [ax.get_title() for ax in figures[0].axes if ax.get_title()]
+    assert titles[0].startswith("whole run") and all(not t.startswith(("pid", "zero")) for t in titles)
+    lines = {line.get_label(): line for line in top[0].get_lines()}
+    assert lines["zero (trained elsewhere)"].get_alpha() == pytest.approx(0.35)
+    assert lines["zero (trained elsewhere)"].get_linewidth() == pytest.approx(0.6)
+    faint = lines["zero (trained elsewhere)"]
+    assert lines["pid"].get_alpha() is None and lines["pid"].get_zorder() > faint.get_zorder()
+    with pytest.raises(ValueError, match="ppo"):
+        report.plot_trajectories(tmp_path / "t.png", runs, scenario, faint={"ppo": "x"})
+
+
 def test_partial_results_are_rewritten_at_most_every_so_many_seconds(tmp_path):
     """The partial results.json (complete: false) is written at the first complete scenario, then only
     once `PARTIAL_EVERY_S` has passed since the last write: calls sooner are skipped, not queued."""

@@ -410,6 +410,7 @@ def plot_trajectories(
     spans: Sequence[tuple[str, float, float]] | None = None,
     title: str | None = None,
     voltage: bool = True,
+    faint: Mapping[str, str] | None = None,
 ) -> Path:
     """Overlay the position of several controllers on one episode, with the setpoint (and voltages).
 
@@ -429,12 +430,20 @@ def plot_trajectories(
         Figure title.
     voltage : bool
         Add a row of valve-voltage panels under the position panels.
+    faint : mapping of str to str, optional
+        ``{controller: note}``: drawn thin, translucent and under the others, labelled
+        ``"<controller> (<note>)"`` (the benchmark passes the agents trained on another plant, whose
+        limit cycles would hide the rest).
 
     Returns
     -------
     Path
     """
     plt = pyplot()
+    faint = dict(faint or {})
+    unknown = sorted(set(faint) - set(trajectories))
+    if unknown:
+        raise ValueError(f"faint names controllers with no trajectories: {', '.join(unknown)}")
     if spans is None:
         spans = [("whole run", 0.0, scenario.duration)]
         spans += [(w.name.replace("_", " "), w.start, w.stop) for w in scenario.windows]
@@ -453,9 +462,14 @@ def plot_trajectories(
         )
         for controller, traj in trajectories.items():
             p = traj.window(start, stop)
-            ax.plot(p.time, 1e3 * p.position[row], label=controller, **style(controller))
+            line = style(controller)
+            legend = controller
+            if controller in faint:
+                line.update(lw=0.6, alpha=0.35, zorder=1)
+                legend = f"{controller} ({faint[controller]})"
+            ax.plot(p.time, 1e3 * p.position[row], label=legend, **line)
             if voltage:
-                axes[1, j].plot(p.time, p.voltage[row], **style(controller))
+                axes[1, j].plot(p.time, p.voltage[row], **line)
         ax.set_title(f"{label} ({start:g}-{stop:g} s)", fontsize=9)
         ax.grid(alpha=0.3)
         if j == 0:
@@ -471,7 +485,8 @@ def plot_trajectories(
             axes[1, j].grid(alpha=0.3)
             if j == 0:
                 axes[1, j].set_ylabel("voltage [V]")
-    axes[0, -1].legend(loc="best", fontsize=7, ncol=2, framealpha=0.8)
+    axes[0, -1].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=7,
+                       ncol=max(1, math.ceil((len(trajectories) + 1) / 24)))  # beside the panels  # fmt: skip
     seed = first.seeds[row]
     fig.suptitle(title or f"{scenario.name} (seed {seed}): {scenario.description}", fontsize=10, x=0.01,
                  ha="left")  # fmt: skip

@@ -16,7 +16,8 @@ in ``statistics_s``, and one record per controller x scenario x seed with every 
 does not apply), ``results.csv`` (the same records, windows flattened to ``window.metric`` columns),
 ``statistics.json`` and ``leaderboard.csv`` (the paired comparisons, Holm-adjusted per scenario; no
 timing in them: the same command writes the same bytes) and PNG plots: ``trajectories_<scenario>.png``
-(the first seed of every controller overlaid) and ``metrics.png`` (IAE per scenario relative to the
+(the first seed of every controller overlaid; agents trained on the other plant drawn faint, their
+limit cycles would hide the rest) and ``metrics.png`` (IAE per scenario relative to the
 do-nothing policy).
 Results files are rewritten after every scenario, each whole or not at all, so an interrupted run
 keeps what finished (``"complete": false``).
@@ -856,9 +857,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if not args.no_plots:
         try:
             for s in scenarios:
-                if trajectories.get(s.name):
+                if trajectories.get(s.name):  # the agents of the other plant (a transfer) drawn faint
+                    faint = {c: f"trained on the {trained_plant(c)} plant" for c in trajectories[s.name]
+                             if trained_plant(c) not in (None, s.plant)}  # fmt: skip
                     plots.append(report.plot_trajectories(out / f"trajectories_{s.name}.png",
-                                                          trajectories[s.name], s))  # fmt: skip
+                                                          trajectories[s.name], s, faint=faint))  # fmt: skip
             plots.append(
                 report.plot_metric_comparison(out / "metrics.png", records, [s.name for s in scenarios])
             )
