@@ -597,6 +597,12 @@ def _run_cells(args: argparse.Namespace, controllers: list[str], own: Any, scena
         jobs.append(Job(_cell_key("+".join([name, *also]), cid), score_cell, job_args,
                         cost=costs[(name, cid)]))  # fmt: skip
     folder = Path(args.out) / "jobs"
+    processes = min(args.jobs or 1, len(jobs))  # run_jobs's pool: no more workers than jobs; one runs here
+    where = ("on Ray" if args.backend == "ray" else f"as jobs on {processes} local processes"
+             if processes > 1 else "as jobs in this process")  # fmt: skip
+    merged = f"{len(jobs)} jobs: {', '.join(f'{k} scored from {v}' for k, v in covered.items())}; "
+    print(f"{_running(scenarios, controllers)} {where} (--jobs; {merged if covered else ''}results in "
+          f"{folder})", flush=True)  # fmt: skip
     if not args.resume:  # a fresh run: no cell of an earlier run (perhaps of other code) is reused
         for job in jobs:
             (folder / f"{job.key}.json").unlink(missing_ok=True)
@@ -644,6 +650,12 @@ def _run_cells(args: argparse.Namespace, controllers: list[str], own: Any, scena
     cells = {s.name: {cid: per_job.get(job_of.get((s.name, cid), ""), {}).get("wall_s")
                       for cid in controllers} for s in scenarios}  # fmt: skip
     return records, trajectories, {"cells": cells, "jobs": study.timings, "scored_from": covered}
+
+
+def _running(scenarios: Sequence[Scenario], controllers: Sequence[str]) -> str:
+    """The start of the run's first line: ``running N cells (C controllers x S scenarios)``."""
+    cells = sum(_scored(s.name, cid) for s in scenarios for cid in controllers)
+    return f"running {cells} cells ({len(controllers)} controllers x {len(scenarios)} scenarios)"
 
 
 def prefix_cells(scenarios: Sequence[Scenario]) -> dict[str, str]:
@@ -767,31 +779,18 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         },
     )  # fmt: skip
     costs = cell_costs(scenarios, controllers)
-    cells = sum(_scored(s.name, cid) for s in scenarios for cid in controllers)
     records: list[dict[str, Any]] = []
     trajectories: dict[str, dict[str, Trajectories]] = {}
     timings: dict[str, dict[str, float]] = {}
     agents: dict[Path, Any] = {}  # learned agents by checkpoint file: each loaded once per run
     first = scenarios[0]
     partial = PartialResults(out, prov)  # the partial results.json / .csv, on both paths below
-    if as_jobs:
-        n_jobs = len(job_cells(scenarios, controllers))
-        processes = min(args.jobs or 1, n_jobs)  # run_jobs's pool: no more workers than jobs; one runs here
-        where = ("on Ray" if args.backend == "ray" else f"as jobs on {processes} local processes"
-                 if processes > 1 else "as jobs in this process")  # fmt: skip
-        covered = prefix_cells(scenarios)
-        jobs = f"{n_jobs} jobs: {', '.join(f'{k} scored from {v}' for k, v in covered.items())}; "
-        print(f"running {cells} cells ({len(controllers)} controllers x {len(scenarios)} scenarios) {where} "
-              f"(--jobs; {jobs if covered else ''}results in {out / 'jobs'})", flush=True)  # fmt: skip
-        for s in scenarios:
-            trajectories[s.name] = {}
-
+    if as_jobs:  # (it says how it runs them)
         records, trajectories, prov["timings_s"] = _run_cells(args, controllers, own, scenarios, costs,
                                                               partial)  # fmt: skip
         scenarios_done: list[Scenario] = []
     else:
-        print(f"running {cells} cells ({len(controllers)} controllers x {len(scenarios)} scenarios) in this "
-              "process (--jobs 1)", flush=True)  # fmt: skip
+        print(f"{_running(scenarios, controllers)} in this process (--jobs 1)", flush=True)
         scenarios_done = scenarios
     progress = CostProgress({_cell_key(*k): v for k, v in costs.items() if _scored(*k)},
                             enabled=bool(scenarios_done),
